@@ -1,0 +1,3 @@
+fn main() {
+    println!("iec-motion-viewer {}", env!("CARGO_PKG_VERSION"));
+}
