@@ -1,0 +1,210 @@
+"""Rotation maths, vectorised over any leading shape.
+
+Conventions: quaternions are scalar-last (x, y, z, w), as in scipy.spatial.transform.
+Euler angles are degrees, composed intrinsically in the order given, exactly as BVH lists
+its channels: order "ZYX" means R = Rz @ Ry @ Rx.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+_AXES = "XYZ"
+
+
+def _check_order(order: str) -> str:
+    order = order.upper()
+    if len(order) != 3 or any(axis not in _AXES for axis in order):
+        raise ValueError(f"Euler order must be three of X, Y, Z (such as 'ZYX'), got {order!r}")
+    return order
+
+
+def _flat(a: np.ndarray, width: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape[-1:] != (width,):
+        raise ValueError(f"expected a last axis of size {width}, got shape {a.shape}")
+    return a.reshape(-1, width), a.shape[:-1]
+
+
+def _elementary(axis: str, radians: np.ndarray) -> np.ndarray:
+    c, s = np.cos(radians), np.sin(radians)
+    m = np.zeros(radians.shape + (3, 3))
+    i = _AXES.index(axis)
+    j, k = (i + 1) % 3, (i + 2) % 3
+    m[..., i, i] = 1.0
+    m[..., j, j] = c
+    m[..., k, k] = c
+    m[..., j, k] = -s
+    m[..., k, j] = s
+    return m
+
+
+def euler_to_matrix(degrees: np.ndarray, order: str) -> np.ndarray:
+    """(..., 3) angles in the listed order -> (..., 3, 3) rotation matrices."""
+    order = _check_order(order)
+    radians = np.deg2rad(np.asarray(degrees, dtype=np.float64))
+    m = _elementary(order[0], radians[..., 0])
+    m = m @ _elementary(order[1], radians[..., 1])
+    return m @ _elementary(order[2], radians[..., 2])
+
+
+def euler_to_quat(degrees: np.ndarray, order: str) -> np.ndarray:
+    """(..., 3) angles in the listed order -> (..., 4) unit quaternions."""
+    order = _check_order(order)
+    flat, lead = _flat(degrees, 3)
+    # Upper-case axes make scipy compose intrinsically, the BVH convention.
+    q = Rotation.from_euler(order, flat, degrees=True).as_quat()
+    return q.reshape(lead + (4,))
+
+
+def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """(..., 4) quaternions -> (..., 3) angles in degrees, each within [-180, 180]."""
+    order = _check_order(order)
+    flat, lead = _flat(q, 4)
+    with warnings.catch_warnings():
+        # Gimbal lock still yields a valid (if non-unique) angle triple.
+        warnings.simplefilter("ignore", UserWarning)
+        angles = Rotation.from_quat(flat).as_euler(order, degrees=True)
+    return angles.reshape(lead + (3,))
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    flat, lead = _flat(q, 4)
+    return Rotation.from_quat(flat).as_matrix().reshape(lead + (3, 3))
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    m = np.asarray(m, dtype=np.float64)
+    lead = m.shape[:-2]
+    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b (apply b first, then a), broadcasting."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_inv(q: np.ndarray) -> np.ndarray:
+    """Inverse of unit quaternions (the conjugate)."""
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4), broadcasting."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    u = q[..., :3]
+    w = q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    return q / np.where(norm == 0.0, 1.0, norm)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Spherical interpolation from q0 (t=0) to q1 (t=1) along the shorter arc."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    # q and -q are the same rotation: flip to the same hemisphere or the blend takes the
+    # long way round.
+    q1 = np.where(dot < 0.0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-6
+    safe = np.where(near, 1.0, sin_theta)
+    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    w1 = np.where(near, t, np.sin(t * theta) / safe)
+    return quat_normalize(w0 * q0 + w1 * q1)
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions -> rotation vectors (axis * angle, radians), shape (..., 3)."""
+    flat, lead = _flat(q, 4)
+    return Rotation.from_quat(flat).as_rotvec().reshape(lead + (3,))
+
+
+def quat_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) -> unit quaternions (..., 4)."""
+    flat, lead = _flat(rotvec, 3)
+    return Rotation.from_rotvec(flat).as_quat().reshape(lead + (4,))
+
+
+def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Flip signs along `axis` so that each quaternion shares a hemisphere with the last.
+
+    Needed before filtering or interpolating quaternion tracks over time.
+    """
+    q = np.moveaxis(np.asarray(q, dtype=np.float64), axis, 0).copy()
+    if len(q) > 1:
+        dots = np.sum(q[1:] * q[:-1], axis=-1)
+        flips = np.cumprod(np.where(dots < 0.0, -1.0, 1.0), axis=0)
+        q[1:] *= flips[..., None]
+    return np.moveaxis(q, 0, axis)
+
+
+def continuous_rotvec(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Rotation vectors along `axis` without the jumps of a wrapped angle.
+
+    scipy's rotation vectors keep the angle within [0, pi], so a track that turns past pi
+    jumps to the opposite axis. Each frame may instead take angle + 2*pi*k about its
+    axis (the same rotation); choosing the k nearest the previous frame keeps a spinning
+    joint's track smooth, which is what filtering it (the Edit engine) needs. exp() of
+    the result gives back the same rotations.
+    """
+    r = np.moveaxis(quat_log(q), axis, 0).copy()
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / np.where(angle == 0.0, 1.0, angle)
+    # The loop runs over frames (each needs the last), vectorised over everything else.
+    for i in range(1, len(r)):
+        prev = r[i - 1]
+        # Both signs of the axis are tried: theta about u equals (2*pi - theta) about -u.
+        best = r[i]
+        best_d = np.linalg.norm(best - prev, axis=-1, keepdims=True)
+        proj = np.sum(prev * unit[i], axis=-1, keepdims=True)
+        for sign in (1.0, -1.0):
+            base = sign * angle[i] if sign > 0 else angle[i] - 2.0 * np.pi
+            k = np.round((proj - base) / (2.0 * np.pi))
+            cand = (base + 2.0 * np.pi * k) * unit[i]
+            d = np.linalg.norm(cand - prev, axis=-1, keepdims=True)
+            better = d < best_d
+            best = np.where(better, cand, best)
+            best_d = np.where(better, d, best_d)
+        r[i] = best
+    return np.moveaxis(r, 0, axis)
+
+
+def unwrap_degrees(angles: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Remove 360 degree jumps along `axis` (Euler tracks that wrap at +-180)."""
+    return np.rad2deg(np.unwrap(np.deg2rad(np.asarray(angles, dtype=np.float64)), axis=axis))
+
+
+def yaw_quat(radians: np.ndarray, up: int = 1) -> np.ndarray:
+    """Quaternions turning by `radians` about the up axis (0=x, 1=y, 2=z)."""
+    radians = np.asarray(radians, dtype=np.float64)
+    q = np.zeros(radians.shape + (4,))
+    q[..., up] = np.sin(radians / 2.0)
+    q[..., 3] = np.cos(radians / 2.0)
+    return q
