@@ -1,0 +1,150 @@
+"""What every engine offers the service, whatever its genes.
+
+An engine session is an Evolution (the IEC core) plus a way to turn a generation's genes
+into candidates a person can watch. The service knows engines only through this module:
+`create(kind, library, options, ga, seed)` and `restore(kind, library, state)`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from ..motion import Motion
+from .ga import Evolution, FitnessMap, GaOptions, GeneOps, RatingsCheck, resolve_options
+
+if TYPE_CHECKING:
+    from ..library import Library
+
+
+@dataclass
+class Candidate:
+    """One thing shown to the user: a motion and what it is."""
+
+    motion: Motion  # file units; the service converts to metres, Y-up for the wire
+    label: str  # short, human readable ("walk 0.0-1.2s > jump 3.1-4.0s", "w=[1.0 0.3]")
+    motion_id: str = ""  # retrieve: the library entry shown
+    start_time: float = 0.0  # retrieve with windows: the part of the clip shown
+    end_time: float = 0.0
+
+
+class EngineSession(ABC):
+    """Base of the three engines' sessions."""
+
+    kind: ClassVar[str]  # "generate", "edit" or "retrieve"
+    rating_kind: ClassVar[str]  # "scores" (1..5) or "levels" (bad / normal / good)
+    default_population: ClassVar[int] = 8
+    # Per-preset tweaks of the GA options for this engine, e.g. its population size.
+    engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+
+    def __init__(
+        self,
+        library: Library,
+        options: Mapping[str, Any],
+        ga: Mapping[str, Any] | None,
+        seed: int,
+        state: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.library = library
+        self.options = self.resolve(options)
+        self.prepare()
+        ops = self.gene_ops()
+        if state is None:
+            ga_options = resolve_options(
+                ga, population=self.default_population, engine_presets=self.engine_presets
+            )
+            self.evolution: Evolution[Any] = Evolution(
+                ops, ga_options, seed, self.check_ratings, self.fitness
+            )
+        else:
+            self.evolution = Evolution.replay(ops, state, self.check_ratings, self.fitness)
+        self._candidates: dict[int, list[Candidate]] = {}
+
+    # ----------------------------------------------------- for the engines
+
+    @abstractmethod
+    def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        """Validate the engine's options (ValueError naming the bad one), fill defaults."""
+
+    def prepare(self) -> None:
+        """Per-session precomputation (tables, decompositions); cached where possible."""
+
+    @abstractmethod
+    def gene_ops(self) -> GeneOps[Any]: ...
+
+    @property
+    @abstractmethod
+    def check_ratings(self) -> RatingsCheck: ...
+
+    @property
+    @abstractmethod
+    def fitness(self) -> FitnessMap: ...
+
+    @abstractmethod
+    def build_candidates(self, genes: list[Any]) -> list[Candidate]:
+        """Turn one generation's genes into candidates, in order, one per gene."""
+
+    def info(self) -> dict[str, Any]:
+        """Engine facts a client needs (e.g. edit: band_count)."""
+        return {}
+
+    # ----------------------------------------------------- for the service
+
+    @property
+    def ga_options(self) -> GaOptions:
+        return self.evolution.options
+
+    @property
+    def seed(self) -> int:
+        return self.evolution.seed
+
+    def candidates(self, generation_id: int) -> list[Candidate]:
+        if generation_id not in self._candidates:
+            gen = self.evolution.get(generation_id)
+            self._candidates[generation_id] = self.build_candidates(gen.genes)
+        return self._candidates[generation_id]
+
+    def rate(self, generation_id: int, ratings: list[Any]) -> int:
+        return self.evolution.rate(generation_id, ratings).id
+
+    def branch(self, generation_id: int) -> int:
+        return self.evolution.branch(generation_id).id
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to restore this session exactly (plain JSON data)."""
+        return {"kind": self.kind, "engine_options": self.options, **self.evolution.to_state()}
+
+
+ENGINES: dict[str, type[EngineSession]] = {}
+
+
+def register(cls: type[EngineSession]) -> type[EngineSession]:
+    ENGINES[cls.kind] = cls
+    return cls
+
+
+def _engine_class(kind: str) -> type[EngineSession]:
+    # Importing the engine modules registers them.
+    from . import edit, generate, retrieve  # noqa: F401
+
+    if kind not in ENGINES:
+        raise ValueError(f"unknown engine {kind!r}; use one of {sorted(ENGINES)}")
+    return ENGINES[kind]
+
+
+def create(
+    kind: str,
+    library: Library,
+    options: Mapping[str, Any],
+    ga: Mapping[str, Any] | None,
+    seed: int,
+) -> EngineSession:
+    return _engine_class(kind)(library, options, ga, seed)
+
+
+def restore(kind: str, library: Library, state: Mapping[str, Any]) -> EngineSession:
+    return _engine_class(kind)(
+        library, state["engine_options"], None, int(state["seed"]), state=state
+    )

@@ -1,0 +1,402 @@
+"""The IEC core: a genetic algorithm whose fitness is a person's ratings.
+
+Shared by the three engines. An engine supplies its gene operators (GeneOps) and the map
+from ratings to fitness; this module does selection, breeding, history and replay.
+
+Determinism: generation g of a session is bred with numpy's Generator seeded by
+(session seed, g), so replaying the stored ratings rebuilds every generation exactly,
+whatever order the generations are looked at in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Generic, Protocol, TypeVar
+
+import numpy as np
+
+G = TypeVar("G")
+
+
+class PreconditionError(Exception):
+    """The request is well-formed but the state does not allow it (e.g. re-rating)."""
+
+
+class UnknownGenerationError(LookupError):
+    pass
+
+
+# ------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class GaOptions:
+    preset: str = "default"
+    population: int = 8
+    selection: str = "tournament"  # "roulette" (eq. 3.1) or "tournament"
+    tournament_size: int = 3
+    crossover_rate: float = 0.9
+    mutation_rate: float = 0.2  # probability that a child is mutated
+    elitism: int = 1  # the k best of a generation are kept unchanged
+    # Our default refuses exact duplicate children (retrying a few times): a person
+    # learns nothing from rating the same candidate twice.
+    unique_children: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def validate(self) -> GaOptions:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; use one of {sorted(PRESETS)}")
+        if not 1 <= self.population <= 64:
+            raise ValueError(f"population must be 1..64, got {self.population}")
+        if self.selection not in ("roulette", "tournament"):
+            raise ValueError(
+                f"selection must be 'roulette' or 'tournament', got {self.selection!r}"
+            )
+        if not 1 <= self.tournament_size <= self.population:
+            raise ValueError(
+                f"tournament_size must be 1..population ({self.population}), "
+                f"got {self.tournament_size}"
+            )
+        for name in ("crossover_rate", "mutation_rate"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be within 0..1, got {value}")
+        if not 0 <= self.elitism < self.population:
+            raise ValueError(
+                f"elitism must be 0..population-1 ({self.population - 1}), got {self.elitism}"
+            )
+        return self
+
+
+# The paper: roulette wheel (eq. 3.1), one-point crossover, no elitism; it names no
+# mutation rate beyond "small".
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        selection="roulette",
+        crossover_rate=1.0,
+        mutation_rate=0.1,
+        elitism=0,
+        unique_children=False,
+    ),
+    "default": dict(
+        selection="tournament",
+        tournament_size=3,
+        crossover_rate=0.9,
+        mutation_rate=0.2,
+        elitism=1,
+        unique_children=True,
+    ),
+}
+
+
+def resolve_options(
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    population: int = 8,
+    engine_presets: Mapping[str, Mapping[str, Any]] | None = None,
+) -> GaOptions:
+    """GaOptions from a preset name plus explicit overrides (None / missing = preset's).
+
+    `engine_presets` lets an engine adjust a preset (say, its own default population).
+    """
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    known = {f.name for f in fields(GaOptions)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown GA options {unknown}; known: {sorted(known)}")
+    preset = overrides.get("preset") or "default"
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
+    values: dict[str, Any] = {"preset": preset, "population": population}
+    values.update(PRESETS[preset])
+    values.update((engine_presets or {}).get(preset, {}))
+    values.update(overrides)
+    return GaOptions(**values).validate()
+
+
+# ----------------------------------------------------------------- operators
+
+
+class GeneOps(Protocol[G]):
+    """What an engine knows about its genes."""
+
+    def random(self, rng: np.random.Generator) -> G: ...
+
+    def crossover(self, a: G, b: G, rng: np.random.Generator) -> tuple[G, G]: ...
+
+    def mutate(self, gene: G, rng: np.random.Generator) -> G: ...
+
+    def encode(self, gene: G) -> Any:
+        """The gene as plain JSON data."""
+        ...
+
+    def decode(self, data: Any) -> G: ...
+
+
+def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices drawn with p_i = f_i / sum_k f_k (eq. 3.1). All zero: uniform."""
+    fitness = np.asarray(fitness, dtype=np.float64)
+    if np.any(fitness < 0) or not np.all(np.isfinite(fitness)):
+        raise ValueError("roulette selection needs finite, non-negative fitness values")
+    total = fitness.sum()
+    p = fitness / total if total > 0 else np.full(len(fitness), 1.0 / len(fitness))
+    return rng.choice(len(fitness), size=count, p=p)
+
+
+def tournament_select(
+    fitness: np.ndarray, count: int, size: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Each pick is the fittest of `size` drawn without replacement (ties: random)."""
+    fitness = np.asarray(fitness, dtype=np.float64)
+    n = len(fitness)
+    size = min(size, n)
+    picks = np.empty(count, dtype=np.int64)
+    for i in range(count):
+        entrants = rng.choice(n, size=size, replace=False)
+        best = fitness[entrants].max()
+        winners = entrants[fitness[entrants] == best]
+        picks[i] = winners[rng.integers(len(winners))]
+    return picks
+
+
+def elite_indices(fitness: np.ndarray, k: int) -> list[int]:
+    """The k fittest, earliest first among equals."""
+    order = np.argsort(-np.asarray(fitness, dtype=np.float64), kind="stable")
+    return [int(i) for i in order[:k]]
+
+
+def breed(
+    genes: Sequence[G],
+    fitness: np.ndarray,
+    ops: GeneOps[G],
+    options: GaOptions,
+    rng: np.random.Generator,
+) -> list[G]:
+    """The next generation: elites, then children of selected parents."""
+    population = options.population
+    fitness = np.asarray(fitness, dtype=np.float64)
+    children: list[G] = [genes[i] for i in elite_indices(fitness, options.elitism)]
+    seen = {_key(ops, g) for g in children}
+    attempts = 0
+    while len(children) < population:
+        attempts += 1
+        if options.selection == "roulette":
+            pa, pb = roulette_select(fitness, 2, rng)
+        else:
+            pa, pb = tournament_select(fitness, 2, options.tournament_size, rng)
+        a, b = genes[int(pa)], genes[int(pb)]
+        if rng.random() < options.crossover_rate:
+            a, b = ops.crossover(a, b, rng)
+        for child in (a, b):
+            if rng.random() < options.mutation_rate:
+                child = ops.mutate(child, rng)
+            key = _key(ops, child)
+            if options.unique_children and key in seen:
+                # Too many repeats means the population has collapsed: a fresh mutant
+                # (or, failing that, a random gene) restores some diversity.
+                if attempts < 20 * population:
+                    continue
+                child = ops.mutate(child, rng)
+                key = _key(ops, child)
+                if key in seen:
+                    child = ops.random(rng)
+                    key = _key(ops, child)
+            if len(children) < population:
+                children.append(child)
+                seen.add(key)
+    return children
+
+
+def _key(ops: GeneOps[Any], gene: Any) -> str:
+    return repr(ops.encode(gene))
+
+
+# ------------------------------------------------------------------- history
+
+
+@dataclass
+class Generation(Generic[G]):
+    id: int
+    parent: int | None  # bred from (or copied from, for a branch) this generation
+    depth: int
+    genes: list[G]
+    origin: str  # "initial", "bred" or "branch"
+    ratings: list[Any] | None = None
+
+    @property
+    def rated(self) -> bool:
+        return self.ratings is not None
+
+
+RatingsCheck = Callable[[Sequence[Any], int], list[Any]]
+FitnessMap = Callable[[Sequence[Any], GaOptions], np.ndarray]
+
+
+@dataclass
+class Evolution(Generic[G]):
+    """One session's population history: every generation, its ratings, its branches.
+
+    `check_ratings(ratings, n)` validates and normalises a generation's ratings (raising
+    ValueError); `fitness(ratings, options)` maps them to non-negative fitness values.
+    """
+
+    ops: GeneOps[G]
+    options: GaOptions
+    seed: int
+    check_ratings: RatingsCheck
+    fitness: FitnessMap
+    generations: list[Generation[G]] = field(default_factory=list)
+    current: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.generations:
+            rng = self.rng_for(0)
+            genes = [self.ops.random(rng) for _ in range(self.options.population)]
+            self.generations.append(Generation(0, None, 0, genes, "initial"))
+
+    def rng_for(self, generation_id: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed & (2**63 - 1), generation_id])
+
+    def get(self, generation_id: int) -> Generation[G]:
+        if not 0 <= generation_id < len(self.generations):
+            raise UnknownGenerationError(
+                f"generation {generation_id} does not exist; this session has generations "
+                f"0..{len(self.generations) - 1}"
+            )
+        return self.generations[generation_id]
+
+    def rate(self, generation_id: int, ratings: Sequence[Any]) -> Generation[G]:
+        """Record the ratings of the current generation and breed the next one."""
+        gen = self.get(generation_id)
+        if generation_id != self.current:
+            raise PreconditionError(
+                f"generation {generation_id} is not the current generation "
+                f"({self.current}); branch from it first to rate it again"
+            )
+        if gen.rated:
+            raise PreconditionError(f"generation {generation_id} is already rated")
+        normalised = self.check_ratings(ratings, len(gen.genes))
+        gen.ratings = normalised
+        fitness = self.fitness(normalised, self.options)
+        child_id = len(self.generations)
+        genes = breed(gen.genes, fitness, self.ops, self.options, self.rng_for(child_id))
+        child = Generation(child_id, gen.id, gen.depth + 1, genes, "bred")
+        self.generations.append(child)
+        self.current = child_id
+        return child
+
+    def branch(self, generation_id: int) -> Generation[G]:
+        """An unrated copy of an earlier generation becomes the current one."""
+        source = self.get(generation_id)
+        copy = Generation(
+            len(self.generations), source.id, source.depth, list(source.genes), "branch"
+        )
+        self.generations.append(copy)
+        self.current = copy.id
+        return copy
+
+    # ---------------------------------------------------------- persistence
+
+    def to_state(self) -> dict[str, Any]:
+        """Plain data: options, seed and every generation's origin, genes and ratings."""
+        return {
+            "options": self.options.to_dict(),
+            "seed": int(self.seed),
+            "current": self.current,
+            "generations": [
+                {
+                    "id": g.id,
+                    "parent": g.parent,
+                    "origin": g.origin,
+                    "ratings": g.ratings,
+                    "genes": [self.ops.encode(x) for x in g.genes],
+                }
+                for g in self.generations
+            ],
+        }
+
+    @classmethod
+    def replay(
+        cls,
+        ops: GeneOps[G],
+        state: Mapping[str, Any],
+        check_ratings: RatingsCheck,
+        fitness: FitnessMap,
+    ) -> Evolution[G]:
+        """Rebuild a session from its state by replaying its ratings and branches.
+
+        The stored genes are checked against the recomputed ones, so a change in the code
+        that would silently alter a saved session is caught.
+        """
+        options = replace(GaOptions(), **state["options"]).validate()
+        evo = cls(ops, options, int(state["seed"]), check_ratings, fitness)
+        records = state["generations"]
+        for record in records[1:]:
+            parent = record["parent"]
+            if record["origin"] == "branch":
+                evo.branch(parent)
+            else:
+                evo.current = parent
+                evo.rate(parent, records[parent]["ratings"])
+        evo.current = int(state.get("current", evo.current))
+        for record, gen in zip(records, evo.generations, strict=True):
+            stored = record.get("genes")
+            if stored is not None and stored != [ops.encode(g) for g in gen.genes]:
+                raise ValueError(
+                    f"replaying generation {gen.id} gave other genes than were saved: "
+                    "the session was saved by an incompatible version"
+                )
+        return evo
+
+
+# ----------------------------------------------------------- rating scales
+
+
+def check_scores(low: int, high: int) -> RatingsCheck:
+    """Ratings that are integers within low..high, one per candidate."""
+
+    def check(ratings: Sequence[Any], count: int) -> list[Any]:
+        if len(ratings) != count:
+            raise ValueError(f"expected {count} ratings, one per candidate, got {len(ratings)}")
+        out = []
+        for i, r in enumerate(ratings):
+            if isinstance(r, bool) or not isinstance(r, (int, np.integer)):
+                raise ValueError(f"rating {i} must be an integer {low}..{high}, got {r!r}")
+            if not low <= int(r) <= high:
+                raise ValueError(f"rating {i} is {r}; ratings must be within {low}..{high}")
+            out.append(int(r))
+        return out
+
+    return check
+
+
+LEVELS = ("bad", "normal", "good")
+
+
+def check_levels(ratings: Sequence[Any], count: int) -> list[Any]:
+    """Ratings bad / normal / good; an empty list means all normal (nothing clicked)."""
+    if len(ratings) == 0:
+        return ["normal"] * count
+    if len(ratings) != count:
+        raise ValueError(
+            f"expected {count} ratings, one per result (or none for all normal), got {len(ratings)}"
+        )
+    out = []
+    for i, r in enumerate(ratings):
+        if r not in LEVELS:
+            raise ValueError(f"rating {i} is {r!r}; use one of {LEVELS}")
+        out.append(str(r))
+    return out
+
+
+def score_fitness(ratings: Sequence[Any], options: GaOptions) -> np.ndarray:
+    """Scores 1..5 to fitness. The paper uses the score itself in eq. 3.1; our default
+    squares (score - 1) so a 5 counts 16 times a 2 and a 1 is never chosen while
+    anything better is rated (a flat 1..5 roulette barely prefers the best)."""
+    scores = np.asarray(ratings, dtype=np.float64)
+    if options.preset == "paper":
+        return scores
+    return (scores - 1.0) ** 2

@@ -1,0 +1,152 @@
+"""The IEC core: selection, breeding, history, replay, rating checks."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from iec_motion.engines import ga
+
+
+class BitOps:
+    """Genes of 12 bits: small enough to reason about, large enough to evolve."""
+
+    n = 12
+
+    def random(self, rng: np.random.Generator) -> tuple[int, ...]:
+        return tuple(int(b) for b in rng.integers(0, 2, self.n))
+
+    def crossover(self, a: Any, b: Any, rng: np.random.Generator) -> tuple[Any, Any]:
+        cut = int(rng.integers(1, self.n))
+        return a[:cut] + b[cut:], b[:cut] + a[cut:]
+
+    def mutate(self, gene: Any, rng: np.random.Generator) -> Any:
+        i = int(rng.integers(self.n))
+        return gene[:i] + (1 - gene[i],) + gene[i + 1 :]
+
+    def encode(self, gene: Any) -> list[int]:
+        return list(gene)
+
+    def decode(self, data: Any) -> Any:
+        return tuple(data)
+
+
+def make(preset: str = "default", seed: int = 7) -> ga.Evolution[Any]:
+    options = ga.resolve_options({"preset": preset})
+    return ga.Evolution(BitOps(), options, seed, ga.check_scores(1, 5), ga.score_fitness)
+
+
+def ones_rater(gene: tuple[int, ...]) -> int:
+    return 1 + round(4 * sum(gene) / len(gene))
+
+
+def test_roulette_matches_eq_3_1() -> None:
+    rng = np.random.default_rng(0)
+    fitness = np.array([1.0, 3.0, 0.0, 6.0])
+    picks = ga.roulette_select(fitness, 20000, rng)
+    freq = np.bincount(picks, minlength=4) / 20000
+    assert np.allclose(freq, fitness / fitness.sum(), atol=0.015)
+    assert freq[2] == 0.0
+
+
+def test_roulette_rejects_negative_fitness() -> None:
+    with pytest.raises(ValueError, match="non-negative"):
+        ga.roulette_select(np.array([1.0, -1.0]), 1, np.random.default_rng(0))
+
+
+def test_elites_survive_unchanged() -> None:
+    evo = make()
+    first = evo.generations[0]
+    ratings = [ones_rater(g) for g in first.genes]
+    child = evo.get(evo.rate(0, ratings).id)
+    best = int(np.argmax(ratings))
+    assert first.genes[best] in child.genes
+
+
+@pytest.mark.parametrize(("preset", "floor"), [("paper", 7.0), ("default", 9.0)])
+def test_evolution_improves_on_a_simulated_rater(preset: str, floor: float) -> None:
+    means = []
+    for seed in range(8):
+        evo = make(preset, seed)
+        for _ in range(12):
+            gen = evo.generations[evo.current]
+            evo.rate(gen.id, [ones_rater(g) for g in gen.genes])
+        last = evo.generations[evo.current]
+        means.append(np.mean([sum(g) for g in last.genes]))
+    assert np.mean(means) > floor  # random genes average 6 ones out of 12
+
+
+def test_default_converges_faster_than_paper() -> None:
+    def best_after(preset: str, seed: int) -> float:
+        evo = make(preset, seed)
+        for _ in range(10):
+            gen = evo.generations[evo.current]
+            evo.rate(gen.id, [ones_rater(g) for g in gen.genes])
+        return max(sum(g) for g in evo.generations[evo.current].genes)
+
+    paper = np.mean([best_after("paper", s) for s in range(20)])
+    ours = np.mean([best_after("default", s) for s in range(20)])
+    assert ours > paper
+
+
+def test_rating_errors() -> None:
+    evo = make()
+    with pytest.raises(ValueError, match="expected 8 ratings"):
+        evo.rate(0, [3] * 7)
+    with pytest.raises(ValueError, match="within 1..5"):
+        evo.rate(0, [3] * 7 + [6])
+    with pytest.raises(ValueError, match="integer"):
+        evo.rate(0, [3] * 7 + ["3"])
+    with pytest.raises(ga.UnknownGenerationError):
+        evo.rate(5, [3] * 8)
+    evo.rate(0, [3] * 8)
+    with pytest.raises(ga.PreconditionError, match="not the current"):
+        evo.rate(0, [3] * 8)
+
+
+def test_unknown_options_are_named() -> None:
+    with pytest.raises(ValueError, match="mutation_prob"):
+        ga.resolve_options({"mutation_prob": 0.1})
+    with pytest.raises(ValueError, match="preset"):
+        ga.resolve_options({"preset": "fast"})
+    with pytest.raises(ValueError, match="elitism"):
+        ga.resolve_options({"elitism": 8})
+
+
+def test_levels() -> None:
+    assert ga.check_levels([], 3) == ["normal"] * 3
+    with pytest.raises(ValueError, match="use one of"):
+        ga.check_levels(["great", "bad", "good"], 3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32),
+    actions=st.lists(st.tuples(st.booleans(), st.integers(0, 50)), max_size=12),
+)
+def test_replay_reproduces_every_generation(seed: int, actions: list[tuple[bool, int]]) -> None:
+    evo = make(seed=seed)
+    rng = np.random.default_rng(seed)
+    for do_branch, pick in actions:
+        if do_branch:
+            evo.branch(pick % len(evo.generations))
+        else:
+            gen = evo.generations[evo.current]
+            evo.rate(gen.id, [int(x) for x in rng.integers(1, 6, len(gen.genes))])
+    state = evo.to_state()
+    again = ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+    assert again.to_state() == state
+    assert again.current == evo.current
+
+
+def test_replay_detects_tampered_genes() -> None:
+    evo = make()
+    evo.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
+    state = evo.to_state()
+    state["generations"][1]["genes"][0][0] ^= 1
+    with pytest.raises(ValueError, match="other genes"):
+        ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
