@@ -68,6 +68,7 @@ class EngineSession(ABC):
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         """Validate the engine's options (ValueError naming the bad one), fill defaults."""
 
+    @abstractmethod
     def prepare(self) -> None:
         """Per-session precomputation (tables, decompositions); cached where possible."""
 
