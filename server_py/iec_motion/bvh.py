@@ -305,7 +305,9 @@ class _Reader:
                 self.check_complete(top, what, pos)
                 stack.pop()
             else:
-                allowed = "OFFSET or '}'" if end_site else "OFFSET, CHANNELS, JOINT, End Site or '}'"
+                allowed = (
+                    "OFFSET or '}'" if end_site else "OFFSET, CHANNELS, JOINT, End Site or '}'"
+                )
                 raise self.error(f"expected {allowed} in {what}, found {tok!r}", pos)
 
     def check_complete(self, top: list[int], what: str, pos: int) -> None:

@@ -1,0 +1,373 @@
+"""The motion library: a folder of BVH files, indexed, preprocessed and cached.
+
+Every `.bvh` under the folder (recursively) becomes an entry whose id is its path relative
+to the folder without the suffix, with "/" separators ("cmu/mb/02_01"). Uploads live in a
+separate folder and get ids "uploads/<name>". A file that fails to load is reported in
+`Library.errors` and skipped.
+
+Each entry's motion is preprocessed the way the engines want it: the synthetic T-pose
+frame 0 of the CMU MotionBuilder conversions dropped, and Z-up skeletons turned Y-up.
+Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert).
+
+Parsed, preprocessed motions are cached on disk as .npz keyed by the SHA-256 of the file
+bytes (plus the preprocessing version), so a restart reads no BVH text at all.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import bvh, ops
+from .motion import Motion
+
+__all__ = ["DEFAULT_DATA_DIR", "Entry", "Library", "LoadError", "default_cache_dir"]
+
+DEFAULT_DATA_DIR = Path(__file__).resolve().parent / "data"
+MANIFEST_NAME = "manifest.json"
+UPLOAD_PREFIX = "uploads/"
+#: Bump when preprocessing changes, so old cache files are not reused.
+PREPROCESS_VERSION = 1
+
+
+def default_cache_dir() -> Path:
+    """$IEC_MOTION_CACHE, else $XDG_CACHE_HOME/iec-motion, else ~/.cache/iec-motion."""
+    env = os.environ.get("IEC_MOTION_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "iec-motion"
+
+
+@dataclass(frozen=True)
+class LoadError:
+    """A file the library skipped."""
+
+    path: str
+    line: int | None
+    column: int | None
+    reason: str
+
+    def __str__(self) -> str:
+        where = self.path
+        if self.line is not None:
+            where += f", line {self.line}"
+            if self.column is not None:
+                where += f", column {self.column}"
+        return f"{where}: {self.reason}"
+
+
+@dataclass(eq=False)
+class Entry:
+    id: str
+    path: Path
+    motion: Motion  # preprocessed: T-pose dropped, Y-up, file units
+    content_hash: str  # SHA-256 of the file bytes
+    source: str  # "library" or "upload"
+    description: str = ""
+    licence: str = ""
+    provenance: str = ""
+    tpose_dropped: bool = False
+    original_up_axis: str = "y"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.motion.name
+
+    @property
+    def frames(self) -> int:
+        return self.motion.num_frames
+
+    @property
+    def frame_time(self) -> float:
+        return self.motion.frame_time
+
+    @property
+    def duration(self) -> float:
+        return self.motion.duration
+
+    @property
+    def joints(self) -> int:
+        return self.motion.num_joints
+
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "name": self.name,
+            "frames": self.frames,
+            "frame_time": self.frame_time,
+            "duration": self.duration,
+            "joints": self.joints,
+            "source": self.source,
+            "licence": self.licence,
+            "description": self.description,
+            "provenance": self.provenance,
+            "tpose_dropped": self.tpose_dropped,
+            "original_up_axis": self.original_up_axis,
+        }
+
+
+class Library:
+    """An ordered, indexed set of motions loaded from a folder (and an uploads folder)."""
+
+    def __init__(
+        self,
+        folder: str | os.PathLike[str] | None = None,
+        *,
+        uploads_dir: str | os.PathLike[str] | None = None,
+        cache_dir: str | os.PathLike[str] | None = None,
+        use_cache: bool = True,
+    ) -> None:
+        self.folder = Path(folder) if folder is not None else DEFAULT_DATA_DIR
+        self.uploads_dir = Path(uploads_dir) if uploads_dir is not None else None
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        self.use_cache = use_cache
+        self.errors: list[LoadError] = []
+        self._entries: dict[str, Entry] = {}
+        if not self.folder.is_dir():
+            raise ValueError(f"motion library folder {str(self.folder)!r} does not exist")
+        manifest = _read_manifest(self.folder)
+        for path in _bvh_files(self.folder):
+            entry_id = _relative_id(path, self.folder)
+            self._load(entry_id, path, "library", manifest.get(entry_id, {}))
+        if self.uploads_dir is not None and self.uploads_dir.is_dir():
+            for path in _bvh_files(self.uploads_dir):
+                entry_id = UPLOAD_PREFIX + _relative_id(path, self.uploads_dir)
+                self._load(entry_id, path, "upload", {})
+
+    @classmethod
+    def default(
+        cls,
+        *,
+        uploads_dir: str | os.PathLike[str] | None = None,
+        cache_dir: str | os.PathLike[str] | None = None,
+    ) -> Library:
+        """The library shipped in the package (CMU and FAIR clips, see data/LICENCES.md)."""
+        return cls(DEFAULT_DATA_DIR, uploads_dir=uploads_dir, cache_dir=cache_dir)
+
+    # ---------------------------------------------------------------- access
+
+    @property
+    def entries(self) -> list[Entry]:
+        return list(self._entries.values())
+
+    @property
+    def ids(self) -> list[str]:
+        return list(self._entries)
+
+    def get(self, entry_id: str) -> Entry:
+        try:
+            return self._entries[entry_id]
+        except KeyError:
+            raise KeyError(f"no motion {entry_id!r} in the library") from None
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __iter__(self) -> Iterator[Entry]:
+        return iter(self.entries)
+
+    def __contains__(self, entry_id: object) -> bool:
+        return entry_id in self._entries
+
+    @property
+    def content_key(self) -> str:
+        """A hash over every entry's id and content (and the preprocessing version):
+        engines key their own caches (transition tables, features) on it."""
+        h = hashlib.sha256(f"v{PREPROCESS_VERSION}".encode())
+        for entry in self._entries.values():
+            h.update(b"\0" + entry.id.encode() + b"\0" + entry.content_hash.encode())
+        return h.hexdigest()
+
+    # ---------------------------------------------------------------- uploads
+
+    def add(self, name: str, text: str | bytes) -> Entry:
+        """Validate and store an uploaded BVH under uploads/<name>; returns its entry.
+
+        Raises BvhError (a ValueError) if the text is not a readable BVH, ValueError if
+        there is no uploads folder. A name already taken gets a numeric suffix.
+        """
+        if self.uploads_dir is None:
+            raise ValueError("this library has no uploads folder; pass uploads_dir=")
+        data = text.encode("utf-8") if isinstance(text, str) else bytes(text)
+        slug = _slug(name)
+        bvh.loads(data, path=f"{slug}.bvh")  # refuse bad uploads before storing anything
+        candidate, n = slug, 1
+        while UPLOAD_PREFIX + candidate in self._entries or (
+            self.uploads_dir / f"{candidate}.bvh"
+        ).exists():
+            n += 1
+            candidate = f"{slug}-{n}"
+        self.uploads_dir.mkdir(parents=True, exist_ok=True)
+        path = self.uploads_dir / f"{candidate}.bvh"
+        _atomic_write(path, data)
+        entry = self._load(UPLOAD_PREFIX + candidate, path, "upload", {}, raise_errors=True)
+        assert entry is not None
+        return entry
+
+    def remove(self, entry_id: str) -> None:
+        """Drop an entry; an upload's file is deleted, a library file is left on disk."""
+        entry = self.get(entry_id)
+        del self._entries[entry_id]
+        if entry.source == "upload":
+            entry.path.unlink(missing_ok=True)
+
+    # ---------------------------------------------------------------- loading
+
+    def _load(
+        self,
+        entry_id: str,
+        path: Path,
+        source: str,
+        info: dict[str, Any],
+        *,
+        raise_errors: bool = False,
+    ) -> Entry | None:
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            self.errors.append(LoadError(str(path), None, None, f"cannot read: {exc}"))
+            return None
+        digest = hashlib.sha256(data).hexdigest()
+        force_tpose = info.get("tpose_frame0")
+        key = f"{digest}-p{PREPROCESS_VERSION}-t{force_tpose}"
+        cached = self._read_cache(key)
+        if cached is not None:
+            motion, flags = cached
+        else:
+            try:
+                raw = bvh.loads(data, path=path, name=path.stem)
+            except bvh.BvhError as exc:
+                if raise_errors:
+                    raise
+                self.errors.append(LoadError(str(path), exc.line, exc.column, exc.reason))
+                return None
+            motion, flags = _preprocess(raw, force_tpose)
+            self._write_cache(key, motion, flags)
+        entry = Entry(
+            id=entry_id,
+            path=path,
+            motion=motion,
+            content_hash=digest,
+            source=source,
+            description=str(info.get("description", "")),
+            licence=str(info.get("licence", "")),
+            provenance=str(info.get("source", "")),
+            tpose_dropped=bool(flags["tpose_dropped"]),
+            original_up_axis=str(flags["original_up_axis"]),
+        )
+        self._entries[entry_id] = entry
+        return entry
+
+    def _cache_path(self, key: str) -> Path:
+        return self.cache_dir / "motions" / f"{key}.npz"
+
+    def _read_cache(self, key: str) -> tuple[Motion, dict[str, Any]] | None:
+        if not self.use_cache:
+            return None
+        path = self._cache_path(key)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                head = json.loads(str(z["header"]))
+                motion = Motion(
+                    name=head["name"],
+                    joint_names=list(head["joint_names"]),
+                    parents=z["parents"],
+                    offsets=z["offsets"],
+                    is_end_site=z["is_end_site"],
+                    channels=[tuple(c) for c in head["channels"]],
+                    frame_time=float(head["frame_time"]),
+                    values=z["values"],
+                )
+            return motion, dict(head["flags"])
+        except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+            return None
+
+    def _write_cache(self, key: str, motion: Motion, flags: dict[str, Any]) -> None:
+        if not self.use_cache:
+            return
+        header = json.dumps(
+            {
+                "name": motion.name,
+                "joint_names": motion.joint_names,
+                "channels": [list(c) for c in motion.channels],
+                "frame_time": motion.frame_time,
+                "flags": flags,
+            }
+        )
+        path = self._cache_path(key)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+            with os.fdopen(fd, "wb") as f:
+                np.savez(
+                    f,
+                    header=np.array(header),
+                    parents=motion.parents,
+                    offsets=motion.offsets,
+                    is_end_site=motion.is_end_site,
+                    values=motion.values,
+                )
+            os.replace(tmp, path)
+        except OSError:
+            pass  # a read-only or full cache dir only costs a re-parse next time
+
+
+def _preprocess(raw: Motion, force_tpose: object) -> tuple[Motion, dict[str, Any]]:
+    """T-pose dropped (as the manifest says, else as detected), then Y-up."""
+    if force_tpose is None:
+        drop = ops.has_tpose(raw)
+    else:
+        drop = bool(force_tpose) and raw.num_frames >= 2
+    motion = raw.slice_frames(1) if drop else raw
+    original_up = ops.up_axis(motion)
+    motion = ops.to_y_up(motion)
+    return motion, {"tpose_dropped": drop, "original_up_axis": original_up}
+
+
+def _bvh_files(folder: Path) -> list[Path]:
+    files = [p for p in folder.rglob("*") if p.suffix.lower() == ".bvh" and p.is_file()]
+    return sorted(files, key=lambda p: p.relative_to(folder).as_posix())
+
+
+def _relative_id(path: Path, folder: Path) -> str:
+    rel = path.relative_to(folder).as_posix()
+    return rel[: -len(path.suffix)]
+
+
+def _read_manifest(folder: Path) -> dict[str, dict[str, Any]]:
+    path = folder / MANIFEST_NAME
+    if not path.is_file():
+        return {}
+    try:
+        clips = json.loads(path.read_text(encoding="utf-8")).get("clips", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {str(k): v for k, v in clips.items() if isinstance(v, dict)}
+
+
+def _slug(name: str) -> str:
+    stem = Path(str(name)).name
+    if stem.lower().endswith(".bvh"):
+        stem = stem[:-4]
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("._-")
+    return slug[:80] or "upload"
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
