@@ -9,6 +9,7 @@ bad line to name it. See docs/motion-core.md for the reading rules.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import warnings
@@ -26,16 +27,8 @@ _CANONICAL_CHANNELS = {
 }
 _TOKEN = re.compile(r"\S+")
 # What float() would accept, minus its extras (nan, inf, underscores, surrounding space).
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
-_INT = re.compile(r"[+]?\d+\Z")
-
-# Bytes the bulk path accepts in the MOTION block: digits, sign, point, exponent and
-# the whitespace str.split() and the byte mask below agree on. Anything else (letters of
-# nan/inf, stray punctuation, non-ASCII) sends the block to the row scan for a clear error.
-_ALLOWED = np.zeros(256, dtype=bool)
-_ALLOWED[[ord(c) for c in "0123456789+-.eE \t\n\x0b\x0c"]] = True
-_WHITESPACE = np.zeros(256, dtype=bool)
-_WHITESPACE[[ord(c) for c in " \t\n\x0b\x0c"]] = True
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+_INT = re.compile(r"[+]?[0-9]+\Z")
 
 
 class BvhError(ValueError):
@@ -269,9 +262,7 @@ class _Reader:
             top = stack[-1]
             j = top[0]
             end_site = end_sites[j]
-            what = (
-                f"End Site of {names[parents[j]]}" if end_site else f"joint {names[j]}"
-            )
+            what = f"End Site of {names[parents[j]]}" if end_site else f"joint {names[j]}"
             tok, pos = self.next(f"OFFSET, CHANNELS, JOINT, End Site or '}}' in {what}")
             key = tok.upper()
             if key == "OFFSET":
@@ -311,10 +302,13 @@ class _Reader:
                 raise self.error(f"expected {allowed} in {what}, found {tok!r}", pos)
 
     def check_complete(self, top: list[int], what: str, pos: int) -> None:
+        # Point at the joint itself: that is where the missing line belongs.
         if not top[1]:
-            raise self.error(f"{what} has no OFFSET (expected OFFSET x y z first)", pos)
+            raise self.error(f"{what} has no OFFSET (expected OFFSET x y z in its block)", top[3])
         if not top[2]:
-            raise self.error(f"{what} has no CHANNELS line (expected CHANNELS n ...)", pos)
+            raise self.error(
+                f"{what} has no CHANNELS line (expected CHANNELS n ... in its block)", top[3]
+            )
 
     def channel_list(self, what: str) -> tuple[str, ...]:
         tok, pos = self.next("the channel count after CHANNELS")
@@ -434,10 +428,7 @@ class _Reader:
             tail_pos = line_start + matches[-1].end()
             if len(matches) != num_channels:
                 if len(matches) < num_channels:
-                    msg = (
-                        f"expected {num_channels} values in this row, found "
-                        f"{len(matches)}"
-                    )
+                    msg = f"expected {num_channels} values in this row, found {len(matches)}"
                     pos = line_start + matches[-1].end()
                 else:
                     msg = (
@@ -471,8 +462,7 @@ class _Reader:
             if self.strict:
                 raise self.error(problem[0], problem[1])
             self.warn(
-                f"{problem[0]}; keeping the {good} complete rows before it "
-                f"(Frames: says {frames})",
+                f"{problem[0]}; keeping the {good} complete rows before it (Frames: says {frames})",
                 problem[1],
             )
         elif good != frames or problem is not None:
@@ -490,8 +480,7 @@ class _Reader:
                     pos,
                 )
             self.warn(
-                f"'Frames:' says {frames} but {good} complete rows were read; keeping "
-                f"{good}",
+                f"'Frames:' says {frames} but {good} complete rows were read; keeping {good}",
                 frames_pos,
             )
         return _convert_rows(body, good, num_channels)
@@ -509,30 +498,29 @@ class _Reader:
 
 
 def _bulk(body: str, num_channels: int) -> np.ndarray | None:
-    """All rows at once, or None when anything looks off (the row scan then explains)."""
+    """All rows at once, or None when anything looks off (the row scan then explains).
+
+    numpy's loadtxt (a C parser) checks that every non-blank row has the same number of
+    values and accepts exactly the numbers _NUMBER does, plus nan/inf, which the finite
+    check below catches.
+    """
     try:
         raw = body.encode("ascii")
     except UnicodeEncodeError:
         return None
-    a = np.frombuffer(raw, dtype=np.uint8)
-    if not _ALLOWED[a].all():
-        return None
-    ws = _WHITESPACE[a]
-    starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
-    if len(starts) % num_channels:
-        return None
-    # Every non-blank line must hold exactly num_channels values.
-    line_of = np.searchsorted(np.flatnonzero(a == 10), starts, side="right")
-    counts = np.bincount(line_of)
-    if np.any((counts != 0) & (counts != num_channels)):
-        return None
+    if not raw.strip():
+        return np.zeros((0, num_channels))
     try:
-        values = np.array(body.split(), dtype=np.float64)
-    except ValueError:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            values = np.loadtxt(
+                io.BytesIO(raw), dtype=np.float64, comments=None, ndmin=2, encoding=None
+            )
+    except (ValueError, OverflowError):
         return None
-    if not np.isfinite(values).all():
+    if values.shape[1] != num_channels or not np.isfinite(values).all():
         return None
-    return values.reshape(-1, num_channels)
+    return values
 
 
 def _convert_rows(body: str, rows: int, num_channels: int) -> np.ndarray:

@@ -203,9 +203,10 @@ class Library:
         slug = _slug(name)
         bvh.loads(data, path=f"{slug}.bvh")  # refuse bad uploads before storing anything
         candidate, n = slug, 1
-        while UPLOAD_PREFIX + candidate in self._entries or (
-            self.uploads_dir / f"{candidate}.bvh"
-        ).exists():
+        while (
+            UPLOAD_PREFIX + candidate in self._entries
+            or (self.uploads_dir / f"{candidate}.bvh").exists()
+        ):
             n += 1
             candidate = f"{slug}-{n}"
         self.uploads_dir.mkdir(parents=True, exist_ok=True)

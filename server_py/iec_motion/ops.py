@@ -66,7 +66,7 @@ def resample(motion: Motion, frame_time: float) -> Motion:
 
 
 def up_axis(motion: Motion) -> str:
-    """"y" or "z": the axis the skeleton's bones mostly run along in its rest pose.
+    """ "y" or "z": the axis the skeleton's bones mostly run along in its rest pose.
 
     In a rest pose (T-pose, A-pose or arms down) legs, spine and neck, which together are
     longer than both arms, lie along the up axis, so the summed |OFFSET| per axis picks it
@@ -132,9 +132,7 @@ def to_y_up(motion: Motion) -> Motion:
     Y-up motions come back unchanged."""
     if up_axis(motion) == "y":
         return motion
-    rotations = rot.quat_mul(
-        rot.quat_mul(_Z_TO_Y, motion.local_rotations()), rot.quat_inv(_Z_TO_Y)
-    )
+    rotations = rot.quat_mul(rot.quat_mul(_Z_TO_Y, motion.local_rotations()), rot.quat_inv(_Z_TO_Y))
     translations = motion.local_translations() @ _Z_TO_Y_MATRIX.T
     out = motion.with_pose(rotations, translations)
     out.offsets = motion.offsets @ _Z_TO_Y_MATRIX.T
