@@ -1,0 +1,119 @@
+// Skeletons and floors of every cell, drawn in one render pass by one paint callback.
+// Per-cell camera and floor come from a uniform array indexed by the instance's cell.
+
+struct Cell {
+    view_proj: mat4x4<f32>,
+    eye: vec4<f32>,
+    // x, z: floor centre; y: floor height; w: half extent (metres)
+    floor: vec4<f32>,
+};
+
+struct Globals {
+    light: vec4<f32>,
+    cells: array<Cell, 32>,
+};
+
+@group(0) @binding(0) var<uniform> g: Globals;
+
+struct Inst {
+    @location(2) a: vec4<f32>,     // xyz: start, w: radius at start
+    @location(3) b: vec4<f32>,     // xyz: end, w: radius at end
+    @location(4) color: vec4<f32>,
+    @location(5) meta: vec4<u32>,  // x: cell, y: 0 bone (cylinder) / 1 joint (sphere)
+};
+
+struct VOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) world: vec3<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(2) color: vec3<f32>,
+    @location(3) @interpolate(flat) cell: u32,
+};
+
+@vertex
+fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst) -> VOut {
+    var world: vec3<f32>;
+    var normal: vec3<f32>;
+    if (inst.meta.y == 1u) {
+        world = inst.a.xyz + pos * inst.a.w;
+        normal = nrm;
+    } else {
+        // Unit cylinder along +y from 0 to 1: stretch it between a and b.
+        let axis = inst.b.xyz - inst.a.xyz;
+        let len = max(length(axis), 1e-6);
+        let d = axis / len;
+        var helper = vec3<f32>(0.0, 1.0, 0.0);
+        if (abs(d.y) > 0.99) {
+            helper = vec3<f32>(1.0, 0.0, 0.0);
+        }
+        let u = normalize(cross(d, helper));
+        let w = cross(d, u);
+        let r = mix(inst.a.w, inst.b.w, pos.y);
+        world = inst.a.xyz + axis * pos.y + (u * pos.x + w * pos.z) * r;
+        normal = u * nrm.x + w * nrm.z;
+    }
+    let cell = g.cells[inst.meta.x];
+    var o: VOut;
+    o.clip = cell.view_proj * vec4<f32>(world, 1.0);
+    o.world = world;
+    o.normal = normal;
+    o.color = inst.color.rgb;
+    o.cell = inst.meta.x;
+    return o;
+}
+
+fn to_display(c: vec3<f32>) -> vec3<f32> {
+    // egui's framebuffer is gamma space: light in linear, then encode.
+    return pow(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0 / 2.2));
+}
+
+@fragment
+fn fs_mesh(v: VOut) -> @location(0) vec4<f32> {
+    let n = normalize(v.normal);
+    let l = normalize(g.light.xyz);
+    let eye = g.cells[v.cell].eye.xyz;
+    let view = normalize(eye - v.world);
+    let albedo = pow(v.color, vec3<f32>(2.2));
+    let hemi = mix(vec3<f32>(0.18, 0.16, 0.15), vec3<f32>(0.42, 0.45, 0.5), n.y * 0.5 + 0.5);
+    let diffuse = max(dot(n, l), 0.0) * vec3<f32>(0.95, 0.92, 0.85);
+    let h = normalize(l + view);
+    let spec = pow(max(dot(n, h), 0.0), 32.0) * 0.25;
+    let rim = pow(1.0 - max(dot(n, view), 0.0), 3.0) * 0.15;
+    let c = albedo * (hemi + diffuse) + vec3<f32>(spec + rim);
+    return vec4<f32>(to_display(c), 1.0);
+}
+
+struct FOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) world: vec3<f32>,
+    @location(1) @interpolate(flat) cell: u32,
+};
+
+@vertex
+fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) -> FOut {
+    var corners = array<vec2<f32>, 6>(
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
+    );
+    let cell = g.cells[ci];
+    let c = corners[vi] * cell.floor.w;
+    let world = vec3<f32>(cell.floor.x + c.x, cell.floor.y, cell.floor.z + c.y);
+    var o: FOut;
+    o.clip = cell.view_proj * vec4<f32>(world, 1.0);
+    o.world = world;
+    o.cell = ci;
+    return o;
+}
+
+@fragment
+fn fs_floor(v: FOut) -> @location(0) vec4<f32> {
+    let cell = g.cells[v.cell];
+    let p = v.world.xz * 2.0; // lines every half metre
+    let fw = max(fwidth(p), vec2<f32>(1e-4));
+    let grid = abs(fract(p - 0.5) - 0.5) / fw;
+    let line = 1.0 - min(min(grid.x, grid.y), 1.0);
+    let r = length(v.world.xz - cell.floor.xz) / cell.floor.w;
+    let fade = clamp(1.0 - r, 0.0, 1.0);
+    let alpha = (0.12 + 0.5 * line) * fade;
+    return vec4<f32>(vec3<f32>(0.62, 0.66, 0.72), alpha);
+}
