@@ -1,0 +1,188 @@
+"""`iec-motion`: serve the API, run the simulated rater, or start everything for a person.
+
+    iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir DIR]
+                     [--token T] [--tls-cert F --tls-key F]
+    iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
+    iec-motion run      # local server + the viewer; the server stops when the viewer exits
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+MiB = 1 << 20
+
+
+def user_data_dir() -> Path:
+    """$IEC_MOTION_DATA, else $XDG_DATA_HOME/iec-motion, else ~/.local/share/iec-motion
+    (%LOCALAPPDATA% on Windows, ~/Library/Application Support on macOS)."""
+    env = os.environ.get("IEC_MOTION_DATA")
+    if env:
+        return Path(env)
+    if sys.platform == "win32" and os.environ.get("LOCALAPPDATA"):
+        return Path(os.environ["LOCALAPPDATA"]) / "iec-motion"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Application Support" / "iec-motion"
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "iec-motion"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+# ------------------------------------------------------------------ serve
+
+
+def add_serve_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument("--port", type=int, default=50051, help="0 = any free port")
+    p.add_argument("--library", type=Path, default=None, help="folder of BVH files")
+    p.add_argument("--data-dir", type=Path, default=None, help="sessions, uploads, caches")
+    p.add_argument(
+        "--cache-dir", type=Path, default=None, help="parsed motions, engine tables "
+        "(default DATA_DIR/cache); safe to share between servers"
+    )
+    p.add_argument(
+        "--token",
+        default=None,
+        help="require 'authorization: Bearer <token>' on every call (default: "
+        "$IEC_MOTION_TOKEN); required to bind anything but loopback",
+    )
+    p.add_argument("--tls-cert", type=Path, default=None)
+    p.add_argument("--tls-key", type=Path, default=None)
+    p.add_argument("--max-upload-mb", type=float, default=16.0)
+    p.add_argument("--max-sessions", type=int, default=1000)
+    p.add_argument("--log-level", default="WARNING")
+
+
+def _config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from .service.server import TOKEN_ENV, ServerConfig
+
+    return ServerConfig(
+        host=args.host,
+        port=args.port,
+        library_dir=args.library,
+        data_dir=args.data_dir or user_data_dir(),
+        cache_dir=args.cache_dir,
+        token=args.token or os.environ.get(TOKEN_ENV) or None,
+        tls_cert=args.tls_cert,
+        tls_key=args.tls_key,
+        max_upload_bytes=int(args.max_upload_mb * MiB),
+        max_sessions=args.max_sessions,
+    )
+
+
+async def _serve(args: argparse.Namespace) -> int:
+    from .service.server import start
+
+    config = _config(args)
+    try:
+        running = await start(config)
+    except (ValueError, OSError) as exc:
+        print(f"iec-motion serve: {exc}", file=sys.stderr)
+        return 2
+    host = config.host
+    # The viewer's tests and `iec-motion run` wait for exactly this line.
+    print(f"listening on {host}:{running.port}", flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # pragma: no cover - Windows
+            pass
+    await stop.wait()
+    await running.stop(grace=2.0)
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
+    return asyncio.run(_serve(args))
+
+
+# ------------------------------------------------------------------ run
+
+
+def find_viewer() -> str | None:
+    name = "iec-motion-viewer" + (".exe" if sys.platform == "win32" else "")
+    here = Path(sys.argv[0]).resolve().parent
+    for folder in (here, Path(sys.executable).resolve().parent):
+        if (folder / name).is_file():
+            return str(folder / name)
+    return shutil.which(name)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    viewer = find_viewer()
+    if viewer is None:
+        print(
+            "iec-motion run: the viewer binary iec-motion-viewer was found neither next to "
+            "this script nor on PATH; install with `pip install .` or build viewer_rs",
+            file=sys.stderr,
+        )
+        return 2
+    port = args.port or free_port()
+    cmd = [sys.executable, "-m", "iec_motion", "serve", "--port", str(port)]
+    cmd += ["--data-dir", str(args.data_dir or user_data_dir())]
+    if args.library:
+        cmd += ["--library", str(args.library)]
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None
+        line = server.stdout.readline()
+        if not line.startswith("listening on "):
+            print("iec-motion run: the server did not start", file=sys.stderr)
+            return 1
+        return subprocess.call([viewer, "--server", f"http://127.0.0.1:{port}"])
+    finally:
+        server.send_signal(signal.SIGTERM)
+        try:
+            server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+
+
+# ------------------------------------------------------------------ main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="iec-motion", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    serve = sub.add_parser("serve", help="serve the gRPC API")
+    add_serve_args(serve)
+    serve.set_defaults(func=cmd_serve)
+
+    from . import rate
+
+    rater = sub.add_parser("rate", help="a simulated user rating towards a hidden target")
+    rate.add_args(rater)
+    rater.set_defaults(func=rate.cmd_rate)
+
+    run = sub.add_parser("run", help="start a local server and the viewer")
+    run.add_argument("--port", type=int, default=0)
+    run.add_argument("--library", type=Path, default=None)
+    run.add_argument("--data-dir", type=Path, default=None)
+    run.set_defaults(func=cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""A real `iec-motion serve` in a subprocess on a free loopback port, and typed stubs.
+
+Shared by tests/test_service*.py, tests/test_rate.py and the benchmarks.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import grpc
+
+REPO = Path(__file__).resolve().parents[1]
+SERVER_PY = REPO / "server_py"
+MOCAP = REPO.parent / "shared" / "mocap"
+sys.path.insert(0, str(SERVER_PY))
+
+from iec_motion.proto import iec_motion_pb2 as pb  # noqa: E402
+from iec_motion.proto import iec_motion_pb2_grpc as rpc  # noqa: E402
+
+MiB = 1 << 20
+CHANNEL_OPTIONS = [
+    ("grpc.max_receive_message_length", 256 * MiB),
+    ("grpc.max_send_message_length", 64 * MiB),
+]
+
+
+class Server:
+    """`python -m iec_motion serve --port 0`; waits for its `listening on` line."""
+
+    def __init__(
+        self,
+        data_dir: Path,
+        *args: str,
+        cache_dir: Path | None = None,
+        env: dict[str, str] | None = None,
+        host: str = "127.0.0.1",
+        timeout: float = 120.0,
+    ) -> None:
+        self.data_dir = data_dir
+        self.args = list(args)
+        self.cache_dir = cache_dir
+        self.env = env
+        self.host = host
+        self.timeout = timeout
+        self.proc: subprocess.Popen[str] | None = None
+        self.port = 0
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
+        cmd += ["--port", str(self.port), "--data-dir", str(self.data_dir)]
+        if self.cache_dir is not None:
+            cmd += ["--cache-dir", str(self.cache_dir)]
+        return cmd + self.args
+
+    def start(self) -> Server:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(SERVER_PY) + os.pathsep + env.get("PYTHONPATH", "")
+        env.update(self.env or {})
+        self.proc = subprocess.Popen(
+            self.command(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + self.timeout
+        line = self.proc.stdout.readline()
+        if not line.startswith("listening on ") or time.monotonic() > deadline:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            self.proc.kill()
+            raise RuntimeError(f"server did not start: {line!r}\n{err}")
+        self.port = int(line.strip().rsplit(":", 1)[1])
+        return self
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown handler runs, nothing is flushed."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        for stream in (self.proc.stdout, self.proc.stderr) if self.proc else ():
+            if stream:
+                stream.close()
+
+    def restart(self) -> Server:
+        """Start again on the same port and data dir (after kill or stop)."""
+        self.stop()
+        return self.start()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def __enter__(self) -> Server:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class Client:
+    def __init__(self, address: str, token: str | None = None) -> None:
+        self.channel = grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+        self.metadata: Sequence[tuple[str, str]] = (
+            (("authorization", f"Bearer {token}"),) if token else ()
+        )
+        self.library = rpc.LibraryServiceStub(self.channel)
+        self.sessions = rpc.SessionServiceStub(self.channel)
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def create(self, engine: int, seed: int = 1, **kw: object) -> pb.CreateSessionResponse:
+        req = pb.CreateSessionRequest(engine=engine, seed=seed, **kw)  # type: ignore[arg-type]
+        return self.sessions.CreateSession(req, metadata=self.metadata)
+
+    def stream(
+        self, session_id: str, secret: str, generation: int | None = None, chunk: int = 0
+    ) -> list[pb.MotionChunk]:
+        req = pb.StreamGenerationRequest(
+            session_id=session_id, secret=secret, max_frames_per_chunk=chunk
+        )
+        if generation is not None:
+            req.generation_id = generation
+        return list(self.sessions.StreamGeneration(req, metadata=self.metadata))
+
+
+def status_of(call: object) -> grpc.StatusCode:
+    """Run a zero-argument callable and return the status code of the RpcError it raises."""
+    try:
+        result = call()  # type: ignore[operator]
+        if hasattr(result, "__iter__") and not isinstance(result, (bytes, str)):
+            list(result)
+    except grpc.RpcError as exc:
+        return exc.code()  # type: ignore[no-any-return]
+    raise AssertionError("the call succeeded")
