@@ -89,15 +89,24 @@ def loads(
         return _Reader(_decode(text), strict, path, name).read()
     except BvhError:
         raise
-    except RecursionError:  # pragma: no cover - the reader is iterative; belt and braces
-        raise BvhError("the file nests too deeply to read", path=path) from None
     except MemoryError:
         raise BvhError("the file is too large to read into memory", path=path) from None
+    except Exception as exc:  # noqa: BLE001 - the contract is BvhError or a Motion
+        # Not reached on any input the fuzz tests have found; if it ever is, the caller
+        # still gets a BvhError, and the words "internal error" make the fuzz test fail.
+        raise BvhError(
+            f"internal error while reading ({type(exc).__name__}: {exc})", path=path
+        ) from exc
 
 
 def _decode(text: str | bytes) -> str:
     if isinstance(text, (bytes, bytearray, memoryview)):
         raw = bytes(text)
+        if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+            try:
+                return _decode(raw.decode("utf-16"))
+            except UnicodeDecodeError:
+                pass
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
