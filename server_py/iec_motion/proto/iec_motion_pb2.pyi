@@ -130,7 +130,7 @@ class GenerateOptions(_message.Message):
     def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class EditOptions(_message.Message):
-    __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover")
+    __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover", "transform", "blend_alpha", "mutation_scale")
     MOTION_ID_FIELD_NUMBER: _ClassVar[int]
     WEIGHT_MIN_FIELD_NUMBER: _ClassVar[int]
     WEIGHT_MAX_FIELD_NUMBER: _ClassVar[int]
@@ -139,6 +139,9 @@ class EditOptions(_message.Message):
     REPRESENTATION_FIELD_NUMBER: _ClassVar[int]
     EDIT_ROOT_TRANSLATION_FIELD_NUMBER: _ClassVar[int]
     CROSSOVER_FIELD_NUMBER: _ClassVar[int]
+    TRANSFORM_FIELD_NUMBER: _ClassVar[int]
+    BLEND_ALPHA_FIELD_NUMBER: _ClassVar[int]
+    MUTATION_SCALE_FIELD_NUMBER: _ClassVar[int]
     motion_id: str
     weight_min: float
     weight_max: float
@@ -147,7 +150,10 @@ class EditOptions(_message.Message):
     representation: str
     edit_root_translation: bool
     crossover: str
-    def __init__(self, motion_id: _Optional[str] = ..., weight_min: _Optional[float] = ..., weight_max: _Optional[float] = ..., wavelet: _Optional[str] = ..., boundary: _Optional[str] = ..., representation: _Optional[str] = ..., edit_root_translation: _Optional[bool] = ..., crossover: _Optional[str] = ...) -> None: ...
+    transform: str
+    blend_alpha: float
+    mutation_scale: float
+    def __init__(self, motion_id: _Optional[str] = ..., weight_min: _Optional[float] = ..., weight_max: _Optional[float] = ..., wavelet: _Optional[str] = ..., boundary: _Optional[str] = ..., representation: _Optional[str] = ..., edit_root_translation: _Optional[bool] = ..., crossover: _Optional[str] = ..., transform: _Optional[str] = ..., blend_alpha: _Optional[float] = ..., mutation_scale: _Optional[float] = ...) -> None: ...
 
 class RetrieveOptions(_message.Message):
     __slots__ = ("results", "normalisation", "window_seconds")
