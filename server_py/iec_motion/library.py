@@ -340,7 +340,7 @@ def _preprocess(raw: Motion, force_tpose: object) -> tuple[Motion, dict[str, Any
 
 def _bvh_files(folder: Path) -> list[Path]:
     files = [p for p in folder.rglob("*") if p.suffix.lower() == ".bvh" and p.is_file()]
-    return sorted(files, key=lambda p: p.relative_to(folder).as_posix())
+    return sorted(files, key=lambda p: _relative_id(p, folder))
 
 
 def _relative_id(path: Path, folder: Path) -> str:

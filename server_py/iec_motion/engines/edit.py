@@ -1,0 +1,577 @@
+"""The Edit engine (the paper's section 5): evolve the weights of a motion's wavelet bands.
+
+The user picks one library motion. Its channels are split once per session into the
+smoothest band G_fb and detail bands L_1 (finest) .. L_fb (eq. 5.1). A gene is the vector
+of weights (a_1 .. a_fb) within [weight_min, weight_max]; a candidate is
+G_fb + sum_k a_k L_k (eq. 5.4, 5.5) turned back into channel values. So a candidate costs
+one matrix-vector product plus the conversion back to Euler angles.
+
+What is filtered (option `representation`):
+
+- "rotvec" (default): rotations as continuous rotation vectors, which have none of the
+  20-80 degree jumps the shared clips' Euler channels show near gimbal lock:
+  * a root joint's rotation is split into its heading about the up axis (Y; the library
+    turns every clip Y-up), an unwrapped angle that can turn any number of times, and
+    the remaining tilt (a swing, a rotation vector near zero). Rotation vectors of the
+    whole root rotation jump wherever a clip that has turned a full circle passes close
+    to its starting orientation (four of the shared clips do);
+  * other joints: the rotation vector of the rotation relative to the joint's mean
+    rotation (closer to zero, so the filtering is closer to linear on the rotations),
+    kept continuous by rotations.continuous_rotvec; where a joint's relative track
+    still has discontinuities and the absolute one has fewer, the absolute one is used;
+  * joints with only one or two rotation channels keep their unwrapped angles.
+- "unwrapped_euler": each Euler channel with its 360 degree wraps removed.
+- "euler": the paper's direct filtering of the Euler channels as the file stores them.
+
+Root translation is kept by default (edit_root_translation=False) so the character still
+goes where it went; set it to filter the root's position channels as well. Bone lengths
+never change: offsets are untouched and no other position channel is edited.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .. import rotations as rot
+from ..motion import Motion
+from . import wavelets as wv
+from .base import Candidate, EngineSession, register
+from .ga import FitnessMap, GeneOps, RatingsCheck, check_scores, score_fitness
+
+REPRESENTATIONS = ("rotvec", "unwrapped_euler", "euler")
+CROSSOVERS = ("blend", "one_point")
+
+DEFAULTS: dict[str, Any] = {
+    "motion_id": None,
+    "weight_min": 0.0,
+    "weight_max": 2.0,
+    "wavelet": wv.DEFAULT_WAVELET,
+    "boundary": wv.DEFAULT_BOUNDARY,
+    "transform": wv.DEFAULT_TRANSFORM,
+    "representation": "rotvec",
+    "edit_root_translation": False,
+    "crossover": "blend",
+    "blend_alpha": 0.5,
+    "mutation_scale": 0.15,
+}
+
+# A track step counts as a jump when it is far beyond the rotation's true change.
+_JUMP_FACTOR = 3.0
+_JUMP_SLACK = 0.2  # radians
+
+
+class EditOptionError(ValueError):
+    """An Edit engine option that cannot be used; the message says what to change."""
+
+
+# ------------------------------------------------------------------ the genes
+
+
+Weights = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class WeightOps:
+    """GeneOps for vectors of band weights within [low, high]."""
+
+    length: int
+    low: float
+    high: float
+    crossover_kind: str = "blend"
+    alpha: float = 0.5  # BLX-alpha: children range alpha * |a - b| beyond the parents
+    sigma: float = 0.15  # mutation standard deviation, as a fraction of the range
+
+    def _clip(self, values: np.ndarray) -> Weights:
+        return tuple(float(v) for v in np.clip(values, self.low, self.high))
+
+    def random(self, rng: np.random.Generator) -> Weights:
+        return self._clip(rng.uniform(self.low, self.high, self.length))
+
+    def crossover(
+        self, a: Weights, b: Weights, rng: np.random.Generator
+    ) -> tuple[Weights, Weights]:
+        if self.crossover_kind == "one_point":
+            if self.length < 2:
+                return b, a  # one weight: nothing to cut, the parents swap
+            cut = int(rng.integers(1, self.length))
+            return a[:cut] + b[cut:], b[:cut] + a[cut:]
+        pa, pb = np.asarray(a), np.asarray(b)
+        spread = np.abs(pa - pb)
+        lo = np.minimum(pa, pb) - self.alpha * spread
+        hi = np.maximum(pa, pb) + self.alpha * spread
+        first = rng.uniform(lo, hi)
+        second = rng.uniform(lo, hi)
+        return self._clip(first), self._clip(second)
+
+    def mutate(self, gene: Weights, rng: np.random.Generator) -> Weights:
+        # Change part of the gene (the paper): each weight with probability 1/fb, and at
+        # least one.
+        values = np.asarray(gene, dtype=np.float64)
+        mask = rng.random(self.length) < 1.0 / self.length
+        if not mask.any():
+            mask[rng.integers(self.length)] = True
+        noise = rng.normal(0.0, self.sigma * (self.high - self.low), self.length)
+        return self._clip(np.where(mask, values + noise, values))
+
+    def encode(self, gene: Weights) -> list[float]:
+        return [float(v) for v in gene]
+
+    def decode(self, data: Any) -> Weights:
+        values = tuple(float(v) for v in data)
+        if len(values) != self.length:
+            raise ValueError(f"a gene needs {self.length} weights, got {len(values)}")
+        return values
+
+
+# ------------------------------------------------------ motion <-> band signal
+
+
+@dataclass(frozen=True)
+class EditLayout:
+    """Which columns of the filtered signal hold what, and how to turn them back."""
+
+    root_joints: np.ndarray  # joints whose rotation is heading + swing
+    root_cols: np.ndarray  # (n, 4): heading, swing x, y, z
+    rotvec_joints: np.ndarray  # other joints with three rotation channels
+    rotvec_cols: np.ndarray  # (m, 3)
+    references: np.ndarray  # (m, 4) each rotvec joint's reference rotation
+    euler_value_cols: np.ndarray  # motion value columns filtered as (unwrapped) angles
+    euler_cols: np.ndarray  # their signal columns
+    position_value_cols: np.ndarray  # root position value columns, if edited
+    position_cols: np.ndarray
+    # The rotation-edited joints by Euler order: (order, joints, value columns (n, 3)).
+    euler_groups: tuple[tuple[str, np.ndarray, np.ndarray], ...] = ()
+
+
+@dataclass(frozen=True)
+class Prepared:
+    signal: np.ndarray  # (F, S) the filtered representation of the motion
+    layout: EditLayout
+    decomposition: wv.Decomposition
+
+
+def mean_rotation(q: np.ndarray) -> np.ndarray:
+    """(F, J, 4) -> (J, 4): the chordal mean, the principal eigenvector of sum q q^T,
+    which does not care about the quaternions' signs."""
+    scatter = np.einsum("fji,fjk->jik", q, q)
+    _, vectors = np.linalg.eigh(scatter)
+    return np.asarray(vectors[..., -1])
+
+
+def count_jumps(track: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(F, J, 3) rotation-vector tracks of rotations q (F, J, 4): per joint, the frames
+    whose step in the track is far larger than the rotation's own change."""
+    if len(track) < 2:
+        return np.zeros(track.shape[1], dtype=np.int64)
+    true = np.linalg.norm(rot.quat_log(rot.quat_mul(rot.quat_inv(q[:-1]), q[1:])), axis=-1)
+    step = np.linalg.norm(np.diff(track, axis=0), axis=-1)
+    return np.sum(step > _JUMP_FACTOR * true + _JUMP_SLACK, axis=0)
+
+
+def heading_swing(q: np.ndarray, up: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(F, n, 4) -> heading angle (F, n) in radians, unwrapped, and swing quaternions,
+    with q = yaw(heading) * swing and the swing's axis perpendicular to up."""
+    qc = rot.make_continuous(q, axis=0)
+    heading = np.unwrap(2.0 * np.arctan2(qc[..., up], qc[..., 3]), axis=0)
+    swing = rot.quat_mul(rot.quat_inv(rot.yaw_quat(heading, up)), qc)
+    return heading, swing
+
+
+def build_signal(
+    motion: Motion, representation: str, edit_root_translation: bool
+) -> tuple[np.ndarray, EditLayout]:
+    """The motion's channels in the representation to filter, and how to undo it."""
+    full = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) == 3]
+    partial = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) in (1, 2)]
+    roots = [j for j in full if motion.parents[j] < 0]
+    others = [j for j in full if motion.parents[j] >= 0]
+    columns: list[np.ndarray] = []
+    width = 0
+
+    def add(block: np.ndarray) -> np.ndarray:
+        nonlocal width
+        block = block.reshape(len(block), -1)
+        cols = np.arange(width, width + block.shape[1])
+        columns.append(block)
+        width += block.shape[1]
+        return cols
+
+    empty4 = np.zeros((0, 4), dtype=np.int64)
+    empty3 = np.zeros((0, 3), dtype=np.int64)
+    root_cols, rotvec_cols, references = empty4, empty3, np.zeros((0, 4))
+    if representation == "rotvec":
+        euler_joints = partial
+        q = motion.local_rotations()
+        if roots:
+            heading, swing = heading_swing(q[:, roots])
+            swing_rv = rot.continuous_rotvec(swing)
+            block = np.concatenate([heading[..., None], swing_rv], axis=-1)
+            root_cols = add(block).reshape(len(roots), 4)
+        if others:
+            qo = q[:, others]
+            references = mean_rotation(rot.make_continuous(qo, axis=0))
+            relative = rot.quat_mul(rot.quat_inv(references)[None], qo)
+            track = rot.continuous_rotvec(relative)
+            absolute = rot.continuous_rotvec(qo)
+            worse = count_jumps(track, relative) > count_jumps(absolute, qo)
+            if worse.any():
+                track[:, worse] = absolute[:, worse]
+                references[worse] = np.array([0.0, 0.0, 0.0, 1.0])
+            rotvec_cols = add(track).reshape(len(others), 3)
+    else:
+        euler_joints = [j for j in range(motion.num_joints) if motion.rotation_order(j)]
+        roots, others = [], []
+    euler_value_cols = np.array(
+        [c for j in euler_joints for c in motion.rotation_columns(j)], dtype=np.int64
+    )
+    euler_cols = np.zeros(0, dtype=np.int64)
+    if len(euler_value_cols):
+        angles = motion.values[:, euler_value_cols]
+        if representation != "euler":
+            angles = rot.unwrap_degrees(angles, axis=0)
+        euler_cols = add(angles)
+    position_value_cols = np.zeros(0, dtype=np.int64)
+    position_cols = np.zeros(0, dtype=np.int64)
+    if edit_root_translation:
+        position_value_cols = np.array(
+            [
+                c
+                for j in range(motion.num_joints)
+                if motion.parents[j] < 0
+                for c, _ in motion.position_columns(j)
+            ],
+            dtype=np.int64,
+        )
+        if len(position_value_cols):
+            position_cols = add(motion.values[:, position_value_cols])
+    signal = np.concatenate(columns, axis=1) if columns else np.zeros((motion.num_frames, 0))
+    layout = EditLayout(
+        root_joints=np.array(roots, dtype=np.int64),
+        root_cols=root_cols,
+        rotvec_joints=np.array(others, dtype=np.int64),
+        rotvec_cols=rotvec_cols,
+        references=references,
+        euler_value_cols=euler_value_cols,
+        euler_cols=euler_cols,
+        position_value_cols=position_value_cols,
+        position_cols=position_cols,
+        euler_groups=_euler_groups(motion, roots + others),
+    )
+    return signal, layout
+
+
+def signal_to_values(
+    motion: Motion, layout: EditLayout, signal: np.ndarray, base_rotations: np.ndarray
+) -> np.ndarray:
+    """Channel values (F, C) from a (filtered) signal: the inverse of build_signal."""
+    values = motion.values.copy()
+    if len(layout.root_joints) or len(layout.rotvec_joints):
+        q = base_rotations.copy()
+        if len(layout.root_joints):
+            block = signal[:, layout.root_cols]  # (F, n, 4): heading, swing
+            yaw = rot.yaw_quat(block[..., 0], 1)
+            q[:, layout.root_joints] = quat_mul(yaw, rotvec_to_quat(block[..., 1:]))
+        if len(layout.rotvec_joints):
+            relative = rotvec_to_quat(signal[:, layout.rotvec_cols])
+            q[:, layout.rotvec_joints] = quat_mul(layout.references[None], relative)
+        for order, joints, cols in layout.euler_groups:
+            values[:, cols] = unwrap_degrees(quat_to_euler(q[:, joints], order))
+    if len(layout.euler_cols):
+        values[:, layout.euler_value_cols] = signal[:, layout.euler_cols]
+    if len(layout.position_cols):
+        values[:, layout.position_value_cols] = signal[:, layout.position_cols]
+    return values
+
+
+def _euler_groups(
+    motion: Motion, joints: list[int]
+) -> tuple[tuple[str, np.ndarray, np.ndarray], ...]:
+    groups: dict[str, list[int]] = {}
+    for j in joints:
+        groups.setdefault(motion.rotation_order(j), []).append(j)
+    return tuple(
+        (
+            order,
+            np.array(js, dtype=np.int64),
+            np.array([motion.rotation_columns(j) for j in js], dtype=np.int64),
+        )
+        for order, js in groups.items()
+    )
+
+
+# ------------------------------------------------- fast vectorised conversions
+#
+# The per-candidate conversion back dominates a candidate's cost; these are plain numpy
+# on component arrays (scipy's Rotation builds objects and is ~5x slower here). The tests
+# check them against rotations.py.
+
+
+def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) -> unit quaternions (..., 4), x y z w."""
+    theta = np.sqrt(np.einsum("...i,...i->...", r, r))
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    # sin(theta/2)/theta, with its series near zero where the division loses precision.
+    scale = np.where(small, 0.5 - theta**2 / 48.0, np.sin(0.5 * safe) / safe)
+    out = np.empty(r.shape[:-1] + (4,))
+    out[..., :3] = r * scale[..., None]
+    out[..., 3] = np.cos(0.5 * theta)
+    return out
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b, broadcasting (as rotations.quat_mul, fewer temporaries)."""
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
+
+
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """Unit quaternions (..., 4) -> intrinsic Euler angles (..., 3) in degrees, in the
+    listed order (R = R_first @ R_second @ R_third), like rotations.quat_to_euler."""
+    i, j, k = (_AXIS[a] for a in order)
+    parity = 1.0 if (j - i) % 3 == 1 else -1.0  # XYZ, YZX, ZXY are cyclic
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+
+    def m(row: int, col: int) -> np.ndarray:
+        if row == col:
+            u, v = [(y, z), (x, z), (x, y)][row]
+            return 1.0 - 2.0 * (u * u + v * v)
+        xyz = (x, y, z)
+        # 2 (v_row v_col -+ w v_other): minus when (row, col) runs in cyclic order.
+        sign = -1.0 if (col - row) % 3 == 1 else 1.0
+        return 2.0 * (xyz[row] * xyz[col] + sign * w * xyz[3 - row - col])
+
+    r_ii, r_ij = m(i, i), m(i, j)
+    cos_b = np.hypot(r_ii, r_ij)
+    b = np.arctan2(parity * m(i, k), cos_b)
+    a = np.arctan2(-parity * m(j, k), m(k, k))
+    c = np.arctan2(-parity * r_ij, r_ii)
+    lock = cos_b < 1e-9
+    if np.any(lock):
+        # Gimbal lock: only a + c (or a - c) is defined; put it all in the first angle.
+        a = np.where(lock, np.arctan2(parity * m(k, j), m(j, j)), a)
+        c = np.where(lock, 0.0, c)
+    out = np.empty(q.shape[:-1] + (3,))
+    out[..., 0] = a
+    out[..., 1] = b
+    out[..., 2] = c
+    return np.rad2deg(out, out=out)
+
+
+def unwrap_degrees(angles: np.ndarray) -> np.ndarray:
+    """Remove 360 degree jumps along axis 0 (as rotations.unwrap_degrees, cheaper)."""
+    if len(angles) < 2:
+        return angles
+    turns = np.rint(np.diff(angles, axis=0) / 360.0)
+    angles[1:] -= 360.0 * np.cumsum(turns, axis=0)
+    return angles
+
+
+# A few sessions on the same motion (one per user, or a restore) share one decomposition.
+_CACHE: OrderedDict[tuple[Any, ...], Prepared] = OrderedDict()
+_CACHE_SIZE = 4
+
+
+def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) -> Prepared:
+    """Signal and decomposition for a motion under the given (resolved) options."""
+    cache_key = None
+    if key is not None:
+        cache_key = (
+            key,
+            options["representation"],
+            options["edit_root_translation"],
+            options["wavelet"],
+            options["boundary"],
+            options["transform"],
+        )
+        hit = _CACHE.get(cache_key)
+        if hit is not None:
+            _CACHE.move_to_end(cache_key)
+            return hit
+    signal, layout = build_signal(
+        motion, options["representation"], bool(options["edit_root_translation"])
+    )
+    if signal.shape[1] == 0:
+        raise EditOptionError(f"motion {motion.name!r} has no channels the Edit engine can edit")
+    decomposition = wv.decompose(
+        signal, options["wavelet"], options["boundary"], options["transform"]
+    )
+    prepared = Prepared(signal, layout, decomposition)
+    if cache_key is not None:
+        _CACHE[cache_key] = prepared
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return prepared
+
+
+# ------------------------------------------------------------------ the engine
+
+
+def _number(options: Mapping[str, Any], name: str) -> float:
+    value = options[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise EditOptionError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise EditOptionError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _choice(options: Mapping[str, Any], name: str, allowed: Sequence[str]) -> str:
+    value = options[name]
+    if value not in allowed:
+        raise EditOptionError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
+    return str(value)
+
+
+def format_weights(weights: Sequence[float] | np.ndarray) -> str:
+    return "w=[" + " ".join(f"{w:.2f}" for w in weights) + "]"
+
+
+@register
+class EditSession(EngineSession):
+    """Edit one library motion by evolving the weights of its wavelet bands."""
+
+    kind: ClassVar[str] = "edit"
+    rating_kind: ClassVar[str] = "scores"
+    default_population: ClassVar[int] = 4
+    engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {
+        "paper": {"population": 4},
+        "default": {"population": 4},
+    }
+
+    # ------------------------------------------------------------- options
+
+    def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        given = {k: v for k, v in dict(options or {}).items() if v is not None}
+        unknown = sorted(set(given) - set(DEFAULTS))
+        if unknown:
+            raise EditOptionError(
+                f"unknown Edit engine options {unknown}; known: {sorted(DEFAULTS)}"
+            )
+        out = {**DEFAULTS, **given}
+        motion_id = out["motion_id"]
+        if not isinstance(motion_id, str) or not motion_id:
+            raise EditOptionError(
+                "the Edit engine needs motion_id, the library id of the motion to edit "
+                "(such as 'cmu/mb/02_01')"
+            )
+        if motion_id not in self.library:
+            some = ", ".join(self.library.ids[:5])
+            raise EditOptionError(
+                f"motion_id {motion_id!r} is not in the library (it has {len(self.library)} "
+                f"motions, e.g. {some})"
+            )
+        low, high = _number(out, "weight_min"), _number(out, "weight_max")
+        if not low < high:
+            raise EditOptionError(f"weight_min ({low}) must be smaller than weight_max ({high})")
+        out["weight_min"], out["weight_max"] = low, high
+        out["representation"] = _choice(out, "representation", REPRESENTATIONS)
+        out["crossover"] = _choice(out, "crossover", CROSSOVERS)
+        out["transform"] = _choice(out, "transform", wv.TRANSFORMS)
+        try:
+            wv.check_wavelet(out["wavelet"], out["transform"])
+            wv.check_boundary(out["boundary"], out["transform"])
+        except wv.WaveletOptionError as exc:
+            raise EditOptionError(str(exc)) from None
+        if not isinstance(out["edit_root_translation"], (bool, np.bool_)):
+            raise EditOptionError(
+                f"edit_root_translation must be true or false, got {out['edit_root_translation']!r}"
+            )
+        out["edit_root_translation"] = bool(out["edit_root_translation"])
+        alpha = _number(out, "blend_alpha")
+        if not 0.0 <= alpha <= 2.0:
+            raise EditOptionError(f"blend_alpha must be within 0..2, got {alpha}")
+        scale = _number(out, "mutation_scale")
+        if not 0.0 < scale <= 1.0:
+            raise EditOptionError(
+                f"mutation_scale (the mutation's standard deviation as a fraction of the "
+                f"weight range) must be within (0, 1], got {scale}"
+            )
+        out["blend_alpha"], out["mutation_scale"] = alpha, scale
+        return out
+
+    # ------------------------------------------------------- precomputation
+
+    def prepare(self) -> None:
+        entry = self.library.get(self.options["motion_id"])
+        self.motion: Motion = entry.motion
+        try:
+            self.prepared = prepare_motion(
+                self.motion, self.options, key=(entry.id, entry.content_hash)
+            )
+        except wv.WaveletOptionError as exc:
+            raise EditOptionError(f"motion {entry.id!r}: {exc}") from None
+        self._base_rotations = self.motion.local_rotations()
+
+    @property
+    def decomposition(self) -> wv.Decomposition:
+        return self.prepared.decomposition
+
+    @property
+    def band_count(self) -> int:
+        return self.decomposition.levels
+
+    def gene_ops(self) -> GeneOps[Any]:
+        o = self.options
+        return WeightOps(
+            self.band_count,
+            o["weight_min"],
+            o["weight_max"],
+            o["crossover"],
+            o["blend_alpha"],
+            o["mutation_scale"],
+        )
+
+    @property
+    def check_ratings(self) -> RatingsCheck:
+        return check_scores(1, 5)
+
+    @property
+    def fitness(self) -> FitnessMap:
+        return score_fitness
+
+    def info(self) -> dict[str, Any]:
+        return {"band_count": self.band_count}
+
+    # ------------------------------------------------------------ candidates
+
+    def apply(self, weights: Sequence[float]) -> Motion:
+        """The motion with its bands weighted (eq. 5.4, 5.5); weights a_1 (finest) first."""
+        a = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if a.shape != (self.band_count,):
+            raise EditOptionError(f"expected {self.band_count} band weights, got {a.shape[0]}")
+        if not np.all(np.isfinite(a)):
+            raise EditOptionError("band weights must be finite")
+        signal = self.decomposition.reconstruct(a)
+        values = signal_to_values(self.motion, self.prepared.layout, signal, self._base_rotations)
+        label = format_weights(a)
+        return self.motion.with_values(
+            values, name=f"{self.motion.name} {label}", meta={**self.motion.meta, "edit": label}
+        )
+
+    def build_candidates(self, genes: list[Any]) -> list[Candidate]:
+        return [
+            Candidate(
+                motion=self.apply(g),
+                label=format_weights(g),
+                motion_id=self.options["motion_id"],
+                start_time=0.0,
+                end_time=self.motion.duration,
+            )
+            for g in genes
+        ]

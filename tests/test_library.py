@@ -1,0 +1,146 @@
+"""The motion library: default clips, ids, preprocessing, cache, errors, uploads."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iec_motion import bvh, library, ops
+from iec_motion.library import Library
+
+MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+
+
+@pytest.fixture(scope="module")
+def default_lib(tmp_path_factory: pytest.TempPathFactory) -> Library:
+    return Library.default(cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+def test_default_library(default_lib: Library) -> None:
+    assert default_lib.errors == []
+    ids = default_lib.ids
+    assert len(ids) == 15
+    assert ids == sorted(ids)
+    assert "cmu/mb/02_01" in default_lib and "fair/zombie" in ids
+    assert not any(i.startswith(("cmu/mb_retargeted", "cmu/daz_scaled")) for i in ids)
+    for e in default_lib.entries:
+        meta = e.metadata()
+        assert meta["description"] and meta["licence"] and meta["provenance"]
+        assert meta["frames"] == e.motion.num_frames > 0
+        assert meta["duration"] == pytest.approx(e.frames * e.frame_time)
+        assert ops.up_axis(e.motion) == "y"
+    assert default_lib.get("fair/dab").licence.startswith("MIT")
+    with pytest.raises(KeyError):
+        default_lib.get("nope")
+
+
+def test_default_library_preprocessing(default_lib: Library) -> None:
+    mb = default_lib.get("cmu/mb/02_01")
+    raw = bvh.load(library.DEFAULT_DATA_DIR / "cmu" / "mb" / "02_01.bvh")
+    assert mb.tpose_dropped and mb.frames == raw.num_frames - 1
+    np.testing.assert_array_equal(mb.motion.values, raw.values[1:])
+    fair = default_lib.get("fair/jumping")
+    assert fair.original_up_axis == "z" and not fair.tpose_dropped
+    assert not default_lib.get("cmu/daz/85_02").tpose_dropped
+
+
+def test_licences_ship_with_the_package() -> None:
+    text = (library.DEFAULT_DATA_DIR / "LICENCES.md").read_text()
+    assert (
+        "The data used in this project was obtained from mocap.cs.cmu.edu. "
+        "The database was\ncreated with funding from NSF EIA-0196217."
+        in text
+        or "obtained from mocap.cs.cmu.edu" in text
+    )
+    assert "MIT License" in text and "Meta Platforms, Inc. and affiliates" in text
+
+
+def test_cache_means_no_reparse(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    folder = tmp_path / "clips"
+    (folder / "a").mkdir(parents=True)
+    shutil.copy(MOCAP / "fair" / "dab.bvh", folder / "a" / "dab.bvh")
+    shutil.copy(MOCAP / "cmu" / "mb" / "02_01.bvh", folder / "walk.bvh")
+    first = Library(folder, cache_dir=tmp_path / "cache")
+    assert first.ids == ["a/dab", "walk"]
+    assert len(list((tmp_path / "cache").rglob("*.npz"))) == 2
+
+    def no_parsing(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the cache should have been used")
+
+    monkeypatch.setattr(library.bvh, "loads", no_parsing)
+    second = Library(folder, cache_dir=tmp_path / "cache")
+    assert second.content_key == first.content_key
+    for a, b in zip(first.entries, second.entries, strict=True):
+        assert a.id == b.id and a.motion.joint_names == b.motion.joint_names
+        np.testing.assert_array_equal(a.motion.values, b.motion.values)
+        assert a.motion.channels == b.motion.channels
+        assert a.tpose_dropped == b.tpose_dropped
+    monkeypatch.undo()
+    # A damaged cache file is only a miss.
+    for f in (tmp_path / "cache").rglob("*.npz"):
+        f.write_bytes(b"not a zip")
+    third = Library(folder, cache_dir=tmp_path / "cache")
+    np.testing.assert_array_equal(third.get("walk").motion.values, first.get("walk").motion.values)
+
+
+def test_bad_files_are_reported_and_skipped(tmp_path: Path) -> None:
+    shutil.copy(MOCAP / "fair" / "dab.bvh", tmp_path / "good.bvh")
+    text = (MOCAP / "fair" / "dab.bvh").read_text()
+    (tmp_path / "cut.bvh").write_text(text[: len(text) // 2])
+    (tmp_path / "junk.BVH").write_bytes(b"\x00\x01 not a bvh")
+    (tmp_path / "notes.txt").write_text("ignored")
+    lib = Library(tmp_path, cache_dir=tmp_path / "cache")
+    assert lib.ids == ["good"]
+    errors = {Path(e.path).name: e for e in lib.errors}
+    assert set(errors) == {"cut.bvh", "junk.BVH"}
+    cut = errors["cut.bvh"]
+    assert cut.line is not None and cut.line > 100 and "values in this row" in cut.reason
+    assert "cut.bvh, line" in str(cut)
+    assert errors["junk.BVH"].line == 1
+
+
+def test_content_key_follows_the_content(tmp_path: Path) -> None:
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    shutil.copy(MOCAP / "fair" / "dab.bvh", folder / "dab.bvh")
+    key = Library(folder, cache_dir=tmp_path / "c").content_key
+    assert Library(folder, cache_dir=tmp_path / "c").content_key == key
+    m = bvh.load(folder / "dab.bvh")
+    bvh.dump(m.slice_frames(0, 10), folder / "dab.bvh")
+    assert Library(folder, cache_dir=tmp_path / "c").content_key != key
+
+
+def test_uploads(tmp_path: Path) -> None:
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    uploads = tmp_path / "uploads"
+    lib = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
+    assert len(lib) == 0
+    key = lib.content_key
+    text = (MOCAP / "cmu" / "max" / "jumping_jacks_30fps.bvh").read_text()
+    e = lib.add("My Jumps!.bvh", text)
+    assert e.id == "uploads/My_Jumps" and e.source == "upload"
+    assert (uploads / "My_Jumps.bvh").read_text() == text
+    assert lib.content_key != key
+    e2 = lib.add("My Jumps!.bvh", text.encode())
+    assert e2.id == "uploads/My_Jumps-2"
+    with pytest.raises(bvh.BvhError):
+        lib.add("broken", text[:500])
+    assert not (uploads / "broken.bvh").exists()
+    again = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
+    assert again.ids == ["uploads/My_Jumps", "uploads/My_Jumps-2"]
+    again.remove("uploads/My_Jumps")
+    assert not (uploads / "My_Jumps.bvh").exists()
+    assert again.ids == ["uploads/My_Jumps-2"]
+    with pytest.raises(KeyError):
+        again.remove("uploads/My_Jumps")
+    with pytest.raises(ValueError):
+        Library(folder, cache_dir=tmp_path / "cache").add("x", text)
+
+
+def test_missing_folder(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="does not exist"):
+        Library(tmp_path / "nope")
