@@ -84,7 +84,8 @@ def main() -> None:
         default_med = statistics.median(rows[0][3])
         verdict = "meets" if default_med <= TARGET_MS else "MISSES"
         print(
-            f"default: {default_med:.1f} ms for 4 candidates, {verdict} the {TARGET_MS:.0f} ms target"
+            f"default: {default_med:.1f} ms for 4 candidates, "
+            f"{verdict} the {TARGET_MS:.0f} ms target"
         )
         # The band sum alone, for scale.
         session = EditSession(library, {"motion_id": motion_id}, None, seed=1)
