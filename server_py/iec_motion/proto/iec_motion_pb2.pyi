@@ -116,18 +116,22 @@ class GaOptions(_message.Message):
     def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ...) -> None: ...
 
 class GenerateOptions(_message.Message):
-    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids")
+    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold")
     GENE_LENGTH_FIELD_NUMBER: _ClassVar[int]
     BLEND_FRAMES_FIELD_NUMBER: _ClassVar[int]
     METRIC_FIELD_NUMBER: _ClassVar[int]
     BLEND_FIELD_NUMBER: _ClassVar[int]
     MOTION_IDS_FIELD_NUMBER: _ClassVar[int]
+    ALIGNMENT_FIELD_NUMBER: _ClassVar[int]
+    THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     gene_length: int
     blend_frames: int
     metric: str
     blend: str
     motion_ids: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ...) -> None: ...
+    alignment: str
+    threshold: float
+    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ...) -> None: ...
 
 class EditOptions(_message.Message):
     __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover", "transform", "blend_alpha", "mutation_scale")
@@ -234,7 +238,14 @@ class GenerationInfo(_message.Message):
     def __init__(self, generation_id: _Optional[int] = ..., parent_id: _Optional[int] = ..., depth: _Optional[int] = ..., candidate_count: _Optional[int] = ..., rated: _Optional[bool] = ..., scores: _Optional[_Iterable[int]] = ..., levels: _Optional[_Iterable[_Union[Level, str]]] = ..., labels: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class SessionState(_message.Message):
-    __slots__ = ("session_id", "engine", "seed", "ga", "generate", "edit", "retrieve", "current_generation_id", "generations", "created_at", "band_count", "min_score", "max_score")
+    __slots__ = ("session_id", "engine", "seed", "ga", "generate", "edit", "retrieve", "current_generation_id", "generations", "created_at", "band_count", "min_score", "max_score", "engine_info")
+    class EngineInfoEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: str
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[str] = ...) -> None: ...
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ENGINE_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
@@ -248,6 +259,7 @@ class SessionState(_message.Message):
     BAND_COUNT_FIELD_NUMBER: _ClassVar[int]
     MIN_SCORE_FIELD_NUMBER: _ClassVar[int]
     MAX_SCORE_FIELD_NUMBER: _ClassVar[int]
+    ENGINE_INFO_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     engine: Engine
     seed: int
@@ -261,7 +273,8 @@ class SessionState(_message.Message):
     band_count: int
     min_score: int
     max_score: int
-    def __init__(self, session_id: _Optional[str] = ..., engine: _Optional[_Union[Engine, str]] = ..., seed: _Optional[int] = ..., ga: _Optional[_Union[GaOptions, _Mapping]] = ..., generate: _Optional[_Union[GenerateOptions, _Mapping]] = ..., edit: _Optional[_Union[EditOptions, _Mapping]] = ..., retrieve: _Optional[_Union[RetrieveOptions, _Mapping]] = ..., current_generation_id: _Optional[int] = ..., generations: _Optional[_Iterable[_Union[GenerationInfo, _Mapping]]] = ..., created_at: _Optional[float] = ..., band_count: _Optional[int] = ..., min_score: _Optional[int] = ..., max_score: _Optional[int] = ...) -> None: ...
+    engine_info: _containers.ScalarMap[str, str]
+    def __init__(self, session_id: _Optional[str] = ..., engine: _Optional[_Union[Engine, str]] = ..., seed: _Optional[int] = ..., ga: _Optional[_Union[GaOptions, _Mapping]] = ..., generate: _Optional[_Union[GenerateOptions, _Mapping]] = ..., edit: _Optional[_Union[EditOptions, _Mapping]] = ..., retrieve: _Optional[_Union[RetrieveOptions, _Mapping]] = ..., current_generation_id: _Optional[int] = ..., generations: _Optional[_Iterable[_Union[GenerationInfo, _Mapping]]] = ..., created_at: _Optional[float] = ..., band_count: _Optional[int] = ..., min_score: _Optional[int] = ..., max_score: _Optional[int] = ..., engine_info: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class StreamGenerationRequest(_message.Message):
     __slots__ = ("session_id", "secret", "generation_id", "max_frames_per_chunk")

@@ -10,6 +10,7 @@ import asyncio
 import functools
 import hmac
 import ipaddress
+import json
 import logging
 import os
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -319,6 +320,8 @@ def session_state(loaded: Loaded, current_labels: list[str]) -> pb.SessionState:
     info = engine.info()
     if "band_count" in info:
         state.band_count = int(info["band_count"])
+    for key, value in info.items():
+        state.engine_info[str(key)] = json.dumps(value, default=str)
     if engine.rating_kind == "scores":
         state.min_score, state.max_score = 1, 5
     return state
