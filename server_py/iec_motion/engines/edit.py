@@ -457,7 +457,8 @@ class EditSession(EngineSession):
     # ------------------------------------------------------------- options
 
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
-        given = {k: v for k, v in dict(options or {}).items() if v is not None}
+        # None or "" mean "the default" (how the wire's optional / empty fields arrive).
+        given = {k: v for k, v in dict(options or {}).items() if v is not None and v != ""}
         unknown = sorted(set(given) - set(DEFAULTS))
         if unknown:
             raise EditOptionError(
