@@ -1,0 +1,532 @@
+"""The retrieve engine: evolve Laban feature vectors, show the library motions nearest them.
+
+A gene is 18 chromosomes, each an index into the library's feature index: chromosome i
+takes feature i from that entry (the paper, section 6). Each gene becomes a feature vector,
+the vector is normalised the way the index is, and the most cosine-similar entry not yet
+shown in the generation is the candidate. Decisions against the paper: docs/retrieve.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import laban
+from .base import Candidate, EngineSession, register
+from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
+
+if TYPE_CHECKING:
+    from ..library import Library
+
+__all__ = [
+    "DEFAULTS",
+    "CosineIndex",
+    "FeatureIndex",
+    "Normaliser",
+    "RetrieveSession",
+    "build_index",
+    "level_fitness",
+]
+
+NUM_FEATURES = len(laban.FEATURE_NAMES)
+
+DEFAULTS: dict[str, Any] = {
+    "results": 9,
+    "normalisation": "log-zscore",
+    "window_seconds": 0.0,
+    "smoothing": laban.DEFAULT_SMOOTHING,
+    "shape_frame": "body",
+    # Roulette needs non-negative fitness; "bad" keeps a small chance (a quarter of an
+    # unrated result), "good" four times an unrated one. bad_fitness=0 forbids bad ones.
+    "bad_fitness": 0.25,
+    "normal_fitness": 1.0,
+    "good_fitness": 4.0,
+    "entries": None,  # library ids searched; None = every entry at creation
+}
+NORMALISATIONS = ("log-zscore", "zscore", "raw")
+MIN_FRAMES = 4
+
+
+# ----------------------------------------------------------------- feature index
+
+
+@dataclass
+class FeatureIndex:
+    """Raw features of every indexed part of a library: whole clips or windows."""
+
+    clip_ids: list[str]  # library ids, in index order
+    clip_of: np.ndarray  # (E,) clip number of each entry
+    ranges: np.ndarray  # (E, 2) frame range [start, stop) within the clip
+    times: np.ndarray  # (E, 2) the same in seconds
+    raw: np.ndarray  # (E, 18) float64
+    clip_raw: np.ndarray  # (C, 18) whole-clip features, windows or not
+    skipped: dict[str, str]  # library id -> why it is not indexed
+
+    def __len__(self) -> int:
+        return len(self.clip_of)
+
+    def subset(self, ids: Sequence[str]) -> FeatureIndex:
+        """The index restricted to some clips, in the order given."""
+        pos = {c: i for i, c in enumerate(self.clip_ids)}
+        missing = [c for c in ids if c not in pos]
+        if missing:
+            reasons = [f"{c} ({self.skipped.get(c, 'not in the library')})" for c in missing]
+            raise ValueError(f"cannot search entries {reasons}")
+        rows, clips = [], []
+        for new, c in enumerate(ids):
+            sel = np.flatnonzero(self.clip_of == pos[c])
+            rows.append(sel)
+            clips.append(np.full(len(sel), new))
+        r = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        return FeatureIndex(
+            clip_ids=list(ids),
+            clip_of=np.concatenate(clips) if clips else np.zeros(0, dtype=np.int64),
+            ranges=self.ranges[r],
+            times=self.times[r],
+            raw=self.raw[r],
+            clip_raw=self.clip_raw[[pos[c] for c in ids]],
+            skipped={},
+        )
+
+
+_MEMO: dict[str, FeatureIndex] = {}
+
+
+def _params_key(smoothing: float, window_seconds: float, shape_frame: str) -> str:
+    text = json.dumps(
+        [laban.FEATURE_VERSION, round(smoothing, 9), round(window_seconds, 9), shape_frame]
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def build_index(
+    library: Library,
+    *,
+    smoothing: float = laban.DEFAULT_SMOOTHING,
+    window_seconds: float = 0.0,
+    shape_frame: str = "body",
+    use_cache: bool = True,
+) -> FeatureIndex:
+    """Features of every library entry (or of its windows), computed once per library
+    content and options: kept in memory and in library.cache_dir/laban/."""
+    key = f"{library.content_key[:32]}-{_params_key(smoothing, window_seconds, shape_frame)}"
+    if use_cache and key in _MEMO:
+        return _MEMO[key]
+    path = Path(library.cache_dir) / "laban" / f"{key}.npz"
+    index = _read_index(path) if use_cache else None
+    if index is None:
+        index = _compute_index(library, smoothing, window_seconds, shape_frame)
+        if use_cache:
+            _write_index(path, index)
+    if use_cache:
+        _MEMO[key] = index
+    return index
+
+
+def _compute_index(
+    library: Library, smoothing: float, window_seconds: float, shape_frame: str
+) -> FeatureIndex:
+    clip_ids: list[str] = []
+    clip_of, ranges, times, raw, clip_raw = [], [], [], [], []
+    skipped: dict[str, str] = {}
+    for entry in library.entries:
+        motion = entry.motion
+        if motion.num_frames < MIN_FRAMES:
+            skipped[entry.id] = f"{motion.num_frames} frames; at least {MIN_FRAMES} needed"
+            continue
+        try:
+            q = laban.motion_quantities(motion, smoothing=smoothing, shape_frame=shape_frame)
+        except laban.EndNodeError as exc:
+            skipped[entry.id] = str(exc)
+            continue
+        r = laban.window_ranges(motion.num_frames, motion.frame_time, window_seconds)
+        clip_of.append(np.full(len(r), len(clip_ids)))
+        ranges.append(r)
+        times.append(r * motion.frame_time)
+        raw.append(laban.range_features(q, r))
+        clip_raw.append(laban.range_features(q, np.array([[0, motion.num_frames]]))[0])
+        clip_ids.append(entry.id)
+    if not clip_ids:
+        raise ValueError("the library has no motion the retrieve engine can index")
+    return FeatureIndex(
+        clip_ids=clip_ids,
+        clip_of=np.concatenate(clip_of),
+        ranges=np.concatenate(ranges),
+        times=np.concatenate(times),
+        raw=np.concatenate(raw),
+        clip_raw=np.array(clip_raw),
+        skipped=skipped,
+    )
+
+
+def _read_index(path: Path) -> FeatureIndex | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            head = json.loads(str(z["header"]))
+            return FeatureIndex(
+                clip_ids=list(head["clip_ids"]),
+                clip_of=z["clip_of"],
+                ranges=z["ranges"],
+                times=z["times"],
+                raw=z["raw"],
+                clip_raw=z["clip_raw"],
+                skipped=dict(head["skipped"]),
+            )
+    except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+        return None
+
+
+def _write_index(path: Path, index: FeatureIndex) -> None:
+    header = json.dumps({"clip_ids": index.clip_ids, "skipped": index.skipped})
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(
+                f,
+                header=np.array(header),
+                clip_of=index.clip_of,
+                ranges=index.ranges,
+                times=index.times,
+                raw=index.raw,
+                clip_raw=index.clip_raw,
+            )
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache only costs recomputing next time
+
+
+# ----------------------------------------------------------------- normalisation
+
+
+class Normaliser:
+    """Maps raw feature vectors to the unit vectors whose dot products are the
+    similarities, with statistics taken over the index.
+
+    "raw" (the paper): the raw vector. "zscore": each feature standardised over the
+    index. "log-zscore" (default): log of each feature (all are positive magnitudes whose
+    spread is multiplicative: jerk spans 1..1000), standardised, then the vector's own
+    mean removed, so the cosine is the correlation of the two feature profiles.
+    """
+
+    def __init__(self, raw: np.ndarray, method: str) -> None:
+        if method not in NORMALISATIONS:
+            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {method!r}")
+        self.method = method
+        raw = np.asarray(raw, dtype=np.float64)
+        # log(0) of a motionless feature: offset each feature by 1 % of its median
+        median = np.median(raw, axis=0) if len(raw) else np.ones(NUM_FEATURES)
+        self.offset = np.maximum(0.01 * median, 1e-12)
+        base = self._pre(raw)
+        self.mean = base.mean(axis=0)
+        std = base.std(axis=0)
+        self.std = np.where(std > 1e-12, std, 1.0)
+
+    def _pre(self, raw: np.ndarray) -> np.ndarray:
+        if self.method == "log-zscore":
+            return np.log(np.maximum(raw, 0.0) + self.offset)
+        return raw
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        """(N, 18) raw -> (N, 18) float32 unit vectors (a zero vector stays zero)."""
+        x = self._pre(np.atleast_2d(np.asarray(raw, dtype=np.float64)))
+        if self.method != "raw":
+            x = (x - self.mean) / self.std
+        if self.method == "log-zscore":
+            x = x - x.mean(axis=1, keepdims=True)
+        norm = np.linalg.norm(x, axis=1, keepdims=True)
+        return (x / np.where(norm > 0, norm, 1.0)).astype(np.float32)
+
+
+class CosineIndex:
+    """Top-k cosine search over unit row vectors (float32, brute force).
+
+    One matrix-vector product and an argpartition: O(N) per query with no Python loop
+    over the rows; benchmarks/retrieve.py times it up to 10^6 rows.
+    """
+
+    def __init__(self, unit_rows: np.ndarray) -> None:
+        self.matrix = np.ascontiguousarray(unit_rows, dtype=np.float32)
+
+    def __len__(self) -> int:
+        return int(self.matrix.shape[0])
+
+    def similarities(self, queries: np.ndarray) -> np.ndarray:
+        """(Q, N) cosine similarities of unit query vectors to every row."""
+        q = np.atleast_2d(np.asarray(queries, dtype=np.float32))
+        return q @ self.matrix.T
+
+    def nearest(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(indices, similarities), each (Q, k), most similar first."""
+        n = len(self)
+        if not 1 <= k <= n:
+            raise ValueError(f"k must be 1..{n} (the index size), got {k}")
+        sims = self.similarities(queries)
+        if k < n:
+            part = np.argpartition(sims, n - k, axis=1)[:, n - k :]
+        else:
+            part = np.broadcast_to(np.arange(n), sims.shape)
+        top = np.take_along_axis(sims, part, axis=1)
+        order = np.argsort(-top, axis=1, kind="stable")
+        return np.take_along_axis(part, order, axis=1), np.take_along_axis(top, order, axis=1)
+
+
+# ----------------------------------------------------------------- the session
+
+
+def level_fitness(bad: float, normal: float, good: float) -> FitnessMap:
+    """bad / normal / good -> the given non-negative fitness values."""
+    table = {"bad": float(bad), "normal": float(normal), "good": float(good)}
+
+    def fitness(ratings: Sequence[Any], options: GaOptions) -> np.ndarray:
+        return np.array([table[str(r)] for r in ratings], dtype=np.float64)
+
+    return fitness
+
+
+class _Genes:
+    """Genes: tuples of 18 index entries (chromosome i = the entry feature i comes from)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+
+    def random(self, rng: np.random.Generator) -> tuple[int, ...]:
+        # The paper's first generation: random motions, i.e. all 18 features of one entry.
+        return (int(rng.integers(self.size)),) * NUM_FEATURES
+
+    def crossover(
+        self, a: tuple[int, ...], b: tuple[int, ...], rng: np.random.Generator
+    ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        cut = int(rng.integers(1, NUM_FEATURES))
+        return a[:cut] + b[cut:], b[:cut] + a[cut:]
+
+    def mutate(self, gene: tuple[int, ...], rng: np.random.Generator) -> tuple[int, ...]:
+        # Each chromosome with probability 1/18, at least one: a small change of the gene.
+        mask = rng.random(NUM_FEATURES) < 1.0 / NUM_FEATURES
+        mask[rng.integers(NUM_FEATURES)] = True
+        fresh = rng.integers(self.size, size=NUM_FEATURES)
+        return tuple(int(f) if m else g for g, f, m in zip(gene, fresh, mask, strict=True))
+
+    def encode(self, gene: tuple[int, ...]) -> list[int]:
+        return [int(g) for g in gene]
+
+    def decode(self, data: Any) -> tuple[int, ...]:
+        gene = tuple(int(g) for g in data)
+        if len(gene) != NUM_FEATURES or not all(0 <= g < self.size for g in gene):
+            raise ValueError(
+                f"a retrieve gene is {NUM_FEATURES} entry numbers within 0..{self.size - 1}"
+            )
+        return gene
+
+
+@register
+class RetrieveSession(EngineSession):
+    kind = "retrieve"
+    rating_kind = "levels"
+    default_population = DEFAULTS["results"]
+
+    def __init__(
+        self,
+        library: Library,
+        options: Mapping[str, Any],
+        ga: Mapping[str, Any] | None,
+        seed: int,
+        state: Mapping[str, Any] | None = None,
+    ) -> None:
+        if state is None:
+            # The number of results is the population: fill one from the other.
+            resolved = self._resolve(options, library)
+            ga = dict(ga or {})
+            if ga.get("population") is None:
+                ga["population"] = resolved["results"]
+            elif "results" in options and int(ga["population"]) != resolved["results"]:
+                raise ValueError(
+                    f"results ({resolved['results']}) and the GA population "
+                    f"({ga['population']}) differ; give one of them"
+                )
+            else:
+                resolved["results"] = int(ga["population"])
+            options = resolved
+        super().__init__(library, options, ga, seed, state)
+
+    # ------------------------------------------------------------ options
+
+    @staticmethod
+    def _resolve(options: Mapping[str, Any], library: Library) -> dict[str, Any]:
+        unknown = sorted(set(options) - set(DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown retrieve options {unknown}; known: {sorted(DEFAULTS)}")
+        out = dict(DEFAULTS)
+        out.update({k: v for k, v in options.items() if v is not None})
+        results = out["results"]
+        if isinstance(results, bool) or not isinstance(results, (int, np.integer)):
+            raise ValueError(f"results must be an integer 1..64, got {results!r}")
+        if not 1 <= int(results) <= 64:
+            raise ValueError(f"results must be 1..64, got {results}")
+        out["results"] = int(results)
+        if out["normalisation"] not in NORMALISATIONS:
+            raise ValueError(
+                f"normalisation must be one of {NORMALISATIONS}, got {out['normalisation']!r}"
+            )
+        if out["shape_frame"] not in ("body", "world"):
+            raise ValueError(f"shape_frame must be 'body' or 'world', got {out['shape_frame']!r}")
+        for name, low, high in (("window_seconds", 0.0, 600.0), ("smoothing", 0.0, 1.0)):
+            value = _number(out[name], name)
+            if not low <= value <= high:
+                raise ValueError(f"{name} must be within {low}..{high} seconds, got {value}")
+            out[name] = value
+        if 0 < out["window_seconds"] < 0.25:
+            raise ValueError("window_seconds must be 0 (whole clips) or at least 0.25")
+        levels = [
+            _number(out[f"{lv}_fitness"], f"{lv}_fitness") for lv in ("bad", "normal", "good")
+        ]
+        if min(levels) < 0 or not levels[0] <= levels[1] <= levels[2] or levels[2] <= 0:
+            raise ValueError(
+                "fitness values must be non-negative with bad <= normal <= good and good > 0, "
+                f"got bad={levels[0]}, normal={levels[1]}, good={levels[2]}"
+            )
+        out["bad_fitness"], out["normal_fitness"], out["good_fitness"] = levels
+        entries = out["entries"]
+        if entries is None:
+            entries = list(library.ids)
+        elif isinstance(entries, str) or not all(isinstance(e, str) for e in entries):
+            raise ValueError("entries must be a list of library ids")
+        out["entries"] = list(entries)
+        return out
+
+    def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        return self._resolve(options, self.library)
+
+    def prepare(self) -> None:
+        o = self.options
+        full = build_index(
+            self.library,
+            smoothing=o["smoothing"],
+            window_seconds=o["window_seconds"],
+            shape_frame=o["shape_frame"],
+        )
+        # Entries the index had to skip (too short, not a humanoid) drop out of a default
+        # entry list; named explicitly, they are an error.
+        ids = o["entries"]
+        if ids == list(self.library.ids):
+            ids = [c for c in ids if c in set(full.clip_ids)]
+            o["entries"] = ids
+        self.index = full.subset(ids)
+        if len(self.index) < o["results"]:
+            raise ValueError(
+                f"results ({o['results']}) must not exceed the {len(self.index)} searchable "
+                "library entries (results are distinct within a generation)"
+            )
+        self.normaliser = Normaliser(self.index.raw, o["normalisation"])
+        self.search = CosineIndex(self.normaliser(self.index.raw))
+        self._clip_vectors = self.normaliser(self.index.clip_raw)
+
+    def gene_ops(self) -> GeneOps[Any]:
+        return _Genes(len(self.index))
+
+    @property
+    def check_ratings(self) -> RatingsCheck:
+        return check_levels
+
+    @property
+    def fitness(self) -> FitnessMap:
+        o = self.options
+        return level_fitness(o["bad_fitness"], o["normal_fitness"], o["good_fitness"])
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "entries": len(self.index),
+            "clips": len(self.index.clip_ids),
+            "feature_names": list(laban.FEATURE_NAMES),
+            "windowed": self.options["window_seconds"] > 0,
+        }
+
+    # ------------------------------------------------------------ search
+
+    def gene_vectors(self, genes: Sequence[Sequence[int]]) -> np.ndarray:
+        """(N, 18) raw feature vectors: feature i of gene g from entry g[i]."""
+        g = np.asarray(genes, dtype=np.int64).reshape(-1, NUM_FEATURES)
+        return self.index.raw[g, np.arange(NUM_FEATURES)]
+
+    def pick(self, genes: Sequence[Sequence[int]]) -> list[tuple[int, float]]:
+        """(entry, similarity) for each gene in order: the most similar entry that is not
+        shown already in this generation (for windows: no overlapping part of one clip)."""
+        if not len(genes):
+            return []
+        queries = self.normaliser(self.gene_vectors(genes))
+        # Enough candidates that the generation's earlier picks (and, with windows, the
+        # parts of their clips they overlap) cannot use them all up; else a full ranking.
+        depth = min(len(self.search), 8 * len(genes) + 8)
+        top, top_sims = self.search.nearest(queries, depth)
+        chosen: list[tuple[int, float]] = []
+        for row in range(len(queries)):
+            pick = self._first_free(top[row], top_sims[row], chosen)
+            if pick is None and depth < len(self.search):
+                ranking, sims = self.search.nearest(queries[row], len(self.search))
+                pick = self._first_free(ranking[0], sims[0], chosen)
+            if pick is None:  # every entry overlaps one shown: a repeat rather than none
+                pick = (int(top[row, 0]), float(top_sims[row, 0]))
+            chosen.append(pick)
+        return chosen
+
+    def _first_free(
+        self, ranking: np.ndarray, sims: np.ndarray, chosen: list[tuple[int, float]]
+    ) -> tuple[int, float] | None:
+        for e, s in zip(ranking, sims, strict=True):
+            if not any(self._overlaps(int(e), c) for c, _ in chosen):
+                return int(e), float(s)
+        return None
+
+    def _overlaps(self, a: int, b: int) -> bool:
+        if a == b:
+            return True
+        idx = self.index
+        if idx.clip_of[a] != idx.clip_of[b]:
+            return False
+        (s1, e1), (s2, e2) = idx.ranges[a], idx.ranges[b]
+        return bool(s1 < e2 and s2 < e1)
+
+    def build_candidates(self, genes: list[Any]) -> list[Candidate]:
+        out = []
+        windowed = self.options["window_seconds"] > 0
+        for e, sim in self.pick(genes):
+            clip = self.index.clip_ids[int(self.index.clip_of[e])]
+            motion = self.library.get(clip).motion
+            start, stop = (int(x) for x in self.index.ranges[e])
+            t0, t1 = (float(x) for x in self.index.times[e])
+            if windowed and (start, stop) != (0, motion.num_frames):
+                motion = motion.slice_frames(start, stop)
+                label = f"{clip} {t0:.1f}-{t1:.1f}s ({sim:.2f})"
+            else:
+                label = f"{clip} ({sim:.2f})"
+            out.append(Candidate(motion, label, clip, t0, t1))
+        return out
+
+    def similarity(self, a: str, b: str) -> float:
+        """Cosine similarity of two library entries' whole-clip features, normalised the
+        way this session searches (for simulated raters and diagnostics)."""
+        ids = self.index.clip_ids
+        for x in (a, b):
+            if x not in ids:
+                raise KeyError(f"{x!r} is not searched by this session")
+        va, vb = self._clip_vectors[ids.index(a)], self._clip_vectors[ids.index(b)]
+        return float(va @ vb)
+
+
+def _number(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
