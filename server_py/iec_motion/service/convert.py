@@ -164,7 +164,7 @@ def message_to_dict(message: Message) -> dict[str, Any]:
     that an absent field means "the engine's / preset's default"."""
     out: dict[str, Any] = {}
     for field, value in message.ListFields():
-        if field.label == field.LABEL_REPEATED:
+        if field.is_repeated:
             out[field.name] = list(value)
         else:
             out[field.name] = value
@@ -179,7 +179,7 @@ def fill_message(message: Message, values: Mapping[str, Any]) -> Message:
         field = fields.get(key)
         if field is None or value is None:
             continue
-        if field.label == field.LABEL_REPEATED:
+        if field.is_repeated:
             getattr(message, key).extend(value)
         elif field.type == field.TYPE_BOOL:
             setattr(message, key, bool(value))
