@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from iec_motion.kinematics import forward_kinematics
+from iec_motion import bvh
+from iec_motion.kinematics import forward_kinematics, positions_from_channels
 
 
 def reference(parents: np.ndarray, mats: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -57,3 +60,37 @@ def test_matrix_fk_matches_quaternion_fk(skeleton: tuple[np.ndarray, ...]) -> No
 def test_children_must_follow_parents() -> None:
     with pytest.raises(ValueError):
         forward_kinematics(np.array([1, -1]), np.zeros((1, 2, 4)), np.zeros((1, 2, 3)))
+
+
+MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+
+
+@pytest.mark.parametrize(
+    "name", ["cmu/mb/01_01", "cmu/max/131_01", "cmu/daz/85_02", "fair/dab", "fair/wave_hello"]
+)
+def test_positions_from_channels_match_motion_positions(name: str) -> None:
+    path = MOCAP / f"{name}.bvh"
+    if not path.exists():
+        pytest.skip("../shared/mocap is not there")
+    m = bvh.load(path)
+    fast = positions_from_channels(m.parents, m.offsets, m.channels, m.values)
+    np.testing.assert_allclose(fast, m.positions(), atol=1e-9)
+
+
+def test_positions_from_channels_odd_layouts() -> None:
+    # Several roots, a joint with six channels, partial rotations, no rotation at all.
+    text = (
+        "HIERARCHY\nROOT a\n{\nOFFSET 1 2 3\nCHANNELS 2 Yposition Zrotation\n"
+        "JOINT b\n{\nOFFSET 0 1 0\n"
+        "CHANNELS 6 Xposition Yposition Zposition Xrotation Zrotation Yrotation\n"
+        "End Site\n{\nOFFSET 0 0.5 0\n}\n}\n}\n"
+        "ROOT c\n{\nOFFSET 5 0 0\nCHANNELS 0\nJOINT d\n{\nOFFSET 0 0 1\nCHANNELS 1 Xrotation\n"
+        "End Site\n{\nOFFSET 0 0 1\n}\n}\n}\n"
+        "MOTION\nFrames: 3\nFrame Time: 0.1\n"
+        "0 0 0 0 0 0 0 0 0\n1 30 0 2 0 45 10 20 90\n-1 -30 3 0 1 -45 -10 5 -90\n"
+    )
+    m = bvh.loads(text)
+    fast = positions_from_channels(m.parents, m.offsets, m.channels, m.values)
+    np.testing.assert_allclose(fast, m.positions(), atol=1e-12)
+    assert fast.shape == (3, 6, 3)
+    np.testing.assert_allclose(fast[:, 3], [[5, 0, 0]] * 3)

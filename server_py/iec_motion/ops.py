@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import rotations as rot
+from .kinematics import positions_from_channels
 from .motion import Motion
 
 __all__ = [
@@ -177,7 +178,9 @@ def drop_tpose(motion: Motion, *, force: bool = False) -> Motion:
 
 def wire_positions(motion: Motion) -> np.ndarray:
     """(F, J, 3) float32 world positions in metres, Y-up: what the service streams."""
-    positions = motion.positions()
+    positions = positions_from_channels(
+        motion.parents, motion.offsets, motion.channels, motion.values
+    )
     if up_axis(motion) == "z":
         positions = positions @ _Z_TO_Y_MATRIX.T
     return (positions * metres_per_unit(motion)).astype(np.float32)
