@@ -208,7 +208,7 @@ class FeatureTarget(Target):
         out = []
         for s in shown:
             # Retrieve shows library motions again and again: remember them.
-            key = (s.motion_id, s.start_time, s.end_time, s.label)
+            key = (s.motion_id, s.start_time, s.end_time, "" if s.motion_id else s.label)
             if key not in self.cache:
                 self.cache[key] = self.profile.similarity(self.profiler.features(s), target)
             out.append(self.cache[key])
@@ -314,6 +314,7 @@ class Settings:
     population: int = 0
     stop_at: float | None = None
     results: int = 0  # retrieve
+    window_seconds: float = 0.0  # retrieve: search windows of clips
 
 
 def session_request(api: Api, s: Settings, motion_ids: list[str]) -> Any:
@@ -329,6 +330,7 @@ def session_request(api: Api, s: Settings, motion_ids: list[str]) -> Any:
         req.edit.motion_id = s.motion or str(rng.choice(motion_ids))
     elif s.engine == "retrieve":
         req.retrieve.results = s.results
+        req.retrieve.window_seconds = s.window_seconds
     else:
         req.generate.SetInParent()
     return req
@@ -453,6 +455,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="", choices=("", "default", "paper"))
     p.add_argument("--population", type=int, default=0)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--window-seconds", type=float, default=0.0,
+                   help="retrieve: search overlapping windows of this length")
     p.add_argument("--stop-at", type=float, default=None, help="stop at this similarity")
     p.add_argument("--json", action="store_true", help="one JSON line a generation")
 
@@ -464,6 +468,7 @@ def cmd_rate(args: argparse.Namespace) -> int:
         engine=args.engine, generations=args.generations, preset=args.preset,
         seed=args.seed, target=args.target, motion=args.motion,
         population=args.population, stop_at=args.stop_at,
+        window_seconds=args.window_seconds,
     )
     local = None if args.server else LocalServer()
     address = args.server or (local.address if local else "")

@@ -1,0 +1,82 @@
+"""The simulated remote rater: the CLI against its own local server, and in-process
+against a running one (the target itself scores 1, ranks are where it was shown)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from service_harness import SERVER_PY, Server
+
+from iec_motion import rate
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    with Server(tmp_path_factory.mktemp("data")) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def api(server: Server) -> Iterator[rate.Api]:
+    a = rate.Api(server.address)
+    yield a
+    a.channel.close()
+
+
+def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "iec_motion", "rate", "--engine", "edit", "--generations", "3",
+         "--seed", "4", "--json"],
+        capture_output=True, text=True, timeout=300, env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    assert [x["generation"] for x in lines] == [0, 1, 2]
+    assert [x["ratings"] for x in lines] == [0, 4, 8]
+    assert all(0.0 <= x["best_similarity"] <= 1.0 for x in lines)
+    assert all("target_rank" not in x for x in lines)
+
+
+def test_edit_rates_towards_hidden_weights(api: rate.Api) -> None:
+    # Hidden weights drawn from the seed: random candidates are clearly less than 1.
+    settings = rate.Settings(engine="edit", generations=2, seed=5, motion="cmu/mb/02_01",
+                             target=None)
+    records = list(rate.run(api, settings))
+    assert len(records) == 2 and 0 < records[0]["best_similarity"] < 1
+
+
+def test_retrieve_target_is_found_with_similarity_one(api: rate.Api) -> None:
+    settings = rate.Settings(engine="retrieve", generations=12, seed=3, target="fair/dab",
+                             population=4, stop_at=0.999999)
+    records = list(rate.run(api, settings))
+    found = [r for r in records if "target_rank" in r]
+    assert found, records
+    assert found[0]["best_similarity"] == pytest.approx(1.0)
+    assert 1 <= found[0]["target_rank"] <= 4
+    assert all(r["best_similarity"] < 1.0 for r in records if "target_rank" not in r)
+    assert [r["ratings"] for r in records] == sorted(r["ratings"] for r in records)
+
+
+def test_generate_similarity_is_in_range_and_deterministic(api: rate.Api) -> None:
+    settings = rate.Settings(engine="generate", generations=3, seed=9)
+    a = list(rate.run(api, settings))
+    b = list(rate.run(api, settings))
+    assert [x["best_similarity"] for x in a] == [x["best_similarity"] for x in b]
+    assert all(0 < x["best_similarity"] <= 1 for x in a)
+    assert [x["ratings"] for x in a] == [0, 8, 16]
+
+
+def test_rating_policies() -> None:
+    assert rate.scores_for([0.1, 0.5, 0.9]) == [1, 3, 5]
+    assert rate.scores_for([0.4, 0.4]) == [3, 3]
+    levels = rate.levels_for(list(np.linspace(0, 1, 8)))
+    assert levels.count("good") == 2 and levels.count("bad") == 2
+    assert levels[-1] == "good" and levels[0] == "bad"
