@@ -1,0 +1,392 @@
+"""Joining sub-motions into one motion (the paper's eq. 4.1 and 4.2).
+
+At a transition from clip A (leaving at frame i) to clip B (entering at frame j) the F
+frames A[i..i+F-1] and B[j..j+F-1] are blended, x = 1..F:
+
+    M(x) = M1(x) a(x) + M2(x) (1 - a(x)),   a(x) = 2 (x/(F+1))^3 - 3 (x/(F+1))^2 + 1
+
+Rotations: by default slerp per joint (same hemisphere), which is the same weight
+applied along the arc between two rotations; "euler_lerp" applies eq. 4.1 to the Euler
+channel values as written (the paper's, which twists limbs when the files carry angles
+past +-180 degrees). Before blending, B is turned about the vertical axis and moved in
+the floor plane to continue A (height kept): by default the least-squares fit of B's
+window onto A's (positions of all joints, Kovar et al.), or "root": B's root put where
+A's root is, facing A's root heading, on the first blended frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import rotations as rot
+from ..motion import Motion
+from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
+
+__all__ = [
+    "ALIGNMENTS",
+    "BLENDS",
+    "FloorTransform",
+    "Joined",
+    "Joiner",
+    "blend_weights",
+    "blend_euler",
+    "blend_rotations",
+]
+
+BLENDS = ("slerp", "euler_lerp")
+ALIGNMENTS = ("point_cloud", "root")
+
+
+def blend_weights(frames: int) -> np.ndarray:
+    """a(x) of eq. 4.2 for x = 1..F: a smooth step from near 1 down to near 0."""
+    if frames < 1:
+        raise ValueError(f"blend frames must be at least 1, got {frames}")
+    u = np.arange(1, frames + 1, dtype=np.float64) / (frames + 1)
+    return 2.0 * u**3 - 3.0 * u**2 + 1.0
+
+
+def blend_rotations(q1: np.ndarray, q2: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Eq. 4.1 for unit quaternions (F, J, 4): a(x) of q1 and 1 - a(x) of q2, along the
+    shorter arc (slerp flips q2 into q1's hemisphere)."""
+    a = np.asarray(a, dtype=np.float64)
+    t = np.broadcast_to((1.0 - a)[:, None], q1.shape[:2])
+    return rot.quat_slerp(q1, q2, t)
+
+
+def blend_euler(v1: np.ndarray, v2: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Eq. 4.1 literally, on channel values (F, C)."""
+    a = np.asarray(a, dtype=np.float64)[:, None]
+    return v1 * a + v2 * (1.0 - a)
+
+
+# ------------------------------------------------------------ floor transforms
+
+
+@dataclass(frozen=True)
+class FloorTransform:
+    """p -> R_y(theta) p + (tx, 0, tz): a turn about the vertical axis and a floor shift."""
+
+    theta: float = 0.0
+    tx: float = 0.0
+    tz: float = 0.0
+
+    def then(self, inner: FloorTransform) -> FloorTransform:
+        """self o inner: apply inner first."""
+        c, s = np.cos(self.theta), np.sin(self.theta)
+        return FloorTransform(
+            self.theta + inner.theta,
+            self.tx + c * inner.tx + s * inner.tz,
+            self.tz - s * inner.tx + c * inner.tz,
+        )
+
+    def points(self, p: np.ndarray) -> np.ndarray:
+        c, s = np.cos(self.theta), np.sin(self.theta)
+        out = np.array(p, dtype=np.float64, copy=True)
+        x, z = p[..., 0], p[..., 2]
+        out[..., 0] = c * x + s * z + self.tx
+        out[..., 2] = -s * x + c * z + self.tz
+        return out
+
+    def quats(self, q: np.ndarray) -> np.ndarray:
+        """World-frame rotations turned by theta about +Y (applied after q)."""
+        return rot.quat_mul(rot.yaw_quat(np.asarray(self.theta), up=1), q)
+
+
+def heading(q_root: np.ndarray) -> np.ndarray:
+    """Heading angle about +Y of the root's local +Z axis (radians)."""
+    f = rot.quat_rotate(q_root, np.array([0.0, 0.0, 1.0]))
+    return np.arctan2(f[..., 0], f[..., 2])
+
+
+# ------------------------------------------------------------------ joiner
+
+
+@dataclass
+class _Block:
+    """One transition's F blended frames, in the leaving clip's coordinates."""
+
+    values: np.ndarray  # (F, C) channel values (root columns recomputed later)
+    root_q: np.ndarray  # (F, 4)
+    root_p: np.ndarray  # (F, 3)
+    step: FloorTransform  # places the entered clip in the leaving clip's coordinates
+
+
+@dataclass
+class Joined:
+    """A built gene: the motion and where its blends are (output frame ranges)."""
+
+    motion: Motion
+    seams: list[tuple[int, int]]
+    pieces: list[tuple[int, int]]  # output frame range of each gene element
+
+
+class Joiner:
+    """Builds the motion of a gene of sub-motions from clips on one reference skeleton."""
+
+    def __init__(
+        self,
+        table: TransitionTable | None,
+        clips: Sequence[Motion],
+        *,
+        blend: str = "slerp",
+        alignment: str = "point_cloud",
+        blend_frames: int | None = None,
+    ) -> None:
+        if blend not in BLENDS:
+            raise ValueError(f"blend must be one of {BLENDS}, got {blend!r}")
+        if alignment not in ALIGNMENTS:
+            raise ValueError(f"alignment must be one of {ALIGNMENTS}, got {alignment!r}")
+        self.table = table
+        self.clips = list(clips)
+        if not self.clips:
+            raise ValueError("a Joiner needs at least one clip")
+        self.blend = blend
+        self.alignment = alignment
+        self.template = self.clips[0]
+        roots = np.flatnonzero(self.template.parents < 0)
+        if len(roots) != 1:
+            raise ValueError(f"joining needs one root joint, the skeleton has {len(roots)}")
+        self.root = int(roots[0])
+        if len(self.template.rotation_order(self.root)) != 3:
+            raise ValueError("joining needs a root with three rotation channels")
+        self.root_rot_cols = np.array(self.template.rotation_columns(self.root))
+        self.root_pos_cols = self.template.position_columns(self.root)
+        self.rot_cols = np.array(
+            [c for j in range(self.template.num_joints) for c in self.template.rotation_columns(j)],
+            dtype=np.int64,
+        )
+        self.order = self.template.rotation_order(self.root)
+        if blend_frames is None:
+            if table is None:
+                raise ValueError("a Joiner needs a table or blend_frames")
+            blend_frames = table.blend_frames
+        self.blend_frames = int(blend_frames)
+        self.weights = blend_weights(self.blend_frames)
+        self.joints = cloud_joints(self.template)
+        # Per clip: root rotation and translation tracks (the only per-frame data that
+        # the floor transforms change).
+        self._root_q = [m.local_rotations()[:, self.root] for m in self.clips]
+        self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
+        self._blocks: dict[tuple[int, int], _Block] = {}
+
+    # ---------------------------------------------------------- transitions
+
+    @property
+    def _table(self) -> TransitionTable:
+        if self.table is None:
+            raise ValueError("this Joiner has no transition table")
+        return self.table
+
+    def block(self, a: int, b: int) -> _Block:
+        """The blend of the transition from sub-motion a to b (computed once, kept)."""
+        key = (a, b)
+        if key not in self._blocks:
+            t = self._table
+            self._blocks[key] = self.block_at(
+                int(t.seg_clip[a]), int(t.seg_stop[a]), int(t.seg_clip[b]), int(t.seg_start[b])
+            )
+        return self._blocks[key]
+
+    def warm(self) -> None:
+        for a, b in self._table.edge_distance:
+            self.block(a, b)
+
+    def block_at(self, ca: int, i: int, cb: int, j: int) -> _Block:
+        """The blend leaving clip ca at frame i into clip cb at frame j."""
+        f = self.blend_frames
+        ma = self.clips[ca]
+        mb = self.clips[cb]
+        wa = ma.slice_frames(i, i + f)
+        wb = mb.slice_frames(j, j + f)
+        if len(wa.values) != f or len(wb.values) != f:
+            raise ValueError(
+                f"a transition at frames {i} -> {j} has fewer than {f} frames to blend"
+            )
+        qa, qb = wa.local_rotations(), wb.local_rotations()
+        ta, tb = wa.local_translations(), wb.local_translations()
+        if self.alignment == "point_cloud":
+            step = FloorTransform(
+                *optimal_floor_transform(
+                    wa.positions()[:, self.joints], wb.positions()[:, self.joints]
+                )
+            )
+        else:
+            ha = heading(qa[0, self.root])
+            hb = heading(qb[0, self.root])
+            turn = FloorTransform(float(ha - hb))
+            moved = turn.points(tb[0, self.root])
+            step = FloorTransform(
+                turn.theta,
+                float(ta[0, self.root, 0] - moved[0]),
+                float(ta[0, self.root, 2] - moved[2]),
+            )
+        qb = qb.copy()
+        tb = tb.copy()
+        qb[:, self.root] = step.quats(qb[:, self.root])
+        tb[:, self.root] = step.points(tb[:, self.root])
+        w = self.weights
+        if self.blend == "slerp":
+            q = blend_rotations(qa, qb, w)
+            tr = ta * w[:, None, None] + tb * (1.0 - w[:, None, None])
+            values = wa.with_pose(q, tr).values
+            root_q = q[:, self.root]
+            root_p = tr[:, self.root]
+        else:
+            vb = wb.values.copy()
+            vb[:, self.root_rot_cols] = rot.unwrap_degrees(
+                rot.quat_to_euler(qb[:, self.root], self.order), axis=0
+            )
+            for col, axis in self.root_pos_cols:
+                vb[:, col] = tb[:, self.root, axis]
+            values = blend_euler(wa.values, vb, w)
+            blended = wa.with_values(values)
+            root_q = blended.local_rotations()[:, self.root]
+            root_p = blended.local_translations()[:, self.root]
+        return _Block(values, root_q, root_p, step)
+
+    # ---------------------------------------------------------------- genes
+
+    def build(self, gene: Sequence[int], name: str = "generated") -> Joined:
+        """The motion of a gene: each sub-motion in turn, blended into the next where it
+        is a transition (a continuation in the same clip needs no blend)."""
+        t = self._table
+        f = self.blend_frames
+        values: list[np.ndarray] = []
+        root_q: list[np.ndarray] = []
+        root_p: list[np.ndarray] = []
+        seams: list[tuple[int, int]] = []
+        pieces: list[tuple[int, int]] = []
+        first = int(gene[0])
+        c0 = int(t.seg_clip[first])
+        p0 = self._root_p[c0][int(t.seg_start[first])]
+        # The result starts with its root over the floor origin, heading as captured.
+        place = FloorTransform(0.0, -float(p0[0]), -float(p0[2]))
+        pending: _Block | None = None
+        length = 0
+        for pos, s in enumerate(gene):
+            s = int(s)
+            c = int(t.seg_clip[s])
+            start, stop = int(t.seg_start[s]), int(t.seg_stop[s])
+            piece_start = length
+            if pending is not None:
+                # The blend lies in the previous clip's coordinates, under `place`.
+                values.append(pending.values)
+                root_q.append(place.quats(pending.root_q))
+                root_p.append(place.points(pending.root_p))
+                seams.append((length, length + f))
+                length += f
+                place = place.then(pending.step)
+                start += f
+                pending = None
+            m = self.clips[c]
+            values.append(m.values[start:stop])
+            root_q.append(place.quats(self._root_q[c][start:stop]))
+            root_p.append(place.points(self._root_p[c][start:stop]))
+            length += stop - start
+            pieces.append((piece_start, length))
+            if pos + 1 < len(gene):
+                nxt = int(gene[pos + 1])
+                if not t.follows[s, nxt]:
+                    raise ValueError(f"sub-motion {nxt} may not follow {s}")
+                if not t.is_continuation(s, nxt):
+                    pending = self.block(s, nxt)
+        out = np.concatenate(values)
+        q = np.concatenate(root_q)
+        p = np.concatenate(root_p)
+        out[:, self.root_rot_cols] = rot.quat_to_euler(q, self.order)
+        for col, axis in self.root_pos_cols:
+            out[:, col] = p[:, axis]
+        # Blends and the root are written within +-180 degrees, the clips as captured:
+        # unwrapping keeps every channel continuous (the same rotations).
+        out[:, self.rot_cols] = rot.unwrap_degrees(out[:, self.rot_cols], axis=0)
+        motion = self.template.with_values(out, name=name, meta={})
+        return Joined(motion, seams, pieces)
+
+    def splice(self, ca: int, i: int, cb: int, j: int, context: int) -> Motion:
+        """`context` frames of clip ca before frame i, the blend, then `context` frames
+        of clip cb after the blend: what a gene shows around this transition."""
+        f = self.blend_frames
+        blk = self.block_at(ca, i, cb, j)
+        ma, mb = self.clips[ca], self.clips[cb]
+        lo, hi = max(i - context, 0), min(j + f + context, mb.num_frames)
+        values = np.concatenate([ma.values[lo:i], blk.values, mb.values[j + f : hi]])
+        q = np.concatenate(
+            [self._root_q[ca][lo:i], blk.root_q, blk.step.quats(self._root_q[cb][j + f : hi])]
+        )
+        p = np.concatenate(
+            [self._root_p[ca][lo:i], blk.root_p, blk.step.points(self._root_p[cb][j + f : hi])]
+        )
+        values[:, self.root_rot_cols] = rot.quat_to_euler(q, self.order)
+        for col, axis in self.root_pos_cols:
+            values[:, col] = p[:, axis]
+        return self.template.with_values(values, name="splice", meta={})
+
+
+class SeamScreen:
+    """Approves a transition if, blended with slerp, the largest joint acceleration
+    around it stays within `limit` times the 99th percentile of the source clips' own
+    (per frame, largest over joints, second differences `step` frames apart)."""
+
+    def __init__(
+        self,
+        clips: Sequence[Motion],
+        blend_frames: int,
+        step: int,
+        *,
+        limit: float = 1.0,
+        alignment: str = "point_cloud",
+    ) -> None:
+        self.joiner = Joiner(
+            None, clips, blend="slerp", alignment=alignment, blend_frames=blend_frames
+        )
+        self.step = int(step)
+        self.limit = float(limit)
+        self.reference = source_acceleration_p99(clips, self.step)
+        self.worst: dict[tuple[int, int, int, int], float] = {}
+
+    def score(self, ca: int, i: int, cb: int, j: int) -> float:
+        """The worst acceleration around the blend relative to the sources' p99."""
+        ctx = 2 * self.step
+        m = self.joiner.splice(ca, i, cb, j, ctx)
+        acc = joint_accelerations(m, self.step).max(axis=1)
+        lo = min(ctx, i) - self.step
+        return (
+            float(acc[max(lo, 0) : lo + self.joiner.blend_frames + 2 * self.step].max())
+            / self.reference
+        )
+
+    def __call__(self, ca: int, i: int, cb: int, j: int) -> bool:
+        s = self.score(ca, i, cb, j)
+        self.worst[(ca, i, cb, j)] = s
+        return s <= self.limit
+
+
+def source_acceleration_p99(clips: Sequence[Motion], step: int) -> float:
+    """99th percentile over all source frames of the largest joint acceleration."""
+    per_frame = [
+        joint_accelerations(m, step)[step:-step].max(axis=1)
+        for m in clips
+        if m.num_frames > 2 * step
+    ]
+    if not per_frame:
+        raise ValueError("the clips are too short to measure accelerations")
+    return float(np.percentile(np.concatenate(per_frame), 99))
+
+
+def joint_accelerations(motion: Motion, step: int = 1) -> np.ndarray:
+    """(F, J) acceleration magnitude of every joint (file units / s^2): second
+    differences of world positions `step` frames apart (a step of about 1/30 s keeps
+    capture jitter, which 120 Hz second differences amplify, from hiding the motion).
+    Frames within `step` of either end repeat the nearest computed value."""
+    pos = motion.positions()
+    f = len(pos)
+    if f < 2 * step + 1:
+        return np.zeros(pos.shape[:2])
+    acc = np.linalg.norm(pos[2 * step :] - 2.0 * pos[step:-step] + pos[: -2 * step], axis=-1)
+    acc /= (step * motion.frame_time) ** 2
+    return np.concatenate(
+        [np.repeat(acc[:1], step, axis=0), acc, np.repeat(acc[-1:], step, axis=0)]
+    )

@@ -1,0 +1,318 @@
+"""The Generate engine: breed sequences of library sub-motions (the paper's section 4).
+
+A gene is a tuple of L sub-motion indices (L fixed when the session starts). Every gene
+any operator returns keeps the transition table (each element may follow the one before)
+and the head/tail rule (a clip's first sub-motion only first, its last only last):
+
+- random: a random walk through the table, only through sub-motions from which the walk
+  can still reach length L (so a gene of length L always comes out);
+- crossover: one point, only where parent A's element may be followed by parent B's next;
+- mutation: one element replaced by another that fits both neighbours; where no element
+  has an alternative, the gene's tail from a random position is walked afresh.
+
+Options (all optional; docs/generate.md explains the defaults):
+  gene_length   6          sub-motions per gene
+  blend_frames  ~1/3 s     frames blended at a transition (and the distance window)
+  metric        "point_cloud" | "paper"
+  blend         "slerp" | "euler_lerp"
+  alignment     "point_cloud" | "root"
+  motion_ids    the largest group of skeleton-compatible library clips
+  threshold     automatic; metres of RMS joint distance ("point_cloud") or degrees
+                ("paper")
+  seam_limit    1.0        a transition is kept only if its (slerp) blend keeps joint
+                           accelerations within this multiple of the sources' 99th
+                           percentile; 0 turns the screen off
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .base import Candidate, EngineSession, register
+from .blend import ALIGNMENTS, BLENDS, Joiner, SeamScreen
+from .ga import FitnessMap, RatingsCheck, check_scores, score_fitness
+from .transitions import (
+    METRICS,
+    TableError,
+    TransitionTable,
+    coarse_stride,
+    default_blend_frames,
+    default_motion_ids,
+    reference_clips,
+    table_for_library,
+)
+
+__all__ = ["DEFAULT_OPTIONS", "GenerateOps", "GenerateSession", "Gene"]
+
+Gene = tuple[int, ...]
+
+DEFAULT_OPTIONS: dict[str, Any] = {
+    "gene_length": 6,
+    "blend_frames": None,
+    "metric": "point_cloud",
+    "blend": "slerp",
+    "alignment": "point_cloud",
+    "motion_ids": None,
+    "threshold": None,
+    "seam_limit": 1.0,
+}
+MAX_GENE_LENGTH = 64
+
+
+class GenerateOps:
+    """Gene operators over one transition table; genes of a fixed length."""
+
+    def __init__(self, table: TransitionTable, length: int) -> None:
+        if length < 1:
+            raise ValueError(f"gene_length must be at least 1, got {length}")
+        self.table = table
+        self.length = length
+        self.follows = table.follows
+        # can[l, s]: a walk of l sub-motions starts at s.
+        self.can = table.walk_lengths(length)
+        self.starts = np.flatnonzero(self.can[length])
+        if len(self.starts) == 0:
+            raise TableError(
+                f"the transition table ({len(table)} sub-motions) has no sequence of "
+                f"{length} sub-motions: lower gene_length, add clips or raise threshold"
+            )
+
+    # --------------------------------------------------------------- walks
+
+    def _walk(self, prev: int, count: int, rng: np.random.Generator) -> list[int]:
+        """`count` more elements after `prev`, each able to finish the gene."""
+        out: list[int] = []
+        for left in range(count, 0, -1):
+            options = np.flatnonzero(self.follows[prev] & self.can[left])
+            prev = int(options[rng.integers(len(options))])
+            out.append(prev)
+        return out
+
+    def random(self, rng: np.random.Generator) -> Gene:
+        first = int(self.starts[rng.integers(len(self.starts))])
+        return (first, *self._walk(first, self.length - 1, rng))
+
+    # ----------------------------------------------------------- operators
+
+    def crossover(self, a: Gene, b: Gene, rng: np.random.Generator) -> tuple[Gene, Gene]:
+        """One-point crossover at a point where the spliced pair is in the table; a
+        child whose splice has no valid point stays its parent."""
+        if self.length < 2:
+            return a, b
+        ga, gb = np.asarray(a), np.asarray(b)
+        ab = self.follows[ga[:-1], gb[1:]]  # cut before p = index + 1: a[p-1] -> b[p]
+        ba = self.follows[gb[:-1], ga[1:]]
+        both = np.flatnonzero(ab & ba) + 1
+        if len(both):
+            p = int(both[rng.integers(len(both))])
+            return a[:p] + b[p:], b[:p] + a[p:]
+        pa, pb = np.flatnonzero(ab) + 1, np.flatnonzero(ba) + 1
+        c1 = a if len(pa) == 0 else _splice(a, b, int(pa[rng.integers(len(pa))]))
+        c2 = b if len(pb) == 0 else _splice(b, a, int(pb[rng.integers(len(pb))]))
+        return c1, c2
+
+    def alternatives(self, gene: Gene) -> np.ndarray:
+        """(L, N) bool: which sub-motion could replace each element, keeping both of its
+        neighbours (the element itself excluded)."""
+        g = np.asarray(gene)
+        mask = np.ones((len(g), len(self.table)), dtype=bool)
+        if len(g) > 1:
+            mask[1:] &= self.follows[g[:-1]]
+            mask[:-1] &= self.follows[:, g[1:]].T
+        mask[np.arange(len(g)), g] = False
+        return mask
+
+    def mutate(self, gene: Gene, rng: np.random.Generator) -> Gene:
+        mask = self.alternatives(gene)
+        positions = np.flatnonzero(mask.any(axis=1))
+        if len(positions):
+            p = int(positions[rng.integers(len(positions))])
+            options = np.flatnonzero(mask[p])
+            x = int(options[rng.integers(len(options))])
+            return gene[:p] + (x,) + gene[p + 1 :]
+        p = int(rng.integers(self.length))
+        if p == 0:
+            return self.random(rng)
+        return gene[:p] + tuple(self._walk(gene[p - 1], self.length - p, rng))
+
+    # ------------------------------------------------------------ encoding
+
+    def encode(self, gene: Gene) -> list[int]:
+        return [int(s) for s in gene]
+
+    def decode(self, data: Any) -> Gene:
+        if not isinstance(data, Sequence) or isinstance(data, (str, bytes)):
+            raise ValueError(f"a generate gene is a list of sub-motion indices, got {data!r}")
+        if len(data) != self.length:
+            raise ValueError(f"a gene has {self.length} sub-motions, got {len(data)}")
+        if any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) for s in data):
+            raise ValueError(f"sub-motion indices must be integers, got {list(data)!r}")
+        gene = tuple(int(s) for s in data)
+        why = self.check(gene)
+        if why is not None:
+            raise ValueError(f"invalid gene {list(gene)}: {why}")
+        return gene
+
+    def check(self, gene: Gene) -> str | None:
+        if len(gene) != self.length:
+            return f"length {len(gene)}, the session's genes have {self.length}"
+        return self.table.check_gene(gene)
+
+
+def _splice(a: Gene, b: Gene, p: int) -> Gene:
+    return a[:p] + b[p:]
+
+
+# ----------------------------------------------------------------- session
+
+
+def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[str, Any]:
+    """Validated options with every default filled in (plain JSON data)."""
+    given = {k: v for k, v in dict(options or {}).items() if v is not None}
+    unknown = sorted(set(given) - set(DEFAULT_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown generate options {unknown}; known: {sorted(DEFAULT_OPTIONS)}")
+    out = dict(DEFAULT_OPTIONS)
+    out.update(given)
+    length = out["gene_length"]
+    if isinstance(length, bool) or not isinstance(length, (int, np.integer)):
+        raise ValueError(f"gene_length must be an integer, got {length!r}")
+    if not 1 <= int(length) <= MAX_GENE_LENGTH:
+        raise ValueError(f"gene_length must be 1..{MAX_GENE_LENGTH}, got {length}")
+    out["gene_length"] = int(length)
+    for name, allowed in (("metric", METRICS), ("blend", BLENDS), ("alignment", ALIGNMENTS)):
+        if out[name] not in allowed:
+            raise ValueError(f"{name} must be one of {list(allowed)}, got {out[name]!r}")
+    ids = out["motion_ids"]
+    if ids is None:
+        ids = default_motion_ids(library)
+    if isinstance(ids, str) or not isinstance(ids, Sequence) or not ids:
+        raise ValueError(f"motion_ids must be a non-empty list of library ids, got {ids!r}")
+    ids = [str(i) for i in ids]
+    missing = [i for i in ids if i not in library]
+    if missing:
+        raise ValueError(f"motion_ids names clips the library lacks: {missing}")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"motion_ids lists a clip twice: {ids}")
+    out["motion_ids"] = ids
+    bf = out["blend_frames"]
+    if bf is None:
+        bf = default_blend_frames(library.get(ids[0]).frame_time)
+    if isinstance(bf, bool) or not isinstance(bf, (int, np.integer)) or int(bf) < 2:
+        raise ValueError(f"blend_frames must be an integer of at least 2, got {bf!r}")
+    out["blend_frames"] = int(bf)
+    thr = out["threshold"]
+    if thr is not None:
+        if isinstance(thr, bool) or not isinstance(thr, (int, float, np.floating, np.integer)):
+            raise ValueError(f"threshold must be a number, got {thr!r}")
+        if not (math.isfinite(float(thr)) and float(thr) > 0):
+            raise ValueError(f"threshold must be a positive number, got {thr!r}")
+        out["threshold"] = float(thr)
+    lim = out["seam_limit"]
+    if isinstance(lim, bool) or not isinstance(lim, (int, float, np.floating, np.integer)):
+        raise ValueError(f"seam_limit must be a number (0 = off), got {lim!r}")
+    if not (math.isfinite(float(lim)) and float(lim) >= 0):
+        raise ValueError(f"seam_limit must be 0 (off) or positive, got {lim!r}")
+    out["seam_limit"] = float(lim)
+    return out
+
+
+# Sessions over the same clips and options share one table and joiner (read-only once
+# built): a service starting many sessions prepares each combination once.
+_PREPARED: dict[tuple[Any, ...], tuple[TransitionTable, Joiner]] = {}
+_PREPARED_MAX = 8
+
+
+def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joiner]:
+    key = (
+        str(getattr(library, "cache_dir", "")),
+        library.content_key,
+        tuple(o["motion_ids"]),
+        o["metric"],
+        o["blend_frames"],
+        o["threshold"],
+        o["seam_limit"],
+        o["alignment"],
+        o["blend"],
+    )
+    if key in _PREPARED:
+        return _PREPARED[key]
+    clips = reference_clips(library, o["motion_ids"])
+    screen = None
+    if o["seam_limit"] > 0:
+        screen = SeamScreen(
+            clips,
+            o["blend_frames"],
+            coarse_stride(clips[0].frame_time),
+            limit=o["seam_limit"],
+            alignment=o["alignment"],
+        )
+    table, clips = table_for_library(
+        library,
+        o["motion_ids"],
+        metric=o["metric"],
+        blend_frames=o["blend_frames"],
+        threshold=o["threshold"],
+        motions=clips,
+        accept=screen,
+    )
+    joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
+    joiner.warm()
+    if len(_PREPARED) >= _PREPARED_MAX:
+        _PREPARED.pop(next(iter(_PREPARED)))
+    _PREPARED[key] = (table, joiner)
+    return table, joiner
+
+
+@register
+class GenerateSession(EngineSession):
+    """Sequences of sub-motions of library clips, rated 1..5."""
+
+    kind = "generate"
+    rating_kind = "scores"
+    default_population = 8
+
+    def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        return resolve_generate_options(self.library, options)
+
+    def prepare(self) -> None:
+        o = self.options
+        self.table, self.joiner = prepared(self.library, o)
+        self.ops = GenerateOps(self.table, o["gene_length"])
+
+    def gene_ops(self) -> GenerateOps:
+        return self.ops
+
+    @property
+    def check_ratings(self) -> RatingsCheck:
+        return check_scores(1, 5)
+
+    @property
+    def fitness(self) -> FitnessMap:
+        return score_fitness
+
+    def label(self, gene: Gene) -> str:
+        return " > ".join(self.table.label(s) for s in gene)
+
+    def build_candidates(self, genes: list[Any]) -> list[Candidate]:
+        out = []
+        for i, gene in enumerate(genes):
+            joined = self.joiner.build(gene, name=f"generated_{i}")
+            out.append(Candidate(motion=joined.motion, label=self.label(gene)))
+        return out
+
+    def info(self) -> dict[str, Any]:
+        t = self.table
+        return {
+            "reference": self.options["motion_ids"][0],
+            "motion_ids": list(self.options["motion_ids"]),
+            "sub_motions": len(t),
+            "transitions": len(t.edge_distance),
+            "threshold": t.meta["threshold_option"],
+            "blend_frames": t.blend_frames,
+            "gene_length": self.options["gene_length"],
+        }

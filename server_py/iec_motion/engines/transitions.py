@@ -1,0 +1,798 @@
+"""Transitions between library clips: pose distances, transition points, sub-motions and
+the table of which sub-motion may follow which (the paper's section 4 pre-processing).
+
+Pipeline (docs/generate.md gives the reasons):
+
+1. The clips of one skeleton group are put onto one reference skeleton (`onto_reference`):
+   same joint tree and rest directions, other bone lengths; root translation scaled by
+   the height ratio, frames resampled to the reference frame time.
+2. Frame-to-frame distances between every pair of clips (a clip with itself too), on a
+   coarse time grid (about 30 samples a second), in row blocks so memory stays bounded:
+   - "point_cloud" (default; Kovar, Gleicher and Pighin, Motion Graphs, 2002): joint
+     positions over a window of k frames, minimised in closed form over a rotation about
+     the vertical axis and a floor-plane translation;
+   - "paper": the difference of the sums of all joint angles of two frames.
+3. Transition points are local minima (3x3 neighbourhood) of the distance below a
+   threshold. Accepted greedily from the best, so that no sub-motion is shorter than
+   `min_segment` frames; clips are cut there.
+4. The table: sub-motion a may be followed by b if b continues a in its clip, or a
+   transition leaves a's clip where a ends and enters b's clip where b starts. No
+   transition enters a clip's first sub-motion or leaves its last, so a clip's head can
+   only stand first in a gene and its tail only last (the paper's rule).
+
+Distances in clip i's window start and clip j's window start compare frames i..i+k-1 with
+j..j+k-1; the transition then blends those k frames (x `stride` at full rate).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from bisect import bisect_left
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.ndimage import minimum_filter
+
+from .. import ops
+from ..motion import Motion
+
+if TYPE_CHECKING:
+    from ..library import Library
+
+__all__ = [
+    "METRICS",
+    "SkeletonMismatch",
+    "TransitionTable",
+    "TableError",
+    "auto_threshold",
+    "build_table",
+    "compatible",
+    "cut_clips",
+    "default_motion_ids",
+    "find_minima",
+    "onto_reference",
+    "paper_distance_matrix",
+    "point_cloud_distance_matrix",
+    "skeleton_groups",
+    "table_for_library",
+]
+
+METRICS = ("point_cloud", "paper")
+#: Bump when anything that changes the cached candidates changes.
+TABLE_VERSION = 1
+#: Coarse sampling rate of the distance computation (Kovar et al. sample at 30 Hz too).
+DISTANCE_RATE_HZ = 30.0
+#: Bone directions of two skeletons in one group may differ by at most this much.
+MAX_BONE_ANGLE_DEG = 30.0
+#: Automatic threshold: the quantile of the distances between windows (excluding a
+#: clip's nearly identical neighbourhood) ...
+AUTO_QUANTILE = 0.02
+#: ... but for the point cloud metric never more than this RMS joint distance, as a
+#: fraction of the rest pose's height (CMU's rest height of 1.45 m: 10 cm).
+AUTO_MAX_RMS_OF_HEIGHT = 0.07
+_BLOCK_ROWS = 256
+
+#: accept(clip_a, frame_a, clip_b, frame_b): whether a transition's blend is good enough.
+Accept = Callable[[int, int, int, int], bool]
+
+
+class SkeletonMismatch(ValueError):
+    """Clips that cannot share one reference skeleton."""
+
+
+class TableError(ValueError):
+    """A transition table that cannot serve the request (e.g. no gene of length L)."""
+
+
+# -------------------------------------------------------------- skeleton groups
+
+
+def _bone_units(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    h = max(ops.height(motion), 1e-9)
+    lengths = np.linalg.norm(motion.offsets, axis=1)
+    nonzero = lengths > 1e-6 * h
+    units = np.zeros_like(motion.offsets)
+    units[nonzero] = motion.offsets[nonzero] / lengths[nonzero, None]
+    return units, nonzero
+
+
+def _layout(motion: Motion) -> tuple[Any, ...]:
+    rot_counts = tuple(len(motion.rotation_order(j)) for j in range(motion.num_joints))
+    pos_axes = tuple(
+        tuple(axis for _, axis in motion.position_columns(j)) for j in range(motion.num_joints)
+    )
+    return (
+        tuple(motion.parents.tolist()),
+        tuple(motion.is_end_site.tolist()),
+        rot_counts,
+        pos_axes,
+    )
+
+
+def compatible(a: Motion, b: Motion) -> str | None:
+    """None if b can be put onto a's skeleton, else the reason it cannot.
+
+    Same joint tree, End Sites, channel kinds (Euler orders may differ) and rest-pose bone
+    directions within MAX_BONE_ANGLE_DEG; bone lengths may differ (other CMU subjects).
+    Joint names are not compared: one CMU conversion renamed the finger joints between
+    releases.
+    """
+    if a.num_joints != b.num_joints:
+        return f"{a.num_joints} joints vs {b.num_joints}"
+    if _layout(a) != _layout(b):
+        return "a different joint tree or channel layout"
+    ua, na = _bone_units(a)
+    ub, nb = _bone_units(b)
+    if not np.array_equal(na, nb):
+        return "zero-length bones in different places"
+    cos = np.sum(ua[na] * ub[na], axis=1)
+    if len(cos) and cos.min() < np.cos(np.deg2rad(MAX_BONE_ANGLE_DEG)):
+        worst = int(np.flatnonzero(na)[np.argmin(cos)])
+        return f"rest-pose bone {a.joint_names[worst]!r} points another way"
+    return None
+
+
+def skeleton_groups(library: Library) -> list[list[str]]:
+    """Library ids grouped by skeleton compatibility, in library order."""
+    groups: list[list[str]] = []
+    heads: list[Motion] = []
+    for entry in library.entries:
+        for group, head in zip(groups, heads, strict=True):
+            if compatible(head, entry.motion) is None:
+                group.append(entry.id)
+                break
+        else:
+            groups.append([entry.id])
+            heads.append(entry.motion)
+    return groups
+
+
+def default_motion_ids(library: Library) -> list[str]:
+    """The largest group of compatible clips (most clips, then most seconds of motion)."""
+    groups = skeleton_groups(library)
+    if not groups:
+        raise TableError("the motion library is empty")
+
+    def size(group: list[str]) -> tuple[int, float]:
+        return len(group), sum(library.get(i).duration for i in group)
+
+    return max(groups, key=size)
+
+
+def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -> Motion:
+    """The motion on the reference skeleton: its joint rotations, the reference's names,
+    offsets and channel layout, position channels scaled by the height ratio, frames
+    resampled to the reference frame time."""
+    why = compatible(reference, motion)
+    if why is not None:
+        raise SkeletonMismatch(
+            f"{motion.name!r} cannot share the skeleton of {reference.name!r}: {why}"
+        )
+    if abs(motion.frame_time - reference.frame_time) > 1e-6 * reference.frame_time:
+        motion = ops.resample(motion, reference.frame_time)
+    scale = ops.height(reference) / max(ops.height(motion), 1e-12)
+    if motion.channels == reference.channels:
+        values = motion.values.copy()
+        for j in range(motion.num_joints):
+            for col, _axis in motion.position_columns(j):
+                values[:, col] *= scale
+    else:
+        template = reference.with_values(np.zeros((motion.num_frames, reference.num_channels)))
+        values = template.with_pose(
+            motion.local_rotations(), motion.local_translations() * scale
+        ).values
+    return Motion(
+        name=name or motion.name,
+        joint_names=list(reference.joint_names),
+        parents=reference.parents.copy(),
+        offsets=reference.offsets.copy(),
+        is_end_site=reference.is_end_site.copy(),
+        channels=list(reference.channels),
+        frame_time=reference.frame_time,
+        values=values,
+        meta=dict(motion.meta),
+    )
+
+
+# -------------------------------------------------------------- distances
+
+
+def cloud_joints(motion: Motion) -> np.ndarray:
+    """Joints whose positions form the point cloud: the root and every joint that is not
+    co-located with its parent (zero-length bones would count a point twice)."""
+    _, nonzero = _bone_units(motion)
+    return np.flatnonzero(nonzero | (motion.parents < 0))
+
+
+@dataclass
+class _Windows:
+    """Per-window sums over k frames of a concatenation of clips (coarse frames)."""
+
+    xz: np.ndarray  # (N, 2P): x then z coordinates per frame
+    sz: np.ndarray  # (N, 2P): z then -x, so that xz[i] . sz[j] = x_i z_j - z_i x_j
+    y: np.ndarray  # (N, P)
+    mean_x: np.ndarray  # (M,) window centroid, M = N - k + 1 window starts
+    mean_z: np.ndarray
+    energy: np.ndarray  # (M,) mean |p|^2 minus the floor centroid's |c|^2
+    mean_y2: np.ndarray  # (M,) unused separately; folded into energy
+    count: int  # points per window: k * P
+
+
+def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
+    c = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
+    return c[k:] - c[:-k]
+
+
+def _windows(points: np.ndarray, k: int) -> _Windows:
+    """points (N, P, 3) -> the window statistics of the closed-form distance."""
+    n, p, _ = points.shape
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    count = k * p
+    sx = _window_sum(x.sum(axis=1), k) / count
+    sz = _window_sum(z.sum(axis=1), k) / count
+    sq = _window_sum((points**2).sum(axis=(1, 2)), k) / count
+    return _Windows(
+        xz=np.concatenate([x, z], axis=1),
+        sz=np.concatenate([z, -x], axis=1),
+        y=y,
+        mean_x=sx,
+        mean_z=sz,
+        energy=sq - sx**2 - sz**2,
+        mean_y2=np.zeros(0),
+        count=count,
+    )
+
+
+def _diag_window(g: np.ndarray, rows: int, cols: int, k: int) -> np.ndarray:
+    """sum_d g[r + d, c + d] for d < k: the k-frame window sum of frame products."""
+    out = g[:rows, :cols].copy()
+    for d in range(1, k):
+        out += g[d : d + rows, d : d + cols]
+    return out
+
+
+def _cloud_block(wa: _Windows, wb: _Windows, r0: int, r1: int, k: int) -> np.ndarray:
+    """Distances of windows r0..r1-1 of a against every window of b (mean squared
+    distance per point after the optimal vertical rotation and floor translation)."""
+    rows, cols = r1 - r0, len(wb.mean_x)
+    fa = slice(r0, r1 + k - 1)
+    c = _diag_window(wa.xz[fa] @ wb.xz.T, rows, cols, k) / wa.count
+    s = _diag_window(wa.xz[fa] @ wb.sz.T, rows, cols, k) / wa.count
+    yy = _diag_window(wa.y[fa] @ wb.y.T, rows, cols, k) / wa.count
+    ax, az = wa.mean_x[r0:r1, None], wa.mean_z[r0:r1, None]
+    bx, bz = wb.mean_x[None, :], wb.mean_z[None, :]
+    c -= ax * bx + az * bz
+    s -= ax * bz - az * bx
+    d = wa.energy[r0:r1, None] + wb.energy[None, :] - 2.0 * yy - 2.0 * np.hypot(c, s)
+    return np.maximum(d, 0.0)
+
+
+def point_cloud_distance_matrix(pa: np.ndarray, pb: np.ndarray, k: int) -> np.ndarray:
+    """(Na-k+1, Nb-k+1) windowed point-cloud distances of two position tracks (N, P, 3),
+    as mean squared distance per point (sqrt gives an RMS length). For tests and small
+    inputs; `find_minima` does the same in blocks."""
+    wa, wb = _windows(pa, k), _windows(pb, k)
+    return _cloud_block(wa, wb, 0, len(wa.mean_x), k)
+
+
+def paper_distance_matrix(sa: np.ndarray, sb: np.ndarray) -> np.ndarray:
+    """|sum of angles of frame i - sum of angles of frame j| (the paper's metric)."""
+    return np.abs(np.asarray(sa, dtype=np.float64)[:, None] - np.asarray(sb)[None, :])
+
+
+def optimal_floor_transform(pa: np.ndarray, pb: np.ndarray) -> tuple[float, float, float]:
+    """(theta, tx, tz): rotating pb by theta about +Y, then translating by (tx, 0, tz),
+    best matches pa in the least-squares sense (both (..., 3), equal shapes)."""
+    a = pa.reshape(-1, 3)
+    b = pb.reshape(-1, 3)
+    ca = a.mean(axis=0)
+    cb = b.mean(axis=0)
+    ac = a - ca
+    bc = b - cb
+    c = float(np.sum(ac[:, 0] * bc[:, 0] + ac[:, 2] * bc[:, 2]))
+    s = float(np.sum(ac[:, 2] * bc[:, 0] - ac[:, 0] * bc[:, 2]))
+    theta = float(np.arctan2(s, c))
+    cos, sin = np.cos(theta), np.sin(theta)
+    # R_y(theta) maps (x, z) to (x cos + z sin, -x sin + z cos).
+    rbx = cb[0] * cos + cb[2] * sin
+    rbz = -cb[0] * sin + cb[2] * cos
+    return theta, float(ca[0] - rbx), float(ca[2] - rbz)
+
+
+# ---------------------------------------------------------------- minima
+
+
+@dataclass
+class Candidates:
+    """Local minima of the distance between clip windows (coarse frame indices)."""
+
+    clip_a: np.ndarray
+    frame_a: np.ndarray
+    clip_b: np.ndarray
+    frame_b: np.ndarray
+    distance: np.ndarray
+    quantiles: np.ndarray  # distance quantiles at QUANTILE_LEVELS over all valid pairs
+
+    def __len__(self) -> int:
+        return len(self.distance)
+
+
+QUANTILE_LEVELS = np.array([0.001, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5])
+
+
+def _clip_index(lengths: Sequence[int], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the concatenated coarse frames: each window start's clip, its frame within
+    the clip, and whether the window lies inside one clip."""
+    sizes = np.asarray(lengths, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    total = int(sizes.sum())
+    m = max(total - k + 1, 0)
+    clip = np.repeat(np.arange(len(sizes)), sizes)[:m]
+    local = np.arange(m) - starts[clip]
+    valid = local + k <= sizes[clip]
+    return clip, local, valid
+
+
+def find_minima(
+    tracks: Sequence[np.ndarray],
+    *,
+    metric: str,
+    window: int,
+    min_gap: int,
+    margin: int,
+    keep_below: float = np.inf,
+) -> Candidates:
+    """Local minima of the distance between every pair of clips (each with itself too).
+
+    tracks: per clip, coarse frames of (P, 3) positions ("point_cloud") or (,) angle
+    sums ("paper"). window: k coarse frames. Within one clip, windows closer than
+    `min_gap` are ignored (a clip is trivially similar to itself nearby). Window starts
+    closer than `margin` to either end of their clip are ignored (no transition may
+    enter a clip's first sub-motion or leave its last).
+
+    Computed in blocks of rows of the (all windows) x (all windows) matrix, so memory is
+    O(rows x windows); the loop runs over blocks, never over frames.
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+    k = window if metric == "point_cloud" else 1
+    lengths = [len(t) for t in tracks]
+    clip, local, valid = _clip_index(lengths, k)
+    lengths_arr = np.asarray(lengths)
+    valid &= (local >= margin) & (local + margin <= lengths_arr[clip] - k + 1)
+    m = len(clip)
+    if m == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return Candidates(empty, empty, empty, empty, np.zeros(0), np.zeros(len(QUANTILE_LEVELS)))
+    if metric == "point_cloud":
+        w = _windows(np.concatenate(list(tracks)).astype(np.float64), k)
+
+        def rows_of(r0: int, r1: int) -> np.ndarray:
+            return _cloud_block(w, w, r0, r1, k)
+
+    else:
+        sums = np.concatenate([np.asarray(t, dtype=np.float64).reshape(-1) for t in tracks])
+
+        def rows_of(r0: int, r1: int) -> np.ndarray:
+            return paper_distance_matrix(sums[r0:r1], sums)
+
+    out: list[tuple[np.ndarray, ...]] = []
+    # A sample of every block's valid distances sets the automatic threshold.
+    rng = np.random.default_rng(0)
+    samples: list[np.ndarray] = []
+    for r0 in range(0, m, _BLOCK_ROWS):
+        r1 = min(r0 + _BLOCK_ROWS, m)
+        e0, e1 = max(r0 - 1, 0), min(r1 + 1, m)
+        d = rows_of(e0, e1)
+        mask = valid[e0:e1, None] & valid[None, :]
+        same = clip[e0:e1, None] == clip[None, :]
+        near = np.abs(local[e0:e1, None] - local[None, :]) < min_gap
+        mask &= ~(same & near)
+        d = np.where(mask, d, np.inf)
+        is_min = (d == minimum_filter(d, size=3, mode="constant", cval=np.inf)) & (d < keep_below)
+        is_min[: r0 - e0] = False
+        is_min[r1 - e0 :] = False
+        ii, jj = np.nonzero(is_min)
+        ii = ii + e0
+        out.append((clip[ii], local[ii], clip[jj], local[jj], d[ii - e0, jj]))
+        inner = d[r0 - e0 : r1 - e0]
+        finite = inner[np.isfinite(inner)]
+        if len(finite):
+            take = min(len(finite), 4096)
+            samples.append(rng.choice(finite, size=take, replace=False))
+    cat = [np.concatenate(parts) for parts in zip(*out, strict=True)]
+    pool = np.concatenate(samples) if samples else np.zeros(1)
+    quantiles = np.quantile(pool, QUANTILE_LEVELS)
+    return Candidates(
+        cat[0].astype(np.int64),
+        cat[1].astype(np.int64),
+        cat[2].astype(np.int64),
+        cat[3].astype(np.int64),
+        cat[4].astype(np.float64),
+        quantiles,
+    )
+
+
+def auto_threshold(candidates: Candidates, metric: str, height: float) -> float:
+    """The threshold when none is given: the AUTO_QUANTILE quantile of all window
+    distances, and for the point cloud at most (AUTO_MAX_RMS_OF_HEIGHT x height)^2."""
+    q = float(np.interp(AUTO_QUANTILE, QUANTILE_LEVELS, candidates.quantiles))
+    if metric == "point_cloud":
+        q = min(q, (AUTO_MAX_RMS_OF_HEIGHT * height) ** 2)
+    return q
+
+
+# ---------------------------------------------------------------- cutting
+
+
+@dataclass
+class TransitionTable:
+    """Sub-motions (clip frames start..stop) and which may follow which."""
+
+    clip_ids: list[str]
+    clip_frames: np.ndarray  # (C,) frames of each clip at full rate
+    seg_clip: np.ndarray  # (N,) the clip of each sub-motion
+    seg_start: np.ndarray  # (N,) first frame
+    seg_stop: np.ndarray  # (N,) one past the last frame
+    follows: np.ndarray  # (N, N) bool: follows[a, b] = b may come right after a
+    edge_distance: dict[tuple[int, int], float]  # transitions (not continuations)
+    threshold: float
+    metric: str
+    window: int  # coarse frames
+    stride: int  # full-rate frames per coarse frame
+    blend_frames: int
+    frame_time: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.seg_clip)
+
+    @property
+    def is_head(self) -> np.ndarray:
+        return self.seg_start == 0
+
+    @property
+    def is_tail(self) -> np.ndarray:
+        return self.seg_stop == self.clip_frames[self.seg_clip]
+
+    def successors(self, a: int) -> np.ndarray:
+        return np.flatnonzero(self.follows[a])
+
+    def is_continuation(self, a: int, b: int) -> bool:
+        return bool(self.seg_clip[a] == self.seg_clip[b] and self.seg_stop[a] == self.seg_start[b])
+
+    def walk_lengths(self, length: int) -> np.ndarray:
+        """(length + 1, N) bool: can[l, s] = some walk of l sub-motions starts at s."""
+        n = len(self)
+        can = np.zeros((length + 1, n), dtype=bool)
+        if length >= 1:
+            can[1] = True
+        adj = self.follows.astype(np.int32)
+        for step in range(2, length + 1):
+            can[step] = (adj @ can[step - 1].astype(np.int32)) > 0
+        return can
+
+    def check_gene(self, gene: Sequence[int]) -> str | None:
+        """None if the gene keeps the table and the head/tail rule, else what it breaks."""
+        n = len(self)
+        for p, s in enumerate(gene):
+            if not 0 <= int(s) < n:
+                return f"position {p}: sub-motion {s} does not exist (0..{n - 1})"
+        last = len(gene) - 1
+        for p, s in enumerate(gene):
+            if self.is_head[s] and p != 0:
+                return f"position {p}: sub-motion {s} begins its clip and may only stand first"
+            if self.is_tail[s] and p != last:
+                return f"position {p}: sub-motion {s} ends its clip and may only stand last"
+        for p in range(last):
+            if not self.follows[gene[p], gene[p + 1]]:
+                return f"position {p + 1}: sub-motion {gene[p + 1]} may not follow {gene[p]}"
+        return None
+
+    def label(self, s: int) -> str:
+        name = self.clip_ids[int(self.seg_clip[s])].rsplit("/", 1)[-1]
+        t0 = self.seg_start[s] * self.frame_time
+        t1 = self.seg_stop[s] * self.frame_time
+        return f"{name} {t0:.1f}-{t1:.1f}s"
+
+
+def cut_clips(
+    clip_frames: Sequence[int] | np.ndarray,
+    candidates: Candidates,
+    *,
+    threshold: float,
+    stride: int,
+    min_segment: int,
+    accept: Accept | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[tuple[int, int], float]]:
+    """Accept transitions from the best down so that every sub-motion keeps at least
+    `min_segment` frames (and, if given, `accept(clip_a, frame_a, clip_b, frame_b)`
+    approves the blend); returns (seg_clip, seg_start, seg_stop, transitions), the last
+    mapping (sub-motion a, sub-motion b) to the transition's distance."""
+    frames = np.asarray(clip_frames, dtype=np.int64)
+    keep = candidates.distance <= threshold
+    order = np.lexsort(
+        (
+            candidates.frame_b[keep],
+            candidates.clip_b[keep],
+            candidates.frame_a[keep],
+            candidates.clip_a[keep],
+            candidates.distance[keep],
+        )
+    )
+    ca = candidates.clip_a[keep][order]
+    fa = candidates.frame_a[keep][order] * stride
+    cb = candidates.clip_b[keep][order]
+    fb = candidates.frame_b[keep][order] * stride
+    dist = candidates.distance[keep][order]
+    cuts: list[list[int]] = [[0, int(n)] for n in frames]
+
+    def fits(c: int, f: int) -> bool:
+        cs = cuts[c]
+        pos = bisect_left(cs, f)
+        if pos < len(cs) and cs[pos] == f:
+            return True
+        return f - cs[pos - 1] >= min_segment and cs[pos] - f >= min_segment
+
+    accepted: list[tuple[int, int, int, int, float]] = []
+    # One pass over the candidate transitions (not over frames).
+    for a, i, b, j, d in zip(
+        ca.tolist(), fa.tolist(), cb.tolist(), fb.tolist(), dist.tolist(), strict=True
+    ):
+        if not (fits(a, i) and fits(b, j)):
+            continue
+        if a == b and i != j and abs(i - j) < min_segment:
+            continue
+        if accept is not None and not accept(a, i, b, j):
+            continue
+        for c, f in ((a, i), (b, j)):
+            cs = cuts[c]
+            pos = bisect_left(cs, f)
+            if cs[pos] != f:
+                cs.insert(pos, f)
+        accepted.append((a, i, b, j, d))
+    seg_clip: list[int] = []
+    seg_start: list[int] = []
+    seg_stop: list[int] = []
+    first: dict[tuple[int, int], int] = {}
+    last: dict[tuple[int, int], int] = {}
+    for c, cs in enumerate(cuts):
+        for s0, s1 in zip(cs[:-1], cs[1:], strict=True):
+            idx = len(seg_clip)
+            seg_clip.append(c)
+            seg_start.append(s0)
+            seg_stop.append(s1)
+            first[(c, s0)] = idx
+            last[(c, s1)] = idx
+    edges: dict[tuple[int, int], float] = {}
+    for a, i, b, j, d in accepted:
+        key = (last[(a, i)], first[(b, j)])
+        edges[key] = min(d, edges.get(key, np.inf))
+    return (
+        np.asarray(seg_clip, dtype=np.int64),
+        np.asarray(seg_start, dtype=np.int64),
+        np.asarray(seg_stop, dtype=np.int64),
+        edges,
+    )
+
+
+# ---------------------------------------------------------------- the table
+
+
+def coarse_stride(frame_time: float) -> int:
+    return max(1, int(round(1.0 / (frame_time * DISTANCE_RATE_HZ))))
+
+
+def default_blend_frames(frame_time: float) -> int:
+    """About 1/3 s, a whole number of coarse frames (Kovar et al.'s window)."""
+    stride = coarse_stride(frame_time)
+    coarse = max(2, int(round(1.0 / 3.0 / (frame_time * stride))))
+    return coarse * stride
+
+
+def angle_sums(motion: Motion) -> np.ndarray:
+    """(F,) sum of every rotation channel of each frame, as the values are written."""
+    cols = [c for j in range(motion.num_joints) for c in motion.rotation_columns(j)]
+    return motion.values[:, cols].sum(axis=1)
+
+
+def tracks_for(motions: Sequence[Motion], metric: str, stride: int) -> list[np.ndarray]:
+    if metric == "point_cloud":
+        joints = cloud_joints(motions[0])
+        return [m.with_values(m.values[::stride]).positions()[:, joints] for m in motions]
+    return [angle_sums(m)[::stride] for m in motions]
+
+
+@dataclass(frozen=True)
+class Params:
+    """Sampling of one table: derived from the frame time and the blend length."""
+
+    stride: int  # full-rate frames per coarse frame
+    window: int  # coarse frames per distance window
+    blend_frames: int  # full-rate frames blended at a transition
+    min_segment: int  # full-rate frames: the shortest sub-motion
+    margin: int  # coarse frames: transitions stay this far from clip ends
+
+    @classmethod
+    def of(cls, frame_time: float, blend_frames: int | None = None) -> Params:
+        stride = coarse_stride(frame_time)
+        bf = default_blend_frames(frame_time) if blend_frames is None else int(blend_frames)
+        if bf < 2:
+            raise ValueError(f"blend_frames must be at least 2, got {bf}")
+        window = max(2, int(round(bf / stride)))
+        # Two blends must fit in a sub-motion: one entering it, one leaving it.
+        min_segment = 2 * bf
+        return cls(stride, window, bf, min_segment, -(-min_segment // stride))
+
+
+def compute_candidates(motions: Sequence[Motion], metric: str, params: Params) -> Candidates:
+    """The local minima of the chosen distance over all clip pairs (the costly part)."""
+    return find_minima(
+        tracks_for(motions, metric, params.stride),
+        metric=metric,
+        window=params.window,
+        min_gap=params.margin,
+        margin=params.margin,
+    )
+
+
+def build_table(
+    clip_ids: Sequence[str],
+    motions: Sequence[Motion],
+    *,
+    metric: str = "point_cloud",
+    blend_frames: int | None = None,
+    threshold: float | None = None,
+    candidates: Candidates | None = None,
+    accept: Accept | None = None,
+) -> TransitionTable:
+    """The transition table of clips already on one skeleton (see onto_reference).
+
+    threshold: for "point_cloud" an RMS joint distance in metres, for "paper" degrees
+    (a difference of angle sums); None picks it from the distances (auto_threshold).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+    if not motions:
+        raise TableError("no clips to build a transition table from")
+    frame_time = motions[0].frame_time
+    params = Params.of(frame_time, blend_frames)
+    if candidates is None:
+        candidates = compute_candidates(motions, metric, params)
+    height = ops.height(motions[0])
+    if threshold is None:
+        limit = auto_threshold(candidates, metric, height)
+    elif metric == "point_cloud":
+        limit = (float(threshold) / ops.metres_per_unit(motions[0])) ** 2
+    else:
+        limit = float(threshold)
+    clip_frames = np.array([m.num_frames for m in motions], dtype=np.int64)
+    seg_clip, seg_start, seg_stop, edges = cut_clips(
+        clip_frames,
+        candidates,
+        threshold=limit,
+        stride=params.stride,
+        min_segment=params.min_segment,
+        accept=accept,
+    )
+    n = len(seg_clip)
+    follows = np.zeros((n, n), dtype=bool)
+    cont = (seg_clip[:-1] == seg_clip[1:]) & (seg_stop[:-1] == seg_start[1:])
+    idx = np.flatnonzero(cont)
+    follows[idx, idx + 1] = True
+    for a, b in edges:
+        follows[a, b] = True
+    return TransitionTable(
+        clip_ids=list(clip_ids),
+        clip_frames=clip_frames,
+        seg_clip=seg_clip,
+        seg_start=seg_start,
+        seg_stop=seg_stop,
+        follows=follows,
+        edge_distance=edges,
+        threshold=limit,
+        metric=metric,
+        window=params.window,
+        stride=params.stride,
+        blend_frames=params.blend_frames,
+        frame_time=frame_time,
+        meta={
+            "candidates": len(candidates),
+            "min_segment": params.min_segment,
+            # The threshold in the option's units: metres RMS, or degrees for "paper".
+            "threshold_option": (
+                float(np.sqrt(limit)) * ops.metres_per_unit(motions[0])
+                if metric == "point_cloud"
+                else limit
+            ),
+        },
+    )
+
+
+# ---------------------------------------------------------------- library + cache
+
+
+def _cache_key(library: Library, clip_ids: Sequence[str], metric: str, params: Params) -> str:
+    h = hashlib.sha256(f"transitions-v{TABLE_VERSION}-{metric}-{params}".encode())
+    for cid in clip_ids:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return h.hexdigest()[:32]
+
+
+def _load_candidates(path: Path) -> Candidates | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return Candidates(
+                z["clip_a"], z["frame_a"], z["clip_b"], z["frame_b"], z["distance"], z["quantiles"]
+            )
+    except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+        return None
+
+
+def _save_candidates(path: Path, cand: Candidates) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(
+                f,
+                clip_a=cand.clip_a,
+                frame_a=cand.frame_a,
+                clip_b=cand.clip_b,
+                frame_b=cand.frame_b,
+                distance=cand.distance,
+                quantiles=cand.quantiles,
+            )
+        os.replace(tmp, path)
+    except OSError:
+        pass  # an unwritable cache only costs a recomputation
+
+
+def reference_clips(library: Library, clip_ids: Sequence[str]) -> list[Motion]:
+    """The clips on the first clip's skeleton (the reference)."""
+    if not clip_ids:
+        raise TableError("motion_ids is empty: name at least one library clip")
+    missing = [c for c in clip_ids if c not in library]
+    if missing:
+        raise ValueError(f"motion_ids names clips the library lacks: {missing}")
+    reference = library.get(clip_ids[0]).motion
+    return [onto_reference(library.get(c).motion, reference, name=c) for c in clip_ids]
+
+
+def table_for_library(
+    library: Library,
+    clip_ids: Sequence[str],
+    *,
+    metric: str = "point_cloud",
+    blend_frames: int | None = None,
+    threshold: float | None = None,
+    motions: Sequence[Motion] | None = None,
+    accept: Accept | None = None,
+) -> tuple[TransitionTable, list[Motion]]:
+    """The table for library clips; the distance minima are cached on disk under
+    library.cache_dir, keyed by the clips' content, the metric and the window."""
+    motions = list(motions) if motions is not None else reference_clips(library, clip_ids)
+    params = Params.of(motions[0].frame_time, blend_frames)
+    key = _cache_key(library, clip_ids, metric, params)
+    path = Path(library.cache_dir) / "transitions" / f"{key}.npz"
+    use_cache = bool(getattr(library, "use_cache", True))
+    cand = _load_candidates(path) if use_cache else None
+    if cand is None:
+        cand = compute_candidates(motions, metric, params)
+        if use_cache:
+            _save_candidates(path, cand)
+    table = build_table(
+        clip_ids,
+        motions,
+        metric=metric,
+        blend_frames=params.blend_frames,
+        threshold=threshold,
+        candidates=cand,
+        accept=accept,
+    )
+    return table, motions
