@@ -115,8 +115,12 @@ class WeightOps:
         mask = rng.random(self.length) < 1.0 / self.length
         if not mask.any():
             mask[rng.integers(self.length)] = True
-        noise = rng.normal(0.0, self.sigma * (self.high - self.low), self.length)
-        return self._clip(np.where(mask, values + noise, values))
+        span = self.high - self.low
+        noise = rng.normal(0.0, self.sigma * span, self.length)
+        moved = np.where(mask, values + noise, values)
+        # Reflect at the bounds rather than clip: a weight already at a bound still moves.
+        folded = np.mod(moved - self.low, 2.0 * span)
+        return self._clip(self.low + span - np.abs(folded - span))
 
     def encode(self, gene: Weights) -> list[float]:
         return [float(v) for v in gene]
