@@ -352,3 +352,16 @@ def test_every_default_library_motion_edits(tmp_path: Path) -> None:
         assert same_pose(s.apply(np.ones(s.band_count)), s.motion), entry_id
         nxt = s.candidates(s.rate(0, [5, 1, 3, 2]))
         assert len({c.motion.values.tobytes() for c in nxt}) == 4, entry_id
+
+
+def test_the_service_entry_points(library: Library) -> None:
+    from iec_motion.engines import base
+
+    s = base.create("edit", library, {"motion_id": WALK, "wavelet": ""}, {"preset": "paper"}, 5)
+    assert isinstance(s, EditSession)
+    assert (s.kind, s.rating_kind, s.info()) == ("edit", "scores", {"band_count": s.band_count})
+    assert s.options["wavelet"] == wv.DEFAULT_WAVELET  # "" from the wire means the default
+    nxt = s.rate(0, [5, 4, 1, 1])
+    state = json.loads(json.dumps(s.state()))
+    again = base.restore("edit", library, state)
+    assert [c.label for c in again.candidates(nxt)] == [c.label for c in s.candidates(nxt)]
