@@ -295,7 +295,7 @@ def optimal_floor_transform(pa: np.ndarray, pb: np.ndarray) -> tuple[float, floa
     ac = a - ca
     bc = b - cb
     c = float(np.sum(ac[:, 0] * bc[:, 0] + ac[:, 2] * bc[:, 2]))
-    s = float(np.sum(ac[:, 2] * bc[:, 0] - ac[:, 0] * bc[:, 2]))
+    s = float(np.sum(ac[:, 0] * bc[:, 2] - ac[:, 2] * bc[:, 0]))
     theta = float(np.arctan2(s, c))
     cos, sin = np.cos(theta), np.sin(theta)
     # R_y(theta) maps (x, z) to (x cos + z sin, -x sin + z cos).
