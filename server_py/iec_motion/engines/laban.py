@@ -22,7 +22,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import correlate1d
 
 from .. import ops
 from ..motion import Motion
@@ -66,6 +66,8 @@ DEFAULT_SMOOTHING = 0.05
 #: A child subtree that reaches less than this fraction of the body size from its parent
 #: joint is a detail (fingers, toes, eyes, a hand's end bone), not one of the five chains.
 _MINOR_REACH = 0.11
+#: Derivative kernels reach 6 sigma each side (the Gaussian is 1.5e-8 there).
+_TRUNCATE = 6.0
 
 
 class EndNodeError(ValueError):
@@ -341,11 +343,33 @@ def _derivative(x: np.ndarray, dt: float) -> np.ndarray:
     return np.gradient(x, dt, axis=0, edge_order=2 if len(x) >= 3 else 1)
 
 
+def gaussian_kernels(sigma: float) -> np.ndarray:
+    """(4, 2r+1) correlation kernels giving the smoothed signal and its first three
+    derivatives (per frame) from samples k = -r..r, with r = 6 sigma.
+
+    They are the Gaussian times Hermite-like polynomials (1, k, k^2 - a, k^3 - b k), each
+    scaled so that its discrete moments are exact: kernel n maps k^n / n! to 1 and every
+    lower power to 0. So a constant velocity gives exactly that velocity and zero
+    acceleration and jerk, whatever the truncation or the sampling of the Gaussian.
+    """
+    r = max(1, int(np.ceil(_TRUNCATE * sigma)))
+    k = np.arange(-r, r + 1, dtype=np.float64)
+    g = np.exp(-0.5 * (k / sigma) ** 2)
+    m = {p: float(np.sum(g * k**p)) for p in (0, 2, 4, 6)}
+    w0 = g / m[0]
+    w1 = k * g / m[2]
+    w2 = (k**2 - m[2] / m[0]) * g
+    w2 = w2 / np.sum(w2 * k**2 / 2.0)
+    w3 = (k**3 - (m[4] / m[2]) * k) * g
+    w3 = w3 / np.sum(w3 * k**3 / 6.0)
+    return np.stack([w0, w1, w2, w3])
+
+
 def _gaussian_derivatives(
     x: np.ndarray, sigma: float, dt: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """First three time derivatives (per second) and the smoothed signal, by convolving
-    with derivatives of a Gaussian of `sigma` frames.
+    """First three time derivatives (per second) and the smoothed signal, by correlating
+    with the kernels of `gaussian_kernels` (sigma in frames).
 
     Filtering and differentiating in one step is exact for the smoothed signal, where
     finite differences of a smoothed signal lose a frequency-dependent factor at low frame
@@ -353,15 +377,14 @@ def _gaussian_derivatives(
     The ends are extended by point reflection (x(-t) = 2 x(0) - x(t)), which keeps the
     velocity at the ends instead of pulling it to zero as a flat extension would.
     """
-    pad = min(len(x) - 1, int(np.ceil(4.0 * sigma)) + 1)
+    kernels = gaussian_kernels(sigma)
+    r = kernels.shape[1] // 2
+    pad = min(len(x) - 1, r)
     head = 2.0 * x[:1] - x[1 : pad + 1][::-1]
     tail = 2.0 * x[-1:] - x[-pad - 1 : -1][::-1]
     ext = np.concatenate([head, x, tail])
     out = [
-        gaussian_filter1d(ext, sigma, axis=0, order=k, mode="nearest", truncate=4.0)[
-            pad : pad + len(x)
-        ]
-        / dt**k
+        correlate1d(ext, kernels[k], axis=0, mode="nearest")[pad : pad + len(x)] / dt**k
         for k in (1, 2, 3, 0)
     ]
     return out[0], out[1], out[2], out[3]
