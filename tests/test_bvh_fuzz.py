@@ -184,13 +184,11 @@ def test_random_motion_blocks(prefix: str, body: str, strict: bool) -> None:
 
 @pytest.mark.parametrize(
     "path",
-    sorted(REGRESSIONS.glob("*")) if REGRESSIONS.is_dir() else [],
+    sorted(REGRESSIONS.glob("*.bvh")) if REGRESSIONS.is_dir() else [],
     ids=lambda p: p.name,
 )
 def test_regressions(path: Path) -> None:
     """Inputs that once broke the reader (see tests/regressions/README.md)."""
-    if path.name == "README.md":
-        pytest.skip("not an input")
     data = path.read_bytes()
     check(data, strict=True)
     check(data, strict=False)
