@@ -111,7 +111,7 @@ impl NewSession {
                     blend_frames: self.blend_frames,
                     metric: self.metric.clone(),
                     blend: self.blend.clone(),
-                    motion_ids: Vec::new(),
+                    ..Default::default()
                 })
             }
             EngineKind::Edit => {
@@ -135,6 +135,7 @@ impl NewSession {
                     results: self.results,
                     normalisation: self.normalisation.clone(),
                     window_seconds: self.window_seconds,
+                    ..Default::default()
                 })
             }
         };
@@ -151,6 +152,7 @@ impl NewSession {
             }),
             options: Some(options),
             seed,
+            ..Default::default()
         })
     }
 }
@@ -265,6 +267,7 @@ impl App {
             .map(|s| pb::SessionRef {
                 session_id: s.session_id.clone(),
                 secret: s.secret.clone(),
+                ..Default::default()
             })
             .collect()
     }
@@ -509,7 +512,11 @@ impl App {
                 });
         }
         egui::CentralPanel::default()
-            .frame(egui::Frame::central_panel(ui.style()).inner_margin(4.0))
+            .frame(
+                egui::Frame::central_panel(ui.style())
+                    .inner_margin(4.0)
+                    .fill(Color32::TRANSPARENT),
+            )
             .show(ui, |ui| self.grid(ui));
         if self.play.playing || self.evolving_since.is_some() || self.busy {
             ctx.request_repaint();
@@ -548,7 +555,8 @@ impl App {
                     (Color32::from_rgb(230, 110, 80), "reconnecting".to_string())
                 }
             };
-            ui.colored_label(dot, "●");
+            let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
+            ui.painter().circle_filled(r.center(), 4.5, dot);
             ui.label(format!("{} ({text})", self.server));
             ui.separator();
             if let Some(s) = &self.session {
@@ -581,7 +589,7 @@ impl App {
                 let b = ui
                     .add_enabled(
                         enabled,
-                        egui::Button::new(RichText::new("Evolve ⏎").strong()),
+                        egui::Button::new(RichText::new("Evolve (Enter)").strong()),
                     )
                     .on_hover_text("Send the ratings and breed the next generation (Enter)");
                 if b.clicked() {
@@ -961,8 +969,30 @@ impl App {
         // Backgrounds first, then the one 3D callback, then text on top.
         let painter = ui.painter_at(area);
         for (i, c) in cells.iter().enumerate() {
+            // The view itself is painted by the floor pass; only the strips need egui.
             let bg = self.cell_color(engine, i);
-            painter.rect_filled(*c, 4.0, bg);
+            let top = Rect::from_min_max(c.min, Pos2::new(c.max.x, views[i].min.y));
+            let bottom = Rect::from_min_max(Pos2::new(c.min.x, views[i].max.y), c.max);
+            painter.rect_filled(
+                top,
+                egui::CornerRadius {
+                    nw: 4,
+                    ne: 4,
+                    sw: 0,
+                    se: 0,
+                },
+                bg,
+            );
+            painter.rect_filled(
+                bottom,
+                egui::CornerRadius {
+                    nw: 0,
+                    ne: 0,
+                    sw: 4,
+                    se: 4,
+                },
+                bg,
+            );
             if Some(i) == hovered {
                 painter.rect_stroke(
                     *c,
@@ -999,13 +1029,14 @@ impl App {
                 Some(c) => c.label.clone(),
                 None => "waiting…".into(),
             };
-            painter.text(
-                c.min + Vec2::new(6.0, 2.0),
-                egui::Align2::LEFT_TOP,
+            let mut job = egui::text::LayoutJob::simple_singleline(
                 format!("{} {label}", i + 1),
                 egui::FontId::proportional(12.0),
                 Color32::from_gray(200),
             );
+            job.wrap = egui::text::TextWrapping::truncate_at_width(c.width() - 10.0);
+            let galley = painter.layout_job(job);
+            painter.galley(c.min + Vec2::new(6.0, 2.0), galley, Color32::from_gray(200));
             let foot = Rect::from_min_max(
                 Pos2::new(c.min.x + 4.0, c.max.y - footer + 2.0),
                 c.max - Vec2::new(4.0, 2.0),
@@ -1076,6 +1107,7 @@ impl App {
             return scene;
         };
         let t = self.play.time;
+        let engine = self.engine().unwrap_or(EngineKind::Generate);
         for (i, view) in views.iter().enumerate() {
             let bones_start = scene.instances.len() as u32;
             let cand = g.candidates.get(i).and_then(|c| c.as_ref());
@@ -1128,8 +1160,13 @@ impl App {
                 rect: *view,
                 uniform: CellUniform {
                     view_proj,
+                    inv_view_proj: crate::render::invert(&view_proj).unwrap_or_default(),
                     eye: [eye[0], eye[1], eye[2], 1.0],
                     floor: [focus[0], floor_y, focus[2], height * 3.5],
+                    bg: {
+                        let c = self.cell_color(engine, i).to_normalized_gamma_f32();
+                        [c[0], c[1], c[2], 1.0]
+                    },
                 },
                 bones: bones_start..joints_start,
                 joints: joints_start..end,

@@ -276,7 +276,11 @@ impl Worker {
             Command::ListMotions => self.list_motions().await,
             Command::Create(req) => self.create(*req).await,
             Command::Resume { session_id, secret } => {
-                self.current = Some(pb::SessionRef { session_id, secret });
+                self.current = Some(pb::SessionRef {
+                    session_id,
+                    secret,
+                    ..Default::default()
+                });
                 match self.refresh().await {
                     Ok(()) => self.stream(None).await,
                     Err(e) => {
@@ -290,8 +294,11 @@ impl Worker {
                     .retry("Listing saved sessions", |mut s, _| {
                         let refs = refs.clone();
                         async move {
-                            s.list_sessions(pb::ListSessionsRequest { sessions: refs })
-                                .await
+                            s.list_sessions(pb::ListSessionsRequest {
+                                sessions: refs,
+                                ..Default::default()
+                            })
+                            .await
                         }
                     })
                     .await;
@@ -315,6 +322,7 @@ impl Worker {
                         let req = pb::SessionRef {
                             session_id: session_id.clone(),
                             secret: secret.clone(),
+                            ..Default::default()
                         };
                         async move { s.delete_session(req).await }
                     })
@@ -342,7 +350,7 @@ impl Worker {
             }
             None => {
                 let mut l = self.library.clone();
-                l.list_motions(pb::ListMotionsRequest {})
+                l.list_motions(pb::ListMotionsRequest::default())
                     .await
                     .map(|_| None)
             }
@@ -371,7 +379,7 @@ impl Worker {
     async fn list_motions(&mut self) -> Result<(), String> {
         let resp = self
             .retry("Listing motions", |_, mut l| async move {
-                l.list_motions(pb::ListMotionsRequest {}).await
+                l.list_motions(pb::ListMotionsRequest::default()).await
             })
             .await?;
         self.emit(Event::Motions(resp.into_inner().motions));
@@ -392,6 +400,7 @@ impl Worker {
         self.current = Some(pb::SessionRef {
             session_id: state.session_id.clone(),
             secret: resp.secret.clone(),
+            ..Default::default()
         });
         self.emit(Event::Session {
             state: Box::new(state),
@@ -428,6 +437,7 @@ impl Worker {
                 secret: r.secret.clone(),
                 generation_id,
                 max_frames_per_chunk: 0,
+                ..Default::default()
             };
             let mut s = self.sessions.clone();
             let attempt: Result<(), Status> = async {
@@ -486,6 +496,7 @@ impl Worker {
             generation_id,
             scores,
             levels,
+            ..Default::default()
         };
         let result = self
             .retry("Rating the generation", |mut s, _| {
@@ -512,6 +523,7 @@ impl Worker {
             session_id: r.session_id.clone(),
             secret: r.secret.clone(),
             generation_id,
+            ..Default::default()
         };
         let info = self
             .retry("Branching", |mut s, _| {
@@ -536,6 +548,7 @@ impl Worker {
             secret: r.secret.clone(),
             generation_id,
             candidate_index,
+            ..Default::default()
         };
         let resp = self
             .retry("Exporting the candidate", |mut s, _| {

@@ -227,6 +227,11 @@ impl eframe::App for Window {
         // Evolve-to-first-frame figure shown in the top bar.
         self.0.frame_done();
     }
+
+    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
+        // Opaque: the grid's panel is not filled again over the clear.
+        visuals.panel_fill.to_normalized_gamma_f32()
+    }
 }
 
 /// Offscreen: a seeded session, rendered without a window.
@@ -448,11 +453,16 @@ fn bench(
     for _ in 0..5 {
         off.frame(app, Vec::new(), 1.0 / 60.0);
     }
+    // One frame in flight, as a swapchain allows: the CPU builds frame n+1 while the
+    // GPU draws frame n.
+    off.pipelined = true;
     let start = Instant::now();
     for _ in 0..n {
         off.frame(app, Vec::new(), 1.0 / 60.0);
     }
+    off.finish();
     let secs = start.elapsed().as_secs_f64();
+    off.pipelined = false;
     println!(
         "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {}",
         off.size[0], off.size[1], app.frame.triangles

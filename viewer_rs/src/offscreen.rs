@@ -40,6 +40,9 @@ pub struct Offscreen {
     pub size: [u32; 2],
     pub ctx: egui::Context,
     time: f64,
+    /// Wait only for the previous frame (throughput) instead of this one (latency).
+    pub pipelined: bool,
+    in_flight: Option<wgpu::SubmissionIndex>,
 }
 
 impl Offscreen {
@@ -112,6 +115,8 @@ impl Offscreen {
             size: [width, height],
             ctx,
             time: 0.0,
+            pipelined: false,
+            in_flight: None,
         })
     }
 
@@ -189,12 +194,29 @@ impl Offscreen {
             self.renderer.render(&mut pass, &jobs, &screen);
         }
         cmds.push(enc.finish());
-        self.queue.submit(cmds);
+        let index = self.queue.submit(cmds);
         for id in &out.textures_delta.free {
             self.renderer.free_texture(id);
         }
-        let _ = self.device.poll(wgpu::PollType::wait_indefinitely());
+        let wait = if self.pipelined {
+            self.in_flight.replace(index)
+        } else {
+            self.in_flight = None;
+            Some(index)
+        };
+        if let Some(i) = wait {
+            let _ = self.device.poll(wgpu::PollType::Wait {
+                submission_index: Some(i),
+                timeout: None,
+            });
+        }
         app.frame_done();
+    }
+
+    /// Waits for every frame submitted so far.
+    pub fn finish(&mut self) {
+        self.in_flight = None;
+        let _ = self.device.poll(wgpu::PollType::wait_indefinitely());
     }
 
     /// Reads the last frame back as RGBA rows.

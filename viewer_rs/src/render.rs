@@ -42,8 +42,10 @@ pub struct Instance {
 #[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
 pub struct CellUniform {
     pub view_proj: Mat4,
+    pub inv_view_proj: Mat4,
     pub eye: [f32; 4],
     pub floor: [f32; 4],
+    pub bg: [f32; 4],
 }
 
 #[repr(C)]
@@ -75,7 +77,7 @@ impl Scene {
         let sph = sphere_triangles() as u64;
         self.cells
             .iter()
-            .map(|c| 2 + c.bones.len() as u64 * cyl + c.joints.len() as u64 * sph)
+            .map(|c| 1 + c.bones.len() as u64 * cyl + c.joints.len() as u64 * sph)
             .sum()
     }
 }
@@ -228,7 +230,7 @@ impl Renderer3d {
                 buffers: &[],
             },
             primitive: wgpu::PrimitiveState::default(),
-            // The floor does not hide feet that dip below it, nor write depth.
+            // A background: it neither writes depth nor hides feet that dip below it.
             depth_stencil: Some(depth(false)),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {
@@ -237,14 +239,7 @@ impl Renderer3d {
                 compilation_options: Default::default(),
                 targets: &[Some(wgpu::ColorTargetState {
                     format: color,
-                    blend: Some(wgpu::BlendState {
-                        color: wgpu::BlendComponent {
-                            src_factor: wgpu::BlendFactor::SrcAlpha,
-                            dst_factor: wgpu::BlendFactor::OneMinusSrcAlpha,
-                            operation: wgpu::BlendOperation::Add,
-                        },
-                        alpha: wgpu::BlendComponent::OVER,
-                    }),
+                    blend: None,
                     write_mask: wgpu::ColorWrites::ALL,
                 })],
             }),
@@ -357,8 +352,13 @@ impl Renderer3d {
             }
             pass.set_viewport(x0, y0, x1 - x0, y1 - y0, 0.0, 1.0);
             pass.set_scissor_rect(sx0, sy0, sx1 - sx0, sy1 - sy0);
-            pass.set_pipeline(&self.floor_pipeline);
-            pass.draw(0..6, i as u32..i as u32 + 1);
+            if std::env::var_os("IEC_NOFLOOR").is_none() {
+                pass.set_pipeline(&self.floor_pipeline);
+                pass.draw(0..3, i as u32..i as u32 + 1);
+            }
+            if std::env::var_os("IEC_NOMESH").is_some() {
+                continue;
+            }
             pass.set_pipeline(&self.mesh_pipeline);
             if !c.bones.is_empty() {
                 pass.draw_indexed(self.cyl_indices.clone(), self.cyl_base, c.bones.clone());
@@ -431,6 +431,44 @@ pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
         }
     }
     r
+}
+
+/// General 4x4 inverse (column-major), by cofactors; None when singular.
+pub fn invert(m: &Mat4) -> Option<Mat4> {
+    // Flatten row-major: a[r*4+c] = m[c][r].
+    let mut a = [0.0f64; 16];
+    for c in 0..4 {
+        for r in 0..4 {
+            a[r * 4 + c] = m[c][r] as f64;
+        }
+    }
+    let mut inv = [0.0f64; 16];
+    let minor = |r0: usize, c0: usize| -> f64 {
+        let rows: Vec<usize> = (0..4).filter(|&r| r != r0).collect();
+        let cols: Vec<usize> = (0..4).filter(|&c| c != c0).collect();
+        let e = |i: usize, j: usize| a[rows[i] * 4 + cols[j]];
+        e(0, 0) * (e(1, 1) * e(2, 2) - e(1, 2) * e(2, 1))
+            - e(0, 1) * (e(1, 0) * e(2, 2) - e(1, 2) * e(2, 0))
+            + e(0, 2) * (e(1, 0) * e(2, 1) - e(1, 1) * e(2, 0))
+    };
+    for r in 0..4 {
+        for c in 0..4 {
+            let sign = if (r + c) % 2 == 0 { 1.0 } else { -1.0 };
+            // inverse = adjugate / det; adjugate is the transposed cofactor matrix.
+            inv[c * 4 + r] = sign * minor(r, c);
+        }
+    }
+    let det: f64 = (0..4).map(|c| a[c] * inv[c * 4]).sum();
+    if det.abs() < 1e-30 {
+        return None;
+    }
+    let mut out = [[0.0f32; 4]; 4];
+    for c in 0..4 {
+        for r in 0..4 {
+            out[c][r] = (inv[r * 4 + c] / det) as f32;
+        }
+    }
+    Some(out)
 }
 
 /// Right-handed view matrix, column-major.
@@ -545,6 +583,19 @@ mod tests {
         }
         // Head above feet on screen.
         assert!(apply(&vp, [2.0, 1.7, -1.0])[1] > apply(&vp, [2.0, 0.0, -1.0])[1]);
+    }
+
+    #[test]
+    fn inverse_undoes_the_camera() {
+        let (vp, _) = Orbit::default().cell_camera([0.5, 0.0, 0.2], 1.7, 0.0, 1.3);
+        let inv = invert(&vp).unwrap();
+        let id = mul(&vp, &inv);
+        for (c, col) in id.iter().enumerate() {
+            for (r, v) in col.iter().enumerate() {
+                let want = if r == c { 1.0 } else { 0.0 };
+                assert!((v - want).abs() < 1e-3, "{id:?}");
+            }
+        }
     }
 
     #[test]

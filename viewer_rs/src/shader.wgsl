@@ -3,9 +3,13 @@
 
 struct Cell {
     view_proj: mat4x4<f32>,
+    inv_view_proj: mat4x4<f32>,
     eye: vec4<f32>,
     // x, z: floor centre; y: floor height; w: half extent (metres)
     floor: vec4<f32>,
+    // the cell's background, which the floor is mixed into (no blending: cheaper on
+    // software rasterisers)
+    bg: vec4<f32>,
 };
 
 struct Globals {
@@ -19,7 +23,7 @@ struct Inst {
     @location(2) a: vec4<f32>,     // xyz: start, w: radius at start
     @location(3) b: vec4<f32>,     // xyz: end, w: radius at end
     @location(4) color: vec4<f32>,
-    @location(5) meta: vec4<u32>,  // x: cell, y: 0 bone (cylinder) / 1 joint (sphere)
+    @location(5) info: vec4<u32>,  // x: cell, y: 0 bone (cylinder) / 1 joint (sphere)
 };
 
 struct VOut {
@@ -34,7 +38,7 @@ struct VOut {
 fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst) -> VOut {
     var world: vec3<f32>;
     var normal: vec3<f32>;
-    if (inst.meta.y == 1u) {
+    if (inst.info.y == 1u) {
         world = inst.a.xyz + pos * inst.a.w;
         normal = nrm;
     } else {
@@ -52,19 +56,14 @@ fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst)
         world = inst.a.xyz + axis * pos.y + (u * pos.x + w * pos.z) * r;
         normal = u * nrm.x + w * nrm.z;
     }
-    let cell = g.cells[inst.meta.x];
+    let cell = g.cells[inst.info.x];
     var o: VOut;
     o.clip = cell.view_proj * vec4<f32>(world, 1.0);
     o.world = world;
     o.normal = normal;
     o.color = inst.color.rgb;
-    o.cell = inst.meta.x;
+    o.cell = inst.info.x;
     return o;
-}
-
-fn to_display(c: vec3<f32>) -> vec3<f32> {
-    // egui's framebuffer is gamma space: light in linear, then encode.
-    return pow(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0 / 2.2));
 }
 
 @fragment
@@ -73,34 +72,37 @@ fn fs_mesh(v: VOut) -> @location(0) vec4<f32> {
     let l = normalize(g.light.xyz);
     let eye = g.cells[v.cell].eye.xyz;
     let view = normalize(eye - v.world);
-    let albedo = pow(v.color, vec3<f32>(2.2));
-    let hemi = mix(vec3<f32>(0.18, 0.16, 0.15), vec3<f32>(0.42, 0.45, 0.5), n.y * 0.5 + 0.5);
-    let diffuse = max(dot(n, l), 0.0) * vec3<f32>(0.95, 0.92, 0.85);
+    // Shaded directly in egui's gamma-space framebuffer: a cheap approximation of
+    // linear lighting that keeps the fragment cost low on software rasterisers.
+    let hemi = mix(vec3<f32>(0.38, 0.35, 0.33), vec3<f32>(0.62, 0.64, 0.68), n.y * 0.5 + 0.5);
+    let diffuse = max(dot(n, l), 0.0) * 0.55;
     let h = normalize(l + view);
-    let spec = pow(max(dot(n, h), 0.0), 32.0) * 0.25;
-    let rim = pow(1.0 - max(dot(n, view), 0.0), 3.0) * 0.15;
-    let c = albedo * (hemi + diffuse) + vec3<f32>(spec + rim);
-    return vec4<f32>(to_display(c), 1.0);
+    let s = max(dot(n, h), 0.0);
+    let s2 = s * s;
+    let s4 = s2 * s2;
+    let spec = s4 * s4 * s4 * 0.22;
+    let f = 1.0 - max(dot(n, view), 0.0);
+    let rim = f * f * f * 0.12;
+    let c = v.color * (hemi + vec3<f32>(diffuse)) + vec3<f32>(spec + rim);
+    return vec4<f32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
 }
 
 struct FOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) world: vec3<f32>,
+    @location(0) ndc: vec2<f32>,
     @location(1) @interpolate(flat) cell: u32,
 };
 
+// The floor pass paints the whole view of a cell, so egui need not fill it first: the
+// background, and where the view ray meets the floor plane, a fading grid.
 @vertex
 fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) -> FOut {
-    var corners = array<vec2<f32>, 6>(
-        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
-        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
+    var corners = array<vec2<f32>, 3>(
+        vec2<f32>(-1.0, -1.0), vec2<f32>(3.0, -1.0), vec2<f32>(-1.0, 3.0),
     );
-    let cell = g.cells[ci];
-    let c = corners[vi] * cell.floor.w;
-    let world = vec3<f32>(cell.floor.x + c.x, cell.floor.y, cell.floor.z + c.y);
     var o: FOut;
-    o.clip = cell.view_proj * vec4<f32>(world, 1.0);
-    o.world = world;
+    o.ndc = corners[vi];
+    o.clip = vec4<f32>(corners[vi], 1.0, 1.0);
     o.cell = ci;
     return o;
 }
@@ -108,12 +110,28 @@ fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) ->
 @fragment
 fn fs_floor(v: FOut) -> @location(0) vec4<f32> {
     let cell = g.cells[v.cell];
-    let p = v.world.xz * 2.0; // lines every half metre
-    let fw = max(fwidth(p), vec2<f32>(1e-4));
-    let grid = abs(fract(p - 0.5) - 0.5) / fw;
-    let line = 1.0 - min(min(grid.x, grid.y), 1.0);
-    let r = length(v.world.xz - cell.floor.xz) / cell.floor.w;
-    let fade = clamp(1.0 - r, 0.0, 1.0);
-    let alpha = (0.12 + 0.5 * line) * fade;
-    return vec4<f32>(vec3<f32>(0.62, 0.66, 0.72), alpha);
+    let near = cell.inv_view_proj * vec4<f32>(v.ndc, 0.0, 1.0);
+    let far = cell.inv_view_proj * vec4<f32>(v.ndc, 1.0, 1.0);
+    let a = near.xyz / near.w;
+    let b = far.xyz / far.w;
+    let dy = b.y - a.y;
+    var c = cell.bg.rgb;
+    if (abs(dy) > 1e-6) {
+        let t = (cell.floor.y - a.y) / dy;
+        if (t > 0.0 && t < 1.0) {
+            let world = a + (b - a) * t;
+            let p = world.xz * 2.0; // lines every half metre
+            let fw = max(fwidth(p), vec2<f32>(1e-4));
+            let grid = abs(fract(p - 0.5) - 0.5) / fw;
+            let line = 1.0 - min(min(grid.x, grid.y), 1.0);
+            let r = length(world.xz - cell.floor.xz) / cell.floor.w;
+            let fade = clamp(1.0 - r, 0.0, 1.0);
+            let alpha = (0.12 + 0.45 * line) * fade;
+            c = mix(c, vec3<f32>(0.62, 0.66, 0.72), alpha);
+            // A soft contact shadow under the character.
+            let sh = clamp(1.0 - r * 9.0, 0.0, 1.0);
+            c = c * (1.0 - 0.35 * sh * sh);
+        }
+    }
+    return vec4<f32>(c, 1.0);
 }
