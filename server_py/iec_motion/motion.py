@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from . import rotations as rot
-from .kinematics import forward_kinematics
+from .kinematics import positions_from_channels
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
@@ -166,10 +166,7 @@ class Motion:
 
     def positions(self) -> np.ndarray:
         """(F, J, 3) world positions in file units, End Sites included."""
-        positions, _ = forward_kinematics(
-            self.parents, self.local_rotation_matrices(), self.local_translations()
-        )
-        return positions
+        return positions_from_channels(self.parents, self.offsets, self.channels, self.values)
 
     def rest_positions(self) -> np.ndarray:
         """(J, 3) joint positions from OFFSETs alone (no rotations, root at the origin)."""
