@@ -51,8 +51,14 @@ async def stream_bytes(stub: rpc.SessionServiceStub, sid: str, secret: str, gen:
     return total
 
 
-async def user(i: int, engine: str, stub: rpc.SessionServiceStub, args: argparse.Namespace,
-               latencies: list[float], volume: list[int]) -> None:
+async def user(
+    i: int,
+    engine: str,
+    stub: rpc.SessionServiceStub,
+    args: argparse.Namespace,
+    latencies: list[float],
+    volume: list[int],
+) -> None:
     rng = np.random.default_rng([args.seed, i])
     created = await stub.CreateSession(REQUESTS[engine](1000 + i))
     sid, secret = created.session.session_id, created.secret
@@ -86,19 +92,27 @@ async def main_async(args: argparse.Namespace, address: str) -> None:
         latencies: list[float] = []
         volume: list[int] = []
         t0 = time.perf_counter()
-        await asyncio.gather(*(
-            user(i, args.engines[i % len(args.engines)], stub, args, latencies, volume)
-            for i in range(args.sessions)
-        ))
+        await asyncio.gather(
+            *(
+                user(i, args.engines[i % len(args.engines)], stub, args, latencies, volume)
+                for i in range(args.sessions)
+            )
+        )
         wall = time.perf_counter() - t0
     lat = np.array(latencies) * 1000
-    print(f"{args.sessions} sessions x {args.rounds} rounds ({', '.join(args.engines)}), "
-          f"think {args.think:.1f} s, wall {wall:.1f} s")
-    print(f"rate-to-last-candidate latency: p50 {np.percentile(lat, 50):.0f} ms, "
-          f"p99 {np.percentile(lat, 99):.0f} ms, max {lat.max():.0f} ms "
-          f"(target p99 <= 200 ms: {'met' if np.percentile(lat, 99) <= 200 else 'NOT met'})")
-    print(f"candidates streamed: {sum(volume) / wall / 1e6:.2f} MB/s "
-          f"({sum(volume) / 1e6:.1f} MB, mean generation {statistics.mean(volume) / 1e3:.0f} kB)")
+    print(
+        f"{args.sessions} sessions x {args.rounds} rounds ({', '.join(args.engines)}), "
+        f"think {args.think:.1f} s, wall {wall:.1f} s"
+    )
+    print(
+        f"rate-to-last-candidate latency: p50 {np.percentile(lat, 50):.0f} ms, "
+        f"p99 {np.percentile(lat, 99):.0f} ms, max {lat.max():.0f} ms "
+        f"(target p99 <= 200 ms: {'met' if np.percentile(lat, 99) <= 200 else 'NOT met'})"
+    )
+    print(
+        f"candidates streamed: {sum(volume) / wall / 1e6:.2f} MB/s "
+        f"({sum(volume) / 1e6:.1f} MB, mean generation {statistics.mean(volume) / 1e3:.0f} kB)"
+    )
 
 
 def main() -> int:
@@ -119,6 +133,7 @@ def main() -> int:
         asyncio.run(main_async(args, address))
         if local is not None:
             import resource  # noqa: F401 - unix only; CPU of the child below
+
             cpu = _child_cpu(local.proc.pid)
             if cpu is not None:
                 print(f"server CPU time: {cpu:.1f} s")

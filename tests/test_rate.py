@@ -33,9 +33,23 @@ def api(server: Server) -> Iterator[rate.Api]:
 def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
     proc = subprocess.run(
-        [sys.executable, "-m", "iec_motion", "rate", "--engine", "edit", "--generations", "3",
-         "--seed", "4", "--json"],
-        capture_output=True, text=True, timeout=300, env=env,
+        [
+            sys.executable,
+            "-m",
+            "iec_motion",
+            "rate",
+            "--engine",
+            "edit",
+            "--generations",
+            "3",
+            "--seed",
+            "4",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
     )
     assert proc.returncode == 0, proc.stderr
     lines = [json.loads(x) for x in proc.stdout.splitlines()]
@@ -47,15 +61,17 @@ def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
 
 def test_edit_rates_towards_hidden_weights(api: rate.Api) -> None:
     # Hidden weights drawn from the seed: random candidates are clearly less than 1.
-    settings = rate.Settings(engine="edit", generations=2, seed=5, motion="cmu/mb/02_01",
-                             target=None)
+    settings = rate.Settings(
+        engine="edit", generations=2, seed=5, motion="cmu/mb/02_01", target=None
+    )
     records = list(rate.run(api, settings))
     assert len(records) == 2 and 0 < records[0]["best_similarity"] < 1
 
 
 def test_retrieve_target_is_found_with_similarity_one(api: rate.Api) -> None:
-    settings = rate.Settings(engine="retrieve", generations=12, seed=3, target="fair/dab",
-                             population=4, stop_at=0.999999)
+    settings = rate.Settings(
+        engine="retrieve", generations=12, seed=3, target="fair/dab", population=4, stop_at=0.999999
+    )
     records = list(rate.run(api, settings))
     found = [r for r in records if "target_rank" in r]
     assert found, records

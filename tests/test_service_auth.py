@@ -28,25 +28,24 @@ def token_server(tmp_path_factory: pytest.TempPathFactory, cache: Path) -> Itera
         yield s
 
 
+def _refused(address: str, token: str | None) -> None:
+    c = Client(address, token=token)
+    md = c.metadata
+    health = health_pb2_grpc.HealthStub(c.channel)
+    calls = [
+        lambda: c.library.ListMotions(pb.ListMotionsRequest(), metadata=md),
+        # Streaming calls and the health service are checked too.
+        lambda: c.library.StreamMotion(pb.StreamMotionRequest(motion_id="fair/dab"), metadata=md),
+        lambda: health.Check(health_pb2.HealthCheckRequest(), metadata=md),
+    ]
+    for call in calls:
+        assert status_of(call) == grpc.StatusCode.UNAUTHENTICATED
+    c.close()
+
+
 def test_calls_without_or_with_a_wrong_token_are_unauthenticated(token_server: Server) -> None:
     for token in (None, "wrong", TOKEN + "x"):
-        c = Client(token_server.address, token=token)
-        assert (
-            status_of(lambda c=c: c.library.ListMotions(pb.ListMotionsRequest(), metadata=c.metadata))
-            == grpc.StatusCode.UNAUTHENTICATED
-        )
-        # Streaming calls and the health service are checked too.
-        req = pb.StreamMotionRequest(motion_id="fair/dab")
-        assert (
-            status_of(lambda c=c: c.library.StreamMotion(req, metadata=c.metadata))
-            == grpc.StatusCode.UNAUTHENTICATED
-        )
-        health = health_pb2_grpc.HealthStub(c.channel)
-        assert (
-            status_of(lambda h=health, c=c: h.Check(health_pb2.HealthCheckRequest(), metadata=c.metadata))
-            == grpc.StatusCode.UNAUTHENTICATED
-        )
-        c.close()
+        _refused(token_server.address, token)
 
 
 def test_the_right_token_works(token_server: Server) -> None:
@@ -70,9 +69,22 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=str(SERVER_PY))
     env.pop("IEC_MOTION_TOKEN", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "iec_motion", "serve", "--host", "0.0.0.0", "--port", "0",
-         "--data-dir", str(tmp_path)],
-        capture_output=True, text=True, env=env, timeout=60,
+        [
+            sys.executable,
+            "-m",
+            "iec_motion",
+            "serve",
+            "--host",
+            "0.0.0.0",
+            "--port",
+            "0",
+            "--data-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
     )
     assert proc.returncode == 2
     assert "needs a token" in proc.stderr and "listening" not in proc.stdout
@@ -81,21 +93,40 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path: Path) -> None:
 def _self_signed(folder: Path) -> tuple[Path, Path]:
     cert, key = folder / "cert.pem", folder / "key.pem"
     subprocess.run(
-        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
-         "-subj", "/CN=localhost", "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1",
-         "-keyout", str(key), "-out", str(cert)],
-        check=True, capture_output=True, timeout=60,
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=localhost",
+            "-addext",
+            "subjectAltName=DNS:localhost,IP:127.0.0.1",
+            "-keyout",
+            str(key),
+            "-out",
+            str(cert),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=60,
     )
     return cert, key
 
 
-@pytest.mark.skipif(not any(
-    (Path(p) / "openssl").is_file() for p in os.environ.get("PATH", "").split(os.pathsep)
-), reason="openssl is needed to make a test certificate")
+@pytest.mark.skipif(
+    not any((Path(p) / "openssl").is_file() for p in os.environ.get("PATH", "").split(os.pathsep)),
+    reason="openssl is needed to make a test certificate",
+)
 def test_tls(tmp_path: Path, cache: Path) -> None:
     cert, key = _self_signed(tmp_path)
-    with Server(tmp_path / "d", "--tls-cert", str(cert), "--tls-key", str(key),
-                cache_dir=cache) as s:
+    with Server(
+        tmp_path / "d", "--tls-cert", str(cert), "--tls-key", str(key), cache_dir=cache
+    ) as s:
         creds = grpc.ssl_channel_credentials(root_certificates=cert.read_bytes())
         channel = grpc.secure_channel(s.address, creds)
         from iec_motion.proto import iec_motion_pb2_grpc as rpc

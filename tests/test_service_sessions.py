@@ -119,7 +119,9 @@ def test_engine_end_to_end(client: Client, kind: str) -> None:
     rng = np.random.default_rng(0)
     info = client.sessions.Rate(
         pb.RateRequest(
-            session_id=sid, secret=secret, generation_id=0,
+            session_id=sid,
+            secret=secret,
+            generation_id=0,
             **ratings_for(state, gen0.candidate_count, rng),
         )
     )
@@ -139,7 +141,9 @@ def test_engine_end_to_end(client: Client, kind: str) -> None:
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(first, copy, strict=True))
     client.sessions.Rate(
         pb.RateRequest(
-            session_id=sid, secret=secret, generation_id=2,
+            session_id=sid,
+            secret=secret,
+            generation_id=2,
             **ratings_for(state, branch.candidate_count, rng),
         )
     )
@@ -149,9 +153,10 @@ def test_engine_end_to_end(client: Client, kind: str) -> None:
     motion = bvh.loads(exported.bvh)
     assert exported.filename.endswith(".bvh") and motion.num_frames > 0
     client.sessions.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
-    assert status_of(
-        lambda: client.sessions.GetSession(pb.SessionRef(session_id=sid, secret=secret))
-    ) == grpc.StatusCode.NOT_FOUND
+    assert (
+        status_of(lambda: client.sessions.GetSession(pb.SessionRef(session_id=sid, secret=secret)))
+        == grpc.StatusCode.NOT_FOUND
+    )
 
 
 def test_sigkill_restart_resume_identical(tmp_path: Path, cache: Path) -> None:
@@ -168,7 +173,9 @@ def test_sigkill_restart_resume_identical(tmp_path: Path, cache: Path) -> None:
                 gen = state.generations[state.current_generation_id]
                 c.sessions.Rate(
                     pb.RateRequest(
-                        session_id=sid, secret=secret, generation_id=gen.generation_id,
+                        session_id=sid,
+                        secret=secret,
+                        generation_id=gen.generation_id,
                         **ratings_for(state, gen.candidate_count, rng),
                     )
                 )
@@ -190,7 +197,9 @@ def test_sigkill_restart_resume_identical(tmp_path: Path, cache: Path) -> None:
             gen = after.generations[after.current_generation_id]
             nxt = c.sessions.Rate(
                 pb.RateRequest(
-                    session_id=sid, secret=secret, generation_id=gen.generation_id,
+                    session_id=sid,
+                    secret=secret,
+                    generation_id=gen.generation_id,
                     **ratings_for(after, gen.candidate_count, rng),
                 )
             )
@@ -239,8 +248,9 @@ def test_invalid_argument(client: Client) -> None:
             client.sessions.Rate(req)
         assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     # A refused rating changes nothing: the generation can still be rated.
-    client.sessions.Rate(pb.RateRequest(session_id=sid, secret=secret, generation_id=0,
-                                        scores=[3] * n))
+    client.sessions.Rate(
+        pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=[3] * n)
+    )
 
 
 def test_not_found(client: Client) -> None:
@@ -267,8 +277,9 @@ def test_failed_precondition_rating_a_non_current_generation(client: Client) -> 
     created = create(client, "edit")
     sid, secret = created.session.session_id, created.secret
     n = created.session.generations[0].candidate_count
-    client.sessions.Rate(pb.RateRequest(session_id=sid, secret=secret, generation_id=0,
-                                        scores=[5] + [1] * (n - 1)))
+    client.sessions.Rate(
+        pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=[5] + [1] * (n - 1))
+    )
     again = pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=[3] * n)
     with pytest.raises(grpc.RpcError) as err:
         client.sessions.Rate(again)

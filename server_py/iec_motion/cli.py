@@ -1,9 +1,9 @@
 """`iec-motion`: serve the API, run the simulated rater, or start everything for a person.
 
-    iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir DIR]
-                     [--token T] [--tls-cert F --tls-key F]
-    iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
-    iec-motion run      # local server + the viewer; the server stops when the viewer exits
+iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir DIR]
+                 [--token T] [--tls-cert F --tls-key F]
+iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
+iec-motion run      # local server + the viewer; the server stops when the viewer exits
 """
 
 from __future__ import annotations
@@ -18,6 +18,10 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .service.server import ServerConfig
 
 MiB = 1 << 20
 
@@ -51,8 +55,11 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--library", type=Path, default=None, help="folder of BVH files")
     p.add_argument("--data-dir", type=Path, default=None, help="sessions, uploads, caches")
     p.add_argument(
-        "--cache-dir", type=Path, default=None, help="parsed motions, engine tables "
-        "(default DATA_DIR/cache); safe to share between servers"
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="parsed motions, engine tables "
+        "(default DATA_DIR/cache); safe to share between servers",
     )
     p.add_argument(
         "--token",
@@ -67,7 +74,7 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-level", default="WARNING")
 
 
-def _config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _config(args: argparse.Namespace) -> ServerConfig:
     from .service.server import TOKEN_ENV, ServerConfig
 
     return ServerConfig(

@@ -72,8 +72,14 @@ def collect(chunks: Iterator[Any]) -> tuple[int, list[Shown]]:
         if c.HasField("header"):
             h = c.header
             shown[c.candidate_index] = Shown(
-                c.candidate_index, h.label, h.motion_id, h.start_time, h.end_time,
-                h.frame_time, h.skeleton, np.zeros((0,)),
+                c.candidate_index,
+                h.label,
+                h.motion_id,
+                h.start_time,
+                h.end_time,
+                h.frame_time,
+                h.skeleton,
+                np.zeros((0,)),
             )
             parts[c.candidate_index] = []
         else:
@@ -165,7 +171,10 @@ class LibraryProfile:
 
     @classmethod
     def fetch(cls, api: Api, profiler: Profiler) -> LibraryProfile:
-        ids = [m.id for m in api.library.ListMotions(api.pb.ListMotionsRequest(), metadata=api.md).motions]
+        ids = [
+            m.id
+            for m in api.library.ListMotions(api.pb.ListMotionsRequest(), metadata=api.md).motions
+        ]
         feats = {}
         for motion_id in ids:
             try:
@@ -320,8 +329,11 @@ class Settings:
 def session_request(api: Api, s: Settings, motion_ids: list[str]) -> Any:
     pb = api.pb
     req = pb.CreateSessionRequest(
-        engine={"generate": pb.ENGINE_GENERATE, "edit": pb.ENGINE_EDIT,
-                "retrieve": pb.ENGINE_RETRIEVE}[s.engine],
+        engine={
+            "generate": pb.ENGINE_GENERATE,
+            "edit": pb.ENGINE_EDIT,
+            "retrieve": pb.ENGINE_RETRIEVE,
+        }[s.engine],
         seed=s.seed,
         ga=pb.GaOptions(preset=s.preset, population=s.population),
     )
@@ -336,8 +348,9 @@ def session_request(api: Api, s: Settings, motion_ids: list[str]) -> Any:
     return req
 
 
-def run(api: Api, s: Settings, profile: LibraryProfile | None = None,
-        profiler: Profiler | None = None) -> Iterator[dict[str, Any]]:
+def run(
+    api: Api, s: Settings, profile: LibraryProfile | None = None, profiler: Profiler | None = None
+) -> Iterator[dict[str, Any]]:
     """Create a session and rate it; yield one record a generation shown."""
     if s.engine not in ENGINES:
         raise ValueError(f"--engine must be one of {ENGINES}")
@@ -407,8 +420,19 @@ class LocalServer:
         from .library import default_cache_dir
 
         data = data_dir or Path(self._tmp.name)
-        cmd = [sys.executable, "-m", "iec_motion", "serve", "--port", "0",
-               "--data-dir", str(data), "--cache-dir", str(default_cache_dir()), *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "iec_motion",
+            "serve",
+            "--port",
+            "0",
+            "--data-dir",
+            str(data),
+            "--cache-dir",
+            str(default_cache_dir()),
+            *extra,
+        ]
         env = dict(os.environ)
         src = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
@@ -455,8 +479,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="", choices=("", "default", "paper"))
     p.add_argument("--population", type=int, default=0)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--window-seconds", type=float, default=0.0,
-                   help="retrieve: search overlapping windows of this length")
+    p.add_argument(
+        "--window-seconds",
+        type=float,
+        default=0.0,
+        help="retrieve: search overlapping windows of this length",
+    )
     p.add_argument("--stop-at", type=float, default=None, help="stop at this similarity")
     p.add_argument("--json", action="store_true", help="one JSON line a generation")
 
@@ -465,9 +493,14 @@ def cmd_rate(args: argparse.Namespace) -> int:
     import grpc
 
     settings = Settings(
-        engine=args.engine, generations=args.generations, preset=args.preset,
-        seed=args.seed, target=args.target, motion=args.motion,
-        population=args.population, stop_at=args.stop_at,
+        engine=args.engine,
+        generations=args.generations,
+        preset=args.preset,
+        seed=args.seed,
+        target=args.target,
+        motion=args.motion,
+        population=args.population,
+        stop_at=args.stop_at,
         window_seconds=args.window_seconds,
     )
     local = None if args.server else LocalServer()
@@ -480,9 +513,11 @@ def cmd_rate(args: argparse.Namespace) -> int:
             else:
                 rank = record.get("target_rank")
                 extra = f", target shown at {rank}" if rank else ""
-                print(f"generation {record['generation']}: best similarity "
-                      f"{record['best_similarity']:.3f} after {record['ratings']} ratings{extra}",
-                      flush=True)
+                print(
+                    f"generation {record['generation']}: best similarity "
+                    f"{record['best_similarity']:.3f} after {record['ratings']} ratings{extra}",
+                    flush=True,
+                )
     except grpc.RpcError as exc:
         print(f"iec-motion rate: {exc.code().name}: {exc.details()}", file=sys.stderr)
         return 1

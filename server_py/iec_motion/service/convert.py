@@ -91,8 +91,9 @@ def motion_chunks(
     header.skeleton.CopyFrom(wire.skeleton)
     header.frame_time = wire.frame_time
     header.num_frames = wire.num_frames
-    common = dict(candidate_index=index, candidate_count=count, generation_id=generation_id)
-    yield pb.MotionChunk(header=header, **common)
+    yield pb.MotionChunk(
+        header=header, candidate_index=index, candidate_count=count, generation_id=generation_id
+    )
     step = frames_per_chunk(wire.num_joints, max_frames)
     frame_bytes = wire.num_joints * 12
     for first in range(0, wire.num_frames, step):
@@ -104,7 +105,9 @@ def motion_chunks(
                 num_joints=wire.num_joints,
                 positions=wire.positions[first * frame_bytes : (first + n) * frame_bytes],
             ),
-            **common,
+            candidate_index=index,
+            candidate_count=count,
+            generation_id=generation_id,
         )
 
 
@@ -214,9 +217,7 @@ def engine_options(request: pb.CreateSessionRequest, kind: str) -> dict[str, Any
 def ratings(kind: str, rating_kind: str, request: pb.RateRequest) -> list[Any]:
     if rating_kind == "levels":
         if request.scores:
-            raise ValueError(
-                f"a {kind} session takes levels (bad / normal / good), not scores"
-            )
+            raise ValueError(f"a {kind} session takes levels (bad / normal / good), not scores")
         names = []
         for i, level in enumerate(request.levels):
             if level not in LEVEL_NAMES:

@@ -341,9 +341,7 @@ class SessionServicer(rpc.SessionServiceServicer):
     ) -> pb.CreateSessionResponse:
         kind = convert.ENGINE_KINDS.get(request.engine)
         if kind is None:
-            raise ValueError(
-                "engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE"
-            )
+            raise ValueError("engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE")
         options = convert.engine_options(request, kind)
         overrides = convert.ga_overrides(request.ga)
         seed = request.seed if request.HasField("seed") else None
@@ -481,9 +479,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     ]
     interceptors = [TokenInterceptor(config.token)] if config.token else []
     server = grpc.aio.server(options=options, interceptors=interceptors)
-    rpc.add_LibraryServiceServicer_to_server(
-        LibraryServicer(library, sessions, config), server
-    )
+    rpc.add_LibraryServiceServicer_to_server(LibraryServicer(library, sessions, config), server)
     rpc.add_SessionServiceServicer_to_server(SessionServicer(sessions), server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)

@@ -106,9 +106,7 @@ class Sessions:
         try:
             engine = await self.run(base.restore, row.kind, self.library, state)
         except (ValueError, KeyError) as exc:
-            raise ga.PreconditionError(
-                f"session {row.id!r} cannot be restored: {exc}"
-            ) from exc
+            raise ga.PreconditionError(f"session {row.id!r} cannot be restored: {exc}") from exc
         loaded = Loaded(row, engine)
         self._remember(loaded)
         return loaded
@@ -117,9 +115,7 @@ class Sessions:
         self._cache[loaded.row.id] = loaded
         self._cache.move_to_end(loaded.row.id)
         while len(self._cache) > self.cache_size:
-            victim = next(
-                (k for k in self._cache if not self.lock(k).locked()), None
-            )
+            victim = next((k for k in self._cache if not self.lock(k).locked()), None)
             if victim is None:
                 break
             del self._cache[victim]
@@ -216,9 +212,7 @@ class Sessions:
             loaded = await self._loaded(row)
             try:
                 new_id = await self.run(loaded.engine.branch, generation_id)
-                await self.run(
-                    self.store.update, session_id, loaded.engine.state(), [new_id]
-                )
+                await self.run(self.store.update, session_id, loaded.engine.state(), [new_id])
             except (ValueError, LookupError, ga.PreconditionError):
                 raise
             except BaseException:

@@ -70,9 +70,7 @@ class Store:
             self._db.executescript(_SCHEMA)
             found = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if found is None:
-                self._db.execute(
-                    "INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),)
-                )
+                self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
             elif int(found[0]) != SCHEMA_VERSION:
                 raise ValueError(
                     f"{self.path} has session schema {found[0]}, this server reads "
@@ -105,9 +103,7 @@ class Store:
         head, gens = _split(state)
         wanted = set(generation_ids)
         with self._lock, self._transaction():
-            cur = self._db.execute(
-                "UPDATE sessions SET head=? WHERE id=?", (head, session_id)
-            )
+            cur = self._db.execute("UPDATE sessions SET head=? WHERE id=?", (head, session_id))
             if cur.rowcount != 1:
                 raise KeyError(f"session {session_id!r} is not in the store")
             self._put_generations(session_id, [g for g in gens if int(g["id"]) in wanted])
