@@ -10,16 +10,23 @@ engine does, resampled with noise so that the search sees realistic directions.
 
 from __future__ import annotations
 
-import argparse
-import tempfile
-import time
+import os
 
-import numpy as np
+# One BLAS thread: a product with 18 columns is memory-bound, and on a shared machine
+# OpenBLAS's threads wait on each other (10^5 rows: 0.4 ms with one thread, 16 ms with two
+# under load). Set OPENBLAS_NUM_THREADS to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from iec_motion import ops
-from iec_motion.engines import laban
-from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index
-from iec_motion.library import Library
+import argparse  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from iec_motion import ops  # noqa: E402
+from iec_motion.engines import laban  # noqa: E402
+from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index  # noqa: E402
+from iec_motion.library import Library  # noqa: E402
 
 TARGET_MS = 20.0
 
@@ -101,8 +108,12 @@ def main() -> None:
             one = _timeit(lambda s=search, q=query: s.nearest(q, 9), args.repeat)
             nine = _timeit(lambda s=search, q=gen: s.nearest(q, 80), max(5, args.repeat // 3))
             growth = "" if prev is None else f"  x{one / prev:.1f} for x10 rows"
-            mark = "" if n != 10**6 else (
-                f"  (target <= {TARGET_MS:.0f} ms: {'met' if one <= TARGET_MS else 'MISSED'})"
+            mark = (
+                ""
+                if n != 10**6
+                else (
+                    f"  (target <= {TARGET_MS:.0f} ms: {'met' if one <= TARGET_MS else 'MISSED'})"
+                )
             )
             print(
                 f"  {n:>9,} vectors: one query {one:7.3f} ms{growth}; "

@@ -193,16 +193,24 @@ def test_similarity_and_search(lib: Library) -> None:
         s.similarity("cmu/mb/02_01", "nope")
 
 
-def test_cosine_index_matches_brute_force() -> None:
-    rng = np.random.default_rng(0)
-    rows = rng.normal(size=(5000, 18))
+@pytest.mark.parametrize("n, k", [(5000, 9), (100_003, 9), (100_003, 80), (50, 50)])
+def test_cosine_index_matches_brute_force(n: int, k: int) -> None:
+    rng = np.random.default_rng(n + k)
+    rows = rng.normal(size=(n, 18))
+    # crowd the best matches of the first query into one block and the short last one
+    rows[1000:1100] = rows[1000:1100] * 0.01 + 1.0
+    rows[-3:] = 1.0
     rows /= np.linalg.norm(rows, axis=1, keepdims=True)
     index = CosineIndex(rows)
-    q = rng.normal(size=(3, 18))
+    q = np.vstack([np.ones(18), rng.normal(size=(2, 18))])
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    idx, sims = index.nearest(q, 9)
-    brute = np.argsort(-(q @ rows.T), axis=1)[:, :9]
-    np.testing.assert_array_equal(idx, brute)
+    idx, sims = index.nearest(q, k)
+    exact = (q @ rows.T).astype(np.float32)
+    for row in range(3):
+        expect = np.sort(exact[row])[::-1][:k]
+        np.testing.assert_allclose(sims[row], expect, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(exact[row, idx[row]], sims[row], rtol=1e-5, atol=1e-6)
+        assert len(set(idx[row].tolist())) == k
     assert np.all(np.diff(sims, axis=1) <= 0)
     with pytest.raises(ValueError, match="k must be"):
         index.nearest(q, 0)
