@@ -8,6 +8,7 @@ Run: python benchmarks/edit.py [--repeats N]
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -46,6 +47,17 @@ def time_ms(fn, repeats: int) -> list[float]:
     return out
 
 
+def cpu_ms(fn, repeats: int) -> float:
+    """Median CPU time of this process: on a shared, loaded machine the wall clock also
+    counts the time other processes held the cores."""
+    out = []
+    for _ in range(repeats):
+        start = time.process_time()
+        fn()
+        out.append((time.process_time() - start) * 1e3)
+    return statistics.median(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=30)
@@ -73,20 +85,24 @@ def main() -> None:
             assert len(genes) == 4
             session.build_candidates(genes)  # warm-up
             times = time_ms(lambda s=session, g=genes: s.build_candidates(g), args.repeats)
-            rows.append((name, session.band_count, prepare_ms, times))
-        print(f"{'variant':42s} {'fb':>3s} {'session start':>14s} {'4 candidates':>22s}")
-        for name, fb, prepare_ms, times in rows:
+            cpu = cpu_ms(lambda s=session, g=genes: s.build_candidates(g), args.repeats)
+            rows.append((name, session.band_count, prepare_ms, times, cpu))
+        print(f"load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print(f"{'variant':42s} {'fb':>3s} {'session start':>14s} {'4 candidates (wall)':>28s}")
+        for name, fb, prepare_ms, times, cpu in rows:
             med, best = statistics.median(times), min(times)
             print(
                 f"{name:42s} {fb:3d} {prepare_ms:11.0f} ms   median {med:6.1f} ms "
-                f"(best {best:5.1f})"
+                f"(best {best:5.1f}; cpu {cpu:5.1f})"
             )
         default_med = statistics.median(rows[0][3])
-        verdict = "meets" if default_med <= TARGET_MS else "MISSES"
-        print(
-            f"default: {default_med:.1f} ms for 4 candidates, "
-            f"{verdict} the {TARGET_MS:.0f} ms target"
-        )
+        default_cpu = rows[0][4]
+        for what, value in (("cpu time", default_cpu), ("wall median", default_med)):
+            verdict = "meets" if value <= TARGET_MS else "MISSES"
+            print(
+                f"default, {what}: {value:.1f} ms for 4 candidates, "
+                f"{verdict} the {TARGET_MS:.0f} ms target"
+            )
         # The band sum alone, for scale.
         session = EditSession(library, {"motion_id": motion_id}, None, seed=1)
         d = session.decomposition

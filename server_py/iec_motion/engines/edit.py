@@ -148,8 +148,20 @@ class EditLayout:
     euler_cols: np.ndarray  # their signal columns
     position_value_cols: np.ndarray  # root position value columns, if edited
     position_cols: np.ndarray
-    # The rotation-edited joints by Euler order: (order, joints, value columns (n, 3)).
-    euler_groups: tuple[tuple[str, np.ndarray, np.ndarray], ...] = ()
+    # Contiguous runs of rotation-edited joints sharing an Euler order (see RotationBlock).
+    blocks: tuple[RotationBlock, ...] = ()
+
+
+@dataclass(frozen=True)
+class RotationBlock:
+    """Joints of one kind and one Euler order whose signal columns are contiguous."""
+
+    heading: bool  # True: (heading, swing x, y, z) per joint; False: a rotation vector
+    order: str
+    start: int  # first signal column
+    width: int  # columns per joint, 4 or 3
+    references: np.ndarray | None  # (n, 4) for rotation vectors relative to a reference
+    value_cols: np.ndarray  # (n, 3) the joints' Euler value columns
 
 
 @dataclass(frozen=True)
@@ -192,8 +204,9 @@ def build_signal(
     """The motion's channels in the representation to filter, and how to undo it."""
     full = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) == 3]
     partial = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) in (1, 2)]
-    roots = [j for j in full if motion.parents[j] < 0]
-    others = [j for j in full if motion.parents[j] >= 0]
+    # Sorted by Euler order, so that each order's signal columns are one contiguous block.
+    roots = sorted((j for j in full if motion.parents[j] < 0), key=motion.rotation_order)
+    others = sorted((j for j in full if motion.parents[j] >= 0), key=motion.rotation_order)
     columns: list[np.ndarray] = []
     width = 0
 
@@ -205,6 +218,17 @@ def build_signal(
         width += block.shape[1]
         return cols
 
+    def add_components(block: np.ndarray, joints: list[int]) -> np.ndarray:
+        """(F, n, k) stored per Euler order and component-major within (all x, then all
+        y, ...), so that the conversion back reads each component as one contiguous run
+        per frame; returns the (n, k) signal columns."""
+        out = []
+        for run in _order_runs(motion, joints):
+            n, k = run.stop - run.start, block.shape[2]
+            cols = add(np.moveaxis(block[:, run], -1, 1))
+            out.append(cols.reshape(k, n).T)
+        return np.concatenate(out)
+
     empty4 = np.zeros((0, 4), dtype=np.int64)
     empty3 = np.zeros((0, 3), dtype=np.int64)
     root_cols, rotvec_cols, references = empty4, empty3, np.zeros((0, 4))
@@ -215,7 +239,7 @@ def build_signal(
             heading, swing = heading_swing(q[:, roots])
             swing_rv = rot.continuous_rotvec(swing)
             block = np.concatenate([heading[..., None], swing_rv], axis=-1)
-            root_cols = add(block).reshape(len(roots), 4)
+            root_cols = add_components(block, roots)
         if others:
             qo = q[:, others]
             references = mean_rotation(rot.make_continuous(qo, axis=0))
@@ -226,7 +250,7 @@ def build_signal(
             if worse.any():
                 track[:, worse] = absolute[:, worse]
                 references[worse] = np.array([0.0, 0.0, 0.0, 1.0])
-            rotvec_cols = add(track).reshape(len(others), 3)
+            rotvec_cols = add_components(track, others)
     else:
         euler_joints = [j for j in range(motion.num_joints) if motion.rotation_order(j)]
         roots, others = [], []
@@ -264,27 +288,29 @@ def build_signal(
         euler_cols=euler_cols,
         position_value_cols=position_value_cols,
         position_cols=position_cols,
-        euler_groups=_euler_groups(motion, roots + others),
+        blocks=_blocks(motion, roots, root_cols, others, rotvec_cols, references),
     )
     return signal, layout
 
 
-def signal_to_values(
-    motion: Motion, layout: EditLayout, signal: np.ndarray, base_rotations: np.ndarray
-) -> np.ndarray:
+def signal_to_values(motion: Motion, layout: EditLayout, signal: np.ndarray) -> np.ndarray:
     """Channel values (F, C) from a (filtered) signal: the inverse of build_signal."""
     values = motion.values.copy()
-    if len(layout.root_joints) or len(layout.rotvec_joints):
-        q = base_rotations.copy()
-        if len(layout.root_joints):
-            block = signal[:, layout.root_cols]  # (F, n, 4): heading, swing
-            yaw = rot.yaw_quat(block[..., 0], 1)
-            q[:, layout.root_joints] = quat_mul(yaw, rotvec_to_quat(block[..., 1:]))
-        if len(layout.rotvec_joints):
-            relative = rotvec_to_quat(signal[:, layout.rotvec_cols])
-            q[:, layout.rotvec_joints] = quat_mul(layout.references[None], relative)
-        for order, joints, cols in layout.euler_groups:
-            values[:, cols] = unwrap_degrees(quat_to_euler(q[:, joints], order))
+    for block in layout.blocks:
+        n = len(block.value_cols)
+        comp = [
+            signal[:, block.start + i * n : block.start + (i + 1) * n] for i in range(block.width)
+        ]
+        if block.heading:
+            half = 0.5 * comp[0]
+            yaw = (0.0, np.sin(half), 0.0, np.cos(half))
+            q = _quat_mul_c(yaw, _rotvec_to_quat_c(*comp[1:]))
+        else:
+            q = _rotvec_to_quat_c(*comp)
+            if block.references is not None:
+                q = _quat_mul_c(tuple(block.references.T), q)
+        for axis, angle in enumerate(_quat_to_euler_c(*q, block.order)):
+            values[:, block.value_cols[:, axis]] = unwrap_degrees(np.rad2deg(angle))
     if len(layout.euler_cols):
         values[:, layout.euler_value_cols] = signal[:, layout.euler_cols]
     if len(layout.position_cols):
@@ -292,20 +318,49 @@ def signal_to_values(
     return values
 
 
-def _euler_groups(
-    motion: Motion, joints: list[int]
-) -> tuple[tuple[str, np.ndarray, np.ndarray], ...]:
-    groups: dict[str, list[int]] = {}
-    for j in joints:
-        groups.setdefault(motion.rotation_order(j), []).append(j)
-    return tuple(
-        (
-            order,
-            np.array(js, dtype=np.int64),
-            np.array([motion.rotation_columns(j) for j in js], dtype=np.int64),
-        )
-        for order, js in groups.items()
-    )
+def _blocks(
+    motion: Motion,
+    roots: list[int],
+    root_cols: np.ndarray,
+    others: list[int],
+    rotvec_cols: np.ndarray,
+    references: np.ndarray,
+) -> tuple[RotationBlock, ...]:
+    out = []
+    for heading, joints, cols in ((True, roots, root_cols), (False, others, rotvec_cols)):
+        for run in _order_runs(motion, joints):
+            start, stop = run.start, run.stop
+            order = motion.rotation_order(joints[start])
+            refs = None if heading else references[start:stop]
+            if refs is not None and np.all(refs == np.array([0.0, 0.0, 0.0, 1.0])):
+                refs = None
+            out.append(
+                RotationBlock(
+                    heading=heading,
+                    order=order,
+                    start=int(cols[start, 0]),
+                    width=cols.shape[1],
+                    references=refs,
+                    value_cols=np.array(
+                        [motion.rotation_columns(j) for j in joints[start:stop]], dtype=np.int64
+                    ),
+                )
+            )
+    return tuple(out)
+
+
+def _order_runs(motion: Motion, joints: list[int]) -> list[slice]:
+    """Runs of consecutive joints (sorted by order) that share an Euler order."""
+    runs = []
+    start = 0
+    while start < len(joints):
+        stop = start + 1
+        order = motion.rotation_order(joints[start])
+        while stop < len(joints) and motion.rotation_order(joints[stop]) == order:
+            stop += 1
+        runs.append(slice(start, stop))
+        start = stop
+    return runs
 
 
 # ------------------------------------------------- fast vectorised conversions
@@ -315,46 +370,44 @@ def _euler_groups(
 # check them against rotations.py.
 
 
-def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) -> unit quaternions (..., 4), x y z w."""
-    theta = np.sqrt(np.einsum("...i,...i->...", r, r))
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
+Quat = tuple[Any, Any, Any, Any]  # x, y, z, w component arrays (or scalars)
+
+
+def _rotvec_to_quat_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Quat:
+    theta = np.sqrt(x * x + y * y + z * z)
     # sin(theta/2)/theta, with its series near zero where the division loses precision.
-    scale = np.where(small, 0.5 - theta**2 / 48.0, np.sin(0.5 * safe) / safe)
-    out = np.empty(r.shape[:-1] + (4,))
-    out[..., :3] = r * scale[..., None]
-    out[..., 3] = np.cos(0.5 * theta)
-    return out
+    small = theta < 1e-6
+    scale = np.where(small, 0.5 - theta * theta / 48.0, np.sin(0.5 * theta) / (theta + small))
+    return x * scale, y * scale, z * scale, np.cos(0.5 * theta)
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b, broadcasting (as rotations.quat_mul, fewer temporaries)."""
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
-    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
-    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
-    return out
+def _quat_mul_c(a: Quat, b: Quat) -> Quat:
+    """Hamilton product a * b on components."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
 
 
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
-def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
-    """Unit quaternions (..., 4) -> intrinsic Euler angles (..., 3) in degrees, in the
-    listed order (R = R_first @ R_second @ R_third), like rotations.quat_to_euler."""
+def _quat_to_euler_c(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray, order: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Intrinsic Euler angles (radians) in the listed order, R = R_1 @ R_2 @ R_3."""
     i, j, k = (_AXIS[a] for a in order)
     parity = 1.0 if (j - i) % 3 == 1 else -1.0  # XYZ, YZX, ZXY are cyclic
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xyz = (x, y, z)
 
     def m(row: int, col: int) -> np.ndarray:
         if row == col:
             u, v = [(y, z), (x, z), (x, y)][row]
             return 1.0 - 2.0 * (u * u + v * v)
-        xyz = (x, y, z)
         # 2 (v_row v_col -+ w v_other): minus when (row, col) runs in cyclic order.
         sign = -1.0 if (col - row) % 3 == 1 else 1.0
         return 2.0 * (xyz[row] * xyz[col] + sign * w * xyz[3 - row - col])
@@ -369,11 +422,19 @@ def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
         # Gimbal lock: only a + c (or a - c) is defined; put it all in the first angle.
         a = np.where(lock, np.arctan2(parity * m(k, j), m(j, j)), a)
         c = np.where(lock, 0.0, c)
-    out = np.empty(q.shape[:-1] + (3,))
-    out[..., 0] = a
-    out[..., 1] = b
-    out[..., 2] = c
-    return np.rad2deg(out, out=out)
+    return a, b, c
+
+
+def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) -> unit quaternions (..., 4), x y z w."""
+    return np.stack(_rotvec_to_quat_c(r[..., 0], r[..., 1], r[..., 2]), axis=-1)
+
+
+def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """Unit quaternions (..., 4) -> intrinsic Euler angles (..., 3) in degrees, in the
+    listed order (R = R_first @ R_second @ R_third), like rotations.quat_to_euler."""
+    angles = _quat_to_euler_c(q[..., 0], q[..., 1], q[..., 2], q[..., 3], order)
+    return np.rad2deg(np.stack(angles, axis=-1))
 
 
 def unwrap_degrees(angles: np.ndarray) -> np.ndarray:
@@ -521,7 +582,6 @@ class EditSession(EngineSession):
             )
         except wv.WaveletOptionError as exc:
             raise EditOptionError(f"motion {entry.id!r}: {exc}") from None
-        self._base_rotations = self.motion.local_rotations()
 
     @property
     def decomposition(self) -> wv.Decomposition:
@@ -563,7 +623,7 @@ class EditSession(EngineSession):
         if not np.all(np.isfinite(a)):
             raise EditOptionError("band weights must be finite")
         signal = self.decomposition.reconstruct(a)
-        values = signal_to_values(self.motion, self.prepared.layout, signal, self._base_rotations)
+        values = signal_to_values(self.motion, self.prepared.layout, signal)
         label = format_weights(a)
         return self.motion.with_values(
             values, name=f"{self.motion.name} {label}", meta={**self.motion.meta, "edit": label}
