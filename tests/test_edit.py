@@ -175,6 +175,17 @@ def test_root_translation_is_edited_only_when_asked(library: Library) -> None:
     assert np.abs(moved - kept.motion.values[:, cols]).max() < 5.0  # smoothed, not moved off
 
 
+def test_continuous_rotvec_follows_steady_spins_through_full_turns() -> None:
+    # The check asked of rotations.continuous_rotvec: a joint spinning three times about
+    # a fixed (tilted) axis, passing exactly through the identity, keeps a smooth track.
+    axis = np.array([0.3, 1.0, -0.2]) / np.linalg.norm([0.3, 1.0, -0.2])
+    angle = np.linspace(0.0, 6.0 * np.pi, 361)
+    q = rot.quat_exp(angle[:, None] * axis)
+    q[120] = [0.0, 0.0, 0.0, 1.0]  # exactly a full turn, as a clean identity
+    track = rot.continuous_rotvec(q[:, None])[:, 0]
+    assert np.allclose(track, angle[:, None] * axis, atol=1e-9)
+
+
 def test_root_heading_and_tilt_tracks_are_continuous(library: Library) -> None:
     # 05_06 spins four times: whole-root rotation vectors jump where it passes near its
     # starting orientation; heading + swing does not.

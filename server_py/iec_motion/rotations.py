@@ -183,6 +183,12 @@ def continuous_rotvec(q: np.ndarray, axis: int = 0) -> np.ndarray:
         # Both signs of the axis are tried: theta about u equals (2*pi - theta) about -u.
         best = r[i]
         best_d = np.linalg.norm(best - prev, axis=-1, keepdims=True)
+        # At (numerically) the identity the axis is arbitrary: 2*pi*k about the previous
+        # frame's axis is the same rotation, so a spin through a full turn stays on its
+        # track instead of falling back to 0.
+        prev_norm = np.linalg.norm(prev, axis=-1, keepdims=True)
+        prev_unit = prev / np.where(prev_norm == 0.0, 1.0, prev_norm)
+        unit[i] = np.where(angle[i] < 1e-12, prev_unit, unit[i])
         proj = np.sum(prev * unit[i], axis=-1, keepdims=True)
         for sign in (1.0, -1.0):
             base = sign * angle[i] if sign > 0 else angle[i] - 2.0 * np.pi
