@@ -219,7 +219,6 @@ class _Windows:
     mean_x: np.ndarray  # (M,) window centroid, M = N - k + 1 window starts
     mean_z: np.ndarray
     energy: np.ndarray  # (M,) mean |p|^2 minus the floor centroid's |c|^2
-    mean_y2: np.ndarray  # (M,) unused separately; folded into energy
     count: int  # points per window: k * P
 
 
@@ -243,7 +242,6 @@ def _windows(points: np.ndarray, k: int) -> _Windows:
         mean_x=sx,
         mean_z=sz,
         energy=sq - sx**2 - sz**2,
-        mean_y2=np.zeros(0),
         count=count,
     )
 
