@@ -201,6 +201,8 @@ pub struct App {
     pub frame: FrameInfo,
     /// Real-time playback uses the wall clock; offscreen modes step time themselves.
     pub wall_clock: bool,
+    /// Save created sessions to the saved-sessions file (not for offscreen runs).
+    pub persist: bool,
     last_tick: Option<Instant>,
     pose: Vec<[f32; 3]>,
 }
@@ -245,6 +247,7 @@ impl App {
             busy: false,
             frame: FrameInfo::default(),
             wall_clock: true,
+            persist: true,
             last_tick: None,
             pose: Vec::new(),
         };
@@ -321,7 +324,7 @@ impl App {
                 secret,
                 created,
             } => {
-                if created {
+                if created && self.persist {
                     self.saved.upsert(SavedSession {
                         server: self.server.clone(),
                         session_id: state.session_id.clone(),
@@ -416,6 +419,30 @@ impl App {
         }
     }
 
+    /// Resumes a session from the saved-sessions file: by id (or its first characters),
+    /// or "last" for the newest one of this server.
+    pub fn resume_saved(&mut self, which: &str) {
+        let found = self
+            .saved
+            .for_server(&self.server)
+            .find(|s| which == "last" || s.session_id.starts_with(which))
+            .cloned();
+        match found {
+            Some(s) => {
+                self.busy = true;
+                self.send(Command::Resume {
+                    session_id: s.session_id,
+                    secret: s.secret,
+                });
+            }
+            None => self.errors.push(format!(
+                "No saved session '{which}' for {} in {}.",
+                self.server,
+                self.saved_path.display()
+            )),
+        }
+    }
+
     pub fn create_session(&mut self) {
         match self.form.request() {
             Ok(req) => {
@@ -462,7 +489,7 @@ impl App {
         });
     }
 
-    fn export(&mut self, candidate: usize) {
+    pub fn export(&mut self, candidate: usize) {
         if let Some(g) = &self.generation {
             self.send(Command::Export {
                 generation_id: g.generation_id,

@@ -1,6 +1,10 @@
 //! iec-motion-viewer: streams a session's candidates from the iec-motion server, animates
 //! them in a grid and sends the user's ratings back.
 
+// API v1 only ever adds fields: request literals end in `..Default::default()` so a new
+// field never breaks the build, even where every current field is already set.
+#![allow(clippy::needless_update)]
+
 mod app;
 mod client;
 mod model;
@@ -41,6 +45,8 @@ usage: iec-motion-viewer [--server URL] [--token T]
   --script STEPS     offscreen input, ';'-separated: `key CELL 1..5`, `click CELL left|right`,
                      `evolve`, `wait` (for the next generation), `time SECONDS`
   --print-session    offscreen: print the session id, secret and generation as JSON
+  --resume ID|last   window: resume a saved session (from the saved-sessions file)
+  --export-dir DIR   where BVH exports go (default: the current folder)
   --version          print the version
 ";
 
@@ -59,6 +65,8 @@ struct Args {
     motion: Option<String>,
     script: Option<String>,
     print_session: bool,
+    resume: Option<String>,
+    export_dir: Option<String>,
 }
 
 fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, String> {
@@ -78,6 +86,8 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
         motion: None,
         script: None,
         print_session: false,
+        resume: None,
+        export_dir: None,
     };
     fn num<T: std::str::FromStr>(s: String, flag: &str) -> Result<T, String> {
         s.parse()
@@ -141,6 +151,8 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
             "--motion" => a.motion = Some(v(&mut it)?),
             "--script" => a.script = Some(v(&mut it)?),
             "--print-session" => a.print_session = true,
+            "--resume" => a.resume = Some(v(&mut it)?),
+            "--export-dir" => a.export_dir = Some(v(&mut it)?),
             _ => return Err(format!("unknown argument '{arg}' (see --help)")),
         }
     }
@@ -176,8 +188,10 @@ fn window(args: &Args) -> Result<(), String> {
             "no Vulkan device: install a Vulkan driver (Debian: mesa-vulkan-drivers)".to_string()
         })
     }));
-    let mut wgpu_options = egui_wgpu::WgpuConfiguration::default();
-    wgpu_options.wgpu_setup = setup.into();
+    let wgpu_options = egui_wgpu::WgpuConfiguration {
+        wgpu_setup: setup.into(),
+        ..Default::default()
+    };
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("iec-motion")
@@ -194,6 +208,8 @@ fn window(args: &Args) -> Result<(), String> {
         give_up_after: None,
     };
     let server = args.server.clone();
+    let resume = args.resume.clone();
+    let export_dir = args.export_dir.clone();
     eframe::run_native(
         "iec-motion",
         options,
@@ -212,7 +228,14 @@ fn window(args: &Args) -> Result<(), String> {
                 cfg,
                 Some(std::sync::Arc::new(move || ctx.request_repaint())),
             )?;
-            Ok(Box::new(Window(app::App::new(handle, server))))
+            let mut app = app::App::new(handle, server);
+            if let Some(d) = export_dir {
+                app.export_dir = d;
+            }
+            if let Some(r) = &resume {
+                app.resume_saved(r);
+            }
+            Ok(Box::new(Window(app)))
         }),
     )
     .map_err(|e| format!("cannot open the window: {e}"))
@@ -249,7 +272,11 @@ fn headless(args: &Args) -> Result<(), String> {
     )?;
     let mut app = app::App::new(handle, args.server.clone());
     app.wall_clock = false;
+    app.persist = false;
     app.side_panel = false;
+    if let Some(d) = &args.export_dir {
+        app.export_dir = d.clone();
+    }
     app.play.playing = false;
     app.form.engine = args.engine;
     app.form.seed = args.seed.to_string();
@@ -418,6 +445,28 @@ fn run_script(
                 wait_for_generation(off, app)?;
                 off.frame(app, Vec::new(), 0.0);
             }
+            ["sleep", secs] => {
+                let secs: f64 = secs
+                    .parse()
+                    .map_err(|_| format!("script: bad seconds in '{step}'"))?;
+                eprintln!("script: sleeping {secs} s");
+                let until = Instant::now() + Duration::from_secs_f64(secs);
+                while Instant::now() < until {
+                    app.poll();
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                app.errors.clear();
+                eprintln!("script: awake");
+            }
+            ["export", cell] => {
+                let cell: usize = cell
+                    .parse()
+                    .map_err(|_| format!("script: bad cell in '{step}'"))?;
+                app.notice = None;
+                app.export(cell);
+                wait_until(off, app, "the export", |a| a.notice.is_some())?;
+                eprintln!("script: {}", app.notice.as_deref().unwrap_or(""));
+            }
             ["time", t] => {
                 app.play.time = t
                     .parse()
@@ -475,7 +524,7 @@ fn bench(
             app.scores = (0..n).map(|i| ((i + k as usize) % 5) as u32 + 1).collect();
             app.levels = (0..n)
                 .map(|i| {
-                    if (i + k as usize) % 3 == 0 {
+                    if (i + k as usize).is_multiple_of(3) {
                         pb::Level::Good
                     } else {
                         pb::Level::Normal

@@ -282,6 +282,8 @@ impl Offscreen {
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.size[0], self.size[1]);
         enc.set_color(png::ColorType::Rgba);
         enc.set_depth(png::BitDepth::Eight);
+        // Unfiltered rows: trivially decoded by tests with zlib alone.
+        enc.set_filter(png::Filter::NoFilter);
         let mut w = enc.write_header().map_err(|e| e.to_string())?;
         // Opaque: egui leaves translucent alpha where it blends, which image viewers show
         // as holes; the window itself is opaque.

@@ -519,7 +519,8 @@ impl Default for Orbit {
 pub const FOVY: f32 = 0.7;
 
 impl Orbit {
-    /// Camera for a cell whose skeleton stands `height` tall at `focus` with its floor at
+    /// Camera for a cell whose skeleton stands `height` tall at `focus` (x, z: where it
+    /// stands; y: how far its root has risen since the first frame) with its floor at
     /// `floor_y`; returns (view_proj, eye).
     pub fn cell_camera(
         &self,
@@ -538,7 +539,7 @@ impl Orbit {
         let back = [sy * cp, sp, cy * cp];
         let right = normalize(cross([0.0, 1.0, 0.0], back));
         let up = cross(back, right);
-        let mut target = [focus[0], floor_y + 0.5 * h, focus[2]];
+        let mut target = [focus[0], floor_y + 0.5 * h + focus[1], focus[2]];
         for k in 0..3 {
             target[k] += (right[k] * self.pan[0] + up[k] * self.pan[1]) * h;
         }

@@ -1,0 +1,411 @@
+"""The native viewer against the real server: offscreen renders through real wgpu (lavapipe
+where there is no GPU), rating input that must reach the server, export, reconnect, and the
+real window under Xvfb.
+
+The viewer binary comes from IEC_MOTION_VIEWER or the shared release build; these tests
+are skipped (with the reason) only when it is missing. They run serially: lavapipe is slow
+on two cores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from service_harness import Client, Server, pb
+
+DEFAULT_BINARY = Path("/var/cache/iec-motion/target/release/iec-motion-viewer")
+BINARY = Path(os.environ.get("IEC_MOTION_VIEWER", str(DEFAULT_BINARY)))
+
+pytestmark = pytest.mark.skipif(
+    not BINARY.is_file(),
+    reason=f"viewer binary not built ({BINARY}); run `cargo build --release -p iec-motion-viewer`"
+    " or set IEC_MOTION_VIEWER",
+)
+
+
+# ------------------------------------------------------------------ helpers
+
+
+def read_png(path: Path) -> np.ndarray:
+    """Decodes the viewer's PNGs (8-bit RGBA, unfiltered rows) into an HxWx4 array."""
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    pos, idat, width, height = 8, b"", 0, 0
+    while pos < len(data):
+        n = int.from_bytes(data[pos : pos + 4], "big")
+        kind = data[pos + 4 : pos + 8]
+        body = data[pos + 8 : pos + 8 + n]
+        if kind == b"IHDR":
+            width, height = int.from_bytes(body[:4], "big"), int.from_bytes(body[4:8], "big")
+            assert body[8] == 8 and body[9] == 6, "expected 8-bit RGBA"
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    rows = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(height, 1 + width * 4)
+    assert (rows[:, 0] == 0).all(), "the viewer writes unfiltered rows"
+    return rows[:, 1:].reshape(height, width, 4)
+
+
+def read_ppm(path: Path) -> np.ndarray:
+    """Decodes a binary PPM (P6, as ImageMagick's `import` writes it) into HxWx3."""
+    data = path.read_bytes()
+    fields: list[bytes] = []
+    pos = 0
+    while len(fields) < 4:
+        while data[pos : pos + 1].isspace():
+            pos += 1
+        if data[pos : pos + 1] == b"#":
+            pos = data.index(b"\n", pos)
+            continue
+        end = pos
+        while not data[end : end + 1].isspace():
+            end += 1
+        fields.append(data[pos:end])
+        pos = end
+    assert fields[0] == b"P6", f"{path} is not a binary PPM"
+    w, h, maxval = (int(f) for f in fields[1:])
+    if maxval < 256:
+        return np.frombuffer(data[pos + 1 : pos + 1 + w * h * 3], np.uint8).reshape(h, w, 3)
+    wide = np.frombuffer(data[pos + 1 : pos + 1 + w * h * 6], ">u2").reshape(h, w, 3)
+    return (wide.astype(np.uint32) * 255 // maxval).astype(np.uint8)
+
+
+def bone_mask(img: np.ndarray) -> np.ndarray:
+    """Pixels of the bones' orange (shaded), which nothing else in the interface uses."""
+    r, g, b = (img[..., k].astype(np.int32) for k in range(3))
+    return (r > 110) & (r - b > 70) & (g > 0.3 * r) & (g < 0.85 * r)
+
+
+def run_viewer(
+    server: Server, *args: str, env: dict[str, str] | None = None, timeout: float = 240
+) -> subprocess.CompletedProcess[str]:
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    return subprocess.run(
+        [str(BINARY), "--server", f"http://{server.address}", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=full_env,
+    )
+
+
+def session_json(proc: subprocess.CompletedProcess[str]) -> dict[str, object]:
+    assert proc.returncode == 0, f"viewer failed ({proc.returncode}):\n{proc.stderr}"
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no session JSON on stdout:\n{proc.stdout}\n{proc.stderr}"
+    return json.loads(lines[-1])  # type: ignore[no-any-return]
+
+
+def state(server: Server, info: dict[str, object]) -> pb.SessionState:
+    client = Client(server.address)
+    try:
+        return client.sessions.GetSession(
+            pb.SessionRef(session_id=str(info["session_id"]), secret=str(info["secret"]))
+        )
+    finally:
+        client.close()
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("viewer-cache")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path):  # type: ignore[no-untyped-def]
+    with Server(tmp_path_factory.mktemp("viewer-data"), cache_dir=cache_dir) as s:
+        yield s
+
+
+@pytest.fixture()
+def viewer_env(tmp_path: Path) -> dict[str, str]:
+    # Never touch the user's saved sessions.
+    return {"IEC_MOTION_VIEWER_DATA": str(tmp_path / "viewer-data")}
+
+
+# ------------------------------------------------------------------ tests
+
+
+def test_version_and_bad_flags() -> None:
+    out = subprocess.run([str(BINARY), "--version"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0
+    assert out.stdout.startswith("iec-motion-viewer 0.")
+    bad = subprocess.run([str(BINARY), "--at", "soon"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2
+    assert "--at" in bad.stderr and "not a valid number" in bad.stderr
+
+
+def test_screenshot_has_one_skeleton_in_each_of_eight_cells(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    png = tmp_path / "shot.png"
+    proc = run_viewer(
+        server, "--screenshot", str(png), "--at", "1.0", "--print-session", env=viewer_env
+    )
+    info = session_json(proc)
+    img = read_png(png)
+    assert img.shape == (720, 1280, 4)
+    cells = info["cells"]
+    assert isinstance(cells, list) and len(cells) == 8
+    mask = bone_mask(img)
+    boxes = [[round(v) for v in c] for c in cells]
+    # 4 columns x 2 rows.
+    assert len({b[0] for b in boxes}) == 4 and len({b[1] for b in boxes}) == 2
+    covered = np.zeros(mask.shape, bool)
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        cell = mask[y0:y1, x0:x1]
+        covered[y0:y1, x0:x1] = True
+        n = int(cell.sum())
+        assert n > 300, f"cell {i} has only {n} bone pixels"
+        # Framed: the skeleton is in the middle of its cell, not cut by its edge.
+        ys, xs = np.nonzero(cell)
+        w, h = x1 - x0, y1 - y0
+        assert abs(xs.mean() - w / 2) < 0.25 * w, f"cell {i}: skeleton off centre"
+        assert abs(ys.mean() - h / 2) < 0.3 * h, f"cell {i}: skeleton off centre"
+        assert xs.min() > 2 and xs.max() < w - 3, f"cell {i}: skeleton touches the edge"
+        # The cell's top corners are background.
+        assert not cell[:20, :20].any() and not cell[:20, -20:].any()
+    # Outside the cells (panels, gaps between cells) there is no bone colour.
+    assert int(mask[~covered].sum()) == 0
+    # Every cell differs from the others' pixels (8 candidates, not one drawn 8 times)
+    # at least somewhere in the generation: compare masks of the first row.
+    crops = [mask[y0:y1, x0:x1] for (x0, y0, x1, y1) in boxes[:4]]
+    hh = min(c.shape[0] for c in crops)
+    ww = min(c.shape[1] for c in crops)
+    distinct = {c[:hh, :ww].tobytes() for c in crops}
+    assert len(distinct) > 1
+
+
+def test_screenshot_changes_with_playback_time(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    for path, t in ((a, "0.2"), (b, "1.4")):
+        proc = run_viewer(server, "--screenshot", str(path), "--at", t, env=viewer_env)
+        assert proc.returncode == 0, proc.stderr
+    ma, mb = bone_mask(read_png(a)), bone_mask(read_png(b))
+    assert (ma != mb).sum() > 500, "the skeletons did not move between 0.2 s and 1.4 s"
+
+
+def test_rating_keys_on_hovered_cells_reach_the_server(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    script = "key 0 5; key 1 1; key 3 4; key 6 2; key 1 2; evolve; wait"
+    proc = run_viewer(
+        server,
+        "--screenshot",
+        str(tmp_path / "after.png"),
+        "--script",
+        script,
+        "--print-session",
+        "--seed",
+        "11",
+        env=viewer_env,
+    )
+    info = session_json(proc)
+    st = state(server, info)
+    first = next(g for g in st.generations if g.generation_id == 0)
+    assert first.rated
+    # Unrated cells go as the middle of the scale; the last key on a cell wins.
+    assert list(first.scores) == [5, 2, 3, 4, 3, 3, 2, 3]
+    assert st.current_generation_id == 1
+    assert info["generation_id"] == 1, "the viewer did not move on to the new generation"
+
+
+def test_retrieve_clicks_reach_the_server(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    script = "click 0 left; click 2 right; click 5 left; click 5 left; click 7 left; evolve; wait"
+    proc = run_viewer(
+        server,
+        "--screenshot",
+        str(tmp_path / "retrieve.png"),
+        "--engine",
+        "retrieve",
+        "--script",
+        script,
+        "--print-session",
+        env=viewer_env,
+    )
+    info = session_json(proc)
+    st = state(server, info)
+    first = next(g for g in st.generations if g.generation_id == 0)
+    assert first.rated
+    n = first.candidate_count
+    want = [pb.LEVEL_NORMAL] * n
+    want[0], want[2], want[7] = pb.LEVEL_GOOD, pb.LEVEL_BAD, pb.LEVEL_GOOD
+    # Levels may be sent in full or trimmed of trailing normals; compare padded.
+    got = list(first.levels) + [pb.LEVEL_NORMAL] * (n - len(first.levels))
+    assert got == want
+
+
+def test_export_writes_the_candidates_bvh(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    out = tmp_path / "exports"
+    proc = run_viewer(
+        server,
+        "--screenshot",
+        str(tmp_path / "x.png"),
+        "--script",
+        "export 2",
+        "--export-dir",
+        str(out),
+        env=viewer_env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    files = list(out.glob("*.bvh"))
+    assert len(files) == 1, proc.stderr
+    text = files[0].read_text()
+    assert text.startswith("HIERARCHY") and "MOTION" in text and "Frame Time:" in text
+
+
+def test_viewer_rides_out_a_server_restart(
+    tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
+) -> None:
+    srv = Server(tmp_path / "data", cache_dir=cache_dir).start()
+    try:
+        env = dict(os.environ)
+        env.update(viewer_env)
+        proc = subprocess.Popen(
+            [
+                str(BINARY),
+                "--server",
+                f"http://{srv.address}",
+                "--screenshot",
+                str(tmp_path / "r.png"),
+                "--script",
+                "key 0 5; sleep 4; evolve; wait",
+                "--print-session",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "script: sleeping" in line:
+                break
+        else:
+            raise AssertionError("the viewer never reached its sleep step")
+        srv.kill()
+        time.sleep(0.5)
+        srv.start()  # same port, same data dir
+        out, err = proc.communicate(timeout=180)
+        info = session_json(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
+        st = state(srv, info)
+        assert st.generations[0].rated and st.generations[0].scores[0] == 5
+        assert info["generation_id"] == 1
+    finally:
+        srv.stop()
+
+
+def free_display() -> int:
+    for n in range(90, 140):
+        if not Path(f"/tmp/.X11-unix/X{n}").exists() and not Path(f"/tmp/.X{n}-lock").exists():
+            return n
+    raise RuntimeError("no free X display number")
+
+
+@pytest.mark.skipif(
+    shutil.which("Xvfb") is None or shutil.which("import") is None,
+    reason="needs Xvfb (xvfb) and ImageMagick's import (imagemagick)",
+)
+def test_real_window_under_xvfb_shows_the_resumed_session(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    # A session made by another client, saved where the viewer keeps its sessions.
+    client = Client(server.address)
+    try:
+        created = client.create(pb.ENGINE_GENERATE, seed=5, ga=pb.GaOptions(population=8))
+    finally:
+        client.close()
+    data_dir = Path(viewer_env["IEC_MOTION_VIEWER_DATA"])
+    data_dir.mkdir(parents=True)
+    (data_dir / "sessions.json").write_text(
+        json.dumps(
+            {
+                "sessions": [
+                    {
+                        "server": f"http://{server.address}",
+                        "session_id": created.session.session_id,
+                        "secret": created.secret,
+                        "engine": "generate",
+                        "created_at": created.session.created_at,
+                    }
+                ]
+            }
+        )
+    )
+    display = free_display()
+    xvfb = subprocess.Popen(
+        ["Xvfb", f":{display}", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    viewer = None
+    try:
+        for _ in range(100):
+            if Path(f"/tmp/.X11-unix/X{display}").exists():
+                break
+            time.sleep(0.1)
+        env = dict(os.environ)
+        env.update(viewer_env)
+        env["DISPLAY"] = f":{display}"
+        env.pop("WAYLAND_DISPLAY", None)
+        viewer = subprocess.Popen(
+            [
+                str(BINARY),
+                "--server",
+                f"http://{server.address}",
+                "--resume",
+                created.session.session_id,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        shot = tmp_path / "window.ppm"
+        mask = None
+        deadline = time.monotonic() + 60
+        # The window needs a few seconds (lavapipe, then the stream): poll screenshots.
+        while time.monotonic() < deadline:
+            time.sleep(3)
+            assert viewer.poll() is None, f"the viewer exited:\n{viewer.communicate()[1]}"
+            subprocess.run(
+                ["import", "-display", f":{display}", "-window", "root", "-depth", "8", str(shot)],
+                check=True,
+                timeout=30,
+                capture_output=True,
+            )
+            img = read_ppm(shot)
+            mask = bone_mask(img)
+            if mask.sum() > 8 * 300:
+                break
+        assert mask is not None and mask.sum() > 8 * 300, "no skeletons in the window"
+        # Skeletons side by side: at least 4 separate runs of columns with bone pixels.
+        cols = np.nonzero(mask.sum(axis=0) > 2)[0]
+        runs = 1 + int((np.diff(cols) > 15).sum())
+        assert runs >= 4, f"only {runs} groups of skeleton columns"
+        subprocess.run(["convert", str(shot), str(tmp_path / "window.png")], check=False)
+    finally:
+        if viewer is not None and viewer.poll() is None:
+            viewer.send_signal(signal.SIGTERM)
+            try:
+                viewer.wait(10)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+        xvfb.terminate()
+        xvfb.wait(10)
