@@ -3,6 +3,8 @@ ops.wire_positions (metres, Y-up, float32), everything else is copying fields.""
 
 from __future__ import annotations
 
+import threading
+import weakref
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -49,7 +51,25 @@ def _le32(array: np.ndarray) -> bytes:
     return np.ascontiguousarray(array, dtype="<f4").tobytes()
 
 
+# Library motions are shown again and again (retrieve results, StreamMotion previews)
+# as the very same Motion objects: convert each once. Weak keys: a generated or edited
+# candidate's entry goes away with the candidate.
+_WIRE_CACHE: weakref.WeakKeyDictionary[Motion, WireMotion] = weakref.WeakKeyDictionary()
+_WIRE_LOCK = threading.Lock()
+
+
 def wire_motion(motion: Motion) -> WireMotion:
+    with _WIRE_LOCK:
+        cached = _WIRE_CACHE.get(motion)
+    if cached is not None:
+        return cached
+    wire = _convert(motion)
+    with _WIRE_LOCK:
+        _WIRE_CACHE[motion] = wire
+    return wire
+
+
+def _convert(motion: Motion) -> WireMotion:
     positions = ops.wire_positions(motion)
     # The rest pose in wire space is the wire positions of a single frame with every
     # channel at zero (no rotation, root at the origin); offsets are differences along
