@@ -17,7 +17,9 @@ use crate::saved::{self, SavedFile, SavedSession};
 
 pub const BONE_COLOR: [f32; 3] = [0.93, 0.55, 0.17];
 const JOINT_COLOR: [f32; 3] = [0.97, 0.92, 0.82];
-const CELL_BG: Color32 = Color32::from_rgb(34, 37, 44);
+/// The window's clear colour is the unrated cells' background, so those cost no fill
+/// at all (software rasterisers are fill-bound); panels and gaps paint over it.
+pub const CELL_BG: Color32 = Color32::from_rgb(34, 37, 44);
 const GOOD_BG: Color32 = Color32::from_rgb(28, 74, 44);
 const BAD_BG: Color32 = Color32::from_rgb(86, 30, 32);
 
@@ -345,6 +347,19 @@ impl App {
             Event::Saved(states) => {
                 for s in states {
                     self.saved_states.insert(s.session_id.clone(), s);
+                }
+            }
+            Event::Advanced { rated, next } => {
+                if let Some(s) = &mut self.session {
+                    for g in &mut s.generations {
+                        if g.generation_id == rated {
+                            g.rated = true;
+                        }
+                    }
+                    s.current_generation_id = next.generation_id;
+                    s.generations
+                        .retain(|g| g.generation_id != next.generation_id);
+                    s.generations.push(*next);
                 }
             }
             Event::StreamStart(id) => {
@@ -995,6 +1010,7 @@ impl App {
 
         // Backgrounds first, then the one 3D callback, then text on top.
         let painter = ui.painter_at(area);
+        paint_gaps(&painter, area, &cells, ui.visuals().panel_fill);
         for (i, c) in cells.iter().enumerate() {
             // The view itself is painted by the floor pass; only the strips need egui.
             let bg = self.cell_color(engine, i);
@@ -1145,15 +1161,19 @@ impl App {
             if let Some(c) = cand
                 && c.pose_at(t, &mut self.pose)
             {
-                if let Some(r) = c.root_at(t) {
-                    focus = r;
-                }
                 height = c.height;
                 floor_y = if c.floor_y.is_finite() {
                     c.floor_y
                 } else {
                     0.0
                 };
+                // Follow the root across the floor, and up when the whole body leaves
+                // the floor (a jump), so the figure stays in its cell.
+                let lowest = self.pose.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
+                let lift = (lowest - floor_y).max(0.0);
+                if let Some(r) = c.root_at(t) {
+                    focus = [r[0], lift, r[2]];
+                }
                 let r = height * 0.02;
                 let cell = [i as u32, 0, 0, 0];
                 for (j, &p) in c.parents.iter().enumerate() {
@@ -1191,8 +1211,10 @@ impl App {
                     eye: [eye[0], eye[1], eye[2], 1.0],
                     floor: [focus[0], floor_y, focus[2], height * 3.5],
                     bg: {
-                        let c = self.cell_color(engine, i).to_normalized_gamma_f32();
-                        [c[0], c[1], c[2], 1.0]
+                        let col = self.cell_color(engine, i);
+                        let c = col.to_normalized_gamma_f32();
+                        // w = 1: paint the background (the clear colour is not it).
+                        [c[0], c[1], c[2], if col == CELL_BG { 0.0 } else { 1.0 }]
                     },
                 },
                 bones: bones_start..joints_start,
@@ -1251,6 +1273,29 @@ pub fn layout_cells(area: Rect, n: usize) -> Vec<Rect> {
             )
         })
         .collect()
+}
+
+/// Fills the parts of `area` no cell covers (the clear colour shows through the rest).
+fn paint_gaps(painter: &egui::Painter, area: Rect, cells: &[Rect], fill: Color32) {
+    let mut xs: Vec<f32> = vec![area.min.x, area.max.x];
+    let mut ys: Vec<f32> = vec![area.min.y, area.max.y];
+    for c in cells {
+        xs.extend([c.min.x, c.max.x]);
+        ys.extend([c.min.y, c.max.y]);
+    }
+    xs.sort_by(f32::total_cmp);
+    xs.dedup();
+    ys.sort_by(f32::total_cmp);
+    ys.dedup();
+    for wx in xs.windows(2) {
+        for wy in ys.windows(2) {
+            let r = Rect::from_min_max(Pos2::new(wx[0], wy[0]), Pos2::new(wx[1], wy[1]));
+            if r.width() > 0.0 && r.height() > 0.0 && !cells.iter().any(|c| c.contains(r.center()))
+            {
+                painter.rect_filled(r, 0.0, fill);
+            }
+        }
+    }
 }
 
 fn short(id: &str) -> &str {

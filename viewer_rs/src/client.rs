@@ -69,6 +69,11 @@ pub enum Event {
         created: bool,
     },
     Saved(Vec<pb::SessionState>),
+    /// A generation was rated (or branched from) and `next` is the session's current one.
+    Advanced {
+        rated: u32,
+        next: Box<pb::GenerationInfo>,
+    },
     StreamStart(u32),
     Chunk(Box<pb::MotionChunk>),
     StreamEnd(u32),
@@ -446,6 +451,9 @@ impl Worker {
                 let mut gen_id = generation_id.unwrap_or(u32::MAX);
                 while let Some(chunk) = stream.message().await? {
                     if !started {
+                        if std::env::var_os("IEC_PROF").is_some() {
+                            eprintln!("first chunk {:?}", start.elapsed());
+                        }
                         started = true;
                         gen_id = chunk.generation_id;
                         self.set_connection(Connection::Connected);
@@ -498,6 +506,7 @@ impl Worker {
             levels,
             ..Default::default()
         };
+        let t0 = Instant::now();
         let result = self
             .retry("Rating the generation", |mut s, _| {
                 let req = req.clone();
@@ -513,8 +522,17 @@ impl Worker {
                 return Err(e);
             }
         };
-        self.refresh().await?;
-        self.stream(Some(info.generation_id)).await
+        if std::env::var_os("IEC_PROF").is_some() {
+            eprintln!("rate rpc {:?}", t0.elapsed());
+        }
+        // Stream at once (the figure that matters is Evolve to first frame); the UI
+        // learns the new generation from this event, the full state follows.
+        self.emit(Event::Advanced {
+            rated: generation_id,
+            next: Box::new(info.clone()),
+        });
+        self.stream(Some(info.generation_id)).await?;
+        self.refresh().await
     }
 
     async fn branch(&mut self, generation_id: u32) -> Result<(), String> {
@@ -532,8 +550,12 @@ impl Worker {
             })
             .await?
             .into_inner();
-        self.refresh().await?;
-        self.stream(Some(info.generation_id)).await
+        self.emit(Event::Advanced {
+            rated: u32::MAX,
+            next: Box::new(info.clone()),
+        });
+        self.stream(Some(info.generation_id)).await?;
+        self.refresh().await
     }
 
     async fn export(

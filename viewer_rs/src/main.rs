@@ -251,9 +251,8 @@ impl eframe::App for Window {
         self.0.frame_done();
     }
 
-    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
-        // Opaque: the grid's panel is not filled again over the clear.
-        visuals.panel_fill.to_normalized_gamma_f32()
+    fn clear_color(&self, _visuals: &egui::Visuals) -> [f32; 4] {
+        app::CELL_BG.to_normalized_gamma_f32()
     }
 }
 

@@ -21,9 +21,6 @@ pub struct Candidate {
     pub floor_y: f32,
     /// Standing height of the skeleton (first frame), which sets the camera distance.
     pub height: f32,
-    /// Root height in the first frame: the camera follows the root's rise and fall
-    /// from there (jumps, crouches) so the figure stays in its cell.
-    pub root_y0: f32,
 }
 
 /// Raised when a stream message contradicts what came before it.
@@ -75,7 +72,6 @@ impl Candidate {
             frames_received: 0,
             floor_y: f32::INFINITY,
             height: 0.0,
-            root_y0: 0.0,
         })
     }
 
@@ -130,7 +126,6 @@ impl Candidate {
                     (lo.min(p[1]), hi.max(p[1]))
                 });
             self.height = (hi - lo).max(0.3);
-            self.root_y0 = first[1];
         }
         self.frames_received += c.num_frames;
         Ok(())

@@ -160,7 +160,7 @@ impl Offscreen {
                 .update_buffers(&self.device, &self.queue, &mut enc, &jobs, &screen);
         let view = self.color.create_view(&Default::default());
         {
-            let bg = egui::Visuals::dark().panel_fill.to_normalized_gamma_f32();
+            let bg = crate::app::CELL_BG.to_normalized_gamma_f32();
             let mut pass = enc
                 .begin_render_pass(&wgpu::RenderPassDescriptor {
                     label: Some("egui and skeletons"),

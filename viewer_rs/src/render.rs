@@ -3,9 +3,11 @@
 //! spheres; each cell gets its own viewport and scissor, and its camera from a uniform
 //! array indexed by the instance's cell number.
 //!
-//! Geometry budget (lavapipe on 2 cores does ~117k shaded triangles at 100 fps at
-//! 1280x720): a 31-joint skeleton is 30 bones x 20 + 31 joints x 80 = 3,080 triangles,
-//! so 8 cells are ~25k triangles plus 16 for the floors.
+//! Budget: lavapipe on 2 cores is fill-bound far more than triangle-bound, so the
+//! unrated cells' background is the pass's clear colour (no fill), the floor is a square
+//! on the floor plane (only floor pixels shaded), meshes are lit per vertex and
+//! back-face culled. A 38-joint skeleton (31 joints + 7 end sites) is 37 bones x 12 +
+//! 38 joints x 36 = 1,812 triangles, so 8 cells are ~14.5k triangles.
 
 use std::num::NonZeroU64;
 
@@ -16,9 +18,9 @@ use wgpu::util::DeviceExt;
 
 pub const MAX_CELLS: usize = 32;
 pub const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth24Plus;
-const CYL_SEGMENTS: u32 = 10;
-const SPHERE_STACKS: u32 = 5;
-const SPHERE_SLICES: u32 = 8;
+const CYL_SEGMENTS: u32 = 6;
+const SPHERE_STACKS: u32 = 4;
+const SPHERE_SLICES: u32 = 6;
 
 pub type Mat4 = [[f32; 4]; 4];
 
@@ -77,7 +79,7 @@ impl Scene {
         let sph = sphere_triangles() as u64;
         self.cells
             .iter()
-            .map(|c| 1 + c.bones.len() as u64 * cyl + c.joints.len() as u64 * sph)
+            .map(|c| 3 + c.bones.len() as u64 * cyl + c.joints.len() as u64 * sph)
             .sum()
     }
 }
@@ -136,6 +138,7 @@ fn sphere() -> (Vec<Vertex>, Vec<u32>) {
 pub struct Renderer3d {
     mesh_pipeline: wgpu::RenderPipeline,
     floor_pipeline: wgpu::RenderPipeline,
+    bg_pipeline: wgpu::RenderPipeline,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     cyl_indices: std::ops::Range<u32>,
@@ -201,8 +204,9 @@ impl Renderer3d {
                 compilation_options: Default::default(),
                 buffers: &[Some(vertex_layout), Some(instance_layout)],
             },
+            // Closed meshes, counter-clockwise outside: half the triangles never raster.
             primitive: wgpu::PrimitiveState {
-                cull_mode: None,
+                cull_mode: Some(wgpu::Face::Back),
                 ..Default::default()
             },
             depth_stencil: Some(depth(true)),
@@ -220,32 +224,36 @@ impl Renderer3d {
             multiview_mask: None,
             cache: None,
         });
-        let floor_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("floor grid"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_floor"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState::default(),
-            // A background: it neither writes depth nor hides feet that dip below it.
-            depth_stencil: Some(depth(false)),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_floor"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: color,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let background = |vs: &str, fs: &str, label: &str| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some(vs),
+                    compilation_options: Default::default(),
+                    buffers: &[],
+                },
+                primitive: wgpu::PrimitiveState::default(),
+                // A background: it neither writes depth nor hides feet that dip below it.
+                depth_stencil: Some(depth(false)),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some(fs),
+                    compilation_options: Default::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: color,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let floor_pipeline = background("vs_floor", "fs_floor", "floor grid");
+        let bg_pipeline = background("vs_bg", "fs_bg", "cell background");
         let (cv, ci) = cylinder();
         let (sv, si) = sphere();
         let mut verts = cv.clone();
@@ -281,6 +289,7 @@ impl Renderer3d {
         Self {
             mesh_pipeline,
             floor_pipeline,
+            bg_pipeline,
             vertices,
             indices,
             cyl_indices: 0..ci.len() as u32,
@@ -352,13 +361,12 @@ impl Renderer3d {
             }
             pass.set_viewport(x0, y0, x1 - x0, y1 - y0, 0.0, 1.0);
             pass.set_scissor_rect(sx0, sy0, sx1 - sx0, sy1 - sy0);
-            if std::env::var_os("IEC_NOFLOOR").is_none() {
-                pass.set_pipeline(&self.floor_pipeline);
+            if c.uniform.bg[3] > 0.0 {
+                pass.set_pipeline(&self.bg_pipeline);
                 pass.draw(0..3, i as u32..i as u32 + 1);
             }
-            if std::env::var_os("IEC_NOMESH").is_some() {
-                continue;
-            }
+            pass.set_pipeline(&self.floor_pipeline);
+            pass.draw(0..6, i as u32..i as u32 + 1);
             pass.set_pipeline(&self.mesh_pipeline);
             if !c.bones.is_empty() {
                 pass.draw_indexed(self.cyl_indices.clone(), self.cyl_base, c.bones.clone());
@@ -520,8 +528,8 @@ pub const FOVY: f32 = 0.7;
 
 impl Orbit {
     /// Camera for a cell whose skeleton stands `height` tall at `focus` (x, z: where it
-    /// stands; y: how far its root has risen since the first frame) with its floor at
-    /// `floor_y`; returns (view_proj, eye).
+    /// stands; y: how far its lowest joint is off the floor) with its floor at `floor_y`;
+    /// returns (view_proj, eye).
     pub fn cell_camera(
         &self,
         focus: [f32; 3],

@@ -28,11 +28,29 @@ struct Inst {
 
 struct VOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) world: vec3<f32>,
-    @location(1) normal: vec3<f32>,
-    @location(2) color: vec3<f32>,
-    @location(3) @interpolate(flat) cell: u32,
+    @location(0) color: vec3<f32>,
 };
+
+// Lit per vertex: joints and bones are a few pixels wide, so per-pixel lighting would
+// cost software rasterisers much and show nothing more.
+fn shade(world: vec3<f32>, normal: vec3<f32>, albedo: vec3<f32>, eye: vec3<f32>) -> vec3<f32> {
+    let n = normalize(normal);
+    let l = normalize(g.light.xyz);
+    let view = normalize(eye - world);
+    // Shaded directly in egui's gamma-space framebuffer (a cheap stand-in for linear
+    // lighting).
+    let hemi = mix(vec3<f32>(0.38, 0.35, 0.33), vec3<f32>(0.62, 0.64, 0.68), n.y * 0.5 + 0.5);
+    let diffuse = max(dot(n, l), 0.0) * 0.55;
+    let h = normalize(l + view);
+    let s = max(dot(n, h), 0.0);
+    let s2 = s * s;
+    let s4 = s2 * s2;
+    let spec = s4 * s4 * s4 * 0.22;
+    let f = 1.0 - max(dot(n, view), 0.0);
+    let rim = f * f * f * 0.12;
+    let c = albedo * (hemi + vec3<f32>(diffuse)) + vec3<f32>(spec + rim);
+    return clamp(c, vec3<f32>(0.0), vec3<f32>(1.0));
+}
 
 @vertex
 fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst) -> VOut {
@@ -51,7 +69,8 @@ fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst)
             helper = vec3<f32>(1.0, 0.0, 0.0);
         }
         let u = normalize(cross(d, helper));
-        let w = cross(d, u);
+        // (u, d, w) right-handed like the mesh's (x, y, z), so winding (and culling) holds.
+        let w = cross(u, d);
         let r = mix(inst.a.w, inst.b.w, pos.y);
         world = inst.a.xyz + axis * pos.y + (u * pos.x + w * pos.z) * r;
         normal = u * nrm.x + w * nrm.z;
@@ -59,50 +78,58 @@ fn vs_mesh(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst)
     let cell = g.cells[inst.info.x];
     var o: VOut;
     o.clip = cell.view_proj * vec4<f32>(world, 1.0);
-    o.world = world;
-    o.normal = normal;
-    o.color = inst.color.rgb;
-    o.cell = inst.info.x;
+    o.color = shade(world, normal, inst.color.rgb, cell.eye.xyz);
     return o;
 }
 
 @fragment
 fn fs_mesh(v: VOut) -> @location(0) vec4<f32> {
-    let n = normalize(v.normal);
-    let l = normalize(g.light.xyz);
-    let eye = g.cells[v.cell].eye.xyz;
-    let view = normalize(eye - v.world);
-    // Shaded directly in egui's gamma-space framebuffer: a cheap approximation of
-    // linear lighting that keeps the fragment cost low on software rasterisers.
-    let hemi = mix(vec3<f32>(0.38, 0.35, 0.33), vec3<f32>(0.62, 0.64, 0.68), n.y * 0.5 + 0.5);
-    let diffuse = max(dot(n, l), 0.0) * 0.55;
-    let h = normalize(l + view);
-    let s = max(dot(n, h), 0.0);
-    let s2 = s * s;
-    let s4 = s2 * s2;
-    let spec = s4 * s4 * s4 * 0.22;
-    let f = 1.0 - max(dot(n, view), 0.0);
-    let rim = f * f * f * 0.12;
-    let c = v.color * (hemi + vec3<f32>(diffuse)) + vec3<f32>(spec + rim);
-    return vec4<f32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
+    return vec4<f32>(v.color, 1.0);
 }
 
-struct FOut {
+// The view's background: one flat triangle over the cell's viewport, so egui need not
+// paint (and blend) it first.
+struct BOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) ndc: vec2<f32>,
-    @location(1) @interpolate(flat) cell: u32,
+    @location(0) @interpolate(flat) color: vec3<f32>,
 };
 
-// The floor pass paints the whole view of a cell, so egui need not fill it first: the
-// background, and where the view ray meets the floor plane, a fading grid.
 @vertex
-fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) -> FOut {
+fn vs_bg(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) -> BOut {
     var corners = array<vec2<f32>, 3>(
         vec2<f32>(-1.0, -1.0), vec2<f32>(3.0, -1.0), vec2<f32>(-1.0, 3.0),
     );
-    var o: FOut;
-    o.ndc = corners[vi];
+    var o: BOut;
     o.clip = vec4<f32>(corners[vi], 1.0, 1.0);
+    o.color = g.cells[ci].bg.rgb;
+    return o;
+}
+
+@fragment
+fn fs_bg(v: BOut) -> @location(0) vec4<f32> {
+    return vec4<f32>(v.color, 1.0);
+}
+
+// The floor: a square on the floor plane around the character. World x, z come
+// perspective-correct from the rasteriser, so the grid needs no per-pixel ray maths.
+struct FOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) xz: vec2<f32>,
+    @location(1) @interpolate(flat) cell: u32,
+};
+
+@vertex
+fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) -> FOut {
+    var corners = array<vec2<f32>, 6>(
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
+    );
+    let cell = g.cells[ci];
+    let c = corners[vi] * cell.floor.w;
+    let world = vec3<f32>(cell.floor.x + c.x, cell.floor.y, cell.floor.z + c.y);
+    var o: FOut;
+    o.clip = cell.view_proj * vec4<f32>(world, 1.0);
+    o.xz = world.xz;
     o.cell = ci;
     return o;
 }
@@ -110,28 +137,16 @@ fn vs_floor(@builtin(vertex_index) vi: u32, @builtin(instance_index) ci: u32) ->
 @fragment
 fn fs_floor(v: FOut) -> @location(0) vec4<f32> {
     let cell = g.cells[v.cell];
-    let near = cell.inv_view_proj * vec4<f32>(v.ndc, 0.0, 1.0);
-    let far = cell.inv_view_proj * vec4<f32>(v.ndc, 1.0, 1.0);
-    let a = near.xyz / near.w;
-    let b = far.xyz / far.w;
-    let dy = b.y - a.y;
-    var c = cell.bg.rgb;
-    if (abs(dy) > 1e-6) {
-        let t = (cell.floor.y - a.y) / dy;
-        if (t > 0.0 && t < 1.0) {
-            let world = a + (b - a) * t;
-            let p = world.xz * 2.0; // lines every half metre
-            let fw = max(fwidth(p), vec2<f32>(1e-4));
-            let grid = abs(fract(p - 0.5) - 0.5) / fw;
-            let line = 1.0 - min(min(grid.x, grid.y), 1.0);
-            let r = length(world.xz - cell.floor.xz) / cell.floor.w;
-            let fade = clamp(1.0 - r, 0.0, 1.0);
-            let alpha = (0.12 + 0.45 * line) * fade;
-            c = mix(c, vec3<f32>(0.62, 0.66, 0.72), alpha);
-            // A soft contact shadow under the character.
-            let sh = clamp(1.0 - r * 9.0, 0.0, 1.0);
-            c = c * (1.0 - 0.35 * sh * sh);
-        }
-    }
+    let p = v.xz * 2.0; // lines every half metre
+    let fw = max(fwidth(p), vec2<f32>(1e-4));
+    let grid = abs(fract(p - 0.5) - 0.5) / fw;
+    let line = 1.0 - min(min(grid.x, grid.y), 1.0);
+    let r = length(v.xz - cell.floor.xz) / cell.floor.w;
+    let fade = clamp(1.0 - r, 0.0, 1.0);
+    let alpha = (0.12 + 0.45 * line) * fade;
+    var c = mix(cell.bg.rgb, vec3<f32>(0.62, 0.66, 0.72), alpha);
+    // A soft contact shadow under the character.
+    let sh = clamp(1.0 - r * 9.0, 0.0, 1.0);
+    c = c * (1.0 - 0.35 * sh * sh);
     return vec4<f32>(c, 1.0);
 }
