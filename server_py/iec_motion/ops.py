@@ -20,6 +20,7 @@ __all__ = [
     "resample",
     "scaled",
     "to_metres",
+    "to_wire",
     "to_y_up",
     "up_axis",
     "wire_positions",
@@ -181,6 +182,13 @@ def wire_positions(motion: Motion) -> np.ndarray:
     positions = positions_from_channels(
         motion.parents, motion.offsets, motion.channels, motion.values
     )
+    return to_wire(motion, positions).astype(np.float32)
+
+
+def to_wire(motion: Motion, vectors: np.ndarray) -> np.ndarray:
+    """(..., 3) float64 vectors in `motion`'s file space (positions or bone offsets) in
+    metres, Y-up: the transform wire_positions applies, for other vectors (the service's
+    rest offsets) without running FK."""
     if up_axis(motion) == "z":
-        positions = positions @ _Z_TO_Y_MATRIX.T
-    return (positions * metres_per_unit(motion)).astype(np.float32)
+        vectors = vectors @ _Z_TO_Y_MATRIX.T
+    return vectors * metres_per_unit(motion)

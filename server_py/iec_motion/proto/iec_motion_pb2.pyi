@@ -70,12 +70,14 @@ class GetMotionRequest(_message.Message):
     def __init__(self, motion_id: _Optional[str] = ...) -> None: ...
 
 class StreamMotionRequest(_message.Message):
-    __slots__ = ("motion_id", "max_frames_per_chunk")
+    __slots__ = ("motion_id", "max_frames_per_chunk", "max_frame_rate")
     MOTION_ID_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAMES_PER_CHUNK_FIELD_NUMBER: _ClassVar[int]
+    MAX_FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
     motion_id: str
     max_frames_per_chunk: int
-    def __init__(self, motion_id: _Optional[str] = ..., max_frames_per_chunk: _Optional[int] = ...) -> None: ...
+    max_frame_rate: float
+    def __init__(self, motion_id: _Optional[str] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ...) -> None: ...
 
 class UploadMotionRequest(_message.Message):
     __slots__ = ("name", "bvh")
@@ -289,16 +291,18 @@ class SessionState(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., engine: _Optional[_Union[Engine, str]] = ..., seed: _Optional[int] = ..., ga: _Optional[_Union[GaOptions, _Mapping]] = ..., generate: _Optional[_Union[GenerateOptions, _Mapping]] = ..., edit: _Optional[_Union[EditOptions, _Mapping]] = ..., retrieve: _Optional[_Union[RetrieveOptions, _Mapping]] = ..., current_generation_id: _Optional[int] = ..., generations: _Optional[_Iterable[_Union[GenerationInfo, _Mapping]]] = ..., created_at: _Optional[float] = ..., band_count: _Optional[int] = ..., min_score: _Optional[int] = ..., max_score: _Optional[int] = ..., engine_info: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class StreamGenerationRequest(_message.Message):
-    __slots__ = ("session_id", "secret", "generation_id", "max_frames_per_chunk")
+    __slots__ = ("session_id", "secret", "generation_id", "max_frames_per_chunk", "max_frame_rate")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SECRET_FIELD_NUMBER: _ClassVar[int]
     GENERATION_ID_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAMES_PER_CHUNK_FIELD_NUMBER: _ClassVar[int]
+    MAX_FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     secret: str
     generation_id: int
     max_frames_per_chunk: int
-    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., max_frames_per_chunk: _Optional[int] = ...) -> None: ...
+    max_frame_rate: float
+    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ...) -> None: ...
 
 class RateRequest(_message.Message):
     __slots__ = ("session_id", "secret", "generation_id", "scores", "levels")
@@ -357,7 +361,7 @@ class Skeleton(_message.Message):
     def __init__(self, joint_names: _Optional[_Iterable[str]] = ..., parents: _Optional[_Iterable[int]] = ..., is_end_site: _Optional[_Iterable[bool]] = ..., rest_offsets: _Optional[bytes] = ...) -> None: ...
 
 class CandidateHeader(_message.Message):
-    __slots__ = ("skeleton", "frame_time", "num_frames", "label", "motion_id", "start_time", "end_time")
+    __slots__ = ("skeleton", "frame_time", "num_frames", "label", "motion_id", "start_time", "end_time", "frame_step")
     SKELETON_FIELD_NUMBER: _ClassVar[int]
     FRAME_TIME_FIELD_NUMBER: _ClassVar[int]
     NUM_FRAMES_FIELD_NUMBER: _ClassVar[int]
@@ -365,6 +369,7 @@ class CandidateHeader(_message.Message):
     MOTION_ID_FIELD_NUMBER: _ClassVar[int]
     START_TIME_FIELD_NUMBER: _ClassVar[int]
     END_TIME_FIELD_NUMBER: _ClassVar[int]
+    FRAME_STEP_FIELD_NUMBER: _ClassVar[int]
     skeleton: Skeleton
     frame_time: float
     num_frames: int
@@ -372,7 +377,8 @@ class CandidateHeader(_message.Message):
     motion_id: str
     start_time: float
     end_time: float
-    def __init__(self, skeleton: _Optional[_Union[Skeleton, _Mapping]] = ..., frame_time: _Optional[float] = ..., num_frames: _Optional[int] = ..., label: _Optional[str] = ..., motion_id: _Optional[str] = ..., start_time: _Optional[float] = ..., end_time: _Optional[float] = ...) -> None: ...
+    frame_step: int
+    def __init__(self, skeleton: _Optional[_Union[Skeleton, _Mapping]] = ..., frame_time: _Optional[float] = ..., num_frames: _Optional[int] = ..., label: _Optional[str] = ..., motion_id: _Optional[str] = ..., start_time: _Optional[float] = ..., end_time: _Optional[float] = ..., frame_step: _Optional[int] = ...) -> None: ...
 
 class FrameChunk(_message.Message):
     __slots__ = ("first_frame", "num_frames", "num_joints", "positions")

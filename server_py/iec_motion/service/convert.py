@@ -45,6 +45,7 @@ class WireMotion:
     num_frames: int
     num_joints: int
     positions: bytes  # float32 LE [frame][joint][xyz]
+    frame_step: int = 1  # source frames per streamed frame (max_frame_rate)
 
 
 def _le32(array: np.ndarray) -> bytes:
@@ -52,44 +53,82 @@ def _le32(array: np.ndarray) -> bytes:
 
 
 # Library motions are shown again and again (retrieve results, StreamMotion previews)
-# as the very same Motion objects: convert each once. Weak keys: a generated or edited
+# as the very same Motion objects, and a candidate whose gene survives into the next
+# generation is the same Motion too: convert each once per frame step. Weak keys: a
 # candidate's entry goes away with the candidate.
-_WIRE_CACHE: weakref.WeakKeyDictionary[Motion, WireMotion] = weakref.WeakKeyDictionary()
+_WIRE_CACHE: weakref.WeakKeyDictionary[Motion, dict[int, WireMotion]] = weakref.WeakKeyDictionary()
 _WIRE_LOCK = threading.Lock()
+# Skeletons (names, parents, End Sites, rest offsets in wire space) by their layout: the
+# library has a handful, and every candidate of a session shares one.
+_SKELETONS: dict[tuple[Any, ...], pb.Skeleton] = {}
 
 
-def wire_motion(motion: Motion) -> WireMotion:
+def frame_step(frame_time: float, max_frame_rate: float) -> int:
+    """Source frames per streamed frame so the stream is at most `max_frame_rate` frames a
+    second (0 or less = every frame). Whole steps only: frames are sent, never resampled,
+    so a 120 fps clip asked for at 50 fps comes at 40 fps."""
+    if not max_frame_rate > 0:
+        return 1
+    rate = 1.0 / float(frame_time)
+    # The tolerance keeps a 120.0005 fps file (frame time 0.0083333 s) at step 1 for 120.
+    return max(1, int(np.ceil(rate / float(max_frame_rate) - 1e-4)))
+
+
+def wire_motion(motion: Motion, step: int = 1) -> WireMotion:
     with _WIRE_LOCK:
-        cached = _WIRE_CACHE.get(motion)
+        cached = _WIRE_CACHE.get(motion, {}).get(step)
     if cached is not None:
         return cached
-    wire = _convert(motion)
+    wire = _convert(motion, step)
     with _WIRE_LOCK:
-        _WIRE_CACHE[motion] = wire
+        _WIRE_CACHE.setdefault(motion, {})[step] = wire
     return wire
 
 
-def _convert(motion: Motion) -> WireMotion:
-    positions = ops.wire_positions(motion)
-    # The rest pose in wire space is the wire positions of a single frame with every
-    # channel at zero (no rotation, root at the origin); offsets are differences along
-    # the tree, so units and up axis come from ops exactly as for the frames.
-    rest_motion = motion.with_values(np.zeros((1, motion.num_channels)))
-    rest = ops.wire_positions(rest_motion)[0]
+def skeleton(motion: Motion) -> pb.Skeleton:
+    key = (
+        tuple(motion.joint_names),
+        motion.parents.tobytes(),
+        motion.offsets.tobytes(),
+        motion.is_end_site.tobytes(),
+        tuple(motion.channels),
+    )
+    with _WIRE_LOCK:
+        found = _SKELETONS.get(key)
+    if found is not None:
+        return found
+    # Rest offsets: the pose with every channel at zero, i.e. no rotation and each
+    # position channel's component of the OFFSET replaced by 0 (the root sits at the
+    # origin), turned and scaled into wire space by ops exactly as the frames are.
+    bones = np.array(motion.offsets, dtype=np.float64)
+    for j in range(motion.num_joints):
+        for _col, axis in motion.position_columns(j):
+            bones[j, axis] = 0.0
+    offsets = ops.to_wire(motion, bones)
     parents = np.asarray(motion.parents, dtype=np.int64)
-    offsets = rest - np.where(parents[:, None] >= 0, rest[np.maximum(parents, 0)], 0.0)
-    skeleton = pb.Skeleton(
+    found = pb.Skeleton(
         joint_names=list(motion.joint_names),
         parents=[int(p) for p in parents],
         is_end_site=[bool(e) for e in motion.is_end_site],
         rest_offsets=_le32(offsets),
     )
+    with _WIRE_LOCK:
+        if len(_SKELETONS) > 256:  # uploads can add skeletons; never grow unbounded
+            _SKELETONS.clear()
+        _SKELETONS[key] = found
+    return found
+
+
+def _convert(motion: Motion, step: int) -> WireMotion:
+    sent = motion if step == 1 else motion.with_values(motion.values[::step])
+    positions = ops.wire_positions(sent)
     return WireMotion(
-        skeleton=skeleton,
-        frame_time=float(motion.frame_time),
+        skeleton=skeleton(motion),
+        frame_time=float(motion.frame_time) * step,
         num_frames=int(positions.shape[0]),
         num_joints=int(positions.shape[1]),
         positions=_le32(positions),
+        frame_step=step,
     )
 
 
@@ -111,6 +150,7 @@ def motion_chunks(
     header.skeleton.CopyFrom(wire.skeleton)
     header.frame_time = wire.frame_time
     header.num_frames = wire.num_frames
+    header.frame_step = wire.frame_step
     yield pb.MotionChunk(
         header=header, candidate_index=index, candidate_count=count, generation_id=generation_id
     )

@@ -12,6 +12,7 @@ import hmac
 import ipaddress
 import json
 import logging
+import math
 import os
 from collections.abc import AsyncIterator, Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -201,6 +202,14 @@ def _refusal(
     return grpc.unary_unary_rpc_method_handler(deny, **kw)
 
 
+def _max_frame_rate(value: float) -> float:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(
+            f"max_frame_rate is {value}; give frames per second (> 0), or 0 for every frame"
+        )
+    return float(value)
+
+
 # ------------------------------------------------------------------ library
 
 
@@ -228,7 +237,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self, request: pb.StreamMotionRequest, context: grpc.aio.ServicerContext
     ) -> AsyncIterator[pb.MotionChunk]:
         entry = self.library.get(request.motion_id)
-        wire = await self.sessions.run(convert.wire_motion, entry.motion)
+        step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
+        wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
         header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
         for chunk in convert.motion_chunks(
             wire,
@@ -380,8 +390,9 @@ class SessionServicer(rpc.SessionServiceServicer):
         self, request: pb.StreamGenerationRequest, context: grpc.aio.ServicerContext
     ) -> AsyncIterator[pb.MotionChunk]:
         gen = request.generation_id if request.HasField("generation_id") else None
+        rate = _max_frame_rate(request.max_frame_rate)
         _, gen_id, cands, wires = await self.sessions.candidates(
-            request.session_id, request.secret, gen
+            request.session_id, request.secret, gen, rate
         )
         for index, (cand, wire) in enumerate(zip(cands, wires, strict=True)):
             for chunk in convert.motion_chunks(

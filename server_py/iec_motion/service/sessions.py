@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
+import pickle
 import secrets
 from collections import OrderedDict
 from collections.abc import Callable
@@ -45,13 +46,76 @@ def secret_hash(secret: str) -> bytes:
     return hashlib.sha256(secret.encode("utf-8")).digest()
 
 
+#: Engines whose candidates each depend on their own gene alone, so a gene met again
+#: (the elites, children that crossover and mutation left unchanged, a branch's copy)
+#: reuses the candidate built for it instead of building and converting it again. With
+#: the default GA about 80% of a generate generation's genes were in the one before.
+#: Retrieve's picks depend on the whole generation (no two results may overlap), but its
+#: candidates are library motions whose wire form is cached anyway.
+PER_GENE = frozenset({"generate", "edit"})
+#: Generations whose candidates a session keeps (the current one, the one before, and
+#: what a branch or a look back touched last); older ones are rebuilt from their genes.
+KEEP_GENERATIONS = 3
+KEEP_WIRES = 2
+
+
+def gene_key(gene: Any) -> bytes:
+    # pickle is exact for the genes' numbers (repr would summarise long arrays).
+    return pickle.dumps(gene, protocol=pickle.HIGHEST_PROTOCOL)
+
+
 @dataclass
 class Loaded:
     row: SessionRow
     engine: EngineSession
-    # Wire-ready candidates of recently shown generations (small: the current one and
-    # the one before, which is what a viewer streams).
-    wire: OrderedDict[int, list[convert.WireMotion]] = field(default_factory=OrderedDict)
+    # Candidates of recently shown generations, with the gene each was built from.
+    built: OrderedDict[int, list[tuple[bytes, Candidate]]] = field(default_factory=OrderedDict)
+    # Wire-ready candidates by (generation, frame step): small, what a viewer streams.
+    wire: OrderedDict[tuple[int, int], list[convert.WireMotion]] = field(
+        default_factory=OrderedDict
+    )
+
+    def build(self, gen_id: int) -> list[Candidate]:
+        """The generation's candidates, reusing those of genes built recently. Blocking:
+        call on the executor, under the session's lock."""
+        found = self.built.get(gen_id)
+        if found is not None:
+            self.built.move_to_end(gen_id)
+            return [c for _, c in found]
+        engine = self.engine
+        genes = engine.evolution.get(gen_id).genes
+        keys = [gene_key(g) for g in genes]
+        if engine.kind in PER_GENE:
+            known = {k: c for gen in self.built.values() for k, c in gen}
+            todo = [i for i, k in enumerate(keys) if k not in known]
+            # One build per distinct new gene (a generation may hold a gene twice).
+            first = {keys[i]: i for i in reversed(todo)}
+            order = sorted(first.values())
+            for i, cand in zip(
+                order, engine.build_candidates([genes[i] for i in order]), strict=True
+            ):
+                known[keys[i]] = cand
+            cands = [known[k] for k in keys]
+        else:
+            cands = engine.build_candidates(list(genes))
+        self.built[gen_id] = list(zip(keys, cands, strict=True))
+        while len(self.built) > KEEP_GENERATIONS:
+            self.built.popitem(last=False)
+        return cands
+
+    def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
+        """Blocking, like build()."""
+        cands = self.build(gen_id)
+        step = convert.frame_step(cands[0].motion.frame_time, max_frame_rate) if cands else 1
+        found = self.wire.get((gen_id, step))
+        if found is None:
+            found = [convert.wire_motion(c.motion, step) for c in cands]
+            self.wire[(gen_id, step)] = found
+            while len(self.wire) > KEEP_WIRES:
+                self.wire.popitem(last=False)
+        else:
+            self.wire.move_to_end((gen_id, step))
+        return found
 
 
 class Sessions:
@@ -161,28 +225,18 @@ class Sessions:
         self._locks.pop(session_id, None)
 
     async def candidates(
-        self, session_id: str, secret: str, generation_id: int | None
+        self, session_id: str, secret: str, generation_id: int | None, max_frame_rate: float = 0
     ) -> tuple[Loaded, int, list[Candidate], list[convert.WireMotion]]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             loaded = await self._loaded(row)
             gen_id = loaded.engine.evolution.current if generation_id is None else generation_id
-            cands, wires = await self._prepare(loaded, gen_id)
-            return loaded, gen_id, cands, wires
 
-    async def _prepare(
-        self, loaded: Loaded, gen_id: int
-    ) -> tuple[list[Candidate], list[convert.WireMotion]]:
-        cands = await self.run(loaded.engine.candidates, gen_id)
-        wires = loaded.wire.get(gen_id)
-        if wires is None:
-            wires = await self.run(lambda: [convert.wire_motion(c.motion) for c in cands])
-            loaded.wire[gen_id] = wires
-            while len(loaded.wire) > 2:
-                loaded.wire.popitem(last=False)
-        else:
-            loaded.wire.move_to_end(gen_id)
-        return cands, wires
+            def prepare() -> tuple[list[Candidate], list[convert.WireMotion]]:
+                return loaded.build(gen_id), loaded.wires(gen_id, max_frame_rate)
+
+            cands, wires = await self.run(prepare)
+            return loaded, gen_id, cands, wires
 
     async def rate(
         self, session_id: str, secret: str, generation_id: int, ratings: list[Any]
@@ -202,8 +256,9 @@ class Sessions:
                 # the next call replays what was stored.
                 self.forget(session_id)
                 raise
-            # Build the next generation now: the client streams it right after.
-            await self._prepare(loaded, new_id)
+            # Build and convert the next generation now: the client streams it right
+            # after (at the motion's own rate; another max_frame_rate converts then).
+            await self.run(loaded.wires, new_id, 0.0)
             return loaded, new_id
 
     async def branch(self, session_id: str, secret: str, generation_id: int) -> tuple[Loaded, int]:
@@ -218,7 +273,7 @@ class Sessions:
             except BaseException:
                 self.forget(session_id)
                 raise
-            await self._prepare(loaded, new_id)
+            await self.run(loaded.wires, new_id, 0.0)
             return loaded, new_id
 
     async def export(
@@ -227,7 +282,7 @@ class Sessions:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             loaded = await self._loaded(row)
-            cands = await self.run(loaded.engine.candidates, generation_id)
+            cands = await self.run(loaded.build, generation_id)
         if not 0 <= index < len(cands):
             raise NotFoundError(
                 f"generation {generation_id} has candidates 0..{len(cands) - 1}, not {index}"
@@ -237,5 +292,5 @@ class Sessions:
 
     async def labels(self, loaded: Loaded, gen_id: int) -> list[str]:
         async with self.lock(loaded.row.id):
-            cands = await self.run(loaded.engine.candidates, gen_id)
+            cands = await self.run(loaded.build, gen_id)
         return [c.label for c in cands]
