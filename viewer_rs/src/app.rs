@@ -703,6 +703,13 @@ impl App {
                     .suffix("×")
                     .fixed_decimals(2),
             );
+            ui.weak(match self.engine() {
+                Some(EngineKind::Retrieve) => {
+                    "left click = good, right click = bad, Enter = Evolve"
+                }
+                Some(_) => "keys 1-5 rate the cell under the mouse, Enter = Evolve",
+                None => "",
+            });
             if let Some(g) = &self.generation {
                 let (got, total) = g.progress();
                 let frac = if total > 0 {
@@ -1093,10 +1100,7 @@ impl App {
                 let (t, col) = match self.levels.get(i).copied().unwrap_or(pb::Level::Normal) {
                     pb::Level::Good => ("good", Color32::from_rgb(120, 220, 140)),
                     pb::Level::Bad => ("bad", Color32::from_rgb(240, 120, 110)),
-                    pb::Level::Normal => (
-                        "normal (left click good, right click bad)",
-                        Color32::from_gray(150),
-                    ),
+                    pb::Level::Normal => ("normal", Color32::from_gray(150)),
                 };
                 child.colored_label(col, t);
             } else {

@@ -451,7 +451,7 @@ impl Worker {
                 let mut gen_id = generation_id.unwrap_or(u32::MAX);
                 while let Some(chunk) = stream.message().await? {
                     if !started {
-                        if std::env::var_os("IEC_PROF").is_some() {
+                        if std::env::var_os("IEC_MOTION_VIEWER_TRACE").is_some() {
                             eprintln!("first chunk {:?}", start.elapsed());
                         }
                         started = true;
@@ -522,7 +522,7 @@ impl Worker {
                 return Err(e);
             }
         };
-        if std::env::var_os("IEC_PROF").is_some() {
+        if std::env::var_os("IEC_MOTION_VIEWER_TRACE").is_some() {
             eprintln!("rate rpc {:?}", t0.elapsed());
         }
         // Stream at once (the figure that matters is Evolve to first frame); the UI
