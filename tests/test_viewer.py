@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import time
 import zlib
@@ -268,6 +269,67 @@ def test_export_writes_the_candidates_bvh(
     assert len(files) == 1, proc.stderr
     text = files[0].read_text()
     assert text.startswith("HIERARCHY") and "MOTION" in text and "Frame Time:" in text
+
+
+def test_branching_from_an_earlier_generation(
+    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    script = "key 0 5; evolve; wait; key 1 4; evolve; wait; branch 0"
+    proc = run_viewer(
+        server,
+        "--screenshot",
+        str(tmp_path / "b.png"),
+        "--script",
+        script,
+        "--print-session",
+        env=viewer_env,
+    )
+    info = session_json(proc)
+    st = state(server, info)
+    current = next(g for g in st.generations if g.generation_id == st.current_generation_id)
+    assert st.current_generation_id == 3
+    assert current.parent_id == 0 and not current.rated and current.depth == 0
+    assert info["generation_id"] == 3, "the viewer does not show the branch"
+
+
+def test_unreachable_server_is_reported_in_plain_words(
+    tmp_path: Path, viewer_env: dict[str, str]
+) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    env = dict(os.environ, **viewer_env)
+    proc = subprocess.run(
+        [str(BINARY), "--server", f"127.0.0.1:{port}", "--screenshot", str(tmp_path / "n.png")]
+        + ["--give-up", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert proc.returncode == 1
+    assert f"Cannot reach the server at http://127.0.0.1:{port}" in proc.stderr
+    assert "iec-motion serve" in proc.stderr
+    assert not (tmp_path / "n.png").exists()
+
+
+def test_token_is_sent_and_a_missing_one_is_explained(
+    tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
+) -> None:
+    with Server(tmp_path / "data", "--token", "s3cret-t0ken", cache_dir=cache_dir) as srv:
+        bad = run_viewer(srv, "--screenshot", str(tmp_path / "t.png"), env=viewer_env)
+        assert bad.returncode == 1
+        assert "--token" in bad.stderr, bad.stderr
+        good = run_viewer(
+            srv,
+            "--screenshot",
+            str(tmp_path / "t.png"),
+            "--token",
+            "s3cret-t0ken",
+            env=viewer_env,
+        )
+        assert good.returncode == 0, good.stderr
+        assert bone_mask(read_png(tmp_path / "t.png")).sum() > 8 * 300
 
 
 def test_viewer_rides_out_a_server_restart(

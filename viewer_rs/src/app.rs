@@ -504,6 +504,12 @@ impl App {
         });
     }
 
+    /// Makes an unrated copy of generation `g` the current one and shows it.
+    pub fn branch(&mut self, g: u32) {
+        self.busy = true;
+        self.send(Command::Branch(g));
+    }
+
     pub fn export(&mut self, candidate: usize) {
         if let Some(g) = &self.generation {
             self.send(Command::Export {
@@ -918,8 +924,7 @@ impl App {
             self.send(Command::View(Some(g)));
         }
         if let Some(g) = branch {
-            self.busy = true;
-            self.send(Command::Branch(g));
+            self.branch(g);
         }
         ui.separator();
         ui.label("export folder");

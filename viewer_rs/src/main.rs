@@ -43,8 +43,10 @@ usage: iec-motion-viewer [--server URL] [--token T]
   --population N     offscreen session candidates (default 8)
   --motion ID        edit: the motion to edit (default: the library's first)
   --script STEPS     offscreen input, ';'-separated: `key CELL 1..5`, `click CELL left|right`,
-                     `evolve`, `wait` (for the next generation), `time SECONDS`
+                     `evolve`, `wait` (for the next generation), `branch GEN`,
+                     `export CELL`, `sleep SECONDS`, `time SECONDS`
   --print-session    offscreen: print the session id, secret and generation as JSON
+  --give-up SECONDS  offscreen: stop retrying an unreachable server after this (default 20)
   --resume ID|last   window: resume a saved session (from the saved-sessions file)
   --export-dir DIR   where BVH exports go (default: the current folder)
   --version          print the version
@@ -66,6 +68,7 @@ struct Args {
     script: Option<String>,
     print_session: bool,
     resume: Option<String>,
+    give_up: f64,
     export_dir: Option<String>,
 }
 
@@ -87,6 +90,7 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
         script: None,
         print_session: false,
         resume: None,
+        give_up: 20.0,
         export_dir: None,
     };
     fn num<T: std::str::FromStr>(s: String, flag: &str) -> Result<T, String> {
@@ -152,6 +156,7 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
             "--script" => a.script = Some(v(&mut it)?),
             "--print-session" => a.print_session = true,
             "--resume" => a.resume = Some(v(&mut it)?),
+            "--give-up" => a.give_up = num(v(&mut it)?, "--give-up")?,
             "--export-dir" => a.export_dir = Some(v(&mut it)?),
             _ => return Err(format!("unknown argument '{arg}' (see --help)")),
         }
@@ -265,7 +270,7 @@ fn headless(args: &Args) -> Result<(), String> {
         client::Config {
             server: args.server.clone(),
             token: args.token.clone(),
-            give_up_after: Some(Duration::from_secs(20)),
+            give_up_after: Some(Duration::from_secs_f64(args.give_up.max(0.0))),
         },
         None,
     )?;
@@ -465,6 +470,22 @@ fn run_script(
                 app.export(cell);
                 wait_until(off, app, "the export", |a| a.notice.is_some())?;
                 eprintln!("script: {}", app.notice.as_deref().unwrap_or(""));
+            }
+            ["branch", g] => {
+                let g: u32 = g
+                    .parse()
+                    .map_err(|_| format!("script: bad generation in '{step}'"))?;
+                app.branch(g);
+                wait_until(off, app, "the branch", |a| {
+                    a.session.as_ref().is_some_and(|s| {
+                        s.generations.iter().any(|x| {
+                            x.generation_id == s.current_generation_id
+                                && x.parent_id == Some(g)
+                                && !x.rated
+                        })
+                    })
+                })?;
+                wait_for_generation(off, app)?;
             }
             ["time", t] => {
                 app.play.time = t
