@@ -1,24 +1,44 @@
 """Load: many concurrent sessions in one server process, loopback only, bounded.
 
-Each simulated user creates a session (engines in turn: generate, edit, retrieve), then
-for a fixed number of rounds: thinks, rates the current generation and streams the next
-one. Printed: p50 / p99 of rate-to-last-candidate latency (Rate sent -> last chunk of the
-next generation received; target p99 <= 200 ms), candidate bytes per second streamed,
-and the server's CPU time.
+    python benchmarks/load.py [--sessions 50] [--rounds 8] [--think 2.0]
+                              [--no-pause-rounds 3] [--max-frame-rate 0] [--engines ...]
 
-    python benchmarks/load.py [--sessions 50] [--rounds 6] [--think 2.0] [--engines ...]
+What it models. Each simulated user creates a session (engines in turn: generate, edit,
+retrieve), streams generation 0, then for a fixed number of rounds: thinks, rates every
+candidate of the current generation (random scores / levels) and streams the next
+generation in full, as the viewer does before it shows anything. The latency measured
+is what a person waits after pressing "rate": Rate sent -> last chunk of the next
+generation received.
 
---think is a person's pause between seeing a generation and rating it (uniform within
-0.5x..1.5x); --think 0 measures saturation instead (every user rating back to back).
+Think time is the pause between a generation arriving and the user's ratings, drawn
+uniformly in 0.5x..1.5x of --think (the users drift apart instead of clicking in step).
+A person who actually watches 4-9 clips of 3-8 s and scores each takes far longer than
+2 s (tens of seconds); --think 2 is a deliberately impatient crowd, i.e. 50 users
+demanding ~25 generations a second. Users start together (all create at once), so the
+first rounds are a burst.
+
+Two phases on the same server, each with its own sessions:
+- "think": --rounds rounds with think time (the p99 target, <= 200 ms, is for this);
+- "no pause": --no-pause-rounds rounds back to back (think 0), every user rating again
+  the moment its stream ends, as automatic raters (`iec-motion rate`) do. This measures
+  saturation: the latency then is the queue of all users' work, so compare its
+  throughput (generations / s, MB/s) rather than its latency with the target.
+
+--max-frame-rate asks the server for at most that many frames a second (0, the default,
+= the motion's own rate, 120 fps for most of the library): a viewer drawing at 60 Hz can
+ask for 60. Printed per phase: p50 / p99 / max latency, generations per second, candidate
+bytes per second, and the server's and this client's CPU seconds during the phase.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import statistics
+import os
+import resource
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import grpc
@@ -43,30 +63,40 @@ REQUESTS = {
 }
 
 
-async def stream_bytes(stub: rpc.SessionServiceStub, sid: str, secret: str, gen: int) -> int:
+@dataclass
+class Phase:
+    name: str
+    think: float
+    rounds: int
+    latencies: list[float] = field(default_factory=list)
+    by_engine: dict[str, list[float]] = field(default_factory=dict)
+    volume: int = 0
+    generations: int = 0
+
+
+async def stream_bytes(
+    stub: rpc.SessionServiceStub, sid: str, secret: str, gen: int, max_rate: float
+) -> int:
     total = 0
-    req = pb.StreamGenerationRequest(session_id=sid, secret=secret, generation_id=gen)
+    req = pb.StreamGenerationRequest(
+        session_id=sid, secret=secret, generation_id=gen, max_frame_rate=max_rate
+    )
     async for chunk in stub.StreamGeneration(req):
         total += chunk.ByteSize()
     return total
 
 
 async def user(
-    i: int,
-    engine: str,
-    stub: rpc.SessionServiceStub,
-    args: argparse.Namespace,
-    latencies: list[float],
-    volume: list[int],
+    i: int, engine: str, stub: rpc.SessionServiceStub, args: argparse.Namespace, phase: Phase
 ) -> None:
-    rng = np.random.default_rng([args.seed, i])
+    rng = np.random.default_rng([args.seed, i, phase.rounds, int(phase.think * 1000)])
     created = await stub.CreateSession(REQUESTS[engine](1000 + i))
     sid, secret = created.session.session_id, created.secret
     gen = created.session.generations[0]
-    volume.append(await stream_bytes(stub, sid, secret, gen.generation_id))
-    for _ in range(args.rounds):
-        if args.think > 0:
-            await asyncio.sleep(args.think * rng.uniform(0.5, 1.5))
+    await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
+    for _ in range(phase.rounds):
+        if phase.think > 0:
+            await asyncio.sleep(phase.think * rng.uniform(0.5, 1.5))
         req = pb.RateRequest(session_id=sid, secret=secret, generation_id=gen.generation_id)
         if engine == "retrieve":
             req.levels.extend(int(x) for x in rng.integers(0, 3, gen.candidate_count))
@@ -74,83 +104,143 @@ async def user(
             req.scores.extend(int(x) for x in rng.integers(1, 6, gen.candidate_count))
         t0 = time.perf_counter()
         gen = await stub.Rate(req)
-        volume.append(await stream_bytes(stub, sid, secret, gen.generation_id))
-        latencies.append(time.perf_counter() - t0)
+        # (Not `phase.volume += await ...`: that reads the total before the await.)
+        streamed = await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
+        seconds = time.perf_counter() - t0
+        phase.volume += streamed
+        phase.latencies.append(seconds)
+        phase.by_engine.setdefault(engine, []).append(seconds)
+        phase.generations += 1
     await stub.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
 
 
-async def main_async(args: argparse.Namespace, address: str) -> None:
+def _client_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+async def run_phase(
+    stub: rpc.SessionServiceStub, args: argparse.Namespace, phase: Phase, server_pid: int | None
+) -> None:
+    cpu0, client0 = _server_cpu(server_pid), _client_cpu()
+    t0 = time.perf_counter()
+    await asyncio.gather(
+        *(
+            user(i, args.engines[i % len(args.engines)], stub, args, phase)
+            for i in range(args.sessions)
+        )
+    )
+    wall = time.perf_counter() - t0
+    cpu1, client1 = _server_cpu(server_pid), _client_cpu()
+    lat = np.array(phase.latencies) * 1000
+    p99 = float(np.percentile(lat, 99))
+    verdict = ""
+    if phase.think > 0:
+        verdict = f" (target p99 <= 200 ms: {'met' if p99 <= 200 else 'NOT met'})"
+    think = f"think {phase.think:.1f} s (uniform {phase.think / 2:.1f}-{phase.think * 1.5:.1f})"
+    print(
+        f"[{phase.name}] {args.sessions} sessions x {phase.rounds} rounds, "
+        f"{think if phase.think > 0 else 'no pause'}, wall {wall:.1f} s"
+    )
+    print(
+        f"  rate-to-last-candidate: p50 {np.percentile(lat, 50):.0f} ms, p99 {p99:.0f} ms, "
+        f"max {lat.max():.0f} ms{verdict}"
+    )
+    per = ", ".join(
+        "{} {:.0f}/{:.0f}".format(e, *np.percentile(np.array(v) * 1000, [50, 99]))
+        for e, v in sorted(phase.by_engine.items())
+    )
+    print(f"  per engine p50/p99 ms: {per}")
+    print(
+        f"  {phase.generations / wall:.1f} generations/s, candidates streamed "
+        f"{phase.volume / wall / 1e6:.1f} MB/s ({phase.volume / 1e6:.0f} MB, mean generation "
+        f"{phase.volume / max(1, phase.generations) / 1e3:.0f} kB)"
+    )
+    if cpu0 is not None and cpu1 is not None:
+        print(
+            f"  CPU: server {cpu1 - cpu0:.1f} s ({(cpu1 - cpu0) / wall:.2f} cores, "
+            f"{(cpu1 - cpu0) / max(1, phase.generations) * 1000:.0f} ms per generation incl. "
+            f"session creation), client {client1 - client0:.1f} s"
+        )
+
+
+async def main_async(args: argparse.Namespace, address: str, server_pid: int | None) -> None:
     options = [("grpc.max_receive_message_length", 256 << 20)]
     async with grpc.aio.insecure_channel(address, options=options) as channel:
         stub = rpc.SessionServiceStub(channel)
         # Warm each engine once (tables, features, caches), outside the measurement.
         for engine in args.engines:
             created = await stub.CreateSession(REQUESTS[engine](1))
+            await stream_bytes(
+                stub,
+                created.session.session_id,
+                created.secret,
+                0,
+                args.max_frame_rate,
+            )
             await stub.DeleteSession(
                 pb.SessionRef(session_id=created.session.session_id, secret=created.secret)
             )
-        latencies: list[float] = []
-        volume: list[int] = []
-        t0 = time.perf_counter()
-        await asyncio.gather(
-            *(
-                user(i, args.engines[i % len(args.engines)], stub, args, latencies, volume)
-                for i in range(args.sessions)
-            )
+        rate_note = (
+            f"at most {args.max_frame_rate:g} fps"
+            if args.max_frame_rate > 0
+            else "every frame (the motion's own rate)"
         )
-        wall = time.perf_counter() - t0
-    lat = np.array(latencies) * 1000
-    print(
-        f"{args.sessions} sessions x {args.rounds} rounds ({', '.join(args.engines)}), "
-        f"think {args.think:.1f} s, wall {wall:.1f} s"
-    )
-    print(
-        f"rate-to-last-candidate latency: p50 {np.percentile(lat, 50):.0f} ms, "
-        f"p99 {np.percentile(lat, 99):.0f} ms, max {lat.max():.0f} ms "
-        f"(target p99 <= 200 ms: {'met' if np.percentile(lat, 99) <= 200 else 'NOT met'})"
-    )
-    print(
-        f"candidates streamed: {sum(volume) / wall / 1e6:.2f} MB/s "
-        f"({sum(volume) / 1e6:.1f} MB, mean generation {statistics.mean(volume) / 1e3:.0f} kB)"
-    )
+        print(f"engines {', '.join(args.engines)}; streams {rate_note}; {os.cpu_count()} CPUs")
+        if args.rounds > 0:
+            await run_phase(stub, args, Phase("think", args.think, args.rounds), server_pid)
+        if args.no_pause_rounds > 0:
+            phase = Phase("no pause", 0.0, args.no_pause_rounds)
+            await run_phase(stub, args, phase, server_pid)
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sessions", type=int, default=50)
-    p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--think", type=float, default=2.0)
+    p.add_argument("--rounds", type=int, default=8, help="rounds with think time")
+    p.add_argument("--think", type=float, default=2.0, help="mean think time, seconds")
+    p.add_argument("--no-pause-rounds", type=int, default=3, help="rounds back to back")
+    p.add_argument("--max-frame-rate", type=float, default=0.0, help="0 = every frame")
     p.add_argument("--engines", nargs="+", default=["generate", "edit", "retrieve"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--server", default=None, help="HOST:PORT of a running loopback server")
+    p.add_argument("--server-args", default="", help="extra `iec-motion serve` arguments")
     args = p.parse_args()
-    local = None if args.server else rate.LocalServer()
+    if args.think <= 0:
+        p.error("--think must be positive; the no-pause phase is --no-pause-rounds")
+    local = None if args.server else rate.LocalServer(None, *args.server_args.split())
     address = args.server or local.address  # type: ignore[union-attr]
     if not address.startswith(("127.", "localhost", "[::1]")):
         print("load.py talks to loopback servers only", file=sys.stderr)
         return 2
     try:
-        asyncio.run(main_async(args, address))
-        if local is not None:
-            import resource  # noqa: F401 - unix only; CPU of the child below
-
-            cpu = _child_cpu(local.proc.pid)
-            if cpu is not None:
-                print(f"server CPU time: {cpu:.1f} s")
+        asyncio.run(main_async(args, address, local.proc.pid if local else None))
     finally:
         if local is not None:
             local.close()
     return 0
 
 
-def _child_cpu(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        import os
-
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
+def _server_cpu(pid: int | None) -> float | None:
+    """CPU seconds of the server process and its worker processes, if any."""
+    if pid is None:
         return None
+    total = 0.0
+    for p in [pid, *_children(pid)]:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            continue
+    return total
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(x) for x in text.split()]
 
 
 if __name__ == "__main__":
