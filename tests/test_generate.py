@@ -201,6 +201,34 @@ def test_seams_stay_within_the_sources_99th_percentile(session: GenerateSession)
     assert worst <= 1.0
 
 
+def test_genes_mix_clips(session: GenerateSession) -> None:
+    """The default library's takes share few close poses: with one global threshold only
+    2 of 64 transitions joined different clips and a random gene almost never left its
+    take. Each pair of clips now keeps its own best (screened) transitions."""
+    info = session.info()
+    assert info["cross_clip_transitions"] >= 30
+    assert info["pair_threshold"] > info["threshold"]
+    rng = np.random.default_rng(5)
+    genes = [session.ops.random(rng) for _ in range(100)]
+    t = session.table
+    mixed = sum(len({int(t.seg_clip[s]) for s in g}) > 1 for g in genes)
+    assert mixed >= 25
+    single = _session(pair_transitions=0)
+    assert single.info()["cross_clip_transitions"] < 8
+
+
+def test_a_state_saved_before_pair_transitions_restores_as_it_was_bred() -> None:
+    lib = _library()
+    old = base.create("generate", lib, {"pair_transitions": 0}, None, 4)
+    gen = old.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
+    state = json.loads(json.dumps(old.state()))
+    for key in ("pair_transitions", "pair_threshold"):
+        del state["engine_options"][key]
+    again = base.restore("generate", lib, state)
+    assert again.options["pair_transitions"] == 0
+    assert again.evolution.get(gen).genes == old.evolution.get(gen).genes
+
+
 def test_candidates_are_motions_on_the_reference_skeleton(session: GenerateSession) -> None:
     cands = session.candidates(0)
     assert len(cands) == 8
@@ -271,6 +299,10 @@ def test_ratings_steer_the_population() -> None:
         ({"gene_length": 0}, "gene_length"),
         ({"gene_length": 2.5}, "gene_length"),
         ({"threshold": -1}, "threshold"),
+        ({"pair_threshold": 0}, "pair_threshold"),
+        ({"pair_transitions": -1}, "pair_transitions"),
+        ({"pair_transitions": 2.5}, "pair_transitions"),
+        ({"pair_transitions": True}, "pair_transitions"),
         ({"blend_frames": 1}, "blend_frames"),
         ({"motion_ids": ["cmu/mb/01_01", "cmu/max/131_01"]}, "cannot share"),
         ({"motion_ids": ["nope"]}, "lacks"),
@@ -290,7 +322,9 @@ def test_bad_ratings_are_refused(session: GenerateSession) -> None:
 
 
 def test_the_papers_options_run(session: GenerateSession) -> None:
-    paper = _session(metric="paper", blend="euler_lerp", alignment="root", seam_limit=0)
+    paper = _session(
+        metric="paper", blend="euler_lerp", alignment="root", seam_limit=0, pair_transitions=0
+    )
     assert paper.table.metric == "paper" and len(paper.table) > 1
     cands = paper.candidates(0)
     assert len(cands) == 8 and all(np.isfinite(c.motion.values).all() for c in cands)

@@ -196,7 +196,9 @@ def test_table_partitions_every_clip_and_keeps_the_head_tail_rule(
     assert not table.follows[:, table.is_head].any()
     assert not table.follows[table.is_tail].any()
     for (a, b), d in table.edge_distance.items():
-        assert table.follows[a, b] and d <= table.threshold
+        # Within the global threshold, or one of a clip pair's own best (pair limit).
+        cross = table.seg_clip[a] != table.seg_clip[b]
+        assert table.follows[a, b] and d <= (table.meta["pair_limit"] if cross else table.threshold)
         assert table.seg_stop[a] + table.blend_frames <= table.clip_frames[table.seg_clip[a]]
     for a in range(len(table) - 1):
         if table.is_continuation(a, a + 1):
@@ -213,10 +215,72 @@ def test_cross_clip_transitions_exist_with_the_auto_threshold(
     assert 0.02 < metres < 0.15
 
 
+def _pair_counts(table: tr.TransitionTable) -> dict[tuple[int, int], int]:
+    counts: dict[tuple[int, int], int] = {}
+    for a, b in table.edge_distance:
+        key = (int(table.seg_clip[a]), int(table.seg_clip[b]))
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def test_every_pair_of_clips_is_connected(table: tr.TransitionTable) -> None:
+    """One global threshold left the default library with 2 transitions between different
+    clips; each ordered pair now keeps its own best ones (seam-screened or not)."""
+    counts = _pair_counts(table)
+    k = table.meta["pair_transitions"]
+    clips = len(table.clip_ids)
+    pairs = [(a, b) for a in range(clips) for b in range(clips) if a != b]
+    assert k == tr.PAIR_TRANSITIONS > 0
+    assert all(counts.get(p, 0) >= 2 for p in pairs), counts
+    # The two long takes have plenty of matches: the guarantee is met in full there.
+    assert counts[(0, 1)] >= k and counts[(1, 0)] >= k
+    cross = sum(v for (a, b), v in counts.items() if a != b)
+    assert cross >= 3 * len(pairs)
+    # Cross-clip transitions above the global threshold are the pairs' own best ones.
+    above = [
+        d
+        for (a, b), d in table.edge_distance.items()
+        if table.seg_clip[a] != table.seg_clip[b] and d > table.threshold
+    ]
+    assert above and max(above) <= table.meta["pair_limit"]
+
+
+def test_pair_transitions_off_is_the_global_threshold_alone(library: Library, group) -> None:
+    ids, clips = group
+    table = tr.table_for_library(library, ids, motions=clips, pair_transitions=0)[0]
+    assert all(d <= table.threshold for d in table.edge_distance.values())
+    cross = sum(v for (a, b), v in _pair_counts(table).items() if a != b)
+    assert cross < 8
+    with pytest.raises(ValueError, match="pair_transitions"):
+        tr.build_table(ids, clips, pair_transitions=-1)
+
+
+def test_pair_threshold_override_bounds_the_pairs(library: Library, group) -> None:
+    ids, clips = group
+    table = tr.table_for_library(library, ids, motions=clips, pair_threshold=0.12)[0]
+    assert table.meta["pair_threshold_option"] == pytest.approx(0.12)
+    limit = (0.12 / ops.CMU_UNIT_METRES) ** 2
+    assert all(d <= max(limit, table.threshold) for d in table.edge_distance.values())
+
+
+def test_edge_distances_are_the_distances_at_the_cuts(table: tr.TransitionTable, group) -> None:
+    """Transition points moved onto an existing cut are measured where they land: every
+    edge's distance is the window distance at its own frames."""
+    _, clips = group
+    params = tr.Params.of(clips[0].frame_time)
+    measure = tr._window_measure(clips, "point_cloud", params)
+    for (a, b), d in table.edge_distance.items():
+        ca, cb = int(table.seg_clip[a]), int(table.seg_clip[b])
+        got = measure(ca, int(table.seg_stop[a]), cb, int(table.seg_start[b]))
+        assert got == pytest.approx(d, rel=1e-6, abs=1e-9)
+
+
 def test_threshold_override_in_metres(library: Library, group) -> None:
     ids, clips = group
-    strict = tr.table_for_library(library, ids, motions=clips, threshold=0.03)[0]
-    loose = tr.table_for_library(library, ids, motions=clips, threshold=0.12)[0]
+    strict = tr.table_for_library(library, ids, motions=clips, threshold=0.03, pair_transitions=0)[
+        0
+    ]
+    loose = tr.table_for_library(library, ids, motions=clips, threshold=0.12, pair_transitions=0)[0]
     assert strict.meta["threshold_option"] == pytest.approx(0.03)
     assert len(strict.edge_distance) < len(loose.edge_distance)
     limit = (0.03 / ops.CMU_UNIT_METRES) ** 2

@@ -22,6 +22,11 @@ Options (all optional; docs/generate.md explains the defaults):
   seam_limit    1.0        a transition is kept only if its (slerp) blend keeps joint
                            accelerations within this multiple of the sources' 99th
                            percentile; 0 turns the screen off
+  pair_transitions  6      per ordered pair of different clips, up to this many of its
+                           best transitions are kept even above `threshold` (0: the
+                           global threshold only, as the paper)
+  pair_threshold    automatic (15 % of the rest height RMS); the limit for those, in
+                           the units of `threshold`
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from .blend import ALIGNMENTS, BLENDS, Joiner, SeamScreen
 from .ga import FitnessMap, RatingsCheck, check_scores, score_fitness
 from .transitions import (
     METRICS,
+    PAIR_TRANSITIONS,
     TableError,
     TransitionTable,
     coarse_stride,
@@ -59,7 +65,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "motion_ids": None,
     "threshold": None,
     "seam_limit": 1.0,
+    "pair_transitions": PAIR_TRANSITIONS,
+    "pair_threshold": None,
 }
+#: Options a session saved before they existed replays with (the table it was bred on).
+LEGACY_OPTIONS: dict[str, Any] = {"pair_transitions": 0, "pair_threshold": None}
 MAX_GENE_LENGTH = 64
 
 
@@ -205,13 +215,19 @@ def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[s
     if isinstance(bf, bool) or not isinstance(bf, (int, np.integer)) or int(bf) < 2:
         raise ValueError(f"blend_frames must be an integer of at least 2, got {bf!r}")
     out["blend_frames"] = int(bf)
-    thr = out["threshold"]
-    if thr is not None:
+    for name in ("threshold", "pair_threshold"):
+        thr = out[name]
+        if thr is None:
+            continue
         if isinstance(thr, bool) or not isinstance(thr, (int, float, np.floating, np.integer)):
-            raise ValueError(f"threshold must be a number, got {thr!r}")
+            raise ValueError(f"{name} must be a number, got {thr!r}")
         if not (math.isfinite(float(thr)) and float(thr) > 0):
-            raise ValueError(f"threshold must be a positive number, got {thr!r}")
-        out["threshold"] = float(thr)
+            raise ValueError(f"{name} must be a positive number, got {thr!r}")
+        out[name] = float(thr)
+    pt = out["pair_transitions"]
+    if isinstance(pt, bool) or not isinstance(pt, (int, np.integer)) or not 0 <= int(pt) <= 64:
+        raise ValueError(f"pair_transitions must be an integer 0..64 (0 = off), got {pt!r}")
+    out["pair_transitions"] = int(pt)
     lim = out["seam_limit"]
     if isinstance(lim, bool) or not isinstance(lim, (int, float, np.floating, np.integer)):
         raise ValueError(f"seam_limit must be a number (0 = off), got {lim!r}")
@@ -238,6 +254,8 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
         o["seam_limit"],
         o["alignment"],
         o["blend"],
+        o["pair_transitions"],
+        o["pair_threshold"],
     )
     if key in _PREPARED:
         return _PREPARED[key]
@@ -259,6 +277,8 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
         threshold=o["threshold"],
         motions=clips,
         accept=screen,
+        pair_transitions=o["pair_transitions"],
+        pair_threshold=o["pair_threshold"],
     )
     joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
     joiner.warm()
@@ -275,6 +295,19 @@ class GenerateSession(EngineSession):
     kind = "generate"
     rating_kind = "scores"
     default_population = 8
+
+    def __init__(
+        self,
+        library: Any,
+        options: Mapping[str, Any],
+        ga: Mapping[str, Any] | None,
+        seed: int,
+        state: Mapping[str, Any] | None = None,
+    ) -> None:
+        if state is not None:
+            # A state saved before an option existed was bred without it.
+            options = {**LEGACY_OPTIONS, **dict(options or {})}
+        super().__init__(library, options, ga, seed, state)
 
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return resolve_generate_options(self.library, options)
@@ -313,6 +346,10 @@ class GenerateSession(EngineSession):
             "sub_motions": len(t),
             "transitions": len(t.edge_distance),
             "threshold": t.meta["threshold_option"],
+            "pair_threshold": t.meta["pair_threshold_option"],
+            "cross_clip_transitions": sum(
+                1 for a, b in t.edge_distance if t.seg_clip[a] != t.seg_clip[b]
+            ),
             "blend_frames": t.blend_frames,
             "gene_length": self.options["gene_length"],
         }

@@ -12,9 +12,12 @@ Pipeline (docs/generate.md gives the reasons):
      positions over a window of k frames, minimised in closed form over a rotation about
      the vertical axis and a floor-plane translation;
    - "paper": the difference of the sums of all joint angles of two frames.
-3. Transition points are local minima (3x3 neighbourhood) of the distance below a
-   threshold. Accepted greedily from the best, so that no sub-motion is shorter than
-   `min_segment` frames; clips are cut there.
+3. Transition points are local minima (3x3 neighbourhood) of the distance. First, for
+   every ordered pair of different clips, up to `pair_transitions` of that pair's best
+   minima below a looser per-pair limit (round robin over the pairs, so that no pair
+   takes all the room to cut); then every minimum below the global threshold, from the
+   best. A minimum is accepted only if no sub-motion gets shorter than `min_segment`
+   frames (and the seam screen approves its blend); clips are cut there.
 4. The table: sub-motion a may be followed by b if b continues a in its clip, or a
    transition leaves a's clip where a ends and enters b's clip where b starts. No
    transition enters a clip's first sub-motion or leaves its last, so a clip's head can
@@ -49,6 +52,7 @@ __all__ = [
     "SkeletonMismatch",
     "TransitionTable",
     "TableError",
+    "auto_pair_limit",
     "auto_threshold",
     "build_table",
     "compatible",
@@ -75,10 +79,24 @@ AUTO_QUANTILE = 0.02
 #: ... but for the point cloud metric never more than this RMS joint distance, as a
 #: fraction of the rest pose's height (CMU's rest height of 1.45 m: 10 cm).
 AUTO_MAX_RMS_OF_HEIGHT = 0.07
+#: Between two different clips, this many of the pair's best minima are taken even
+#: above the global threshold (one threshold for the whole library leaves different
+#: takes nearly unconnected: their best matches lie above the within-take ones) ...
+PAIR_TRANSITIONS = 6
+#: ... as long as they stay below this per-pair limit: for the point cloud an RMS joint
+#: distance of this fraction of the rest height (CMU: 22 cm), for the paper's metric the
+#: PAIR_QUANTILE quantile of the distances. The seam screen still judges every blend.
+PAIR_MAX_RMS_OF_HEIGHT = 0.15
+PAIR_QUANTILE = 0.1
+#: A pair's transition point may move onto an existing cut this fraction of the blend
+#: length away (the distance and the seam are judged where it lands).
+SNAP_OF_BLEND = 0.5
 _BLOCK_ROWS = 256
 
 #: accept(clip_a, frame_a, clip_b, frame_b): whether a transition's blend is good enough.
 Accept = Callable[[int, int, int, int], bool]
+#: measure(clip_a, frame_a, clip_b, frame_b): the distance of the windows there.
+Measure = Callable[[int, int, int, int], float]
 
 
 class SkeletonMismatch(ValueError):
@@ -425,6 +443,13 @@ def auto_threshold(candidates: Candidates, metric: str, height: float) -> float:
     return q
 
 
+def auto_pair_limit(candidates: Candidates, metric: str, height: float) -> float:
+    """The per-pair limit when none is given (see PAIR_MAX_RMS_OF_HEIGHT)."""
+    if metric == "point_cloud":
+        return (PAIR_MAX_RMS_OF_HEIGHT * height) ** 2
+    return float(np.interp(PAIR_QUANTILE, QUANTILE_LEVELS, candidates.quantiles))
+
+
 # ---------------------------------------------------------------- cutting
 
 
@@ -507,27 +532,35 @@ def cut_clips(
     stride: int,
     min_segment: int,
     accept: Accept | None = None,
+    pair_transitions: int = 0,
+    pair_limit: float = 0.0,
+    measure: Measure | None = None,
+    snap: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[tuple[int, int], float]]:
-    """Accept transitions from the best down so that every sub-motion keeps at least
-    `min_segment` frames (and, if given, `accept(clip_a, frame_a, clip_b, frame_b)`
-    approves the blend); returns (seg_clip, seg_start, seg_stop, transitions), the last
-    mapping (sub-motion a, sub-motion b) to the transition's distance."""
+    """Accept transitions so that every sub-motion keeps at least `min_segment` frames
+    (and, if given, `accept(clip_a, frame_a, clip_b, frame_b)` approves the blend):
+    first up to `pair_transitions` per ordered pair of different clips among that pair's
+    minima within `pair_limit`, best first, the pairs taking turns; then every minimum
+    within `threshold`, best first. With `measure(clip_a, frame_a, clip_b, frame_b)` (the
+    distance of two windows, full-rate frames), a transition point that does not fit
+    may move onto an existing cut up to `snap` frames away, if the distance there stays
+    within the limit. Returns (seg_clip, seg_start, seg_stop, transitions),
+    the last mapping (sub-motion a, sub-motion b) to the transition's distance."""
     frames = np.asarray(clip_frames, dtype=np.int64)
-    keep = candidates.distance <= threshold
     order = np.lexsort(
         (
-            candidates.frame_b[keep],
-            candidates.clip_b[keep],
-            candidates.frame_a[keep],
-            candidates.clip_a[keep],
-            candidates.distance[keep],
+            candidates.frame_b,
+            candidates.clip_b,
+            candidates.frame_a,
+            candidates.clip_a,
+            candidates.distance,
         )
     )
-    ca = candidates.clip_a[keep][order]
-    fa = candidates.frame_a[keep][order] * stride
-    cb = candidates.clip_b[keep][order]
-    fb = candidates.frame_b[keep][order] * stride
-    dist = candidates.distance[keep][order]
+    ca = candidates.clip_a[order]
+    fa = candidates.frame_a[order] * stride
+    cb = candidates.clip_b[order]
+    fb = candidates.frame_b[order] * stride
+    dist = candidates.distance[order]
     cuts: list[list[int]] = [[0, int(n)] for n in frames]
 
     def fits(c: int, f: int) -> bool:
@@ -537,23 +570,73 @@ def cut_clips(
             return True
         return f - cs[pos - 1] >= min_segment and cs[pos] - f >= min_segment
 
+    def place(c: int, f: int) -> int | None:
+        """Where a transition at frame f of clip c can be: f itself, or (with `measure`)
+        the nearest existing inner cut within `snap` frames (a short clip has room for
+        few cuts, and a minimum rarely falls exactly on one)."""
+        if fits(c, f):
+            return f
+        if measure is None or snap <= 0:
+            return None
+        cs = cuts[c]
+        pos = bisect_left(cs, f)
+        near = [x for x in (cs[pos - 1], cs[min(pos, len(cs) - 1)]) if 0 < x < frames[c]]
+        near = [x for x in near if abs(x - f) <= snap]
+        return min(near, key=lambda x: (abs(x - f), x)) if near else None
+
     accepted: list[tuple[int, int, int, int, float]] = []
-    # One pass over the candidate transitions (not over frames).
-    for a, i, b, j, d in zip(
-        ca.tolist(), fa.tolist(), cb.tolist(), fb.tolist(), dist.tolist(), strict=True
-    ):
-        if not (fits(a, i) and fits(b, j)):
-            continue
-        if a == b and i != j and abs(i - j) < min_segment:
-            continue
+    tried: set[int] = set()
+
+    def take(n: int, limit: float) -> bool:
+        """Accept sorted candidate n if it fits and its blend passes (each judged once)."""
+        if n in tried:
+            return False
+        tried.add(n)
+        a, b = int(ca[n]), int(cb[n])
+        i, j = place(a, int(fa[n])), place(b, int(fb[n]))
+        if i is None or j is None:
+            return False
+        if a == b and (i == j or abs(i - j) < min_segment):
+            return False
+        d = float(dist[n])
+        if (i, j) != (int(fa[n]), int(fb[n])):
+            assert measure is not None
+            d = measure(a, i, b, j)
+            if d > limit:
+                return False
         if accept is not None and not accept(a, i, b, j):
-            continue
+            return False
         for c, f in ((a, i), (b, j)):
             cs = cuts[c]
             pos = bisect_left(cs, f)
             if cs[pos] != f:
                 cs.insert(pos, f)
         accepted.append((a, i, b, j, d))
+        return True
+
+    if pair_transitions > 0:
+        # Per ordered pair of different clips: its candidates within the limit, best
+        # first (the sort above), and how many are taken. The pairs take turns, best
+        # pair first in each round, so that a pair with many good matches cannot use up
+        # the room to cut a short clip before the others had a chance.
+        pairs: dict[tuple[int, int], list[int]] = {}
+        for n in np.flatnonzero((ca != cb) & (dist <= pair_limit)).tolist():
+            pairs.setdefault((int(ca[n]), int(cb[n])), []).append(n)
+        queue = {key: iter(ns) for key, ns in pairs.items()}
+        taken = dict.fromkeys(pairs, 0)
+        turn = sorted(pairs, key=lambda key: (dist[pairs[key][0]], key))
+        while turn:
+            still: list[tuple[int, int]] = []
+            for key in turn:
+                # One pass over the pair's candidates at most, over all rounds.
+                if any(take(n, pair_limit) for n in queue[key]):
+                    taken[key] += 1
+                    if taken[key] < pair_transitions:
+                        still.append(key)
+            turn = still
+    # One pass over the candidate transitions (not over frames).
+    for n in np.flatnonzero(dist <= threshold).tolist():
+        take(n, threshold)
     seg_clip: list[int] = []
     seg_start: list[int] = []
     seg_stop: list[int] = []
@@ -639,6 +722,25 @@ def compute_candidates(motions: Sequence[Motion], metric: str, params: Params) -
     )
 
 
+def _window_measure(motions: Sequence[Motion], metric: str, params: Params) -> Measure:
+    """The distance of the windows at two full-rate frames (multiples of the stride),
+    exactly as find_minima computes it; tracks made on first use."""
+    tracks: list[np.ndarray] = []
+
+    def measure(a: int, i: int, b: int, j: int) -> float:
+        if not tracks:
+            tracks.extend(tracks_for(motions, metric, params.stride))
+        i, j = i // params.stride, j // params.stride
+        if metric == "paper":
+            return float(abs(float(tracks[a][i]) - float(tracks[b][j])))
+        k = params.window
+        pa = tracks[a][i : i + k].astype(np.float64)
+        pb = tracks[b][j : j + k].astype(np.float64)
+        return float(point_cloud_distance_matrix(pa, pb, k)[0, 0])
+
+    return measure
+
+
 def build_table(
     clip_ids: Sequence[str],
     motions: Sequence[Motion],
@@ -648,12 +750,19 @@ def build_table(
     threshold: float | None = None,
     candidates: Candidates | None = None,
     accept: Accept | None = None,
+    pair_transitions: int = PAIR_TRANSITIONS,
+    pair_threshold: float | None = None,
 ) -> TransitionTable:
     """The transition table of clips already on one skeleton (see onto_reference).
 
     threshold: for "point_cloud" an RMS joint distance in metres, for "paper" degrees
     (a difference of angle sums); None picks it from the distances (auto_threshold).
+    pair_transitions: per ordered pair of different clips, up to this many of its best
+    minima within pair_threshold (same units; None: auto_pair_limit, never below the
+    threshold) are taken first; 0 = the global threshold only.
     """
+    if pair_transitions < 0:
+        raise ValueError(f"pair_transitions must be 0 or more, got {pair_transitions}")
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
     if not motions:
@@ -669,7 +778,16 @@ def build_table(
         limit = (float(threshold) / ops.metres_per_unit(motions[0])) ** 2
     else:
         limit = float(threshold)
+    if pair_threshold is None:
+        pair_limit = max(auto_pair_limit(candidates, metric, height), limit)
+    elif metric == "point_cloud":
+        pair_limit = (float(pair_threshold) / ops.metres_per_unit(motions[0])) ** 2
+    else:
+        pair_limit = float(pair_threshold)
     clip_frames = np.array([m.num_frames for m in motions], dtype=np.int64)
+    measure = None
+    if pair_transitions > 0:
+        measure = _window_measure(motions, metric, params)
     seg_clip, seg_start, seg_stop, edges = cut_clips(
         clip_frames,
         candidates,
@@ -677,6 +795,10 @@ def build_table(
         stride=params.stride,
         min_segment=params.min_segment,
         accept=accept,
+        pair_transitions=pair_transitions,
+        pair_limit=pair_limit,
+        measure=measure,
+        snap=int(SNAP_OF_BLEND * params.blend_frames),
     )
     n = len(seg_clip)
     follows = np.zeros((n, n), dtype=bool)
@@ -702,6 +824,13 @@ def build_table(
         meta={
             "candidates": len(candidates),
             "min_segment": params.min_segment,
+            "pair_transitions": int(pair_transitions),
+            "pair_limit": pair_limit,
+            "pair_threshold_option": (
+                float(np.sqrt(pair_limit)) * ops.metres_per_unit(motions[0])
+                if metric == "point_cloud"
+                else pair_limit
+            ),
             # The threshold in the option's units: metres RMS, or degrees for "paper".
             "threshold_option": (
                 float(np.sqrt(limit)) * ops.metres_per_unit(motions[0])
@@ -771,6 +900,8 @@ def table_for_library(
     threshold: float | None = None,
     motions: Sequence[Motion] | None = None,
     accept: Accept | None = None,
+    pair_transitions: int = PAIR_TRANSITIONS,
+    pair_threshold: float | None = None,
 ) -> tuple[TransitionTable, list[Motion]]:
     """The table for library clips; the distance minima are cached on disk under
     library.cache_dir, keyed by the clips' content, the metric and the window."""
@@ -792,5 +923,7 @@ def table_for_library(
         threshold=threshold,
         candidates=cand,
         accept=accept,
+        pair_transitions=pair_transitions,
+        pair_threshold=pair_threshold,
     )
     return table, motions
