@@ -117,11 +117,20 @@ def positions_from_channels(
     offsets: np.ndarray,
     channels: list[tuple[str, ...]],
     values: np.ndarray,
+    *,
+    rotation_dtype: type[np.floating[Any]] = np.float64,
 ) -> np.ndarray:
     """(F, J, 3) world positions from BVH channel values (degrees, file column order).
 
     Same rules as Motion.positions(): rotations compose in listed order (intrinsic),
     position channels replace the matching OFFSET components.
+
+    rotation_dtype=np.float32 builds the local rotation matrices (sin, cos and their
+    products) in single precision, then chains them in double: numpy's float32 sin/cos
+    are SIMD and ~13x faster than float64's (which were half of this function's time).
+    The error is ~1e-7 of a bone length per level, i.e. the precision of a float32
+    position anyway: what the service streams (float32 on the wire) uses it, analysis
+    (Motion.positions) does not.
     """
     parents = np.asarray(parents, dtype=np.int64)
     offsets = np.asarray(offsets, dtype=np.float64)
@@ -150,6 +159,8 @@ def positions_from_channels(
     identity = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, frames))
     for order, (js, cols) in groups.items():
         radians = vt[np.array(cols).T] * (np.pi / 180.0)  # (k, n, F)
+        if rotation_dtype is not np.float64:
+            radians = radians.astype(rotation_dtype)
         m = _compose(order, np.cos(radians), np.sin(radians))
         stack = np.empty((len(js), 3, 3, frames))
         for e in range(9):

@@ -178,9 +178,13 @@ def drop_tpose(motion: Motion, *, force: bool = False) -> Motion:
 
 
 def wire_positions(motion: Motion) -> np.ndarray:
-    """(F, J, 3) float32 world positions in metres, Y-up: what the service streams."""
+    """(F, J, 3) float32 world positions in metres, Y-up: what the service streams.
+
+    The local rotations are built in float32 (kinematics.positions_from_channels'
+    rotation_dtype): 2-4x faster, and its error (~2e-7 m measured on the library) is
+    below what float32 positions resolve anyway."""
     positions = positions_from_channels(
-        motion.parents, motion.offsets, motion.channels, motion.values
+        motion.parents, motion.offsets, motion.channels, motion.values, rotation_dtype=np.float32
     )
     return to_wire(motion, positions).astype(np.float32)
 
