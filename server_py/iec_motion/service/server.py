@@ -412,20 +412,18 @@ class SessionServicer(rpc.SessionServiceServicer):
         row = await self.sessions.authorise(request.session_id, request.secret)
         loaded = await self.sessions.get(row.id, request.secret)
         ratings = convert.ratings(row.kind, loaded.engine.rating_kind, request)
-        loaded, new_id = await self.sessions.rate(
+        loaded, new_id, labels = await self.sessions.rate(
             request.session_id, request.secret, request.generation_id, ratings
         )
-        labels = await self.sessions.labels(loaded, new_id)
         return generation_info(loaded, new_id, labels)
 
     @unary
     async def Branch(
         self, request: pb.BranchRequest, context: grpc.aio.ServicerContext
     ) -> pb.GenerationInfo:
-        loaded, new_id = await self.sessions.branch(
+        loaded, new_id, labels = await self.sessions.branch(
             request.session_id, request.secret, request.generation_id
         )
-        labels = await self.sessions.labels(loaded, new_id)
         return generation_info(loaded, new_id, labels)
 
     @unary

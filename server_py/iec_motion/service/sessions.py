@@ -42,6 +42,14 @@ class ResourceExhaustedError(Exception):
     """A configured limit was reached (RESOURCE_EXHAUSTED)."""
 
 
+class _Tainted(Exception):
+    """The engine changed but the store write failed (carries the store's error)."""
+
+    def __init__(self, error: BaseException) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
 def secret_hash(secret: str) -> bytes:
     return hashlib.sha256(secret.encode("utf-8")).digest()
 
@@ -240,41 +248,65 @@ class Sessions:
 
     async def rate(
         self, session_id: str, secret: str, generation_id: int, ratings: list[Any]
-    ) -> tuple[Loaded, int]:
+    ) -> tuple[Loaded, int, list[str]]:
+        """Rate, store (committed), then build and convert the next generation, which the
+        client streams right after: one job on the executor, so a Rate waits in the
+        executor's queue once, not once per step behind every other session's steps."""
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             loaded = await self._loaded(row)
             engine = loaded.engine
-            try:
-                new_id = await self.run(engine.rate, generation_id, ratings)
-                state = engine.state()
-                await self.run(self.store.update, session_id, state, [generation_id, new_id])
-            except (ValueError, LookupError, ga.PreconditionError):
-                raise  # refused before anything changed
-            except BaseException:
-                # The engine may have changed in memory without the store: forget it, so
-                # the next call replays what was stored.
-                self.forget(session_id)
-                raise
-            # Build and convert the next generation now: the client streams it right
-            # after (at the motion's own rate; another max_frame_rate converts then).
-            await self.run(loaded.wires, new_id, 0.0)
-            return loaded, new_id
 
-    async def branch(self, session_id: str, secret: str, generation_id: int) -> tuple[Loaded, int]:
+            def work() -> tuple[int, list[str]]:
+                new_id = engine.rate(generation_id, ratings)
+                self._store_or_taint(session_id, engine, [generation_id, new_id])
+                return new_id, self._prepared(loaded, new_id)
+
+            new_id, labels = await self._engine_job(session_id, work)
+            return loaded, new_id, labels
+
+    async def branch(
+        self, session_id: str, secret: str, generation_id: int
+    ) -> tuple[Loaded, int, list[str]]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             loaded = await self._loaded(row)
-            try:
-                new_id = await self.run(loaded.engine.branch, generation_id)
-                await self.run(self.store.update, session_id, loaded.engine.state(), [new_id])
-            except (ValueError, LookupError, ga.PreconditionError):
-                raise
-            except BaseException:
-                self.forget(session_id)
-                raise
-            await self.run(loaded.wires, new_id, 0.0)
-            return loaded, new_id
+            engine = loaded.engine
+
+            def work() -> tuple[int, list[str]]:
+                new_id = engine.branch(generation_id)
+                self._store_or_taint(session_id, engine, [new_id])
+                return new_id, self._prepared(loaded, new_id)
+
+            new_id, labels = await self._engine_job(session_id, work)
+            return loaded, new_id, labels
+
+    def _store_or_taint(self, session_id: str, engine: EngineSession, gens: list[int]) -> None:
+        try:
+            self.store.update(session_id, engine.state(), gens)
+        except BaseException as exc:
+            raise _Tainted(exc) from exc
+
+    @staticmethod
+    def _prepared(loaded: Loaded, gen_id: int) -> list[str]:
+        # At the motion's own rate; a stream asking for a lower max_frame_rate converts
+        # then (and keeps that).
+        loaded.wires(gen_id, 0.0)
+        return [c.label for c in loaded.build(gen_id)]
+
+    async def _engine_job(self, session_id: str, work: Callable[[], T]) -> T:
+        try:
+            return await self.run(work)
+        except _Tainted as exc:
+            # The engine changed in memory but the store did not: forget it, so the
+            # next call replays what was stored.
+            self.forget(session_id)
+            raise exc.error from None
+        except (ValueError, LookupError, ga.PreconditionError):
+            raise  # refused before anything changed
+        except BaseException:
+            self.forget(session_id)
+            raise
 
     async def export(
         self, session_id: str, secret: str, generation_id: int, index: int
