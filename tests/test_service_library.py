@@ -64,6 +64,17 @@ def test_stream_motion_is_metres_y_up_and_chunked(client: Client) -> None:
     offsets = np.frombuffer(header.skeleton.rest_offsets, dtype="<f4").reshape(38, 3)
     assert float(np.linalg.norm(offsets[1:], axis=1).max()) < 0.6  # bones, in metres
 
+    # At most 30 frames a second: every 4th frame of the 120 fps clip.
+    slow = list(
+        client.library.StreamMotion(
+            pb.StreamMotionRequest(motion_id="cmu/mb/02_01", max_frame_rate=30)
+        )
+    )
+    assert slow[0].header.frame_step == 4 and slow[0].header.num_frames == 86
+    assert slow[0].header.frame_time == pytest.approx(4 * header.frame_time)
+    sent = np.frombuffer(b"".join(c.frames.positions for c in slow[1:]), dtype="<f4")
+    np.testing.assert_allclose(sent.reshape(86, 38, 3), pos[::4], atol=1e-6)
+
 
 def test_get_unknown_motion_is_not_found(client: Client) -> None:
     code = status_of(lambda: client.library.GetMotion(pb.GetMotionRequest(motion_id="nope")))

@@ -251,6 +251,34 @@ def test_invalid_argument(client: Client) -> None:
     client.sessions.Rate(
         pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=[3] * n)
     )
+    for rate in (-1.0, float("nan"), float("inf")):
+        req = pb.StreamGenerationRequest(session_id=sid, secret=secret, max_frame_rate=rate)
+        with pytest.raises(grpc.RpcError) as err:
+            list(client.sessions.StreamGeneration(req))
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "max_frame_rate" in err.value.details()
+
+
+@pytest.mark.parametrize("kind", ["generate", "retrieve"])
+def test_max_frame_rate_sends_every_kth_frame(client: Client, kind: str) -> None:
+    created = create(client, kind)
+    sid, secret = created.session.session_id, created.secret
+    full = candidates(client.stream(sid, secret))
+    req = pb.StreamGenerationRequest(session_id=sid, secret=secret, max_frame_rate=60)
+    capped = candidates(list(client.sessions.StreamGeneration(req)))
+    assert len(capped) == len(full)
+    for (h_full, p_full), (h, p) in zip(full, capped, strict=True):
+        assert h_full.frame_step == 1
+        step = h.frame_step
+        assert step == max(1, round(1 / h_full.frame_time / 60))  # 120 fps -> 2, 30 -> 1
+        assert 1 / h.frame_time <= 60 * (1 + 1e-4) or step == 1
+        assert h.frame_time == pytest.approx(h_full.frame_time * step)
+        assert h.label == h_full.label and h.skeleton == h_full.skeleton
+        np.testing.assert_allclose(p, p_full[::step], atol=1e-6)
+    # The full rate again afterwards: the same bytes as the first time.
+    again = candidates(client.stream(sid, secret))
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(full, again, strict=True))
+    client.sessions.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
 
 
 def test_not_found(client: Client) -> None:

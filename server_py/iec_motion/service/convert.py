@@ -70,8 +70,9 @@ def frame_step(frame_time: float, max_frame_rate: float) -> int:
     if not max_frame_rate > 0:
         return 1
     rate = 1.0 / float(frame_time)
-    # The tolerance keeps a 120.0005 fps file (frame time 0.0083333 s) at step 1 for 120.
-    return max(1, int(np.ceil(rate / float(max_frame_rate) - 1e-4)))
+    # Files round their frame time (CMU: 0.0083333 s, 120.0005 fps): a rate within 10 ppm
+    # of the limit counts as at it, so 120 fps asked for at 60 is step 2, not 3.
+    return max(1, int(np.ceil(rate / float(max_frame_rate) * (1.0 - 1e-5))))
 
 
 def wire_motion(motion: Motion, step: int = 1) -> WireMotion:

@@ -78,8 +78,8 @@ class Loaded:
     engine: EngineSession
     # Candidates of recently shown generations, with the gene each was built from.
     built: OrderedDict[int, list[tuple[bytes, Candidate]]] = field(default_factory=OrderedDict)
-    # Wire-ready candidates by (generation, frame step): small, what a viewer streams.
-    wire: OrderedDict[tuple[int, int], list[convert.WireMotion]] = field(
+    # Wire-ready candidates by (generation, max frame rate): what a viewer streams.
+    wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
         default_factory=OrderedDict
     )
 
@@ -112,17 +112,22 @@ class Loaded:
         return cands
 
     def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
-        """Blocking, like build()."""
-        cands = self.build(gen_id)
-        step = convert.frame_step(cands[0].motion.frame_time, max_frame_rate) if cands else 1
-        found = self.wire.get((gen_id, step))
+        """Blocking, like build(). The frame step is each candidate's own (retrieve
+        mixes 120 and 30 fps clips)."""
+        key = (gen_id, float(max_frame_rate))
+        found = self.wire.get(key)
         if found is None:
-            found = [convert.wire_motion(c.motion, step) for c in cands]
-            self.wire[(gen_id, step)] = found
+            found = [
+                convert.wire_motion(
+                    c.motion, convert.frame_step(c.motion.frame_time, max_frame_rate)
+                )
+                for c in self.build(gen_id)
+            ]
+            self.wire[key] = found
             while len(self.wire) > KEEP_WIRES:
                 self.wire.popitem(last=False)
         else:
-            self.wire.move_to_end((gen_id, step))
+            self.wire.move_to_end(key)
         return found
 
 

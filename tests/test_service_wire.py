@@ -1,0 +1,164 @@
+"""What the service streams, without a server: candidates reused by gene are the ones the
+engine builds, the rest offsets and frame steps of the wire form, float32 FK accuracy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iec_motion import bvh, ops
+from iec_motion.engines import base
+from iec_motion.kinematics import positions_from_channels
+from iec_motion.library import Library
+from iec_motion.service import convert
+from iec_motion.service.sessions import Loaded
+from iec_motion.service.store import SessionRow
+
+MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
+    return Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+OPTIONS = {
+    "generate": {"gene_length": 3, "motion_ids": ["cmu/mb/02_01", "cmu/mb/unidentified_walk"]},
+    "edit": {"motion_id": "cmu/mb/02_01"},
+    "retrieve": {"results": 6},
+}
+
+
+def _ratings(engine: base.EngineSession, n: int, rng: np.random.Generator) -> list[object]:
+    if engine.rating_kind == "levels":
+        return [["bad", "normal", "good"][int(x)] for x in rng.integers(0, 3, n)]
+    return [int(x) for x in rng.integers(1, 6, n)]
+
+
+@pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
+def test_reused_candidates_are_what_the_engine_builds(library: Library, kind: str) -> None:
+    engine = base.create(kind, library, OPTIONS[kind], {}, 7)
+    loaded = Loaded(SessionRow("s", kind, b"", 0.0, 7), engine)
+    fresh = base.create(kind, library, OPTIONS[kind], {}, 7)  # same seed: same genes
+    rng = np.random.default_rng(0)
+    gen, reused = 0, 0
+    for _ in range(5):
+        shown = loaded.build(gen)
+        genes = fresh.evolution.get(gen).genes
+        assert genes == engine.evolution.get(gen).genes
+        built = fresh.build_candidates(list(genes))
+        assert [c.label for c in shown] == [c.label for c in built]
+        for a, b in zip(shown, built, strict=True):
+            assert np.array_equal(a.motion.values, b.motion.values)
+            assert a.motion_id == b.motion_id and a.start_time == b.start_time
+        before = {id(c) for c in shown}
+        ratings = _ratings(engine, len(shown), rng)
+        gen = engine.rate(gen, ratings)
+        assert fresh.rate(gen - 1, ratings) == gen
+        reused += sum(id(c) in before for c in loaded.build(gen))
+    if kind in ("generate", "edit"):
+        assert reused > 0  # elites at least: the point of the cache
+    # A kept generation comes back as the very same objects (no rebuild).
+    assert all(a is b for a, b in zip(loaded.build(gen), loaded.build(gen), strict=True))
+
+
+def _zup_motion() -> bvh.Motion:
+    text = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 1.0 2.0 3.0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0.0 0.0 40.0
+    CHANNELS 4 Zposition Zrotation Xrotation Yrotation
+    JOINT Head
+    {
+      OFFSET 0.0 5.0 30.0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0.0 0.0 10.0
+      }
+    }
+  }
+  JOINT Leg
+  {
+    OFFSET 10.0 0.0 -90.0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0.0 8.0 -80.0
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0083333
+1 2 3 10 20 30 7 5 6 7 1 2 3 4 5 6
+2 3 4 11 21 31 8 6 7 8 2 3 4 5 6 7
+3 4 5 12 22 32 9 7 8 9 3 4 5 6 7 8
+"""
+    return bvh.loads(text)
+
+
+@pytest.mark.parametrize("source", ["zup", "cmu/mb/02_01", "fair/zombie"])
+def test_rest_offsets_are_the_zero_pose_bones_in_wire_space(library: Library, source: str) -> None:
+    motion = _zup_motion() if source == "zup" else library.get(source).motion
+    if source == "zup":
+        assert ops.up_axis(motion) == "z"
+    wire = convert.wire_motion(motion)
+    got = np.frombuffer(wire.skeleton.rest_offsets, dtype="<f4").reshape(-1, 3)
+    # The definition: positions of the pose with every channel at zero, differenced
+    # along the tree, computed here the slow way (full FK in float64).
+    zero = motion.with_values(np.zeros((1, motion.num_channels)))
+    rest = positions_from_channels(zero.parents, zero.offsets, zero.channels, zero.values)[0]
+    rest = ops.to_wire(motion, rest)
+    parents = motion.parents
+    want = rest - np.where(parents[:, None] >= 0, rest[np.maximum(parents, 0)], 0.0)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert list(wire.skeleton.parents) == [int(p) for p in parents]
+
+
+def test_frame_step() -> None:
+    cmu = 0.0083333  # what the CMU files write: 120.0005 fps
+    assert convert.frame_step(cmu, 0) == 1
+    assert convert.frame_step(cmu, 120) == 1
+    assert convert.frame_step(cmu, 60) == 2
+    assert convert.frame_step(cmu, 50) == 3  # whole steps only: 40 fps
+    assert convert.frame_step(cmu, 30) == 4
+    assert convert.frame_step(1 / 30, 60) == 1  # never more frames than the motion has
+    assert convert.frame_step(cmu, 1) == 120
+
+
+def test_stepped_wire_is_every_kth_frame(library: Library) -> None:
+    motion = library.get("cmu/mb/02_01").motion
+    full = convert.wire_motion(motion)
+    half = convert.wire_motion(motion, 3)
+    assert convert.wire_motion(motion, 3) is half  # cached per step
+    assert half.frame_step == 3 and half.frame_time == pytest.approx(3 * motion.frame_time)
+    assert half.num_frames == -(-motion.num_frames // 3)
+    a = np.frombuffer(full.positions, dtype="<f4").reshape(full.num_frames, -1, 3)
+    b = np.frombuffer(half.positions, dtype="<f4").reshape(half.num_frames, -1, 3)
+    np.testing.assert_allclose(b, a[::3], atol=1e-6)
+    chunks = list(
+        convert.motion_chunks(
+            half, convert.pb.CandidateHeader(), index=0, count=1, generation_id=0, max_frames=0
+        )
+    )
+    assert chunks[0].header.frame_step == 3 and chunks[0].header.num_frames == half.num_frames
+
+
+@pytest.mark.parametrize("name", ["cmu/daz/01_01", "cmu/max/131_03", "fair/dab"])
+def test_float32_rotations_stay_within_a_micrometre(library: Library, name: str) -> None:
+    m = library.get(name).motion
+    exact = positions_from_channels(m.parents, m.offsets, m.channels, m.values)
+    fast = positions_from_channels(
+        m.parents, m.offsets, m.channels, m.values, rotation_dtype=np.float32
+    )
+    error = float(np.abs(exact - fast).max()) * ops.metres_per_unit(m)
+    assert error < 1e-6
+    wire = ops.wire_positions(m)
+    np.testing.assert_allclose(wire, ops.to_wire(m, exact), atol=2e-6)
