@@ -19,15 +19,12 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from . import bvh, ops
+from . import bvh, cache, ops
 from .motion import Motion
 
 __all__ = ["DEFAULT_DATA_DIR", "Entry", "Library", "LoadError", "default_cache_dir"]
@@ -211,7 +208,7 @@ class Library:
             candidate = f"{slug}-{n}"
         self.uploads_dir.mkdir(parents=True, exist_ok=True)
         path = self.uploads_dir / f"{candidate}.bvh"
-        _atomic_write(path, data)
+        cache.atomic_write(path, data)
         entry = self._load(UPLOAD_PREFIX + candidate, path, "upload", {}, raise_errors=True)
         assert entry is not None
         return entry
@@ -276,54 +273,43 @@ class Library:
     def _read_cache(self, key: str) -> tuple[Motion, dict[str, Any]] | None:
         if not self.use_cache:
             return None
-        path = self._cache_path(key)
-        if not path.is_file():
+        cached = cache.load_npz(self._cache_path(key))
+        if cached is None:
             return None
+        head, z = cached
         try:
-            with np.load(path, allow_pickle=False) as z:
-                head = json.loads(str(z["header"]))
-                motion = Motion(
-                    name=head["name"],
-                    joint_names=list(head["joint_names"]),
-                    parents=z["parents"],
-                    offsets=z["offsets"],
-                    is_end_site=z["is_end_site"],
-                    channels=[tuple(c) for c in head["channels"]],
-                    frame_time=float(head["frame_time"]),
-                    values=z["values"],
-                )
-            return motion, dict(head["flags"])
-        except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+            motion = Motion(
+                name=head["name"],
+                joint_names=list(head["joint_names"]),
+                parents=z["parents"],
+                offsets=z["offsets"],
+                is_end_site=z["is_end_site"],
+                channels=[tuple(c) for c in head["channels"]],
+                frame_time=float(head["frame_time"]),
+                values=z["values"],
+            )
+        except (KeyError, TypeError, ValueError):  # an old or damaged file: a miss
             return None
+        return motion, dict(head["flags"])
 
     def _write_cache(self, key: str, motion: Motion, flags: dict[str, Any]) -> None:
         if not self.use_cache:
             return
-        header = json.dumps(
-            {
-                "name": motion.name,
-                "joint_names": motion.joint_names,
-                "channels": [list(c) for c in motion.channels],
-                "frame_time": motion.frame_time,
-                "flags": flags,
-            }
+        header = {
+            "name": motion.name,
+            "joint_names": motion.joint_names,
+            "channels": [list(c) for c in motion.channels],
+            "frame_time": motion.frame_time,
+            "flags": flags,
+        }
+        cache.save_npz(
+            self._cache_path(key),
+            header,
+            parents=motion.parents,
+            offsets=motion.offsets,
+            is_end_site=motion.is_end_site,
+            values=motion.values,
         )
-        path = self._cache_path(key)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-            with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f,
-                    header=np.array(header),
-                    parents=motion.parents,
-                    offsets=motion.offsets,
-                    is_end_site=motion.is_end_site,
-                    values=motion.values,
-                )
-            os.replace(tmp, path)
-        except OSError:
-            pass  # a read-only or full cache dir only costs a re-parse next time
 
 
 def _preprocess(raw: Motion, force_tpose: object) -> tuple[Motion, dict[str, Any]]:
@@ -365,10 +351,3 @@ def _slug(name: str) -> str:
         stem = stem[:-4]
     slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("._-")
     return slug[:80] or "upload"
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)

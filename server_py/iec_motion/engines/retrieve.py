@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import cache
 from . import laban
 from .base import Candidate, EngineSession, register
 from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
@@ -168,42 +167,34 @@ def _compute_index(
 
 
 def _read_index(path: Path) -> FeatureIndex | None:
-    if not path.is_file():
+    cached = cache.load_npz(path)
+    if cached is None:
         return None
+    head, z = cached
     try:
-        with np.load(path, allow_pickle=False) as z:
-            head = json.loads(str(z["header"]))
-            return FeatureIndex(
-                clip_ids=list(head["clip_ids"]),
-                clip_of=z["clip_of"],
-                ranges=z["ranges"],
-                times=z["times"],
-                raw=z["raw"],
-                clip_raw=z["clip_raw"],
-                skipped=dict(head["skipped"]),
-            )
-    except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+        return FeatureIndex(
+            clip_ids=list(head["clip_ids"]),
+            clip_of=z["clip_of"],
+            ranges=z["ranges"],
+            times=z["times"],
+            raw=z["raw"],
+            clip_raw=z["clip_raw"],
+            skipped=dict(head["skipped"]),
+        )
+    except (KeyError, TypeError, ValueError):  # an old or damaged file: a miss
         return None
 
 
 def _write_index(path: Path, index: FeatureIndex) -> None:
-    header = json.dumps({"clip_ids": index.clip_ids, "skipped": index.skipped})
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                header=np.array(header),
-                clip_of=index.clip_of,
-                ranges=index.ranges,
-                times=index.times,
-                raw=index.raw,
-                clip_raw=index.clip_raw,
-            )
-        os.replace(tmp, path)
-    except OSError:
-        pass  # a read-only cache only costs recomputing next time
+    cache.save_npz(
+        path,
+        {"clip_ids": index.clip_ids, "skipped": index.skipped},
+        clip_of=index.clip_of,
+        ranges=index.ranges,
+        times=index.times,
+        raw=index.raw,
+        clip_raw=index.clip_raw,
+    )
 
 
 # ----------------------------------------------------------------- normalisation
