@@ -204,6 +204,7 @@ def main() -> int:
     p.add_argument("--engines", nargs="+", default=["generate", "edit", "retrieve"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--server", default=None, help="HOST:PORT of a running loopback server")
+    p.add_argument("--server-pid", type=int, default=None, help="--server's pid, for its CPU")
     p.add_argument("--server-args", default="", help="extra `iec-motion serve` arguments")
     args = p.parse_args()
     if args.think <= 0:
@@ -214,7 +215,7 @@ def main() -> int:
         print("load.py talks to loopback servers only", file=sys.stderr)
         return 2
     try:
-        asyncio.run(main_async(args, address, local.proc.pid if local else None))
+        asyncio.run(main_async(args, address, local.proc.pid if local else args.server_pid))
     finally:
         if local is not None:
             local.close()
