@@ -99,7 +99,8 @@ async def user(
             await asyncio.sleep(phase.think * rng.uniform(0.5, 1.5))
         req = pb.RateRequest(session_id=sid, secret=secret, generation_id=gen.generation_id)
         if engine == "retrieve":
-            req.levels.extend(int(x) for x in rng.integers(0, 3, gen.candidate_count))
+            levels = [pb.LEVEL_NORMAL, pb.LEVEL_BAD, pb.LEVEL_GOOD]
+            req.levels.extend(levels[int(x)] for x in rng.integers(0, 3, gen.candidate_count))
         else:
             req.scores.extend(int(x) for x in rng.integers(1, 6, gen.candidate_count))
         t0 = time.perf_counter()

@@ -4,6 +4,7 @@ engine builds, the rest offsets and frame steps of the wire form, float32 FK acc
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
     return Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
 
 
-OPTIONS = {
+OPTIONS: dict[str, dict[str, Any]] = {
     "generate": {"gene_length": 3, "motion_ids": ["cmu/mb/02_01", "cmu/mb/unidentified_walk"]},
     "edit": {"motion_id": "cmu/mb/02_01"},
     "retrieve": {"results": 6},
