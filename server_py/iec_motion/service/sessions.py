@@ -82,6 +82,9 @@ class Loaded:
     wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
         default_factory=OrderedDict
     )
+    # The max_frame_rate of the session's last stream: Rate and Branch convert the next
+    # generation at it, so the stream that follows finds it ready.
+    stream_rate: float = 0.0
 
     def build(self, gen_id: int) -> list[Candidate]:
         """The generation's candidates, reusing those of genes built recently. Blocking:
@@ -248,6 +251,8 @@ class Sessions:
             def prepare() -> tuple[list[Candidate], list[convert.WireMotion]]:
                 return loaded.build(gen_id), loaded.wires(gen_id, max_frame_rate)
 
+            loaded.stream_rate = max_frame_rate
+
             cands, wires = await self.run(prepare)
             return loaded, gen_id, cands, wires
 
@@ -294,9 +299,7 @@ class Sessions:
 
     @staticmethod
     def _prepared(loaded: Loaded, gen_id: int) -> list[str]:
-        # At the motion's own rate; a stream asking for a lower max_frame_rate converts
-        # then (and keeps that).
-        loaded.wires(gen_id, 0.0)
+        loaded.wires(gen_id, loaded.stream_rate)
         return [c.label for c in loaded.build(gen_id)]
 
     async def _engine_job(self, session_id: str, work: Callable[[], T]) -> T:
