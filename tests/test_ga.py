@@ -150,3 +150,76 @@ def test_replay_detects_tampered_genes() -> None:
     state["generations"][1]["genes"][0][0] ^= 1
     with pytest.raises(ValueError, match="other genes"):
         ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+
+
+def test_presets_keep_the_paper_faithful() -> None:
+    paper = ga.resolve_options({"preset": "paper"})
+    assert (paper.selection, paper.crossover_rate, paper.elitism) == ("roulette", 1.0, 0)
+    assert (paper.immigrants, paper.mutation_steps, paper.unique_children) == (0, 1, False)
+    ours = ga.resolve_options({})
+    assert ours.immigrants == 1 and ours.elitism == 1
+    # An engine can adjust a preset (Generate turns immigrants off in its default).
+    tuned = ga.resolve_options({}, engine_presets={"default": {"immigrants": 0}})
+    assert tuned.immigrants == 0
+
+
+def test_immigrants_are_fresh_random_genes_after_the_elites() -> None:
+    options = ga.resolve_options(
+        {"immigrants": 3, "crossover_rate": 0.0, "mutation_rate": 0.0, "unique_children": False}
+    )
+    evo = ga.Evolution(BitOps(), options, 5, ga.check_scores(1, 5), ga.score_fitness)
+    parents = evo.generations[0].genes
+    ratings = [ones_rater(g) for g in parents]
+    child = evo.rate(0, ratings)
+    rng = evo.rng_for(child.id)
+    expected = [BitOps().random(rng) for _ in range(3)]
+    assert child.genes[1:4] == expected
+    # The rest are copies of selected parents (no crossover, no mutation here).
+    assert child.genes[0] == parents[int(np.argmax(ratings))]
+    assert all(g in parents for g in child.genes[4:])
+
+
+def test_mutation_steps_change_several_elements() -> None:
+    def largest_change(steps: int) -> int:
+        options = ga.resolve_options(
+            {"crossover_rate": 0.0, "mutation_rate": 1.0, "mutation_steps": steps, "immigrants": 0}
+        )
+        evo = ga.Evolution(BitOps(), options, 3, ga.check_scores(1, 5), ga.score_fitness)
+        parents = evo.generations[0].genes
+        child = evo.rate(0, [3] * 8)
+        return max(
+            min(sum(x != y for x, y in zip(c, p, strict=True)) for p in parents)
+            for c in child.genes[1:]
+        )
+
+    assert largest_change(1) == 1
+    assert largest_change(6) >= 3
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"immigrants": 8}, "immigrants"),
+        ({"immigrants": -1}, "immigrants"),
+        ({"immigrants": "2"}, "immigrants"),
+        ({"mutation_steps": 0}, "mutation_steps"),
+        ({"mutation_steps": 1.5}, "mutation_steps"),
+    ],
+)
+def test_new_options_are_validated(options: dict[str, Any], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ga.resolve_options(options)
+
+
+def test_a_state_saved_before_immigrants_replays_as_it_was_bred() -> None:
+    options = ga.resolve_options({"immigrants": 0})
+    evo = ga.Evolution(BitOps(), options, 9, ga.check_scores(1, 5), ga.score_fitness)
+    for _ in range(3):
+        gen = evo.generations[evo.current]
+        evo.rate(gen.id, [ones_rater(g) for g in gen.genes])
+    state = evo.to_state()
+    for key in ("immigrants", "mutation_steps"):
+        del state["options"][key]
+    again = ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+    assert again.options.immigrants == 0 and again.options.mutation_steps == 1
+    assert [g.genes for g in again.generations] == [g.genes for g in evo.generations]

@@ -42,6 +42,10 @@ class GaOptions:
     # Our default refuses exact duplicate children (retrying a few times): a person
     # learns nothing from rating the same candidate twice.
     unique_children: bool = True
+    # The fields below came later; their dataclass defaults are the behaviour before
+    # them, so a state saved without them replays as it was bred (presets set them).
+    immigrants: int = 0  # fresh random genes in every bred generation
+    mutation_steps: int = 1  # a mutated child is mutated 1..mutation_steps times
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -68,6 +72,17 @@ class GaOptions:
             raise ValueError(
                 f"elitism must be 0..population-1 ({self.population - 1}), got {self.elitism}"
             )
+        for name in ("elitism", "immigrants", "mutation_steps", "population", "tournament_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        if not 0 <= self.immigrants <= self.population - self.elitism:
+            raise ValueError(
+                f"immigrants must be 0..population - elitism "
+                f"({self.population - self.elitism}), got {self.immigrants}"
+            )
+        if not 1 <= self.mutation_steps <= 16:
+            raise ValueError(f"mutation_steps must be 1..16, got {self.mutation_steps}")
         return self
 
 
@@ -80,7 +95,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         mutation_rate=0.1,
         elitism=0,
         unique_children=False,
+        immigrants=0,
+        mutation_steps=1,
     ),
+    # Measured with benchmarks/convergence.py (docs/iec-core.md): one fresh random gene
+    # a generation halves the ratings edit and retrieve need; the Generate engine turns
+    # it off in its own preset (there it costs more refinement than it finds).
     "default": dict(
         selection="tournament",
         tournament_size=3,
@@ -88,6 +108,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         mutation_rate=0.2,
         elitism=1,
         unique_children=True,
+        immigrants=1,
+        mutation_steps=1,
     ),
 }
 
@@ -175,11 +197,22 @@ def breed(
     options: GaOptions,
     rng: np.random.Generator,
 ) -> list[G]:
-    """The next generation: elites, then children of selected parents."""
+    """The next generation: elites, immigrants (fresh random genes), then children of
+    selected parents."""
     population = options.population
     fitness = np.asarray(fitness, dtype=np.float64)
     children: list[G] = [genes[i] for i in elite_indices(fitness, options.elitism)]
     seen = {_key(ops, g) for g in children}
+    for _ in range(options.immigrants):
+        # Fresh genes keep exploring where the rated ones have not been; a few tries
+        # for one that is not already there.
+        for _try in range(8):
+            immigrant = ops.random(rng)
+            key = _key(ops, immigrant)
+            if key not in seen or not options.unique_children:
+                break
+        children.append(immigrant)
+        seen.add(key)
     attempts = 0
     while len(children) < population:
         attempts += 1
@@ -192,7 +225,11 @@ def breed(
             a, b = ops.crossover(a, b, rng)
         for child in (a, b):
             if rng.random() < options.mutation_rate:
-                child = ops.mutate(child, rng)
+                steps = 1
+                if options.mutation_steps > 1:
+                    steps = int(rng.integers(1, options.mutation_steps + 1))
+                for _ in range(steps):
+                    child = ops.mutate(child, rng)
             key = _key(ops, child)
             if options.unique_children and key in seen:
                 # Too many repeats means the population has collapsed: a fresh mutant
