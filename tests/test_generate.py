@@ -167,8 +167,10 @@ def test_crossover_cuts_only_where_the_splice_is_in_the_table(session: GenerateS
     assert spliced > 20
 
 
-def test_mutation_changes_one_element_that_fits_both_neighbours(session: GenerateSession) -> None:
-    ops = session.ops
+def test_point_mutation_changes_one_element_that_fits_both_neighbours(
+    session: GenerateSession,
+) -> None:
+    ops = GenerateOps(session.table, session.ops.length, mutation="point")
     rng = np.random.default_rng(6)
     changed = 0
     for _ in range(100):
@@ -179,6 +181,33 @@ def test_mutation_changes_one_element_that_fits_both_neighbours(session: Generat
             assert len(diff) == 1
             changed += 1
     assert changed > 50
+
+
+def test_segment_mutation_rewalks_one_run_between_its_neighbours(
+    session: GenerateSession,
+) -> None:
+    ops = session.ops
+    assert ops.mutation == "segment"
+    rng = np.random.default_rng(8)
+    sizes = []
+    for _ in range(200):
+        g = ops.random(rng)
+        m = ops.mutate(g, rng)
+        _assert_valid(ops, m)
+        assert m != g
+        diff = [i for i in range(len(g)) if g[i] != m[i]]
+        sizes.append(diff[-1] - diff[0] + 1)
+    # Runs up to ceil(L/2) = 3 elements, mostly; the rare fallback walks a whole tail.
+    assert np.mean(np.array(sizes) <= 3) > 0.9
+    assert max(sizes) >= 2
+    # A one-element change rarely has any alternative in a table of continuations: the
+    # segment mutation changes more than one element in a good share of mutations.
+    assert np.mean(np.array(sizes) >= 2) > 0.3
+
+
+def test_mutation_option_is_checked() -> None:
+    with pytest.raises(ValueError, match="mutation"):
+        GenerateOps(_session().table, 4, mutation="flip")
 
 
 # ---------------------------------------------------------------- quality
@@ -219,13 +248,13 @@ def test_genes_mix_clips(session: GenerateSession) -> None:
 
 def test_a_state_saved_before_pair_transitions_restores_as_it_was_bred() -> None:
     lib = _library()
-    old = base.create("generate", lib, {"pair_transitions": 0}, None, 4)
+    old = base.create("generate", lib, {"pair_transitions": 0, "mutation": "point"}, None, 4)
     gen = old.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
     state = json.loads(json.dumps(old.state()))
-    for key in ("pair_transitions", "pair_threshold"):
+    for key in ("pair_transitions", "pair_threshold", "mutation"):
         del state["engine_options"][key]
     again = base.restore("generate", lib, state)
-    assert again.options["pair_transitions"] == 0
+    assert again.options["pair_transitions"] == 0 and again.options["mutation"] == "point"
     assert again.evolution.get(gen).genes == old.evolution.get(gen).genes
 
 
@@ -303,6 +332,7 @@ def test_ratings_steer_the_population() -> None:
         ({"pair_transitions": -1}, "pair_transitions"),
         ({"pair_transitions": 2.5}, "pair_transitions"),
         ({"pair_transitions": True}, "pair_transitions"),
+        ({"mutation": "flip"}, "mutation"),
         ({"blend_frames": 1}, "blend_frames"),
         ({"motion_ids": ["cmu/mb/01_01", "cmu/max/131_01"]}, "cannot share"),
         ({"motion_ids": ["nope"]}, "lacks"),

@@ -7,8 +7,11 @@ and the head/tail rule (a clip's first sub-motion only first, its last only last
 - random: a random walk through the table, only through sub-motions from which the walk
   can still reach length L (so a gene of length L always comes out);
 - crossover: one point, only where parent A's element may be followed by parent B's next;
-- mutation: one element replaced by another that fits both neighbours; where no element
-  has an alternative, the gene's tail from a random position is walked afresh.
+- mutation, "segment" (default): a run of 1..ceil(L/2) elements walked afresh so that it
+  still joins both of its neighbours (a table is mostly continuations, so a single
+  element rarely has any alternative, and one-element changes stall the search);
+  "point": one element replaced by another that fits both neighbours. Either falls back
+  to walking the gene's tail afresh from a random position.
 
 Options (all optional; docs/generate.md explains the defaults):
   gene_length   6          sub-motions per gene
@@ -27,6 +30,7 @@ Options (all optional; docs/generate.md explains the defaults):
                            global threshold only, as the paper)
   pair_threshold    automatic (15 % of the rest height RMS); the limit for those, in
                            the units of `threshold`
+  mutation      "segment" | "point"   what a mutation changes (above)
 """
 
 from __future__ import annotations
@@ -67,20 +71,29 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "seam_limit": 1.0,
     "pair_transitions": PAIR_TRANSITIONS,
     "pair_threshold": None,
+    "mutation": "segment",
 }
-#: Options a session saved before they existed replays with (the table it was bred on).
-LEGACY_OPTIONS: dict[str, Any] = {"pair_transitions": 0, "pair_threshold": None}
+MUTATIONS = ("segment", "point")
+#: Options a session saved before they existed replays with (how it was bred).
+LEGACY_OPTIONS: dict[str, Any] = {
+    "pair_transitions": 0,
+    "pair_threshold": None,
+    "mutation": "point",
+}
 MAX_GENE_LENGTH = 64
 
 
 class GenerateOps:
     """Gene operators over one transition table; genes of a fixed length."""
 
-    def __init__(self, table: TransitionTable, length: int) -> None:
+    def __init__(self, table: TransitionTable, length: int, mutation: str = "segment") -> None:
         if length < 1:
             raise ValueError(f"gene_length must be at least 1, got {length}")
+        if mutation not in MUTATIONS:
+            raise ValueError(f"mutation must be one of {list(MUTATIONS)}, got {mutation!r}")
         self.table = table
         self.length = length
+        self.mutation = mutation
         self.follows = table.follows
         # can[l, s]: a walk of l sub-motions starts at s.
         self.can = table.walk_lengths(length)
@@ -137,6 +150,48 @@ class GenerateOps:
         return mask
 
     def mutate(self, gene: Gene, rng: np.random.Generator) -> Gene:
+        if self.mutation == "segment":
+            return self.mutate_segment(gene, rng)
+        return self.mutate_point(gene, rng)
+
+    def _bridge(self, gene: Gene, p: int, count: int, rng: np.random.Generator) -> Gene | None:
+        """gene with elements p..p+count-1 walked afresh, still joining gene[p-1] before
+        and gene[p+count] after (None if no such walk differs from the gene)."""
+        q = p + count  # the element after the segment, if any
+        if q < self.length:
+            # reach[l][s]: a walk of l elements from s ends just before gene[q].
+            reach = [self.follows[:, gene[q]]]
+            adj = self.follows.astype(np.int32)
+            for _ in range(count - 1):
+                reach.append((adj @ reach[-1].astype(np.int32)) > 0)
+        else:
+            reach = [self.can[left] for left in range(1, count + 1)]
+        first = self.follows[gene[p - 1]] if p > 0 else np.ones(len(self.table), dtype=bool)
+        if not (first & reach[count - 1]).any():
+            return None
+        out = list(gene[:p])
+        allowed = first
+        for left in range(count, 0, -1):
+            options = np.flatnonzero(allowed & reach[left - 1])
+            x = int(options[rng.integers(len(options))])
+            out.append(x)
+            allowed = self.follows[x]
+        new = tuple(out) + gene[q:]
+        return None if new == gene else new
+
+    def mutate_segment(self, gene: Gene, rng: np.random.Generator) -> Gene:
+        """A run of 1..ceil(L/2) elements walked afresh between its neighbours."""
+        longest = -(-self.length // 2)
+        for _ in range(4):
+            count = int(rng.integers(1, longest + 1))
+            p = int(rng.integers(self.length - count + 1))
+            new = self._bridge(gene, p, count, rng)
+            if new is not None:
+                return new
+        return self.mutate_point(gene, rng)
+
+    def mutate_point(self, gene: Gene, rng: np.random.Generator) -> Gene:
+        """One element replaced by another that fits both neighbours."""
         mask = self.alternatives(gene)
         positions = np.flatnonzero(mask.any(axis=1))
         if len(positions):
@@ -194,7 +249,12 @@ def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[s
     if not 1 <= int(length) <= MAX_GENE_LENGTH:
         raise ValueError(f"gene_length must be 1..{MAX_GENE_LENGTH}, got {length}")
     out["gene_length"] = int(length)
-    for name, allowed in (("metric", METRICS), ("blend", BLENDS), ("alignment", ALIGNMENTS)):
+    for name, allowed in (
+        ("metric", METRICS),
+        ("blend", BLENDS),
+        ("alignment", ALIGNMENTS),
+        ("mutation", MUTATIONS),
+    ):
         if out[name] not in allowed:
             raise ValueError(f"{name} must be one of {list(allowed)}, got {out[name]!r}")
     ids = out["motion_ids"]
@@ -295,6 +355,10 @@ class GenerateSession(EngineSession):
     kind = "generate"
     rating_kind = "scores"
     default_population = 8
+    # Immigrants (ga.PRESETS) help edit and retrieve, but cost Generate ratings: with the
+    # segment mutation its search is exploring enough, and a random gene of six
+    # sub-motions is seldom better than a bred one (docs/iec-core.md has the figures).
+    engine_presets = {"default": {"immigrants": 0}}
 
     def __init__(
         self,
@@ -315,7 +379,7 @@ class GenerateSession(EngineSession):
     def prepare(self) -> None:
         o = self.options
         self.table, self.joiner = prepared(self.library, o)
-        self.ops = GenerateOps(self.table, o["gene_length"])
+        self.ops = GenerateOps(self.table, o["gene_length"], o["mutation"])
 
     def gene_ops(self) -> GenerateOps:
         return self.ops
