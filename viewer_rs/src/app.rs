@@ -1218,7 +1218,7 @@ impl App {
                     view_proj,
                     inv_view_proj: crate::render::invert(&view_proj).unwrap_or_default(),
                     eye: [eye[0], eye[1], eye[2], 1.0],
-                    floor: [focus[0], floor_y, focus[2], height * 3.5],
+                    floor: [focus[0], floor_y, focus[2], height * 2.5],
                     bg: {
                         let col = self.cell_color(engine, i);
                         let c = col.to_normalized_gamma_f32();

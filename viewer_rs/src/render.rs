@@ -1,6 +1,6 @@
 //! The 3D part: one egui paint callback that draws every cell's floor and skeleton in
 //! egui's own render pass. Bones are instanced tapered cylinders, joints instanced
-//! spheres; each cell gets its own viewport and scissor, and its camera from a uniform
+//! sphere impostors; each cell gets its own viewport and scissor, and its camera from a uniform
 //! array indexed by the instance's cell number.
 //!
 //! Budget: lavapipe on 2 cores is fill-bound far more than triangle-bound, so the
@@ -19,8 +19,6 @@ use wgpu::util::DeviceExt;
 pub const MAX_CELLS: usize = 32;
 pub const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth24Plus;
 const CYL_SEGMENTS: u32 = 6;
-const SPHERE_STACKS: u32 = 4;
-const SPHERE_SLICES: u32 = 6;
 
 pub type Mat4 = [[f32; 4]; 4];
 
@@ -76,16 +74,12 @@ pub struct Scene {
 impl Scene {
     pub fn triangles(&self) -> u64 {
         let cyl = (CYL_SEGMENTS * 2) as u64;
-        let sph = sphere_triangles() as u64;
+        let sph = 2u64;
         self.cells
             .iter()
             .map(|c| 3 + c.bones.len() as u64 * cyl + c.joints.len() as u64 * sph)
             .sum()
     }
-}
-
-fn sphere_triangles() -> u32 {
-    SPHERE_SLICES * 2 * (SPHERE_STACKS - 1)
 }
 
 fn cylinder() -> (Vec<Vertex>, Vec<u32>) {
@@ -108,35 +102,24 @@ fn cylinder() -> (Vec<Vertex>, Vec<u32>) {
     (v, i)
 }
 
-fn sphere() -> (Vec<Vertex>, Vec<u32>) {
-    let mut v = Vec::new();
-    let mut i = Vec::new();
-    for st in 0..=SPHERE_STACKS {
-        let phi = st as f32 / SPHERE_STACKS as f32 * std::f32::consts::PI;
-        for sl in 0..=SPHERE_SLICES {
-            let th = sl as f32 / SPHERE_SLICES as f32 * std::f32::consts::TAU;
-            let p = [phi.sin() * th.cos(), phi.cos(), phi.sin() * th.sin()];
-            v.push(Vertex { pos: p, nrm: p });
-        }
-    }
-    let row = SPHERE_SLICES + 1;
-    for st in 0..SPHERE_STACKS {
-        for sl in 0..SPHERE_SLICES {
-            let k = st * row + sl;
-            if st != 0 {
-                i.extend_from_slice(&[k, k + 1, k + row]);
-            }
-            if st != SPHERE_STACKS - 1 {
-                i.extend_from_slice(&[k + 1, k + row + 1, k + row]);
-            }
-        }
-    }
-    (v, i)
+/// A joint is a sphere impostor: a camera-facing square whose fragments shade (and clip
+/// to) the sphere inside it. Four vertices instead of a tessellated sphere's dozens:
+/// lavapipe pays for every vertex and triangle on one thread.
+fn impostor() -> (Vec<Vertex>, Vec<u32>) {
+    let v = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+        .iter()
+        .map(|[x, y]| Vertex {
+            pos: [*x, *y, 0.0],
+            nrm: [0.0, 0.0, 1.0],
+        })
+        .collect();
+    (v, vec![0, 1, 2, 0, 2, 3])
 }
 
 /// GPU resources, kept in egui-wgpu's callback resources.
 pub struct Renderer3d {
     mesh_pipeline: wgpu::RenderPipeline,
+    joint_pipeline: wgpu::RenderPipeline,
     floor_pipeline: wgpu::RenderPipeline,
     bg_pipeline: wgpu::RenderPipeline,
     vertices: wgpu::Buffer,
@@ -195,35 +178,39 @@ impl Renderer3d {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
-        let mesh_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("bones and joints"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_mesh"),
-                compilation_options: Default::default(),
-                buffers: &[Some(vertex_layout), Some(instance_layout)],
-            },
-            // Closed meshes, counter-clockwise outside: half the triangles never raster.
-            primitive: wgpu::PrimitiveState {
-                cull_mode: Some(wgpu::Face::Back),
-                ..Default::default()
-            },
-            depth_stencil: Some(depth(true)),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_mesh"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: color,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let solid = |vs: &str, fs: &str, label: &str| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some(vs),
+                    compilation_options: Default::default(),
+                    buffers: &[Some(vertex_layout.clone()), Some(instance_layout.clone())],
+                },
+                // Closed meshes, counter-clockwise outside: half the triangles never raster.
+                primitive: wgpu::PrimitiveState {
+                    cull_mode: Some(wgpu::Face::Back),
+                    ..Default::default()
+                },
+                depth_stencil: Some(depth(true)),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some(fs),
+                    compilation_options: Default::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: color,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let mesh_pipeline = solid("vs_mesh", "fs_mesh", "bones");
+        let joint_pipeline = solid("vs_joint", "fs_joint", "joints");
         let background = |vs: &str, fs: &str, label: &str| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
@@ -255,7 +242,7 @@ impl Renderer3d {
         let floor_pipeline = background("vs_floor", "fs_floor", "floor grid");
         let bg_pipeline = background("vs_bg", "fs_bg", "cell background");
         let (cv, ci) = cylinder();
-        let (sv, si) = sphere();
+        let (sv, si) = impostor();
         let mut verts = cv.clone();
         verts.extend_from_slice(&sv);
         let mut idx = ci.clone();
@@ -288,6 +275,7 @@ impl Renderer3d {
         let instances = Self::instance_buffer(device, instance_capacity);
         Self {
             mesh_pipeline,
+            joint_pipeline,
             floor_pipeline,
             bg_pipeline,
             vertices,
@@ -372,6 +360,7 @@ impl Renderer3d {
                 pass.draw_indexed(self.cyl_indices.clone(), self.cyl_base, c.bones.clone());
             }
             if !c.joints.is_empty() {
+                pass.set_pipeline(&self.joint_pipeline);
                 pass.draw_indexed(self.sph_indices.clone(), self.sph_base, c.joints.clone());
             }
         }
@@ -609,8 +598,8 @@ mod tests {
 
     #[test]
     fn meshes_are_closed_and_indexed_in_range() {
-        let (v, i) = sphere();
-        assert_eq!(i.len() as u32 / 3, sphere_triangles());
+        let (v, i) = impostor();
+        assert_eq!(i.len(), 6);
         assert!(i.iter().all(|&k| (k as usize) < v.len()));
         let (v, i) = cylinder();
         assert_eq!(i.len() as u32 / 3, CYL_SEGMENTS * 2);

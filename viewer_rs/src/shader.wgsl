@@ -87,6 +87,56 @@ fn fs_mesh(v: VOut) -> @location(0) vec4<f32> {
     return vec4<f32>(v.color, 1.0);
 }
 
+struct JOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) uv: vec2<f32>,
+    @location(1) center: vec3<f32>,
+    @location(2) @interpolate(flat) right: vec3<f32>,
+    @location(3) @interpolate(flat) up: vec3<f32>,
+    @location(4) @interpolate(flat) back: vec3<f32>,
+    @location(5) @interpolate(flat) color: vec3<f32>,
+    @location(6) @interpolate(flat) cell: u32,
+};
+
+@vertex
+fn vs_joint(@location(0) pos: vec3<f32>, @location(1) nrm: vec3<f32>, inst: Inst) -> JOut {
+    let cell = g.cells[inst.info.x];
+    let c = inst.a.xyz;
+    let r = inst.a.w;
+    let back = normalize(cell.eye.xyz - c);
+    var helper = vec3<f32>(0.0, 1.0, 0.0);
+    if (abs(back.y) > 0.99) {
+        helper = vec3<f32>(1.0, 0.0, 0.0);
+    }
+    let right = normalize(cross(helper, back));
+    let up = cross(back, right);
+    // The square sits on the sphere's front (towards the eye), so bones entering the
+    // joint are hidden the way a real sphere would hide them; 1.15 covers the silhouette
+    // a close perspective view widens.
+    let world = c + (right * pos.x + up * pos.y) * (r * 1.15) + back * r;
+    var o: JOut;
+    o.clip = cell.view_proj * vec4<f32>(world, 1.0);
+    o.uv = pos.xy * 1.15;
+    o.center = c;
+    o.right = right;
+    o.up = up;
+    o.back = back;
+    o.color = inst.color.rgb;
+    o.cell = inst.info.x;
+    return o;
+}
+
+@fragment
+fn fs_joint(v: JOut) -> @location(0) vec4<f32> {
+    let d2 = dot(v.uv, v.uv);
+    if (d2 > 1.0) {
+        discard;
+    }
+    let n = v.right * v.uv.x + v.up * v.uv.y + v.back * sqrt(1.0 - d2);
+    let eye = g.cells[v.cell].eye.xyz;
+    return vec4<f32>(shade(v.center + n * 0.01, n, v.color, eye), 1.0);
+}
+
 // The view's background: one flat triangle over the cell's viewport, so egui need not
 // paint (and blend) it first.
 struct BOut {
