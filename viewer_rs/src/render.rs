@@ -3,11 +3,12 @@
 //! sphere impostors; each cell gets its own viewport and scissor, and its camera from a uniform
 //! array indexed by the instance's cell number.
 //!
-//! Budget: lavapipe on 2 cores is fill-bound far more than triangle-bound, so the
-//! unrated cells' background is the pass's clear colour (no fill), the floor is a square
-//! on the floor plane (only floor pixels shaded), meshes are lit per vertex and
-//! back-face culled. A 38-joint skeleton (31 joints + 7 end sites) is 37 bones x 12 +
-//! 38 joints x 36 = 1,812 triangles, so 8 cells are ~14.5k triangles.
+//! Budget: lavapipe on 2 cores pays dearly per vertex and triangle (its geometry stage
+//! is single-threaded) and per pixel, so: unrated cells' background is the pass's clear
+//! colour (no fill), the floor is a square on the floor plane (only floor pixels shaded),
+//! bones are lit per vertex and back-face culled, joints are 4-vertex sphere impostors. A
+//! 38-joint skeleton (31 joints + 7 end sites) is 37 bones x 12 + 38 joints x 2 = 520
+//! triangles, so 8 cells are ~4.2k triangles.
 
 use std::num::NonZeroU64;
 
