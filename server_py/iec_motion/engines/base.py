@@ -7,7 +7,9 @@ into candidates a person can watch. The service knows engines only through this 
 
 from __future__ import annotations
 
+import pickle
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -38,6 +40,11 @@ class EngineSession(ABC):
     default_population: ClassVar[int] = 8
     # Per-preset tweaks of the GA options for this engine, e.g. its population size.
     engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    # True when each candidate depends on its own gene alone, so candidates of genes
+    # met again can be reused. (Retrieve's picks depend on the whole generation.)
+    per_gene: ClassVar[bool] = True
+    # Generations whose candidates stay in memory; older ones are rebuilt from genes.
+    keep_generations: ClassVar[int] = 3
 
     def __init__(
         self,
@@ -60,7 +67,8 @@ class EngineSession(ABC):
             )
         else:
             self.evolution = Evolution.replay(ops, state, self.check_ratings, self.fitness)
-        self._candidates: dict[int, list[Candidate]] = {}
+        # Candidates of recently shown generations, with the gene key of each.
+        self._built: OrderedDict[int, list[tuple[bytes, Candidate]]] = OrderedDict()
 
     # ----------------------------------------------------- for the engines
 
@@ -102,10 +110,31 @@ class EngineSession(ABC):
         return self.evolution.seed
 
     def candidates(self, generation_id: int) -> list[Candidate]:
-        if generation_id not in self._candidates:
-            gen = self.evolution.get(generation_id)
-            self._candidates[generation_id] = self.build_candidates(gen.genes)
-        return self._candidates[generation_id]
+        """The generation's candidates. A gene met again (an elite, a child that
+        crossover and mutation left unchanged, a branch's copy) reuses the candidate
+        built for it recently, when the engine builds each candidate from its own gene
+        alone; most of a generation's genes were in the one before."""
+        found = self._built.get(generation_id)
+        if found is not None:
+            self._built.move_to_end(generation_id)
+            return [c for _, c in found]
+        genes = self.evolution.get(generation_id).genes
+        keys = [_gene_key(g) for g in genes]
+        if self.per_gene:
+            known = {k: c for built in self._built.values() for k, c in built}
+            # One build per distinct new gene (a generation may hold a gene twice).
+            first = {k: i for i, k in reversed(list(enumerate(keys))) if k not in known}
+            order = sorted(first.values())
+            built = self.build_candidates([genes[i] for i in order])
+            for i, cand in zip(order, built, strict=True):
+                known[keys[i]] = cand
+            cands = [known[k] for k in keys]
+        else:
+            cands = self.build_candidates(list(genes))
+        self._built[generation_id] = list(zip(keys, cands, strict=True))
+        while len(self._built) > self.keep_generations:
+            self._built.popitem(last=False)
+        return cands
 
     def rate(self, generation_id: int, ratings: list[Any]) -> int:
         return self.evolution.rate(generation_id, ratings).id
@@ -116,6 +145,11 @@ class EngineSession(ABC):
     def state(self) -> dict[str, Any]:
         """Everything needed to restore this session exactly (plain JSON data)."""
         return {"kind": self.kind, "engine_options": self.options, **self.evolution.to_state()}
+
+
+def _gene_key(gene: Any) -> bytes:
+    # pickle is exact for the genes' numbers (repr would summarise long arrays).
+    return pickle.dumps(gene, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 ENGINES: dict[str, type[EngineSession]] = {}

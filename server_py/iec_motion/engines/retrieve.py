@@ -349,6 +349,7 @@ class _Genes:
 class RetrieveSession(EngineSession):
     kind = "retrieve"
     rating_kind = "levels"
+    per_gene = False
     default_population = DEFAULTS["results"]
 
     def __init__(

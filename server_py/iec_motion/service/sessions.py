@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
-import pickle
 import secrets
 from collections import OrderedDict
 from collections.abc import Callable
@@ -54,30 +53,13 @@ def secret_hash(secret: str) -> bytes:
     return hashlib.sha256(secret.encode("utf-8")).digest()
 
 
-#: Engines whose candidates each depend on their own gene alone, so a gene met again
-#: (the elites, children that crossover and mutation left unchanged, a branch's copy)
-#: reuses the candidate built for it instead of building and converting it again. With
-#: the default GA about 80% of a generate generation's genes were in the one before.
-#: Retrieve's picks depend on the whole generation (no two results may overlap), but its
-#: candidates are library motions whose wire form is cached anyway.
-PER_GENE = frozenset({"generate", "edit"})
-#: Generations whose candidates a session keeps (the current one, the one before, and
-#: what a branch or a look back touched last); older ones are rebuilt from their genes.
-KEEP_GENERATIONS = 3
 KEEP_WIRES = 2
-
-
-def gene_key(gene: Any) -> bytes:
-    # pickle is exact for the genes' numbers (repr would summarise long arrays).
-    return pickle.dumps(gene, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 @dataclass
 class Loaded:
     row: SessionRow
     engine: EngineSession
-    # Candidates of recently shown generations, with the gene each was built from.
-    built: OrderedDict[int, list[tuple[bytes, Candidate]]] = field(default_factory=OrderedDict)
     # Wire-ready candidates by (generation, max frame rate): what a viewer streams.
     wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
         default_factory=OrderedDict
@@ -87,32 +69,9 @@ class Loaded:
     stream_rate: float = 0.0
 
     def build(self, gen_id: int) -> list[Candidate]:
-        """The generation's candidates, reusing those of genes built recently. Blocking:
-        call on the executor, under the session's lock."""
-        found = self.built.get(gen_id)
-        if found is not None:
-            self.built.move_to_end(gen_id)
-            return [c for _, c in found]
-        engine = self.engine
-        genes = engine.evolution.get(gen_id).genes
-        keys = [gene_key(g) for g in genes]
-        if engine.kind in PER_GENE:
-            known = {k: c for gen in self.built.values() for k, c in gen}
-            todo = [i for i, k in enumerate(keys) if k not in known]
-            # One build per distinct new gene (a generation may hold a gene twice).
-            first = {keys[i]: i for i in reversed(todo)}
-            order = sorted(first.values())
-            for i, cand in zip(
-                order, engine.build_candidates([genes[i] for i in order]), strict=True
-            ):
-                known[keys[i]] = cand
-            cands = [known[k] for k in keys]
-        else:
-            cands = engine.build_candidates(list(genes))
-        self.built[gen_id] = list(zip(keys, cands, strict=True))
-        while len(self.built) > KEEP_GENERATIONS:
-            self.built.popitem(last=False)
-        return cands
+        """The generation's candidates. Blocking: call on the executor, under the
+        session's lock."""
+        return self.engine.candidates(gen_id)
 
     def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
         """Blocking, like build(). The frame step is each candidate's own (retrieve
