@@ -462,6 +462,41 @@ def test_real_window_under_xvfb_shows_the_resumed_session(
         runs = 1 + int((np.diff(cols) > 15).sum())
         assert runs >= 4, f"only {runs} groups of skeleton columns"
         subprocess.run(["convert", str(shot), str(tmp_path / "window.png")], check=False)
+        if shutil.which("xdotool") is None:
+            return  # the picture is checked; real input needs xdotool
+        # Real X input: keys on the hovered cell, then Enter, must reach the server.
+        top = mask[40:340]
+        cols = np.nonzero(top.sum(axis=0) > 1)[0]
+        groups = np.split(cols, np.nonzero(np.diff(cols) > 15)[0] + 1)
+        assert len(groups) >= 4, f"expected 4 skeletons in the top row, saw {len(groups)}"
+        xdo = ["xdotool"]
+        xenv = dict(os.environ, DISPLAY=f":{display}")
+        # No window manager on Xvfb: give the window the keyboard focus as one would.
+        wid = subprocess.run(
+            xdo + ["search", "--name", "iec-motion"],
+            capture_output=True,
+            text=True,
+            env=xenv,
+            check=True,
+        ).stdout.split()[0]
+        subprocess.run(xdo + ["windowfocus", wid], check=True, env=xenv)
+        for group, key in ((groups[0], "4"), (groups[-1], "2")):
+            x = int(group.mean())
+            y = 40 + int(np.nonzero(top[:, group].any(axis=1))[0].mean())
+            subprocess.run(xdo + ["mousemove", str(x), str(y)], check=True, env=xenv)
+            time.sleep(0.5)
+            subprocess.run(xdo + ["key", key], check=True, env=xenv)
+            time.sleep(0.5)
+        subprocess.run(xdo + ["key", "Return"], check=True, env=xenv)
+        info = {"session_id": created.session.session_id, "secret": created.secret}
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            st = state(server, info)
+            if st.generations[0].rated:
+                break
+            time.sleep(0.5)
+        assert st.generations[0].rated, "Enter in the window did not evolve"
+        assert list(st.generations[0].scores) == [4, 3, 3, 2, 3, 3, 3, 3]
     finally:
         if viewer is not None and viewer.poll() is None:
             viewer.send_signal(signal.SIGTERM)

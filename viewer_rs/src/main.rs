@@ -173,13 +173,14 @@ fn main() {
             std::process::exit(2);
         }
     };
+    if std::env::var_os("NODEVICE_SELECT").is_none() {
+        // Mesa's device-select layer probes Wayland and X11 displays to rank GPUs, and
+        // prints errors for the one that is absent; the viewer ranks adapters itself
+        // (offscreen needs no display at all).
+        // SAFETY: still single-threaded here, before any thread is started.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
     let result = if args.screenshot.is_some() || args.bench_frames.is_some() {
-        if std::env::var_os("NODEVICE_SELECT").is_none() {
-            // Mesa's device-select layer probes Wayland and X11 displays to rank GPUs and
-            // prints errors when there is none; offscreen needs no display at all.
-            // SAFETY: still single-threaded here, before any thread is started.
-            unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
-        }
         headless(&args)
     } else {
         window(&args)
