@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mocap import MOCAP
 
 from iec_motion import bvh
 from iec_motion.bvh import BvhError
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 REGRESSIONS = Path(__file__).resolve().parent / "regressions"
 EXAMPLES = int(os.environ.get("IEC_FUZZ_EXAMPLES", "250"))
 

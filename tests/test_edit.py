@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mocap import MOCAP
 
 from iec_motion import bvh
 from iec_motion import rotations as rot
@@ -19,7 +20,6 @@ from iec_motion.engines.edit import EditSession, WeightOps
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 # A short walk (ZYX), a walk-stop-hop that turns 1.3 times (ZYX + ZXY arms), a Z-up FAIR
 # clip (XYZ + YXZ) and a dance with pirouettes (four full turns of the root).
 CLIPS = ["cmu/mb/02_01", "cmu/max/131_03", "fair/dab", "cmu/mb_retargeted/05_06"]

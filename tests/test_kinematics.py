@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from mocap import MOCAP
 from scipy.spatial.transform import Rotation
 
 from iec_motion import bvh
@@ -60,9 +59,6 @@ def test_matrix_fk_matches_quaternion_fk(skeleton: tuple[np.ndarray, ...]) -> No
 def test_children_must_follow_parents() -> None:
     with pytest.raises(ValueError):
         forward_kinematics(np.array([1, -1]), np.zeros((1, 2, 4)), np.zeros((1, 2, 3)))
-
-
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
 
 @pytest.mark.parametrize(

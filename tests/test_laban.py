@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import re
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from mocap import MOCAP
 
 from iec_motion import bvh, ops
 from iec_motion.engines import laban
@@ -16,7 +16,6 @@ from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 ALL_FILES = sorted(p.relative_to(MOCAP).as_posix() for p in MOCAP.rglob("*.bvh"))
 
 # ----------------------------------------------------------------- synthetic body

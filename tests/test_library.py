@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mocap import MOCAP
 
 from iec_motion import bvh, library, ops
 from iec_motion.library import Library
-
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
 
 @pytest.fixture(scope="module")

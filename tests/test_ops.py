@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mocap import FILES, MANIFEST, MOCAP, needs_mocap, rel
 
 from iec_motion import bvh, ops
 from iec_motion import rotations as rot
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
-FILES = sorted(MOCAP.rglob("*.bvh"))
-MANIFEST = {e["file"]: e for e in json.loads((MOCAP / "manifest.json").read_text())}
-pytestmark = pytest.mark.skipif(not FILES, reason="../shared/mocap is not there")
-
-
-def rel(path: Path) -> str:
-    return path.relative_to(MOCAP).as_posix()
+pytestmark = needs_mocap
 
 
 def two_frame_clip(z0: float, z1: float, x0: float = 0.0, x1: float = 10.0) -> bvh.Motion:

@@ -3,11 +3,11 @@ engine builds, the rest offsets and frame steps of the wire form, float32 FK acc
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from mocap import MOCAP
 
 from iec_motion import bvh, ops
 from iec_motion.engines import base
@@ -16,8 +16,6 @@ from iec_motion.library import Library
 from iec_motion.service import convert
 from iec_motion.service.sessions import Loaded
 from iec_motion.service.store import SessionRow
-
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
 
 @pytest.fixture(scope="module")

@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 import pywt
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mocap import MOCAP
 
 from iec_motion import bvh
 from iec_motion.engines import wavelets as wv
-
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
 
 def random_walk(frames: int, channels: int, seed: int, scale: float = 1.0) -> np.ndarray:
