@@ -88,6 +88,8 @@ PAIR_TRANSITIONS = 6
 #: PAIR_QUANTILE quantile of the distances. The seam screen still judges every blend.
 PAIR_MAX_RMS_OF_HEIGHT = 0.15
 PAIR_QUANTILE = 0.1
+#: ... and only towards each clip's this many nearest other clips (large libraries).
+PAIR_NEIGHBOURS = 8
 #: A pair's transition point may move onto an existing cut this fraction of the blend
 #: length away (the distance and the seam are judged where it lands).
 SNAP_OF_BLEND = 0.5
@@ -586,6 +588,8 @@ def cut_clips(
 
     accepted: list[tuple[int, int, int, int, float]] = []
     tried: set[int] = set()
+    # Where candidates snap onto the same cuts, the blend there is judged once.
+    judged: set[tuple[int, int, int, int]] = set()
 
     def take(n: int, limit: float) -> bool:
         """Accept sorted candidate n if it fits and its blend passes (each judged once)."""
@@ -598,6 +602,9 @@ def cut_clips(
             return False
         if a == b and (i == j or abs(i - j) < min_segment):
             return False
+        if (a, i, b, j) in judged:
+            return False
+        judged.add((a, i, b, j))
         d = float(dist[n])
         if (i, j) != (int(fa[n]), int(fb[n])):
             assert measure is not None
@@ -622,6 +629,12 @@ def cut_clips(
         pairs: dict[tuple[int, int], list[int]] = {}
         for n in np.flatnonzero((ca != cb) & (dist <= pair_limit)).tolist():
             pairs.setdefault((int(ca[n]), int(cb[n])), []).append(n)
+        # Only each clip's PAIR_NEIGHBOURS nearest other clips (by their best match): the
+        # guarantee then grows with the number of clips, not with its square.
+        nearest: dict[int, list[tuple[int, int]]] = {}
+        for key in sorted(pairs, key=lambda key: (dist[pairs[key][0]], key)):
+            nearest.setdefault(key[0], []).append(key)
+        pairs = {key: pairs[key] for keys in nearest.values() for key in keys[:PAIR_NEIGHBOURS]}
         queue = {key: iter(ns) for key, ns in pairs.items()}
         taken = dict.fromkeys(pairs, 0)
         turn = sorted(pairs, key=lambda key: (dist[pairs[key][0]], key))
