@@ -213,6 +213,32 @@ def client_positions(c: Client, sid: str, secret: str, gen: int) -> list[np.ndar
     return [p for _, p in candidates(c.stream(sid, secret, generation=gen))]
 
 
+def test_every_tuning_option_reaches_the_engine(client: Client) -> None:
+    ga = pb.GaOptions(immigrants=2, mutation_steps=2, elitism=0)
+    generate = pb.GenerateOptions(
+        gene_length=3,
+        motion_ids=WALKS,
+        seam_limit=0.0,
+        pair_transitions=0,
+        mutation="point",
+    )
+    created = client.sessions.CreateSession(
+        pb.CreateSessionRequest(engine=pb.ENGINE_GENERATE, seed=5, ga=ga, generate=generate)
+    )
+    state = created.session
+    assert (state.ga.immigrants, state.ga.mutation_steps, state.ga.elitism) == (2, 2, 0)
+    assert state.generate.mutation == "point"
+    assert state.generate.HasField("seam_limit") and state.generate.seam_limit == 0.0
+    assert state.generate.pair_transitions == 0
+    bad = pb.CreateSessionRequest(
+        engine=pb.ENGINE_GENERATE, generate=pb.GenerateOptions(mutation="swap")
+    )
+    with pytest.raises(grpc.RpcError) as err:
+        client.sessions.CreateSession(bad)
+    assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "mutation" in err.value.details()
+
+
 # ------------------------------------------------------------------ errors
 
 

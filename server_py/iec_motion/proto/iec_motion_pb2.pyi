@@ -98,7 +98,7 @@ class RemoveMotionResponse(_message.Message):
     def __init__(self) -> None: ...
 
 class GaOptions(_message.Message):
-    __slots__ = ("preset", "population", "selection", "crossover_rate", "mutation_rate", "elitism", "tournament_size", "unique_children")
+    __slots__ = ("preset", "population", "selection", "crossover_rate", "mutation_rate", "elitism", "tournament_size", "unique_children", "immigrants", "mutation_steps")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     POPULATION_FIELD_NUMBER: _ClassVar[int]
     SELECTION_FIELD_NUMBER: _ClassVar[int]
@@ -107,6 +107,8 @@ class GaOptions(_message.Message):
     ELITISM_FIELD_NUMBER: _ClassVar[int]
     TOURNAMENT_SIZE_FIELD_NUMBER: _ClassVar[int]
     UNIQUE_CHILDREN_FIELD_NUMBER: _ClassVar[int]
+    IMMIGRANTS_FIELD_NUMBER: _ClassVar[int]
+    MUTATION_STEPS_FIELD_NUMBER: _ClassVar[int]
     preset: str
     population: int
     selection: str
@@ -115,10 +117,12 @@ class GaOptions(_message.Message):
     elitism: int
     tournament_size: int
     unique_children: bool
-    def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ...) -> None: ...
+    immigrants: int
+    mutation_steps: int
+    def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ..., immigrants: _Optional[int] = ..., mutation_steps: _Optional[int] = ...) -> None: ...
 
 class GenerateOptions(_message.Message):
-    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold")
+    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold", "seam_limit", "pair_transitions", "pair_threshold", "mutation")
     GENE_LENGTH_FIELD_NUMBER: _ClassVar[int]
     BLEND_FRAMES_FIELD_NUMBER: _ClassVar[int]
     METRIC_FIELD_NUMBER: _ClassVar[int]
@@ -126,6 +130,10 @@ class GenerateOptions(_message.Message):
     MOTION_IDS_FIELD_NUMBER: _ClassVar[int]
     ALIGNMENT_FIELD_NUMBER: _ClassVar[int]
     THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    SEAM_LIMIT_FIELD_NUMBER: _ClassVar[int]
+    PAIR_TRANSITIONS_FIELD_NUMBER: _ClassVar[int]
+    PAIR_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    MUTATION_FIELD_NUMBER: _ClassVar[int]
     gene_length: int
     blend_frames: int
     metric: str
@@ -133,7 +141,11 @@ class GenerateOptions(_message.Message):
     motion_ids: _containers.RepeatedScalarFieldContainer[str]
     alignment: str
     threshold: float
-    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ...) -> None: ...
+    seam_limit: float
+    pair_transitions: int
+    pair_threshold: float
+    mutation: str
+    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ..., seam_limit: _Optional[float] = ..., pair_transitions: _Optional[int] = ..., pair_threshold: _Optional[float] = ..., mutation: _Optional[str] = ...) -> None: ...
 
 class EditOptions(_message.Message):
     __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover", "transform", "blend_alpha", "mutation_scale")
