@@ -15,7 +15,16 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..motion import Motion
-from .ga import Evolution, FitnessMap, GaOptions, GeneOps, RatingsCheck, resolve_options
+from .ga import (
+    Evolution,
+    FitnessMap,
+    GaOptions,
+    GeneOps,
+    RatingsCheck,
+    check_scores,
+    resolve_options,
+    score_fitness,
+)
 
 if TYPE_CHECKING:
     from ..library import Library
@@ -145,6 +154,20 @@ class EngineSession(ABC):
     def state(self) -> dict[str, Any]:
         """Everything needed to restore this session exactly (plain JSON data)."""
         return {"kind": self.kind, "engine_options": self.options, **self.evolution.to_state()}
+
+
+class ScoredSession(EngineSession):
+    """An engine whose candidates are rated on scores 1..5 (generate, edit)."""
+
+    rating_kind: ClassVar[str] = "scores"
+
+    @property
+    def check_ratings(self) -> RatingsCheck:
+        return check_scores(1, 5)
+
+    @property
+    def fitness(self) -> FitnessMap:
+        return score_fitness
 
 
 def _gene_key(gene: Any) -> bytes:

@@ -40,8 +40,8 @@ import numpy as np
 from .. import rotations as rot
 from ..motion import Motion
 from . import wavelets as wv
-from .base import Candidate, EngineSession, register
-from .ga import FitnessMap, GeneOps, RatingsCheck, check_scores, score_fitness
+from .base import Candidate, ScoredSession, register
+from .ga import GeneOps
 
 REPRESENTATIONS = ("rotvec", "unwrapped_euler", "euler")
 CROSSOVERS = ("blend", "one_point")
@@ -508,11 +508,10 @@ def format_weights(weights: Sequence[float] | np.ndarray) -> str:
 
 
 @register
-class EditSession(EngineSession):
+class EditSession(ScoredSession):
     """Edit one library motion by evolving the weights of its wavelet bands."""
 
     kind: ClassVar[str] = "edit"
-    rating_kind: ClassVar[str] = "scores"
     default_population: ClassVar[int] = 4
     engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "paper": {"population": 4},
@@ -601,14 +600,6 @@ class EditSession(EngineSession):
             o["blend_alpha"],
             o["mutation_scale"],
         )
-
-    @property
-    def check_ratings(self) -> RatingsCheck:
-        return check_scores(1, 5)
-
-    @property
-    def fitness(self) -> FitnessMap:
-        return score_fitness
 
     def info(self) -> dict[str, Any]:
         return {"band_count": self.band_count}

@@ -41,9 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import Candidate, EngineSession, register
+from .base import Candidate, ScoredSession, register
 from .blend import ALIGNMENTS, BLENDS, Joiner, SeamScreen
-from .ga import FitnessMap, RatingsCheck, check_scores, score_fitness
 from .transitions import (
     METRICS,
     PAIR_TRANSITIONS,
@@ -349,11 +348,10 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
 
 
 @register
-class GenerateSession(EngineSession):
+class GenerateSession(ScoredSession):
     """Sequences of sub-motions of library clips, rated 1..5."""
 
     kind = "generate"
-    rating_kind = "scores"
     default_population = 8
     # Immigrants (ga.PRESETS) help edit and retrieve, but cost Generate ratings: with the
     # segment mutation its search is exploring enough, and a random gene of six
@@ -383,14 +381,6 @@ class GenerateSession(EngineSession):
 
     def gene_ops(self) -> GenerateOps:
         return self.ops
-
-    @property
-    def check_ratings(self) -> RatingsCheck:
-        return check_scores(1, 5)
-
-    @property
-    def fitness(self) -> FitnessMap:
-        return score_fitness
 
     def label(self, gene: Gene) -> str:
         return " > ".join(self.table.label(s) for s in gene)

@@ -30,8 +30,6 @@ j..j+k-1; the transition then blends those k frames (x `stride` at full rate).
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from bisect import bisect_left
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -41,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from .. import ops
+from .. import cache, ops
 from ..motion import Motion
 
 if TYPE_CHECKING:
@@ -865,32 +863,28 @@ def _cache_key(library: Library, clip_ids: Sequence[str], metric: str, params: P
 
 
 def _load_candidates(path: Path) -> Candidates | None:
+    cached = cache.load_npz(path)
+    if cached is None:
+        return None
+    z = cached[1]
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return Candidates(
-                z["clip_a"], z["frame_a"], z["clip_b"], z["frame_b"], z["distance"], z["quantiles"]
-            )
-    except Exception:  # noqa: BLE001 - a damaged cache file is only a cache miss
+        return Candidates(
+            z["clip_a"], z["frame_a"], z["clip_b"], z["frame_b"], z["distance"], z["quantiles"]
+        )
+    except KeyError:  # an old or damaged file: a miss
         return None
 
 
 def _save_candidates(path: Path, cand: Candidates) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                clip_a=cand.clip_a,
-                frame_a=cand.frame_a,
-                clip_b=cand.clip_b,
-                frame_b=cand.frame_b,
-                distance=cand.distance,
-                quantiles=cand.quantiles,
-            )
-        os.replace(tmp, path)
-    except OSError:
-        pass  # an unwritable cache only costs a recomputation
+    cache.save_npz(
+        path,
+        clip_a=cand.clip_a,
+        frame_a=cand.frame_a,
+        clip_b=cand.clip_b,
+        frame_b=cand.frame_b,
+        distance=cand.distance,
+        quantiles=cand.quantiles,
+    )
 
 
 def reference_clips(library: Library, clip_ids: Sequence[str]) -> list[Motion]:
