@@ -203,28 +203,6 @@ def test_root_heading_and_tilt_tracks_are_continuous(library: Library) -> None:
 # ------------------------------------------------------------- fast conversions
 
 
-@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
-def test_fast_euler_matches_rotations(order: str) -> None:
-    rng = np.random.default_rng(0)
-    q = rot.quat_normalize(rng.normal(size=(2000, 4)))
-    # Gimbal lock on purpose: the middle angle at +-90 degrees.
-    lock = np.zeros((4, 3))
-    lock[:, 1] = [90.0, -90.0, 90.0, -90.0]
-    lock[:, 0] = [10.0, 20.0, -30.0, 170.0]
-    lock[:, 2] = [5.0, -40.0, 60.0, 0.0]
-    q = np.concatenate([q, rot.euler_to_quat(lock, order)])
-    fast = edit.quat_to_euler(q, order)
-    assert np.abs(rot.euler_to_matrix(fast, order) - rot.quat_to_matrix(q)).max() < 1e-7
-    ref = rot.quat_to_euler(q[:2000], order)
-    assert np.allclose(fast[:2000], ref, atol=1e-7)
-
-
-def test_fast_rotvec_to_quat_matches_rotations() -> None:
-    rng = np.random.default_rng(1)
-    r = rng.normal(size=(1000, 3)) * rng.choice([1e-9, 1e-4, 1.0, 5.0], size=(1000, 1))
-    assert np.allclose(edit.rotvec_to_quat(r), rot.quat_exp(r), atol=1e-12)
-
-
 # ------------------------------------------------------------- genes and GA
 
 

@@ -7,7 +7,7 @@ its channels: order "ZYX" means R = Rz @ Ry @ Rx.
 
 from __future__ import annotations
 
-import warnings
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -61,14 +61,14 @@ def euler_to_quat(degrees: np.ndarray, order: str) -> np.ndarray:
 
 
 def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
-    """(..., 4) quaternions -> (..., 3) angles in degrees, each within [-180, 180]."""
+    """(..., 4) unit quaternions -> (..., 3) angles in degrees, each within [-180, 180].
+
+    At gimbal lock (middle angle +-90) the whole remaining turn goes to the first angle.
+    """
     order = _check_order(order)
-    flat, lead = _flat(q, 4)
-    with warnings.catch_warnings():
-        # Gimbal lock still yields a valid (if non-unique) angle triple.
-        warnings.simplefilter("ignore", UserWarning)
-        angles = Rotation.from_quat(flat).as_euler(order, degrees=True)
-    return angles.reshape(lead + (3,))
+    q = np.asarray(q, dtype=np.float64)
+    angles = quat_to_euler_c(q[..., 0], q[..., 1], q[..., 2], q[..., 3], order)
+    return np.rad2deg(np.stack(angles, axis=-1))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -148,8 +148,8 @@ def quat_log(q: np.ndarray) -> np.ndarray:
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3) -> unit quaternions (..., 4)."""
-    flat, lead = _flat(rotvec, 3)
-    return Rotation.from_rotvec(flat).as_quat().reshape(lead + (4,))
+    r = np.asarray(rotvec, dtype=np.float64)
+    return np.stack(rotvec_to_quat_c(r[..., 0], r[..., 1], r[..., 2]), axis=-1)
 
 
 def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
@@ -204,7 +204,11 @@ def continuous_rotvec(q: np.ndarray, axis: int = 0) -> np.ndarray:
 
 def unwrap_degrees(angles: np.ndarray, axis: int = 0) -> np.ndarray:
     """Remove 360 degree jumps along `axis` (Euler tracks that wrap at +-180)."""
-    return np.rad2deg(np.unwrap(np.deg2rad(np.asarray(angles, dtype=np.float64)), axis=axis))
+    angles = np.moveaxis(np.array(angles, dtype=np.float64), axis, 0)
+    if len(angles) > 1:
+        turns = np.rint(np.diff(angles, axis=0) / 360.0)
+        angles[1:] -= 360.0 * np.cumsum(turns, axis=0)
+    return np.moveaxis(angles, 0, axis)
 
 
 def yaw_quat(radians: np.ndarray, up: int = 1) -> np.ndarray:
@@ -214,3 +218,61 @@ def yaw_quat(radians: np.ndarray, up: int = 1) -> np.ndarray:
     q[..., up] = np.sin(radians / 2.0)
     q[..., 3] = np.cos(radians / 2.0)
     return q
+
+
+# ------------------------------------------- component-wise (the fast paths)
+#
+# Plain numpy on component arrays: converting candidates back to Euler channels is the
+# hot path of the engines, and scipy's Rotation objects are ~5x slower there.
+
+Quat = tuple[Any, Any, Any, Any]  # x, y, z, w component arrays (or scalars)
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+def rotvec_to_quat_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Quat:
+    theta = np.sqrt(x * x + y * y + z * z)
+    # sin(theta/2)/theta, with its series near zero where the division loses precision.
+    small = theta < 1e-6
+    scale = np.where(small, 0.5 - theta * theta / 48.0, np.sin(0.5 * theta) / (theta + small))
+    return x * scale, y * scale, z * scale, np.cos(0.5 * theta)
+
+
+def quat_mul_c(a: Quat, b: Quat) -> Quat:
+    """Hamilton product a * b on components."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def quat_to_euler_c(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray, order: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Intrinsic Euler angles (radians) in the listed order, R = R_1 @ R_2 @ R_3."""
+    i, j, k = (_AXIS[a] for a in order)
+    parity = 1.0 if (j - i) % 3 == 1 else -1.0  # XYZ, YZX, ZXY are cyclic
+    xyz = (x, y, z)
+
+    def m(row: int, col: int) -> np.ndarray:
+        if row == col:
+            u, v = [(y, z), (x, z), (x, y)][row]
+            return 1.0 - 2.0 * (u * u + v * v)
+        # 2 (v_row v_col -+ w v_other): minus when (row, col) runs in cyclic order.
+        sign = -1.0 if (col - row) % 3 == 1 else 1.0
+        return 2.0 * (xyz[row] * xyz[col] + sign * w * xyz[3 - row - col])
+
+    r_ii, r_ij = m(i, i), m(i, j)
+    cos_b = np.hypot(r_ii, r_ij)
+    b = np.arctan2(parity * m(i, k), cos_b)
+    a = np.arctan2(-parity * m(j, k), m(k, k))
+    c = np.arctan2(-parity * r_ij, r_ii)
+    lock = cos_b < 1e-9
+    if np.any(lock):
+        # Gimbal lock: only a + c (or a - c) is defined; put it all in the first angle.
+        a = np.where(lock, np.arctan2(parity * m(k, j), m(j, j)), a)
+        c = np.where(lock, 0.0, c)
+    return a, b, c

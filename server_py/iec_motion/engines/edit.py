@@ -304,13 +304,13 @@ def signal_to_values(motion: Motion, layout: EditLayout, signal: np.ndarray) -> 
         if block.heading:
             half = 0.5 * comp[0]
             yaw = (0.0, np.sin(half), 0.0, np.cos(half))
-            q = _quat_mul_c(yaw, _rotvec_to_quat_c(*comp[1:]))
+            q = rot.quat_mul_c(yaw, rot.rotvec_to_quat_c(*comp[1:]))
         else:
-            q = _rotvec_to_quat_c(*comp)
+            q = rot.rotvec_to_quat_c(*comp)
             if block.references is not None:
-                q = _quat_mul_c(tuple(block.references.T), q)
-        for axis, angle in enumerate(_quat_to_euler_c(*q, block.order)):
-            values[:, block.value_cols[:, axis]] = unwrap_degrees(np.rad2deg(angle))
+                q = rot.quat_mul_c(tuple(block.references.T), q)
+        for axis, angle in enumerate(rot.quat_to_euler_c(*q, block.order)):
+            values[:, block.value_cols[:, axis]] = rot.unwrap_degrees(np.rad2deg(angle))
     if len(layout.euler_cols):
         values[:, layout.euler_value_cols] = signal[:, layout.euler_cols]
     if len(layout.position_cols):
@@ -361,89 +361,6 @@ def _order_runs(motion: Motion, joints: list[int]) -> list[slice]:
         runs.append(slice(start, stop))
         start = stop
     return runs
-
-
-# ------------------------------------------------- fast vectorised conversions
-#
-# The per-candidate conversion back dominates a candidate's cost; these are plain numpy
-# on component arrays (scipy's Rotation builds objects and is ~5x slower here). The tests
-# check them against rotations.py.
-
-
-Quat = tuple[Any, Any, Any, Any]  # x, y, z, w component arrays (or scalars)
-
-
-def _rotvec_to_quat_c(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Quat:
-    theta = np.sqrt(x * x + y * y + z * z)
-    # sin(theta/2)/theta, with its series near zero where the division loses precision.
-    small = theta < 1e-6
-    scale = np.where(small, 0.5 - theta * theta / 48.0, np.sin(0.5 * theta) / (theta + small))
-    return x * scale, y * scale, z * scale, np.cos(0.5 * theta)
-
-
-def _quat_mul_c(a: Quat, b: Quat) -> Quat:
-    """Hamilton product a * b on components."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-_AXIS = {"X": 0, "Y": 1, "Z": 2}
-
-
-def _quat_to_euler_c(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray, order: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Intrinsic Euler angles (radians) in the listed order, R = R_1 @ R_2 @ R_3."""
-    i, j, k = (_AXIS[a] for a in order)
-    parity = 1.0 if (j - i) % 3 == 1 else -1.0  # XYZ, YZX, ZXY are cyclic
-    xyz = (x, y, z)
-
-    def m(row: int, col: int) -> np.ndarray:
-        if row == col:
-            u, v = [(y, z), (x, z), (x, y)][row]
-            return 1.0 - 2.0 * (u * u + v * v)
-        # 2 (v_row v_col -+ w v_other): minus when (row, col) runs in cyclic order.
-        sign = -1.0 if (col - row) % 3 == 1 else 1.0
-        return 2.0 * (xyz[row] * xyz[col] + sign * w * xyz[3 - row - col])
-
-    r_ii, r_ij = m(i, i), m(i, j)
-    cos_b = np.hypot(r_ii, r_ij)
-    b = np.arctan2(parity * m(i, k), cos_b)
-    a = np.arctan2(-parity * m(j, k), m(k, k))
-    c = np.arctan2(-parity * r_ij, r_ii)
-    lock = cos_b < 1e-9
-    if np.any(lock):
-        # Gimbal lock: only a + c (or a - c) is defined; put it all in the first angle.
-        a = np.where(lock, np.arctan2(parity * m(k, j), m(j, j)), a)
-        c = np.where(lock, 0.0, c)
-    return a, b, c
-
-
-def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) -> unit quaternions (..., 4), x y z w."""
-    return np.stack(_rotvec_to_quat_c(r[..., 0], r[..., 1], r[..., 2]), axis=-1)
-
-
-def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
-    """Unit quaternions (..., 4) -> intrinsic Euler angles (..., 3) in degrees, in the
-    listed order (R = R_first @ R_second @ R_third), like rotations.quat_to_euler."""
-    angles = _quat_to_euler_c(q[..., 0], q[..., 1], q[..., 2], q[..., 3], order)
-    return np.rad2deg(np.stack(angles, axis=-1))
-
-
-def unwrap_degrees(angles: np.ndarray) -> np.ndarray:
-    """Remove 360 degree jumps along axis 0 (as rotations.unwrap_degrees, cheaper)."""
-    if len(angles) < 2:
-        return angles
-    turns = np.rint(np.diff(angles, axis=0) / 360.0)
-    angles[1:] -= 360.0 * np.cumsum(turns, axis=0)
-    return angles
 
 
 # A few sessions on the same motion (one per user, or a restore) share one decomposition.
