@@ -10,10 +10,11 @@ file, summed over the files.
 
 Forward kinematics: joint-frames per second of world positions. iec_motion:
 Motion.positions() (Euler channels -> quaternion/matrix FK, all frames at once) and
-kinematics.positions_from_channels (the structure-of-arrays path the service streams
-from); both count End Sites, which they compute. bvhio: readAsHierarchy, then per frame
-loadPose(f) and every joint's PositionWorld (bvhio has no End Site joints), over the first
---fk-frames frames of each file. PyPI `bvh` has no FK.
+kinematics.positions_from_channels (the structure-of-arrays path), and that path with its
+rotation matrices built in float32 (what the service streams: float32 on the wire
+anyway; error ~1e-7 of a bone length); all count End Sites, which they compute.
+bvhio: readAsHierarchy, then per frame loadPose(f) and every joint's PositionWorld (bvhio
+has no End Site joints), over the first --fk-frames frames of each file. PyPI `bvh` has no FK.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 # This script is itself called bvh.py: keep its folder off the path so that `import bvh`
@@ -96,6 +99,16 @@ def main() -> int:
         for m in motions
     )
     fk["iec_motion positions_from_channels"] = joint_frames / t
+    t = sum(
+        best(
+            lambda m=m: positions_from_channels(
+                m.parents, m.offsets, m.channels, m.values, rotation_dtype=np.float32
+            ),
+            args.repeat,
+        )
+        for m in motions
+    )
+    fk["iec_motion wire (float32 rotations)"] = joint_frames / t
     if bvhio is not None:
         done = 0
         seconds = 0.0
@@ -123,8 +136,9 @@ def main() -> int:
         ratio = parse["bvh (PyPI)"] / parse["iec_motion"]
         print(f"  parse  iec_motion / bvh (PyPI) {ratio:6.1f}x")
     if "bvhio" in fk:
-        for name in ("iec_motion Motion.positions", "iec_motion positions_from_channels"):
-            print(f"  FK     {name.split()[1]:<27} / bvhio {fk[name] / fk['bvhio']:6.1f}x")
+        for name in list(fk)[:-1]:
+            label = name.removeprefix("iec_motion ")
+            print(f"  FK     {label:<35} / bvhio {fk[name] / fk['bvhio']:6.1f}x")
     return 0
 
 
