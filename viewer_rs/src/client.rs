@@ -257,23 +257,34 @@ impl Worker {
                     self.set_connection(Connection::Connected);
                     return Ok(v);
                 }
-                Err(s) if transient(&s) => {
-                    let words = plain_words(&self.cfg.server, what, &s);
-                    if let Some(limit) = self.cfg.give_up_after
-                        && start.elapsed() > limit
-                    {
-                        return Err(words);
-                    }
-                    self.set_connection(Connection::Reconnecting(words));
-                    tokio::time::sleep(backoff).await;
-                    backoff = (backoff * 2).min(Duration::from_secs(2));
-                }
+                Err(s) if transient(&s) => self.back_off(what, &s, start, &mut backoff).await?,
                 Err(s) => {
                     self.set_connection(Connection::Connected);
                     return Err(plain_words(&self.cfg.server, what, &s));
                 }
             }
         }
+    }
+
+    /// After a failure a retry may cure: say so and wait before the next try, or give
+    /// up with the words to show once `give_up_after` has passed.
+    async fn back_off(
+        &mut self,
+        what: &str,
+        status: &Status,
+        start: Instant,
+        backoff: &mut Duration,
+    ) -> Result<(), String> {
+        let words = plain_words(&self.cfg.server, what, status);
+        if let Some(limit) = self.cfg.give_up_after
+            && start.elapsed() > limit
+        {
+            return Err(words);
+        }
+        self.set_connection(Connection::Reconnecting(words));
+        tokio::time::sleep(*backoff).await;
+        *backoff = (*backoff * 2).min(Duration::from_secs(2));
+        Ok(())
     }
 
     async fn handle(&mut self, cmd: Command) {
@@ -470,15 +481,8 @@ impl Worker {
             match attempt {
                 Ok(()) => return Ok(()),
                 Err(s) if transient(&s) => {
-                    let words = plain_words(&self.cfg.server, "Streaming the generation", &s);
-                    if let Some(limit) = self.cfg.give_up_after
-                        && start.elapsed() > limit
-                    {
-                        return Err(words);
-                    }
-                    self.set_connection(Connection::Reconnecting(words));
-                    tokio::time::sleep(backoff).await;
-                    backoff = (backoff * 2).min(Duration::from_secs(2));
+                    self.back_off("Streaming the generation", &s, start, &mut backoff)
+                        .await?
                 }
                 Err(s) => {
                     return Err(plain_words(
