@@ -509,9 +509,11 @@ class _Reader:
 def _bulk(body: str, num_channels: int) -> np.ndarray | None:
     """All rows at once, or None when anything looks off (the row scan then explains).
 
-    numpy's loadtxt (a C parser) checks that every non-blank row has the same number of
-    values and accepts exactly the numbers _NUMBER does, plus nan/inf, which the finite
-    check below catches.
+    pandas' C tokenizer reads the numbers about twice as fast as numpy's loadtxt, with the
+    same values (tested on every shared file); whatever it does not take cleanly goes to
+    loadtxt, which checks that every non-blank row has the same number of values and
+    accepts exactly the numbers _NUMBER does, plus nan/inf, which the finite check below
+    catches.
     """
     try:
         raw = body.encode("ascii")
@@ -519,17 +521,44 @@ def _bulk(body: str, num_channels: int) -> np.ndarray | None:
         return None
     if not raw.strip():
         return np.zeros((0, num_channels))
+    for read in (_read_pandas, _read_loadtxt):
+        values = read(raw)
+        if values is not None and values.ndim == 2 and values.shape[1] == num_channels:
+            if np.isfinite(values).all():
+                return values
+    return None
+
+
+def _read_pandas(raw: bytes) -> np.ndarray | None:
+    try:
+        import pandas as pd
+    except ImportError:  # optional: loadtxt does the same, slower
+        return None
+    try:
+        frame = pd.read_csv(
+            io.BytesIO(raw),
+            sep=r"\s+",
+            header=None,
+            dtype=np.float64,
+            engine="c",
+            na_filter=False,  # "nan", "NA", "" are errors here, not missing values
+            comment=None,
+            skip_blank_lines=True,
+        )
+    except Exception:  # noqa: BLE001 - anything odd is loadtxt's (and the row scan's) to judge
+        return None
+    return np.ascontiguousarray(frame.to_numpy(dtype=np.float64))
+
+
+def _read_loadtxt(raw: bytes) -> np.ndarray | None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            values = np.loadtxt(
+            return np.loadtxt(
                 io.BytesIO(raw), dtype=np.float64, comments=None, ndmin=2, encoding=None
             )
     except (ValueError, OverflowError):
         return None
-    if values.shape[1] != num_channels or not np.isfinite(values).all():
-        return None
-    return values
 
 
 def _convert_rows(body: str, rows: int, num_channels: int) -> np.ndarray:
