@@ -477,3 +477,20 @@ def test_writer_reorders_columns_to_the_tree_order() -> None:
     assert back.joint_names == ["Hips", "Spine", "Spine_End", "Other"]
     order = [odd.joint_names.index(n) for n in back.joint_names]
     np.testing.assert_allclose(back.positions(), odd.positions()[:, order], atol=1e-9)
+
+
+@pytest.mark.parametrize("path", FILES, ids=rel)
+def test_both_bulk_readers_give_identical_values(path: Path) -> None:
+    raw = path.read_bytes().replace(b"\r\n", b"\n")
+    block = raw[raw.index(b"\n", raw.index(b"Frame Time")) + 1 :]
+    fast = bvh._read_pandas(block)
+    assert fast is not None, "pandas is a dependency: the fast path must read real files"
+    assert np.array_equal(fast, bvh._read_loadtxt(block))
+
+
+@pytest.mark.parametrize(
+    "block",
+    [b"1 2 3\n4 5\n", b"1 2 3\n4 5 6 7\n", b"1 nan 3\n", b"1 x 3\n", b"1_0 2 3\n", b"0x1 2 3\n"],
+)
+def test_the_fast_reader_leaves_anything_odd_to_the_checks(block: bytes) -> None:
+    assert bvh._read_pandas(block) is None
