@@ -179,7 +179,11 @@ impl Renderer3d {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
-        let solid = |vs: &str, fs: &str, label: &str| {
+        // Meshes (bones, joints) read vertex and instance buffers and write depth; the
+        // backgrounds (cell, floor) are generated in the shader and write no depth, so
+        // they hide no feet that dip below the floor.
+        let pipeline = |vs: &str, fs: &str, label: &str, mesh: bool| {
+            let buffers = [Some(vertex_layout.clone()), Some(instance_layout.clone())];
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&layout),
@@ -187,14 +191,14 @@ impl Renderer3d {
                     module: &module,
                     entry_point: Some(vs),
                     compilation_options: Default::default(),
-                    buffers: &[Some(vertex_layout.clone()), Some(instance_layout.clone())],
+                    buffers: if mesh { &buffers } else { &[] },
                 },
                 // Closed meshes, counter-clockwise outside: half the triangles never raster.
                 primitive: wgpu::PrimitiveState {
-                    cull_mode: Some(wgpu::Face::Back),
+                    cull_mode: mesh.then_some(wgpu::Face::Back),
                     ..Default::default()
                 },
-                depth_stencil: Some(depth(true)),
+                depth_stencil: Some(depth(mesh)),
                 multisample: wgpu::MultisampleState::default(),
                 fragment: Some(wgpu::FragmentState {
                     module: &module,
@@ -210,38 +214,10 @@ impl Renderer3d {
                 cache: None,
             })
         };
-        let mesh_pipeline = solid("vs_mesh", "fs_mesh", "bones");
-        let joint_pipeline = solid("vs_joint", "fs_joint", "joints");
-        let background = |vs: &str, fs: &str, label: &str| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                vertex: wgpu::VertexState {
-                    module: &module,
-                    entry_point: Some(vs),
-                    compilation_options: Default::default(),
-                    buffers: &[],
-                },
-                primitive: wgpu::PrimitiveState::default(),
-                // A background: it neither writes depth nor hides feet that dip below it.
-                depth_stencil: Some(depth(false)),
-                multisample: wgpu::MultisampleState::default(),
-                fragment: Some(wgpu::FragmentState {
-                    module: &module,
-                    entry_point: Some(fs),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: color,
-                        blend: None,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
-        let floor_pipeline = background("vs_floor", "fs_floor", "floor grid");
-        let bg_pipeline = background("vs_bg", "fs_bg", "cell background");
+        let mesh_pipeline = pipeline("vs_mesh", "fs_mesh", "bones", true);
+        let joint_pipeline = pipeline("vs_joint", "fs_joint", "joints", true);
+        let floor_pipeline = pipeline("vs_floor", "fs_floor", "floor grid", false);
+        let bg_pipeline = pipeline("vs_bg", "fs_bg", "cell background", false);
         let (cv, ci) = cylinder();
         let (sv, si) = impostor();
         let mut verts = cv.clone();
