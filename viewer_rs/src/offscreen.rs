@@ -73,23 +73,10 @@ impl Offscreen {
         renderer
             .callback_resources
             .insert(Renderer3d::new(&device, COLOR_FORMAT));
-        let color = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("offscreen colour"),
-            size: wgpu::Extent3d {
-                width,
-                height,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: COLOR_FORMAT,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
-            view_formats: &[],
-        });
-        let depth = device
-            .create_texture(&wgpu::TextureDescriptor {
-                label: Some("offscreen depth"),
+        // The two render targets differ only in format and use.
+        let target = |label: &str, format, usage| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
                 size: wgpu::Extent3d {
                     width,
                     height,
@@ -98,11 +85,22 @@ impl Offscreen {
                 mip_level_count: 1,
                 sample_count: 1,
                 dimension: wgpu::TextureDimension::D2,
-                format: DEPTH_FORMAT,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+                format,
+                usage,
                 view_formats: &[],
             })
-            .create_view(&Default::default());
+        };
+        let color = target(
+            "offscreen colour",
+            COLOR_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+        );
+        let depth = target(
+            "offscreen depth",
+            DEPTH_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT,
+        )
+        .create_view(&Default::default());
         let ctx = egui::Context::default();
         ctx.set_visuals(egui::Visuals::dark());
         Ok(Self {
