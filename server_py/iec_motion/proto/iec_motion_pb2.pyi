@@ -28,7 +28,7 @@ LEVEL_BAD: Level
 LEVEL_GOOD: Level
 
 class MotionInfo(_message.Message):
-    __slots__ = ("id", "name", "num_frames", "frame_time", "frame_rate", "duration", "num_joints", "source", "licence", "uploaded", "description")
+    __slots__ = ("id", "name", "num_frames", "frame_time", "frame_rate", "duration", "num_joints", "source", "licence", "uploaded", "description", "standing_height", "up_axis", "unit", "metres_per_unit", "units_stated", "units_reason", "skeleton_group", "engines", "owned_by_caller", "content_hash")
     ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     NUM_FRAMES_FIELD_NUMBER: _ClassVar[int]
@@ -40,6 +40,16 @@ class MotionInfo(_message.Message):
     LICENCE_FIELD_NUMBER: _ClassVar[int]
     UPLOADED_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
+    STANDING_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    UP_AXIS_FIELD_NUMBER: _ClassVar[int]
+    UNIT_FIELD_NUMBER: _ClassVar[int]
+    METRES_PER_UNIT_FIELD_NUMBER: _ClassVar[int]
+    UNITS_STATED_FIELD_NUMBER: _ClassVar[int]
+    UNITS_REASON_FIELD_NUMBER: _ClassVar[int]
+    SKELETON_GROUP_FIELD_NUMBER: _ClassVar[int]
+    ENGINES_FIELD_NUMBER: _ClassVar[int]
+    OWNED_BY_CALLER_FIELD_NUMBER: _ClassVar[int]
+    CONTENT_HASH_FIELD_NUMBER: _ClassVar[int]
     id: str
     name: str
     num_frames: int
@@ -51,7 +61,55 @@ class MotionInfo(_message.Message):
     licence: str
     uploaded: bool
     description: str
-    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., num_frames: _Optional[int] = ..., frame_time: _Optional[float] = ..., frame_rate: _Optional[float] = ..., duration: _Optional[float] = ..., num_joints: _Optional[int] = ..., source: _Optional[str] = ..., licence: _Optional[str] = ..., uploaded: _Optional[bool] = ..., description: _Optional[str] = ...) -> None: ...
+    standing_height: float
+    up_axis: str
+    unit: str
+    metres_per_unit: float
+    units_stated: bool
+    units_reason: str
+    skeleton_group: str
+    engines: _containers.RepeatedCompositeFieldContainer[EngineSupport]
+    owned_by_caller: bool
+    content_hash: str
+    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., num_frames: _Optional[int] = ..., frame_time: _Optional[float] = ..., frame_rate: _Optional[float] = ..., duration: _Optional[float] = ..., num_joints: _Optional[int] = ..., source: _Optional[str] = ..., licence: _Optional[str] = ..., uploaded: _Optional[bool] = ..., description: _Optional[str] = ..., standing_height: _Optional[float] = ..., up_axis: _Optional[str] = ..., unit: _Optional[str] = ..., metres_per_unit: _Optional[float] = ..., units_stated: _Optional[bool] = ..., units_reason: _Optional[str] = ..., skeleton_group: _Optional[str] = ..., engines: _Optional[_Iterable[_Union[EngineSupport, _Mapping]]] = ..., owned_by_caller: _Optional[bool] = ..., content_hash: _Optional[str] = ...) -> None: ...
+
+class EngineSupport(_message.Message):
+    __slots__ = ("engine", "usable", "reason")
+    ENGINE_FIELD_NUMBER: _ClassVar[int]
+    USABLE_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    engine: Engine
+    usable: bool
+    reason: str
+    def __init__(self, engine: _Optional[_Union[Engine, str]] = ..., usable: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+
+class GetLibraryStatusRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class PreparationTask(_message.Message):
+    __slots__ = ("name", "done", "total", "ready", "message")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    DONE_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_FIELD_NUMBER: _ClassVar[int]
+    READY_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    done: int
+    total: int
+    ready: bool
+    message: str
+    def __init__(self, name: _Optional[str] = ..., done: _Optional[int] = ..., total: _Optional[int] = ..., ready: _Optional[bool] = ..., message: _Optional[str] = ...) -> None: ...
+
+class LibraryStatus(_message.Message):
+    __slots__ = ("motion_count", "tasks", "ready")
+    MOTION_COUNT_FIELD_NUMBER: _ClassVar[int]
+    TASKS_FIELD_NUMBER: _ClassVar[int]
+    READY_FIELD_NUMBER: _ClassVar[int]
+    motion_count: int
+    tasks: _containers.RepeatedCompositeFieldContainer[PreparationTask]
+    ready: bool
+    def __init__(self, motion_count: _Optional[int] = ..., tasks: _Optional[_Iterable[_Union[PreparationTask, _Mapping]]] = ..., ready: _Optional[bool] = ...) -> None: ...
 
 class ListMotionsRequest(_message.Message):
     __slots__ = ()
@@ -317,18 +375,20 @@ class StreamGenerationRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ...) -> None: ...
 
 class RateRequest(_message.Message):
-    __slots__ = ("session_id", "secret", "generation_id", "scores", "levels")
+    __slots__ = ("session_id", "secret", "generation_id", "scores", "levels", "request_id")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SECRET_FIELD_NUMBER: _ClassVar[int]
     GENERATION_ID_FIELD_NUMBER: _ClassVar[int]
     SCORES_FIELD_NUMBER: _ClassVar[int]
     LEVELS_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     secret: str
     generation_id: int
     scores: _containers.RepeatedScalarFieldContainer[int]
     levels: _containers.RepeatedScalarFieldContainer[Level]
-    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., scores: _Optional[_Iterable[int]] = ..., levels: _Optional[_Iterable[_Union[Level, str]]] = ...) -> None: ...
+    request_id: str
+    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., scores: _Optional[_Iterable[int]] = ..., levels: _Optional[_Iterable[_Union[Level, str]]] = ..., request_id: _Optional[str] = ...) -> None: ...
 
 class BranchRequest(_message.Message):
     __slots__ = ("session_id", "secret", "generation_id")

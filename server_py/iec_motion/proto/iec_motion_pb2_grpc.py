@@ -66,6 +66,11 @@ class LibraryServiceStub:
                 request_serializer=iec__motion_dot_v1_dot_iec__motion__pb2.GetMotionRequest.SerializeToString,
                 response_deserializer=iec__motion_dot_v1_dot_iec__motion__pb2.ExportCandidateResponse.FromString,
                 _registered_method=True)
+        self.GetLibraryStatus = channel.unary_unary(
+                '/iec_motion.v1.LibraryService/GetLibraryStatus',
+                request_serializer=iec__motion_dot_v1_dot_iec__motion__pb2.GetLibraryStatusRequest.SerializeToString,
+                response_deserializer=iec__motion_dot_v1_dot_iec__motion__pb2.LibraryStatus.FromString,
+                _registered_method=True)
 
 
 class LibraryServiceServicer:
@@ -115,6 +120,14 @@ class LibraryServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetLibraryStatus(self, request, context):
+        """How far the library's preparation has got (loading, skeleton analysis, transition
+        tables, feature indexes), for progress bars. Cheap: never waits for the work.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_LibraryServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -147,6 +160,11 @@ def add_LibraryServiceServicer_to_server(servicer, server):
                     servicer.ExportMotion,
                     request_deserializer=iec__motion_dot_v1_dot_iec__motion__pb2.GetMotionRequest.FromString,
                     response_serializer=iec__motion_dot_v1_dot_iec__motion__pb2.ExportCandidateResponse.SerializeToString,
+            ),
+            'GetLibraryStatus': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetLibraryStatus,
+                    request_deserializer=iec__motion_dot_v1_dot_iec__motion__pb2.GetLibraryStatusRequest.FromString,
+                    response_serializer=iec__motion_dot_v1_dot_iec__motion__pb2.LibraryStatus.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -313,6 +331,33 @@ class LibraryService:
             '/iec_motion.v1.LibraryService/ExportMotion',
             iec__motion_dot_v1_dot_iec__motion__pb2.GetMotionRequest.SerializeToString,
             iec__motion_dot_v1_dot_iec__motion__pb2.ExportCandidateResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetLibraryStatus(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/iec_motion.v1.LibraryService/GetLibraryStatus',
+            iec__motion_dot_v1_dot_iec__motion__pb2.GetLibraryStatusRequest.SerializeToString,
+            iec__motion_dot_v1_dot_iec__motion__pb2.LibraryStatus.FromString,
             options,
             channel_credentials,
             insecure,
