@@ -81,7 +81,8 @@ def test_narrowing_from_ratings(lib: Library) -> None:
     target = "cmu/mb/02_01"
     rated, control, found = [], [], 0
     for seed in range(4):
-        s, c = session(lib, seed), session(lib, seed)
+        # the 18 features, whose cosines this test's margins were set on
+        s, c = session(lib, seed, descriptor="lma"), session(lib, seed, descriptor="lma")
         for _ in range(8):
             s.rate(s.evolution.current, rate_towards(s, target))
             c.rate(c.evolution.current, [])
@@ -91,7 +92,7 @@ def test_narrowing_from_ratings(lib: Library) -> None:
         found += target in [x.motion_id for x in s.candidates(s.evolution.current)]
         # the genes themselves moved towards the target's feature vector
         unit = s.normaliser(s.gene_vectors(s.evolution.get(s.evolution.current).genes))
-        goal = s.normaliser(s.index.clip_raw[s.index.clip_ids.index(target)])[0]
+        goal = s.normaliser(s.clip_raw[s.index.clip_ids.index(target)])[0]
         start = s.normaliser(s.gene_vectors(s.evolution.get(0).genes))
         assert (unit @ goal).mean() > (start @ goal).mean() + 0.2
     assert np.mean(rated) > np.mean(control) + 0.15
@@ -183,7 +184,7 @@ def test_similarity_and_search(lib: Library) -> None:
     s = session(lib)
     ids = s.index.clip_ids
     walk = s.similarity("cmu/mb/02_01", "cmu/mb/unidentified_walk")
-    assert walk > 0.5
+    assert walk > 0.25  # cosines of 153 whitened statistics are smaller than of 18
     assert all(
         walk >= s.similarity("cmu/mb/02_01", b)
         for b in ids

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import cache
-from . import laban
+from . import descriptors, laban
 from .base import Candidate, EngineSession, register
 from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 
@@ -39,6 +39,9 @@ NUM_FEATURES = len(laban.FEATURE_NAMES)
 
 DEFAULTS: dict[str, Any] = {
     "results": 9,
+    # "motion": the rich descriptor (engines/descriptors.py, whitened over the searched
+    # entries); "lma": the 18 features alone, scaled by `normalisation`.
+    "descriptor": "motion",
     "normalisation": "log-zscore",
     "window_seconds": 0.0,
     "smoothing": laban.DEFAULT_SMOOTHING,
@@ -51,6 +54,9 @@ DEFAULTS: dict[str, Any] = {
     "entries": None,  # library ids searched; None = every entry at creation
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
+DESCRIPTORS = ("motion", "lma")
+# What a session saved before an option existed was searched with.
+LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma"}
 MIN_FRAMES = 4
 
 
@@ -68,6 +74,8 @@ class FeatureIndex:
     raw: np.ndarray  # (E, 18) float64
     clip_raw: np.ndarray  # (C, 18) whole-clip features, windows or not
     skipped: dict[str, str]  # library id -> why it is not indexed
+    desc: np.ndarray  # (E, descriptors.NUM_DIMS) raw motion descriptors
+    clip_desc: np.ndarray  # (C, descriptors.NUM_DIMS) whole clips
 
     def __len__(self) -> int:
         return len(self.clip_of)
@@ -93,6 +101,8 @@ class FeatureIndex:
             raw=self.raw[r],
             clip_raw=self.clip_raw[[pos[c] for c in ids]],
             skipped={},
+            desc=self.desc[r],
+            clip_desc=self.clip_desc[[pos[c] for c in ids]],
         )
 
 
@@ -101,7 +111,13 @@ _MEMO: dict[str, FeatureIndex] = {}
 
 def _params_key(smoothing: float, window_seconds: float, shape_frame: str) -> str:
     text = json.dumps(
-        [laban.FEATURE_VERSION, round(smoothing, 9), round(window_seconds, 9), shape_frame]
+        [
+            laban.FEATURE_VERSION,
+            descriptors.DESCRIPTOR_VERSION,
+            round(smoothing, 9),
+            round(window_seconds, 9),
+            shape_frame,
+        ]
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -134,7 +150,7 @@ def _compute_index(
     library: Library, smoothing: float, window_seconds: float, shape_frame: str
 ) -> FeatureIndex:
     clip_ids: list[str] = []
-    clip_of, ranges, times, raw, clip_raw = [], [], [], [], []
+    clip_of, ranges, times, raw, clip_raw, desc, clip_desc = [], [], [], [], [], [], []
     skipped: dict[str, str] = {}
     for entry in library.entries:
         motion = entry.motion
@@ -143,15 +159,20 @@ def _compute_index(
             continue
         try:
             q = laban.motion_quantities(motion, smoothing=smoothing, shape_frame=shape_frame)
+            terms = descriptors.motion_terms(motion, smoothing=smoothing)
         except laban.EndNodeError as exc:
             skipped[entry.id] = str(exc)
             continue
         r = laban.window_ranges(motion.num_frames, motion.frame_time, window_seconds)
+        whole = np.array([[0, motion.num_frames]])
         clip_of.append(np.full(len(r), len(clip_ids)))
         ranges.append(r)
         times.append(r * motion.frame_time)
         raw.append(laban.range_features(q, r))
-        clip_raw.append(laban.range_features(q, np.array([[0, motion.num_frames]]))[0])
+        clip_raw.append(laban.range_features(q, whole)[0])
+        d_whole = descriptors.range_descriptors(terms, whole)
+        desc.append(d_whole if len(r) == 1 else descriptors.range_descriptors(terms, r))
+        clip_desc.append(d_whole[0])
         clip_ids.append(entry.id)
     if not clip_ids:
         raise ValueError("the library has no motion the retrieve engine can index")
@@ -163,6 +184,8 @@ def _compute_index(
         raw=np.concatenate(raw),
         clip_raw=np.array(clip_raw),
         skipped=skipped,
+        desc=np.concatenate(desc),
+        clip_desc=np.array(clip_desc),
     )
 
 
@@ -180,6 +203,8 @@ def _read_index(path: Path) -> FeatureIndex | None:
             raw=z["raw"],
             clip_raw=z["clip_raw"],
             skipped=dict(head["skipped"]),
+            desc=z["desc"],
+            clip_desc=z["clip_desc"],
         )
     except (KeyError, TypeError, ValueError):  # an old or damaged file: a miss
         return None
@@ -194,6 +219,8 @@ def _write_index(path: Path, index: FeatureIndex) -> None:
         times=index.times,
         raw=index.raw,
         clip_raw=index.clip_raw,
+        desc=index.desc,
+        clip_desc=index.clip_desc,
     )
 
 
@@ -252,7 +279,8 @@ class CosineIndex:
     """
 
     def __init__(self, unit_rows: np.ndarray) -> None:
-        rows = np.asarray(unit_rows, dtype=np.float32).reshape(-1, NUM_FEATURES)
+        rows = np.asarray(unit_rows, dtype=np.float32)
+        rows = rows.reshape(-1, rows.shape[-1] if rows.ndim > 1 else NUM_FEATURES)
         self.columns = np.ascontiguousarray(rows.T)
 
     def __len__(self) -> int:
@@ -360,6 +388,8 @@ class RetrieveSession(EngineSession):
         seed: int,
         state: Mapping[str, Any] | None = None,
     ) -> None:
+        if state is not None:
+            options = {**LEGACY_OPTIONS, **dict(options or {})}
         if state is None:
             # The number of results is the population: fill one from the other.
             resolved = self._resolve(options, library)
@@ -395,6 +425,8 @@ class RetrieveSession(EngineSession):
             raise ValueError(
                 f"normalisation must be one of {NORMALISATIONS}, got {out['normalisation']!r}"
             )
+        if out["descriptor"] not in DESCRIPTORS:
+            raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {out['descriptor']!r}")
         if out["shape_frame"] not in ("body", "world"):
             raise ValueError(f"shape_frame must be 'body' or 'world', got {out['shape_frame']!r}")
         for name, low, high in (("window_seconds", 0.0, 600.0), ("smoothing", 0.0, 1.0)):
@@ -444,9 +476,18 @@ class RetrieveSession(EngineSession):
                 f"results ({o['results']}) must not exceed the {len(self.index)} searchable "
                 "library entries (results are distinct within a generation)"
             )
-        self.normaliser = Normaliser(self.index.raw, o["normalisation"])
-        self.search = CosineIndex(self.normaliser(self.index.raw))
-        self._clip_vectors = self.normaliser(self.index.clip_raw)
+        self.normaliser: Normaliser | descriptors.Scaler
+        if o["descriptor"] == "motion":
+            self.normaliser = descriptors.Scaler(self.index.desc, descriptors.DIM_POSITIVE)
+            self.entry_raw, self.clip_raw = self.index.desc, self.index.clip_desc
+            self._dim_group = descriptors.DIM_GROUP
+        else:
+            self.normaliser = Normaliser(self.index.raw, o["normalisation"])
+            self.entry_raw, self.clip_raw = self.index.raw, self.index.clip_raw
+            self._dim_group = np.arange(NUM_FEATURES)
+        self.vectors = self.normaliser(self.entry_raw)
+        self.search = CosineIndex(self.vectors)
+        self._clip_vectors = self.normaliser(self.clip_raw)
 
     def gene_ops(self) -> GeneOps[Any]:
         return _Genes(len(self.index))
@@ -471,9 +512,10 @@ class RetrieveSession(EngineSession):
     # ------------------------------------------------------------ search
 
     def gene_vectors(self, genes: Sequence[Sequence[int]]) -> np.ndarray:
-        """(N, 18) raw feature vectors: feature i of gene g from entry g[i]."""
+        """(N, D) raw vectors: the statistics of LMA feature i's group (for the "lma"
+        descriptor: feature i itself) of gene g from entry g[i]."""
         g = np.asarray(genes, dtype=np.int64).reshape(-1, NUM_FEATURES)
-        return self.index.raw[g, np.arange(NUM_FEATURES)]
+        return self.entry_raw[g[:, self._dim_group], np.arange(len(self._dim_group))]
 
     def pick(self, genes: Sequence[Sequence[int]]) -> list[tuple[int, float]]:
         """(entry, similarity) for each gene in order: the most similar entry that is not
