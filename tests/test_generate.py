@@ -306,7 +306,9 @@ def test_evolve_replay_and_branch_through_the_service_entry_points() -> None:
 
 
 def test_ratings_steer_the_population() -> None:
-    s = _session(gene_length=4)
+    # The plain GA: its whole population drifts towards what is liked (the preference
+    # model keeps exploring beside the best; tests/test_preference.py).
+    s = GenerateSession(_library(), {"gene_length": 4}, {"preference": False}, 11)
     favourite = s.evolution.get(0).genes[2]
     gen = 0
     for _ in range(4):

@@ -81,8 +81,11 @@ def test_narrowing_from_ratings(lib: Library) -> None:
     target = "cmu/mb/02_01"
     rated, control, found = [], [], 0
     for seed in range(4):
-        # the 18 features, whose cosines this test's margins were set on
-        s, c = session(lib, seed, descriptor="lma"), session(lib, seed, descriptor="lma")
+        # the plain GA on the 18 features, whose cosines this test's margins were set on
+        # (the preference model's test is below)
+        ga = {"preference": False}
+        s = session(lib, seed, ga, descriptor="lma")
+        c = session(lib, seed, ga, descriptor="lma")
         for _ in range(8):
             s.rate(s.evolution.current, rate_towards(s, target))
             c.rate(c.evolution.current, [])

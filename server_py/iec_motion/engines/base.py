@@ -10,16 +10,20 @@ from __future__ import annotations
 import pickle
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
+
 from ..motion import Motion
+from . import preference
 from .ga import (
     Evolution,
     FitnessMap,
     GaOptions,
     GeneOps,
+    PreferenceHooks,
     RatingsCheck,
     check_scores,
     resolve_options,
@@ -72,10 +76,12 @@ class EngineSession(ABC):
                 ga, population=self.default_population, engine_presets=self.engine_presets
             )
             self.evolution: Evolution[Any] = Evolution(
-                ops, ga_options, seed, self.check_ratings, self.fitness
+                ops, ga_options, seed, self.check_ratings, self.fitness, hooks=self.hooks()
             )
         else:
-            self.evolution = Evolution.replay(ops, state, self.check_ratings, self.fitness)
+            self.evolution = Evolution.replay(
+                ops, state, self.check_ratings, self.fitness, hooks=self.hooks()
+            )
         # Candidates of recently shown generations, with the gene key of each.
         self._built: OrderedDict[int, list[tuple[bytes, Candidate]]] = OrderedDict()
 
@@ -107,6 +113,25 @@ class EngineSession(ABC):
     def info(self) -> dict[str, Any]:
         """Engine facts a client needs (e.g. edit: band_count)."""
         return {}
+
+    # The preference model (GA option `preference`, engines/preference.py) needs these.
+
+    def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray | None:
+        """(N, D) descriptors of what the genes show, cheap (no full motions where it
+        can be avoided); None: this engine has none, the plain GA breeds."""
+        return None
+
+    def utility(self, ratings: Sequence[Any]) -> np.ndarray:
+        return preference.utility_from_scores(ratings)
+
+    def keep_gene(self, genes: Sequence[Any], index: int) -> Any:
+        """A gene that shows again what genes[index] showed in its generation."""
+        return genes[index]
+
+    def hooks(self) -> PreferenceHooks[Any] | None:
+        if type(self).describe_genes is EngineSession.describe_genes:
+            return None
+        return _Hooks(self)
 
     # ----------------------------------------------------- for the service
 
@@ -168,6 +193,22 @@ class ScoredSession(EngineSession):
     @property
     def fitness(self) -> FitnessMap:
         return score_fitness
+
+
+class _Hooks:
+    def __init__(self, engine: EngineSession) -> None:
+        self.engine = engine
+
+    def describe(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
+        out = self.engine.describe_genes(genes, shown)
+        assert out is not None
+        return out
+
+    def utility(self, ratings: Sequence[Any]) -> np.ndarray:
+        return self.engine.utility(ratings)
+
+    def keep(self, genes: Sequence[Any], index: int) -> Any:
+        return self.engine.keep_gene(genes, index)
 
 
 def _gene_key(gene: Any) -> bytes:

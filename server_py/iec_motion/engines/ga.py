@@ -46,6 +46,12 @@ class GaOptions:
     # them, so a state saved without them replays as it was bred (presets set them).
     immigrants: int = 0  # fresh random genes in every bred generation
     mutation_steps: int = 1  # a mutated child is mutated 1..mutation_steps times
+    # A model of the person's taste (engines/preference.py) picks what is shown from
+    # `offspring` bred genes, by upper confidence bound with `exploration` as its beta,
+    # and the best rated so far stays shown. Off: the plain GA above.
+    preference: bool = False
+    offspring: int = 0
+    exploration: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -83,6 +89,23 @@ class GaOptions:
             )
         if not 1 <= self.mutation_steps <= 16:
             raise ValueError(f"mutation_steps must be 1..16, got {self.mutation_steps}")
+        if not isinstance(self.preference, (bool, np.bool_)):
+            raise ValueError(f"preference must be true or false, got {self.preference!r}")
+        if isinstance(self.offspring, bool) or not isinstance(self.offspring, (int, np.integer)):
+            raise ValueError(f"offspring must be an integer, got {self.offspring!r}")
+        if not 0 <= self.offspring <= 1000:
+            raise ValueError(f"offspring must be 0..1000, got {self.offspring}")
+        if self.preference and self.offspring < self.population:
+            raise ValueError(
+                f"with preference, offspring ({self.offspring}) must be at least the "
+                f"population ({self.population})"
+            )
+        if not (
+            isinstance(self.exploration, (int, float, np.number))
+            and not isinstance(self.exploration, bool)
+            and 0.0 <= float(self.exploration) <= 10.0
+        ):
+            raise ValueError(f"exploration must be a number within 0..10, got {self.exploration!r}")
         return self
 
 
@@ -97,6 +120,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         unique_children=False,
         immigrants=0,
         mutation_steps=1,
+        preference=False,
+        offspring=0,
     ),
     # Measured with benchmarks/convergence.py (docs/iec-core.md): one fresh random gene
     # a generation halves the ratings edit and retrieve need; the Generate engine turns
@@ -110,6 +135,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         unique_children=True,
         immigrants=1,
         mutation_steps=1,
+        # docs/iec-core.md: every session learns from all its ratings (a GP) and shows
+        # the best of 160 bred genes by batch UCB, plus the best rated so far.
+        preference=True,
+        offspring=160,
+        exploration=1.0,
     ),
 }
 
@@ -156,6 +186,27 @@ class GeneOps(Protocol[G]):
         ...
 
     def decode(self, data: Any) -> G: ...
+
+
+class PreferenceHooks(Protocol[G]):
+    """What the preference model needs from an engine."""
+
+    def describe(self, genes: Sequence[G], shown: bool) -> np.ndarray:
+        """(N, D) descriptors of what the genes show. shown=True: a generation as it was
+        shown (Retrieve's picks depend on the whole generation); False: each gene alone."""
+        ...
+
+    def utility(self, ratings: Sequence[Any]) -> np.ndarray:
+        """Ratings as numbers, higher = liked more."""
+        ...
+
+    def keep(self, genes: Sequence[G], index: int) -> G:
+        """A gene that shows again exactly what genes[index] showed in its generation."""
+        ...
+
+
+#: Share of the offspring pool that is fresh random genes (exploration far from the rated).
+POOL_RANDOM_SHARE = 0.25
 
 
 def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -287,6 +338,8 @@ class Evolution(Generic[G]):
     fitness: FitnessMap
     generations: list[Generation[G]] = field(default_factory=list)
     current: int = 0
+    hooks: PreferenceHooks[G] | None = None
+    _described: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if not self.generations:
@@ -319,11 +372,68 @@ class Evolution(Generic[G]):
         gen.ratings = normalised
         fitness = self.fitness(normalised, self.options)
         child_id = len(self.generations)
-        genes = breed(gen.genes, fitness, self.ops, self.options, self.rng_for(child_id))
+        rng = self.rng_for(child_id)
+        if self.options.preference and self.hooks is not None:
+            genes = self._breed_by_preference(gen, fitness, rng)
+        else:
+            genes = breed(gen.genes, fitness, self.ops, self.options, rng)
         child = Generation(child_id, gen.id, gen.depth + 1, genes, "bred")
         self.generations.append(child)
         self.current = child_id
         return child
+
+    def _shown_descriptors(self, gen: Generation[G]) -> np.ndarray:
+        assert self.hooks is not None
+        if gen.id not in self._described:
+            self._described[gen.id] = np.asarray(
+                self.hooks.describe(gen.genes, True), dtype=np.float64
+            )
+        return self._described[gen.id]
+
+    def _breed_by_preference(
+        self, gen: Generation[G], fitness: np.ndarray, rng: np.random.Generator
+    ) -> list[G]:
+        """The next generation: the best of `gen` unchanged, then the offspring a GP fitted
+        on every rating of the session rates highest by batch UCB (engines/preference.py)."""
+        from . import preference
+
+        hooks = self.hooks
+        assert hooks is not None
+        o = self.options
+        rated = [g for g in self.generations if g.rated]
+        x = np.concatenate([self._shown_descriptors(g) for g in rated])
+        y = np.concatenate([hooks.utility(g.ratings or []) for g in rated])
+        groups = np.concatenate([np.full(len(g.genes), g.id) for g in rated])
+        pool_options = replace(
+            o,
+            population=o.offspring,
+            elitism=0,
+            immigrants=int(o.offspring * POOL_RANDOM_SHARE),
+            unique_children=True,
+        )
+        pool = breed(gen.genes, fitness, self.ops, pool_options, rng)
+        pool_x = np.asarray(hooks.describe(pool, False), dtype=np.float64)
+        # Nothing shown already (by what it shows, not by its gene), nothing twice.
+        seen = {row.tobytes() for row in x}
+        fresh = []
+        for i, row in enumerate(pool_x):
+            key = row.tobytes()
+            if key not in seen:
+                seen.add(key)
+                fresh.append(i)
+        mine = self._shown_descriptors(gen)
+        post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
+        # The best of this generation stays: top rated, ties broken by the model.
+        ratings = hooks.utility(gen.ratings or [])
+        top = np.flatnonzero(ratings == ratings.max())
+        mu_mine, _ = post.predict(mine[top])
+        best = int(top[int(np.argmax(mu_mine))])
+        mu, cov = post.predict(np.vstack([mine[best : best + 1], pool_x[fresh]]))
+        picks = preference.select(mu, cov, o.population, beta=float(o.exploration), given=[0])
+        genes = [hooks.keep(gen.genes, best)] + [pool[fresh[i - 1]] for i in picks[1:]]
+        while len(genes) < o.population:  # a pool with too few new genes: random ones
+            genes.append(self.ops.random(rng))
+        return genes
 
     def branch(self, generation_id: int) -> Generation[G]:
         """An unrated copy of an earlier generation becomes the current one."""
@@ -362,6 +472,7 @@ class Evolution(Generic[G]):
         state: Mapping[str, Any],
         check_ratings: RatingsCheck,
         fitness: FitnessMap,
+        hooks: PreferenceHooks[G] | None = None,
     ) -> Evolution[G]:
         """Rebuild a session from its state by replaying its ratings and branches.
 
@@ -369,7 +480,7 @@ class Evolution(Generic[G]):
         that would silently alter a saved session is caught.
         """
         options = replace(GaOptions(), **state["options"]).validate()
-        evo = cls(ops, options, int(state["seed"]), check_ratings, fitness)
+        evo = cls(ops, options, int(state["seed"]), check_ratings, fitness, hooks=hooks)
         records = state["generations"]
         for record in records[1:]:
             parent = record["parent"]

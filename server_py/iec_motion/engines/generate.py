@@ -347,6 +347,57 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
     return table, joiner
 
 
+_SEGMENT_FEATURES: dict[int, tuple[np.ndarray, Any]] = {}
+
+
+def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.ndarray, Any]:
+    """(raw (N, 18) LMA features of every sub-motion, a raw -> scaled function), once
+    per table. A skeleton the features cannot read (not a humanoid) gets the trivial
+    description instead: mean joint speed and mean pose from the root."""
+    key = id(table)
+    if key in _SEGMENT_FEATURES:
+        return _SEGMENT_FEATURES[key]
+    from . import laban
+
+    rows = np.zeros((len(table), 0))
+    parts = []
+    for c, clip in enumerate(clips):
+        sel = np.flatnonzero(table.seg_clip == c)
+        ranges = np.stack([table.seg_start[sel], table.seg_stop[sel]], axis=1)
+        try:
+            q = laban.motion_quantities(clip)
+            parts.append((sel, laban.range_features(q, ranges)))
+        except laban.EndNodeError:
+            p = clip.positions()
+            p = p - p[:, :1]
+            speed = np.linalg.norm(np.gradient(p, clip.frame_time, axis=0), axis=-1)
+            parts.append(
+                (
+                    sel,
+                    np.array(
+                        [
+                            np.r_[speed[a:b].mean(0), np.abs(p[a:b]).mean(0).ravel()]
+                            for a, b in ranges
+                        ]
+                    ),
+                )
+            )
+    rows = np.zeros((len(table), parts[0][1].shape[1]))
+    for sel, values in parts:
+        rows[sel] = values
+    offset = np.maximum(0.01 * np.median(rows, axis=0), 1e-9)
+    logs = np.log(np.maximum(rows, 0.0) + offset)
+    mu, sd = logs.mean(axis=0), np.maximum(logs.std(axis=0), 1e-9)
+
+    def scaled(raw: np.ndarray) -> np.ndarray:
+        return (np.log(np.maximum(raw, 0.0) + offset) - mu) / sd
+
+    if len(_SEGMENT_FEATURES) >= _PREPARED_MAX:
+        _SEGMENT_FEATURES.pop(next(iter(_SEGMENT_FEATURES)))
+    _SEGMENT_FEATURES[key] = (rows, scaled)
+    return rows, scaled
+
+
 @register
 class GenerateSession(ScoredSession):
     """Sequences of sub-motions of library clips, rated 1..5."""
@@ -391,6 +442,15 @@ class GenerateSession(ScoredSession):
             joined = self.joiner.build(gene, name=f"generated_{i}")
             out.append(Candidate(motion=joined.motion, label=self.label(gene)))
         return out
+
+    def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
+        """The LMA features of a gene's sub-motions, averaged by their durations (the
+        joined motion's features without joining it), log-z-scored over the sub-motions."""
+        seg, scaled = segment_features(self.table, self.joiner.clips)
+        g = np.asarray(genes, dtype=np.int64).reshape(len(genes), -1)
+        frames = (self.table.seg_stop - self.table.seg_start).astype(np.float64)[g]
+        mean = np.einsum("nl,nld->nd", frames, seg[g]) / frames.sum(axis=1, keepdims=True)
+        return scaled(mean)
 
     def info(self) -> dict[str, Any]:
         t = self.table

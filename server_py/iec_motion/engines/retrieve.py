@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import cache
-from . import descriptors, laban
+from . import descriptors, laban, preference
 from .base import Candidate, EngineSession, register
 from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 
@@ -554,6 +554,24 @@ class RetrieveSession(EngineSession):
             return False
         (s1, e1), (s2, e2) = idx.ranges[a], idx.ranges[b]
         return bool(s1 < e2 and s2 < e1)
+
+    def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
+        """The search vectors of the entries the genes show: as the generation showed
+        them (shown=True), or each gene's nearest entry alone."""
+        return np.asarray(self.vectors[self._entries(genes, shown)], dtype=np.float64)
+
+    def _entries(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
+        if shown:
+            return np.array([e for e, _ in self.pick(genes)], dtype=np.int64)
+        queries = self.normaliser(self.gene_vectors(genes))
+        return self.search.nearest(queries, 1)[0][:, 0]
+
+    def utility(self, ratings: Sequence[Any]) -> np.ndarray:
+        return preference.utility_from_levels(ratings)
+
+    def keep_gene(self, genes: Sequence[Any], index: int) -> Any:
+        # All 18 chromosomes from the entry shown: its own vector, so it finds itself.
+        return (int(self._entries(genes, True)[index]),) * NUM_FEATURES
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
         out = []

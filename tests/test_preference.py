@@ -1,0 +1,144 @@
+"""The preference model (engines/preference.py) and the default preset that uses it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from iec_motion.engines import base, ga, preference
+from iec_motion.library import Library
+
+
+@pytest.fixture(scope="module")
+def lib() -> Library:
+    return Library.default()
+
+
+def test_gp_learns_a_trend_across_generations_with_their_own_levels() -> None:
+    """Ratings are relative: each generation is shifted by its own level, yet the model
+    recovers the shared trend from the differences within generations."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, size=(40, 2))
+    truth = -(x**2).sum(axis=1)
+    groups = np.repeat(np.arange(5), 8)
+    y = truth + np.array([3.0, -2.0, 0.5, 4.0, -1.0])[groups]  # generation levels
+    post = preference.fit(x, y, groups)
+    probe = np.array([[0.0, 0.0], [0.5, 0.5], [0.9, -0.9]])
+    mu, cov = post.predict(probe)
+    assert mu[0] > mu[1] > mu[2]
+    assert np.all(np.diag(cov) >= -1e-9)
+    # far from every rating the model is unsure
+    _, far = post.predict(np.array([[8.0, 8.0]]))
+    assert far[0, 0] > 5 * max(np.diag(cov))
+
+
+def test_batch_ucb_spreads_its_picks() -> None:
+    """Two equally promising clusters: the second pick goes to the other cluster."""
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 0.01, size=(5, 2))
+    b = rng.normal(0, 0.01, size=(5, 2)) + 3.0
+    pool = np.vstack([a, b])
+    post = preference.fit(np.zeros((0, 2)), np.zeros(0), np.zeros(0), scale=1.0)
+    mu, cov = post.predict(pool)
+    picks = preference.select(mu, cov, 2, beta=1.0)
+    assert {p // 5 for p in picks} == {0, 1}
+    assert preference.select(mu, cov, 3, beta=1.0, given=[7])[0] == 7
+
+
+def _edit(lib: Library, seed: int, ga_options: dict | None = None) -> base.EngineSession:
+    return base.create("edit", lib, {"motion_id": "cmu/mb/02_01"}, ga_options, seed)
+
+
+def _rate_edit(s: base.EngineSession, goal: np.ndarray, generations: int) -> list[float]:
+    """A rater who likes weights near `goal`: best similarity of each generation shown."""
+    best = []
+    gen = s.evolution.current
+    for _ in range(generations):
+        genes = np.array(s.evolution.get(gen).genes)
+        sims = np.exp(-np.linalg.norm(genes - goal, axis=1))
+        best.append(float(sims.max()))
+        spread = sims.max() - sims.min()
+        scores = [int(x) for x in 1 + np.rint(4 * (sims - sims.min()) / max(spread, 1e-12))]
+        gen = s.rate(gen, scores)
+    return best
+
+
+def test_default_preset_keeps_the_best_and_learns(lib: Library) -> None:
+    s = _edit(lib, 3)
+    o = s.ga_options
+    assert o.preset == "default" and o.preference and o.offspring >= 100
+    goal = np.full(s.band_count, 1.6)  # type: ignore[attr-defined]
+    best = _rate_edit(s, goal, 8)
+    assert all(b2 >= b1 for b1, b2 in zip(best, best[1:], strict=False))  # never falls
+    # the top-rated gene of each generation is shown again unchanged, first
+    for g in s.evolution.generations[1:]:
+        parent = s.evolution.get(g.parent)
+        assert parent.ratings is not None
+        assert g.genes[0] == parent.genes[int(np.argmax(parent.ratings))] or (
+            parent.ratings.count(max(parent.ratings)) > 1
+            and g.genes[0]
+            in [
+                x
+                for x, r in zip(parent.genes, parent.ratings, strict=True)
+                if r == max(parent.ratings)
+            ]
+        )
+    # and it finds the goal faster than the paper's GA on the same seeds
+    paper = [_rate_edit(_edit(lib, k, {"preset": "paper"}), goal, 8)[-1] for k in range(3)]
+    ours = [_rate_edit(_edit(lib, k), goal, 8)[-1] for k in range(3)]
+    assert np.mean(ours) > np.mean(paper)
+
+
+def test_preference_sessions_are_deterministic_and_restore(lib: Library) -> None:
+    goal = np.full(3, 0.5)
+    a, b = _edit(lib, 9), _edit(lib, 9)
+    _rate_edit(a, np.resize(goal, a.band_count), 4)  # type: ignore[attr-defined]
+    _rate_edit(b, np.resize(goal, b.band_count), 4)  # type: ignore[attr-defined]
+    assert [g.genes for g in a.evolution.generations] == [g.genes for g in b.evolution.generations]
+    again = base.restore("edit", lib, a.state())
+    assert [g.genes for g in again.evolution.generations] == [
+        g.genes for g in a.evolution.generations
+    ]
+
+
+def test_a_state_saved_before_the_preference_model_replays_as_it_was_bred(lib: Library) -> None:
+    old = _edit(lib, 5, {"preference": False, "offspring": 0})
+    _rate_edit(old, np.full(old.band_count, 1.2), 3)  # type: ignore[attr-defined]
+    state = old.state()
+    for key in ("preference", "offspring", "exploration"):
+        del state["options"][key]
+    assert state["options"]["preset"] == "default"
+    again = base.restore("edit", lib, state)
+    assert not again.ga_options.preference
+    assert [g.genes for g in again.evolution.generations] == [
+        g.genes for g in old.evolution.generations
+    ]
+
+
+def test_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="offspring"):
+        ga.resolve_options({"offspring": 4})
+    with pytest.raises(ValueError, match="exploration"):
+        ga.resolve_options({"exploration": -1})
+    with pytest.raises(ValueError, match="preference"):
+        replace(ga.GaOptions(), preference="yes").validate()  # type: ignore[arg-type]
+    assert not ga.resolve_options({"preset": "paper"}).preference
+
+
+def test_retrieve_finds_the_target_and_keeps_it_first(lib: Library) -> None:
+    from test_retrieve import rate_towards
+
+    target = "fair/wave_hello"
+    for seed in range(3):
+        s = base.create("retrieve", lib, {"results": 4}, None, seed)
+        first = None
+        for gen in range(8):
+            shown = [c.motion_id for c in s.candidates(s.evolution.current)]
+            if target in shown and first is None:
+                first = gen
+            if first is not None and gen > first:
+                assert shown[0] == target  # the best rated stays, first
+            s.rate(s.evolution.current, rate_towards(s, target))  # type: ignore[arg-type]
+        assert first is not None and first <= 5
