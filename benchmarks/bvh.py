@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "server_py"))
 from iec_motion import bvh as ours  # noqa: E402
 from iec_motion.kinematics import positions_from_channels  # noqa: E402
 
-MOCAP = ROOT.parent / "shared" / "mocap"
+MOCAP = ROOT / "tests" / "data" / "mocap"  # the real files in the repository
 
 
 def best(fn: Callable[[], object], repeat: int) -> float:
@@ -55,9 +55,9 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--fk-frames", type=int, default=120)
     args = ap.parse_args()
-    files = args.files or sorted(MOCAP.rglob("*.bvh"))
+    files = args.files or sorted(p for p in MOCAP.rglob("*.bvh") if p.is_file())
     if not files:
-        print("no BVH files (expected ../shared/mocap)", file=sys.stderr)
+        print("no BVH files (expected tests/data/mocap)", file=sys.stderr)
         return 1
     total_mb = sum(p.stat().st_size for p in files) / 1e6
     print(f"{len(files)} files, {total_mb:.1f} MB")

@@ -25,7 +25,7 @@ from iec_motion.engines import wavelets as wv  # noqa: E402
 from iec_motion.engines.edit import EditSession  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
-SOURCE = ROOT.parent / "shared" / "mocap" / "cmu" / "mb" / "01_01.bvh"
+SOURCE = ROOT / "tests" / "data" / "mocap" / "cmu" / "mb" / "01_01.bvh"
 TARGET_MS = 30.0
 
 

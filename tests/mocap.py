@@ -1,5 +1,9 @@
-"""The shared real motion-capture files: ../shared/mocap beside the repository (CI lays
-a copy there too)."""
+"""The real motion-capture files the tests read: tests/data/mocap in the repository.
+
+The layout is cmu/{mb,max,daz}/..., fair/..., quirks/...; the CMU and FAIR clips are symlinks
+to the bundled library's files (each file stored once), tests/data/mocap/README.md says what
+is there and why. Nothing here skips: a checkout that lacks the files fails loudly.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +12,48 @@ from pathlib import Path
 
 import pytest
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
-FILES = sorted(MOCAP.rglob("*.bvh"))
-MANIFEST = (
-    {e["file"]: e for e in json.loads((MOCAP / "manifest.json").read_text())}
-    if (MOCAP / "manifest.json").is_file()
-    else {}
-)
-needs_mocap = pytest.mark.skipif(not FILES, reason="../shared/mocap is not there")
+MOCAP = Path(__file__).resolve().parent / "data" / "mocap"
+FILES = sorted(p for p in MOCAP.rglob("*.bvh") if p.is_file())
+MANIFEST: dict[str, dict] = {
+    e["file"]: e for e in json.loads((MOCAP / "manifest.json").read_text(encoding="utf-8"))
+}
 
 
 def rel(path: Path) -> str:
-    """A file's name within the shared set, e.g. 'cmu/mb/02_01.bvh'."""
+    """A file's name within the test set, e.g. 'cmu/mb/02_01.bvh'."""
     return path.relative_to(MOCAP).as_posix()
+
+
+def _check() -> None:
+    # A clone without symlink support gets small text stubs instead of the library's
+    # files: say so rather than fail later with a confusing parse error.
+    bad = [
+        name
+        for name, e in MANIFEST.items()
+        if not (MOCAP / name).is_file() or (MOCAP / name).stat().st_size != e["bytes"]
+    ]
+    if bad or len(FILES) != len(MANIFEST):
+        raise RuntimeError(
+            f"tests/data/mocap is incomplete ({len(FILES)} files, manifest {len(MANIFEST)}; "
+            f"missing or wrong size: {bad[:3]}): clone with symlinks (git config core.symlinks)"
+        )
+
+
+_check()
+
+# Kept for the tests that mark themselves with it; the data is always there now.
+needs_mocap = pytest.mark.usefixtures()
+
+
+def pending(reason: str, *names: str) -> list:
+    """FILES as parameters, the named ones (test-set names, e.g. 'quirks/lying/01_01.bvh')
+    marked strict xfail: known failures another issue is fixing, which must be unmarked
+    as soon as they pass."""
+    marks = pytest.mark.xfail(strict=True, reason=reason)
+    return [pytest.param(p, marks=marks) if rel(p) in names else p for p in FILES]
+
+
+# The quirk files are read from their rest pose today; issue 10 reads skeleton facts from
+# the animation (up axis, height, end nodes) and should drop these marks.
+ISSUE_10 = "issue 10: skeleton facts from the animation, not the rest pose"
+QUIRKS = [rel(p) for p in FILES if rel(p).startswith("quirks/")]

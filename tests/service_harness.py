@@ -17,7 +17,7 @@ import grpc
 
 REPO = Path(__file__).resolve().parents[1]
 SERVER_PY = REPO / "server_py"
-MOCAP = REPO.parent / "shared" / "mocap"
+MOCAP = REPO / "tests" / "data" / "mocap"  # the same folder as tests/mocap.py's
 sys.path.insert(0, str(SERVER_PY))
 
 from iec_motion.proto import iec_motion_pb2 as pb  # noqa: E402

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mocap import MOCAP
 
-from iec_motion import bvh
+from iec_motion import bvh, ops
 from iec_motion import rotations as rot
 from iec_motion.engines import edit
 from iec_motion.engines import wavelets as wv
@@ -21,8 +21,10 @@ from iec_motion.library import Library
 from iec_motion.motion import Motion
 
 # A short walk (ZYX), a walk-stop-hop that turns 1.3 times (ZYX + ZXY arms), a Z-up FAIR
-# clip (XYZ + YXZ) and a dance with pirouettes (four full turns of the root).
-CLIPS = ["cmu/mb/02_01", "cmu/max/131_03", "fair/dab", "cmu/mb_retargeted/05_06"]
+# clip (XYZ + YXZ) and the walk spinning four full turns about the vertical (no freely
+# licensed clip in tests/data pirouettes that much, so the test builds one).
+SPIN = "spin/02_01_4turns"
+CLIPS = ["cmu/mb/02_01", "cmu/max/131_03", "fair/dab", SPIN]
 WALK = "cmu/mb/02_01"
 REPRESENTATIONS = edit.REPRESENTATIONS
 
@@ -33,10 +35,23 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
     for clip in CLIPS:
         target = root / "lib" / f"{clip}.bvh"
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(MOCAP / f"{clip}.bvh", target)
+        if clip == SPIN:
+            bvh.dump(spinning(bvh.load(MOCAP / "cmu/mb/02_01.bvh"), turns=4), target)
+        else:
+            shutil.copy(MOCAP / f"{clip}.bvh", target)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return Library(root / "lib", cache_dir=root / "cache")
+
+
+def spinning(motion: Motion, turns: float) -> Motion:
+    """The motion turning steadily about +Y (the root's rotation and path), T-pose dropped."""
+    motion = ops.drop_tpose(motion)
+    q, t = motion.local_rotations(), motion.local_translations()
+    yaw = rot.yaw_quat(np.linspace(0.0, 2.0 * np.pi * turns, motion.num_frames))
+    q[:, 0] = rot.quat_mul(yaw, q[:, 0])
+    t[:, 0] = rot.quat_rotate(yaw, t[:, 0])
+    return motion.with_pose(q, t)
 
 
 def session(library: Library, seed: int = 3, ga: Any = None, **options: Any) -> EditSession:
@@ -187,9 +202,9 @@ def test_continuous_rotvec_follows_steady_spins_through_full_turns() -> None:
 
 
 def test_root_heading_and_tilt_tracks_are_continuous(library: Library) -> None:
-    # 05_06 spins four times: whole-root rotation vectors jump where it passes near its
+    # SPIN turns four times: whole-root rotation vectors jump where it passes near its
     # starting orientation; heading + swing does not.
-    motion = library.get("cmu/mb_retargeted/05_06").motion
+    motion = library.get(SPIN).motion
     q = motion.local_rotations()[:, :1]
     assert edit.count_jumps(rot.continuous_rotvec(q), q)[0] > 0
     heading, swing = edit.heading_swing(q)

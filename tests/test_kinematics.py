@@ -65,10 +65,7 @@ def test_children_must_follow_parents() -> None:
     "name", ["cmu/mb/01_01", "cmu/max/131_01", "cmu/daz/85_02", "fair/dab", "fair/wave_hello"]
 )
 def test_positions_from_channels_match_motion_positions(name: str) -> None:
-    path = MOCAP / f"{name}.bvh"
-    if not path.exists():
-        pytest.skip("../shared/mocap is not there")
-    m = bvh.load(path)
+    m = bvh.load(MOCAP / f"{name}.bvh")
     fast = positions_from_channels(m.parents, m.offsets, m.channels, m.values)
     np.testing.assert_allclose(fast, m.positions(), atol=1e-9)
 

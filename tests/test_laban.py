@@ -4,11 +4,13 @@ skeleton moving in known ways, invariances, and nearest neighbours on the real c
 from __future__ import annotations
 
 import re
+import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import MOCAP
+from mocap import FILES, ISSUE_10, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh, ops
 from iec_motion.engines import laban
@@ -16,7 +18,7 @@ from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 
-ALL_FILES = sorted(p.relative_to(MOCAP).as_posix() for p in MOCAP.rglob("*.bvh"))
+ALL_FILES = [rel(p) for p in FILES]
 
 # ----------------------------------------------------------------- synthetic body
 
@@ -287,7 +289,9 @@ _EXPECTED = {
 def _family(rel: str) -> str:
     if rel.startswith("fair/"):
         return "fair"
-    return {"daz": "daz", "daz_scaled": "daz", "max": "max"}.get(rel.split("/")[1], "mb")
+    if rel.startswith("quirks/"):  # all made from cmu/daz
+        return "daz"
+    return {"daz": "daz", "max": "max"}.get(rel.split("/")[1], "mb")
 
 
 @pytest.fixture(scope="module")
@@ -296,10 +300,18 @@ def raw_motions() -> dict[str, Motion]:
 
 
 def test_every_file_is_checked() -> None:
-    assert len(ALL_FILES) == 20
+    assert len(ALL_FILES) == len(MANIFEST) == 22
 
 
-@pytest.mark.parametrize("rel", ALL_FILES)
+@pytest.mark.parametrize(
+    "rel",
+    [
+        pytest.param(r, marks=pytest.mark.xfail(strict=True, reason=ISSUE_10))
+        if r.startswith(("quirks/lying/", "quirks/zero-offsets/"))
+        else r
+        for r in ALL_FILES
+    ],
+)
 def test_end_nodes_on_real_skeletons(rel: str, raw_motions: dict[str, Motion]) -> None:
     m = raw_motions[rel]  # as the file has it: the FAIR rig is still Z-up here
     nodes = laban.end_nodes(m)
@@ -322,16 +334,34 @@ def test_end_nodes_on_real_skeletons(rel: str, raw_motions: dict[str, Motion]) -
 # ---------------------------------------------------------- nearest neighbours
 
 
-@pytest.fixture(scope="module")
-def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], np.ndarray]:
-    lib = Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
+def _index(folder: Path, cache: Path) -> tuple[list[str], np.ndarray, list[str]]:
+    lib = Library(folder, cache_dir=cache)
     assert lib.errors == []
     index = build_index(lib, use_cache=False)
-    assert set(index.skipped) == {"cmu/mb_retargeted/rest"}  # one frame: nothing to measure
     unit = Normaliser(index.raw, "log-zscore")(index.raw)
     sims = CosineIndex(unit).similarities(unit)
     np.fill_diagonal(sims, -np.inf)
-    return index.clip_ids, sims
+    return index.clip_ids, sims, list(index.skipped)
+
+
+@pytest.fixture(scope="module")
+def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], np.ndarray]:
+    """The captured clips, without the quirks: those re-express cmu/daz clips, so each
+    would be its source's nearest neighbour."""
+    folder = tmp_path_factory.mktemp("clips")
+    for name in ALL_FILES:
+        if not name.startswith("quirks/"):
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(MOCAP / name, folder / name)
+    ids, sims, skipped = _index(folder, tmp_path_factory.mktemp("cache"))
+    assert skipped == []
+    return ids, sims
+
+
+@pytest.mark.xfail(strict=True, reason=ISSUE_10)
+def test_retrieve_skips_no_file(tmp_path: Path) -> None:
+    ids, _, skipped = _index(MOCAP, tmp_path)
+    assert skipped == [] and len(ids) == len(ALL_FILES)
 
 
 @pytest.mark.parametrize(
@@ -339,9 +369,6 @@ def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], n
     [
         ("cmu/mb/02_01", r"walk|02_01"),
         ("cmu/mb/unidentified_walk", r"walk|02_01"),
-        ("cmu/mb_retargeted/02_01", r"walk|02_01"),
-        ("cmu/daz_scaled/60_10_scaled", r"61_10"),
-        ("cmu/daz_scaled/61_10_scaled", r"60_10"),
         ("cmu/max/131_01", r"cmu/max/131_"),
         ("cmu/max/131_02", r"cmu/max/131_"),
         ("cmu/max/131_03", r"cmu/max/131_"),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import FILES, MANIFEST, MOCAP, needs_mocap, rel
+from mocap import ISSUE_10, MANIFEST, MOCAP, QUIRKS, needs_mocap, pending, rel
 
 from iec_motion import bvh, ops
 from iec_motion import rotations as rot
@@ -63,7 +63,11 @@ def test_resample_up_between_real_rates() -> None:
 # ------------------------------------------------------------ up axis, height, units
 
 
-@pytest.mark.parametrize("path", FILES, ids=rel)
+@pytest.mark.parametrize(
+    "path",
+    pending(ISSUE_10, *(q for q in QUIRKS if q != "quirks/zero-offsets/143_04.bvh")),
+    ids=rel,
+)
 def test_up_axis_and_height(path: Path) -> None:
     m = bvh.load(path)
     expected = "z" if rel(path).startswith("fair/") else "y"
@@ -81,7 +85,9 @@ def test_units_by_family() -> None:
     assert factor("cmu/mb/01_01.bvh") == pytest.approx(0.056444, rel=1e-4)
     assert factor("cmu/max/131_01.bvh") == ops.CMU_UNIT_METRES
     assert factor("cmu/daz/01_01.bvh") == 0.01
-    assert factor("cmu/daz_scaled/60_10_scaled.bvh") == 1.0
+    # the Daz figure scaled by 1/128 (1.2 units tall, as some archives have it): metres
+    daz = bvh.load(MOCAP / "cmu" / "daz" / "85_02.bvh")
+    assert ops.metres_per_unit(ops.scaled(daz, 1 / 128)) == 1.0
     fair = bvh.load(MOCAP / "fair" / "zombie.bvh")  # unknown units: a nominal 1.7 m
     assert ops.height(fair) * ops.metres_per_unit(fair) == pytest.approx(1.7)
 
@@ -110,7 +116,11 @@ def test_to_y_up_rotates_a_z_up_motion_as_a_whole(name: str) -> None:
 # ----------------------------------------------------------------------- T-pose
 
 
-@pytest.mark.parametrize("path", FILES, ids=rel)
+@pytest.mark.parametrize(
+    "path",
+    pending(ISSUE_10, "quirks/lying/85_02.bvh", "quirks/zero-offsets/85_02.bvh"),
+    ids=rel,
+)
 def test_tpose_detected_exactly_on_the_motionbuilder_files(path: Path) -> None:
     m = bvh.load(path)
     assert ops.has_tpose(m) == rel(path).startswith("cmu/mb/")
