@@ -41,8 +41,8 @@ def _check() -> None:
 
 _check()
 
-# Kept for the tests that mark themselves with it; the data is always there now.
-needs_mocap = pytest.mark.usefixtures()
+# Kept for tests that still mark themselves with it: a no-op, the data is always there.
+needs_mocap = pytest.mark.skipif(False, reason="tests/data/mocap is in the repository")
 
 
 def pending(reason: str, *names: str) -> list:

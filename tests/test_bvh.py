@@ -7,13 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import FILES, MANIFEST, MOCAP, needs_mocap, rel
+from mocap import FILES, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh
 from iec_motion.bvh import BvhError, BvhWarning
-
-pytestmark = needs_mocap
-
 
 # ------------------------------------------------------------- an independent reference
 

@@ -6,12 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import ISSUE_10, MANIFEST, MOCAP, QUIRKS, needs_mocap, pending, rel
+from mocap import ISSUE_10, MANIFEST, MOCAP, QUIRKS, pending, rel
 
 from iec_motion import bvh, ops
 from iec_motion import rotations as rot
-
-pytestmark = needs_mocap
 
 
 def two_frame_clip(z0: float, z1: float, x0: float = 0.0, x1: float = 10.0) -> bvh.Motion:
