@@ -26,7 +26,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 from iec_motion import bvh, ops  # noqa: E402
 from iec_motion.engines import descriptors, laban  # noqa: E402
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+# The full shared set beside the repository when it is there (19 labelled clips), else
+# the repository's own copy of its freely licensed part (15).
+_SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+MOCAP = (
+    _SHARED
+    if _SHARED.is_dir()
+    else Path(__file__).resolve().parents[1] / "tests" / "data" / "mocap"
+)
 
 # file -> (action, style); the style says who / how, for the within-walking check.
 LABELS: dict[str, tuple[str, str]] = {

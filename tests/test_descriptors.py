@@ -54,7 +54,7 @@ def test_default_descriptor_beats_the_trivial_one() -> None:
     import labelled
 
     data = labelled.build(MOCAP, window=2.0, hop=2.0, warps=(1.25,), mirror=True)
-    assert len({a for a in data.action}) >= 8 and len(data) > 150
+    assert len({a for a in data.action}) >= 7 and len(data) > 150
     rich = labelled.raw_matrix(data, descriptors.range_descriptors)
     ours = descriptors.Scaler(rich, descriptors.DIM_POSITIVE)(rich)
     triv = labelled.raw_matrix(data, descriptors.trivial)
