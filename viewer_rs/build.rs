@@ -4,10 +4,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // and an absolute path would keep watching the first clone's file.
     let relative = "../proto/iec_motion/v1/iec_motion.proto";
     println!("cargo:rerun-if-changed={relative}");
+    println!("cargo:rerun-if-env-changed=PROTOC");
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
     let file = root.join("iec_motion/v1/iec_motion.proto");
+    let mut config = tonic_prost_build::Config::new();
+    // The protoc that the protoc-bin-vendored crate ships, so that a build needs only Rust
+    // and a C compiler (`pip install .` without root); an explicit PROTOC still wins.
+    if std::env::var_os("PROTOC").is_none() {
+        config.protoc_executable(protoc_bin_vendored::protoc_bin_path()?);
+    }
     tonic_prost_build::configure()
         .build_server(false)
-        .compile_protos(&[file], &[root])?;
+        .compile_with_config(config, &[file], &[root])?;
     Ok(())
 }
