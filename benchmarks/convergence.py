@@ -8,7 +8,15 @@ engine and preset: how often the threshold was reached, generations and ratings 
 paper's figure is a lower bound), and the ratio paper / default of mean ratings.
 
     python benchmarks/convergence.py [--seeds 20] [--max-generations 20] [--engines ...]
-        [--in-process] [--ga KEY=VALUE ...]
+        [--library DIR | --archive N] [--noise 0 0.2] [--in-process] [--ga KEY=VALUE ...]
+
+--archive N builds (once, cached under the cache dir) a synthetic archive of N clips from
+the bundled ones (benchmarks/archive.py: mirrored, time-warped, cut) and runs on it;
+--library DIR runs on any folder of BVH files. --noise P makes the rater imprecise
+(rate.noisy_scores: off by one with probability P, random with P/4), one block of
+figures per value. Printed per engine, preset and noise: runs reaching the target,
+generations and ratings needed (mean, median), runs in which the best similarity shown
+ever fell, and for Retrieve the runs with the target at rank 1 within 10 generations.
 
 --in-process drives the engines directly (no server, no gRPC) with the same rater code
 (rate.FeatureTarget / rate.PoseTarget on the very float32 positions the service would
@@ -52,10 +60,12 @@ POPULATION = {"generate": 0, "edit": 0, "retrieve": 4}  # 0 = the engine's prese
 class InProcess:
     """The engines and the rater without the server: what rate.run does over gRPC."""
 
-    def __init__(self, ga: dict[str, Any], options: dict[str, Any]) -> None:
+    def __init__(
+        self, ga: dict[str, Any], options: dict[str, Any], library: Path | None = None
+    ) -> None:
         from iec_motion.library import Library
 
-        self.library = Library.default()
+        self.library = Library(library) if library is not None else Library.default()
         self.ga = ga
         self.options = options
         self.profiler = rate.Profiler()
@@ -127,20 +137,40 @@ class InProcess:
             cands = engine.candidates(generation)
             shown = [self.shown(c.motion, i, c) for i, c in enumerate(cands)]
             sims = target.similarities(shown)
-            yield {
+            record = {
                 "generation": shown_count,
                 "best_similarity": round(max(sims), 6),
                 "ratings": ratings,
             }
+            rank = target.rank(shown)
+            if rank is not None:
+                record["target_rank"] = rank
+            yield record
             if shown_count == s.generations - 1:
                 break
+            noise = rate.noise_rng(s.seed, shown_count)
             if s.engine == "retrieve":
-                levels = rate.levels_for(sims)
+                levels = rate.noisy_levels(rate.levels_for(sims), s.noise, noise)
                 ratings += sum(x != "normal" for x in levels)
                 generation = engine.rate(generation, levels)
             else:
                 ratings += len(sims)
-                generation = engine.rate(generation, rate.scores_for(sims))
+                generation = engine.rate(
+                    generation, rate.noisy_scores(rate.scores_for(sims), s.noise, noise)
+                )
+
+
+def archive_folder(clips: int) -> Path:
+    """A synthetic archive of `clips` clips (benchmarks/archive.py, seed 0), built once."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import archive
+
+    from iec_motion.library import default_cache_dir
+
+    folder = default_cache_dir() / "archives" / f"convergence-{clips}"
+    if not (folder / "labels.json").is_file():
+        archive.build(folder, clips=clips, seed=0)
+    return folder
 
 
 def run_one(
@@ -148,6 +178,7 @@ def run_one(
     engine: str,
     preset: str,
     seed: int,
+    noise: float,
     args: argparse.Namespace,
     profile: rate.LibraryProfile | None,
     profiler: rate.Profiler | None,
@@ -158,10 +189,15 @@ def run_one(
         generations=args.max_generations,
         preset=preset,
         seed=seed,
-        population=POPULATION[engine],
+        population=POPULATION[engine] if args.population is None else args.population,
+        noise=noise,
     )
     last: dict[str, Any] = {}
     reached = False
+    fell = False
+    best_so_far = -1.0
+    rank1_at = None
+    ratings_at = gens_at = 0
     per_gen = 0
     threshold = 2.0
     records = (
@@ -170,24 +206,35 @@ def run_one(
         else rate.run(api, settings, profile=profile, profiler=profiler)
     )
     for record in records:
+        fell = fell or record["best_similarity"] < best_so_far - 1e-9
+        best_so_far = max(best_so_far, record["best_similarity"])
+        if record.get("target_rank") == 1 and rank1_at is None:
+            rank1_at = record["generation"]
         if record["generation"] == 0:
             s0 = record["best_similarity"]
             threshold = min(s0 + gain * (1.0 - s0), 0.999999)
         if record["generation"] == 1:
             per_gen = record["ratings"]
         last = record
-        if record["best_similarity"] >= threshold:
+        if record["best_similarity"] >= threshold and not reached:
             reached = True
+            ratings_at = record["ratings"]
+            gens_at = record["generation"]
+        # Retrieve goes on until the target is also at rank 1 (for that figure).
+        if reached and (engine != "retrieve" or rank1_at is not None):
             break
-    ratings = last["ratings"]
-    if not reached:
+    if reached:
+        ratings, generations = ratings_at, gens_at
+    else:
         # One more rating round would have been needed at least.
-        ratings += per_gen or 1
+        ratings, generations = last["ratings"] + (per_gen or 1), last["generation"] + 1
     return {
         "reached": reached,
-        "generations": last["generation"] + (0 if reached else 1),
+        "generations": generations,
         "ratings": ratings,
         "best": last["best_similarity"],
+        "fell": fell,
+        "rank1_within_10": rank1_at is not None and rank1_at <= 10,
     }
 
 
@@ -200,6 +247,13 @@ def main() -> int:
     p.add_argument("--gain", nargs="*", default=[], help="engine=value overrides of GAIN")
     p.add_argument("--in-process", action="store_true", help="no server (exploration)")
     p.add_argument("--presets", nargs="+", default=["paper", "default"])
+    p.add_argument("--noise", nargs="+", type=float, default=[0.0])
+    p.add_argument("--library", type=Path, default=None, help="a folder of BVH files")
+    p.add_argument("--archive", type=int, default=0, help="a synthetic archive of N clips")
+    p.add_argument(
+        "--population", type=int, default=None, help="override the population (0: presets')"
+    )
+
     p.add_argument(
         "--ga", nargs="*", default=[], help="--in-process: KEY=VALUE default-preset overrides"
     )
@@ -220,10 +274,14 @@ def main() -> int:
     local = None
     api: Any
     profile = profiler = None
+    library = args.library
+    if args.archive:
+        library = archive_folder(args.archive)
+        print(f"archive of {args.archive} clips: {library}", flush=True)
     if args.in_process:
-        api = InProcess(ga, engine_options)
+        api = InProcess(ga, engine_options, library)
     else:
-        local = None if args.server else rate.LocalServer()
+        local = None if args.server else rate.LocalServer(library=library)
         api = rate.Api(args.server or local.address)  # type: ignore[union-attr]
         profiler = rate.Profiler()
         profile = rate.LibraryProfile.fetch(api, profiler)
@@ -234,37 +292,48 @@ def main() -> int:
         f"s0 + gain * (1 - s0), gain { ({e: args.gain.get(e, GAIN[e]) for e in args.engines}) }"
     )
     print(
-        f"{'engine':9} {'preset':8} {'reached':>8} {'gens mean':>9} {'gens med':>8} "
-        f"{'ratings mean':>12} {'ratings med':>11} {'best mean':>9} {'s/run':>6}"
+        f"{'engine':9} {'preset':8} {'noise':>5} {'reached':>8} {'gens mean':>9} "
+        f"{'gens med':>8} {'ratings mean':>12} {'ratings med':>11} {'best mean':>9} "
+        f"{'fell':>5} {'rank1<=10':>9} {'s/run':>6}"
     )
     try:
         for engine in args.engines:
-            means = {}
-            for preset in args.presets:
-                t0 = time.perf_counter()
-                runs = [
-                    run_one(api, engine, preset, seed, args, profile, profiler)
-                    for seed in range(1, args.seeds + 1)
-                ]
-                dt = (time.perf_counter() - t0) / len(runs)
-                gens = [r["generations"] for r in runs]
-                rts = [r["ratings"] for r in runs]
-                means[preset] = statistics.mean(rts)
+            for noise in args.noise:
+                means = {}
+                for preset in args.presets:
+                    t0 = time.perf_counter()
+                    runs = [
+                        run_one(api, engine, preset, seed, noise, args, profile, profiler)
+                        for seed in range(1, args.seeds + 1)
+                    ]
+                    dt = (time.perf_counter() - t0) / len(runs)
+                    gens = [r["generations"] for r in runs]
+                    rts = [r["ratings"] for r in runs]
+                    means[preset] = statistics.mean(rts)
+                    n = len(runs)
+                    rank1 = (
+                        f"{sum(r['rank1_within_10'] for r in runs)}/{n}"
+                        if engine == "retrieve"
+                        else "-"
+                    )
+                    print(
+                        f"{engine:9} {preset:8} {noise:5.2f} "
+                        f"{sum(r['reached'] for r in runs):>4}/{n:<3} "
+                        f"{statistics.mean(gens):9.2f} {statistics.median(gens):8.1f} "
+                        f"{statistics.mean(rts):12.1f} {statistics.median(rts):11.1f} "
+                        f"{statistics.mean(r['best'] for r in runs):9.3f} "
+                        f"{sum(r['fell'] for r in runs):>5} {rank1:>9} {dt:6.2f}",
+                        flush=True,
+                    )
+                if set(means) != {"paper", "default"}:
+                    continue
+                ratio = means["paper"] / means["default"] if means["default"] else float("inf")
                 print(
-                    f"{engine:9} {preset:8} {sum(r['reached'] for r in runs):>4}/{len(runs):<3} "
-                    f"{statistics.mean(gens):9.2f} {statistics.median(gens):8.1f} "
-                    f"{statistics.mean(rts):12.1f} {statistics.median(rts):11.1f} "
-                    f"{statistics.mean(r['best'] for r in runs):9.3f} {dt:6.2f}",
+                    f"{engine:9} noise {noise:.2f} ratio paper/default mean ratings: "
+                    f"{ratio:.2f}x "
+                    f"({'default needs fewer' if ratio > 1 else 'DEFAULT NEEDS MORE'})",
                     flush=True,
                 )
-            if set(means) != {"paper", "default"}:
-                continue
-            ratio = means["paper"] / means["default"] if means["default"] else float("inf")
-            print(
-                f"{engine:9} ratio paper/default mean ratings: {ratio:.2f}x "
-                f"({'default needs fewer' if ratio > 1 else 'DEFAULT NEEDS MORE'})",
-                flush=True,
-            )
     finally:
         if not args.in_process:
             api.channel.close()

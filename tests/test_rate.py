@@ -96,3 +96,68 @@ def test_rating_policies() -> None:
     levels = rate.levels_for(list(np.linspace(0, 1, 8)))
     assert levels.count("good") == 2 and levels.count("bad") == 2
     assert levels[-1] == "good" and levels[0] == "bad"
+
+
+def test_noisy_ratings_are_honest_but_imprecise() -> None:
+    scores = [1, 2, 3, 4, 5, 5, 3, 1] * 500
+    assert rate.noisy_scores(scores, 0.0, np.random.default_rng(1)) == scores
+    noisy = rate.noisy_scores(scores, 0.2, np.random.default_rng(1))
+    assert noisy == rate.noisy_scores(scores, 0.2, np.random.default_rng(1))  # seeded
+    diff = np.abs(np.array(noisy) - np.array(scores))
+    assert set(noisy) <= {1, 2, 3, 4, 5}
+    # off by one with p = 0.2 (less at the ends, where one way is clipped), random with
+    # p = 0.05 (of which 1/5 lands on the same score)
+    assert 0.17 < np.mean(diff > 0) < 0.27
+    assert np.mean(diff > 1) < 0.05
+    levels = ["bad", "normal", "good", "normal"] * 500
+    noisy_levels = rate.noisy_levels(levels, 0.2, np.random.default_rng(2))
+    assert set(noisy_levels) <= {"bad", "normal", "good"}
+    changed = np.mean([a != b for a, b in zip(levels, noisy_levels, strict=True)])
+    assert 0.1 < changed < 0.3
+
+
+def test_cli_noise_on_another_library(tmp_path: Path) -> None:
+    """`rate --library DIR` serves that folder (here six clips of the test data) and
+    --noise is accepted; an out-of-range noise is refused before anything starts."""
+    lib = tmp_path / "lib"
+    mocap = Path(__file__).resolve().parent / "data" / "mocap"
+    picks = [
+        "cmu/mb/02_01",
+        "cmu/mb/unidentified_walk",
+        "cmu/max/131_01",
+        "fair/dab",
+        "fair/wave_hello",
+        "cmu/max/jumping_jacks_30fps",
+    ]
+    for name in picks:
+        dest = lib / f"{name.replace('/', '_')}.bvh"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes((mocap / f"{name}.bvh").read_bytes())
+    env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
+    base = [sys.executable, "-m", "iec_motion", "rate", "--engine", "retrieve", "--json"]
+    proc = subprocess.run(
+        [
+            *base,
+            "--library",
+            str(lib),
+            "--noise",
+            "0.2",
+            "--generations",
+            "3",
+            "--population",
+            "3",
+            "--seed",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    assert [x["generation"] for x in lines] == [0, 1, 2]
+    bad = subprocess.run(
+        [*base, "--noise", "0.9"], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert bad.returncode == 2 and "--noise" in bad.stderr

@@ -312,6 +312,33 @@ def levels_for(sims: Sequence[float]) -> list[str]:
     return out
 
 
+LEVEL_ORDER = ("bad", "normal", "good")
+
+
+def noisy_scores(scores: Sequence[int], noise: float, rng: np.random.Generator) -> list[int]:
+    """An honest but imprecise person: each score is off by one (up or down, within 1..5)
+    with probability `noise`, and a random score with probability noise / 4."""
+    out = []
+    for x in scores:
+        u = rng.random()
+        if u < noise / 4:
+            x = int(rng.integers(1, 6))
+        elif u < noise / 4 + noise:
+            x = int(np.clip(x + rng.choice((-1, 1)), 1, 5))
+        out.append(int(x))
+    return out
+
+
+def noisy_levels(levels: Sequence[str], noise: float, rng: np.random.Generator) -> list[str]:
+    """As noisy_scores, on the three levels bad < normal < good."""
+    idx = noisy_scores([LEVEL_ORDER.index(x) + 2 for x in levels], noise, rng)
+    return [LEVEL_ORDER[int(np.clip(i - 2, 0, 2))] for i in idx]
+
+
+def noise_rng(seed: int, generation: int) -> np.random.Generator:
+    return np.random.default_rng([seed, 13, generation])
+
+
 @dataclass
 class Settings:
     engine: str
@@ -324,6 +351,7 @@ class Settings:
     stop_at: float | None = None
     results: int = 0  # retrieve
     window_seconds: float = 0.0  # retrieve: search windows of clips
+    noise: float = 0.0  # rating noise (noisy_scores)
 
 
 def session_request(api: Api, s: Settings, motion_ids: list[str]) -> Any:
@@ -394,14 +422,16 @@ def run(
                 break
             req = pb.RateRequest(session_id=sid, secret=secret, generation_id=gen_id)
             if s.engine == "retrieve":
-                levels = levels_for(sims)
+                levels = noisy_levels(levels_for(sims), s.noise, noise_rng(s.seed, shown_count))
                 req.levels.extend(
                     {"bad": pb.LEVEL_BAD, "normal": pb.LEVEL_NORMAL, "good": pb.LEVEL_GOOD}[x]
                     for x in levels
                 )
                 ratings += sum(x != "normal" for x in levels)
             else:
-                req.scores.extend(scores_for(sims))
+                req.scores.extend(
+                    noisy_scores(scores_for(sims), s.noise, noise_rng(s.seed, shown_count))
+                )
                 ratings += len(sims)
             generation = api.sessions.Rate(req, metadata=api.md).generation_id
     finally:
@@ -415,7 +445,9 @@ class LocalServer:
     """`iec-motion serve` on a free loopback port in a subprocess, for `rate` without
     --server (and for the benchmarks)."""
 
-    def __init__(self, data_dir: Path | None = None, *extra: str) -> None:
+    def __init__(
+        self, data_dir: Path | None = None, *extra: str, library: Path | None = None
+    ) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="iec-motion-rate-")
         from .library import default_cache_dir
 
@@ -431,6 +463,7 @@ class LocalServer:
             str(data),
             "--cache-dir",
             str(default_cache_dir()),
+            *(["--library", str(library)] if library is not None else []),
             *extra,
         ]
         env = dict(os.environ)
@@ -486,6 +519,19 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="retrieve: search overlapping windows of this length",
     )
     p.add_argument("--stop-at", type=float, default=None, help="stop at this similarity")
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="an honest but imprecise rater: a rating is off by one with probability P "
+        "and random with probability P/4 (0..0.8)",
+    )
+    p.add_argument(
+        "--library",
+        type=Path,
+        default=None,
+        help="without --server: the local server's library folder (default: the bundled one)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON line a generation")
 
 
@@ -502,8 +548,12 @@ def cmd_rate(args: argparse.Namespace) -> int:
         population=args.population,
         stop_at=args.stop_at,
         window_seconds=args.window_seconds,
+        noise=args.noise,
     )
-    local = None if args.server else LocalServer()
+    if not 0.0 <= args.noise <= 0.8:
+        print("iec-motion rate: --noise must be within 0..0.8", file=sys.stderr)
+        return 2
+    local = None if args.server else LocalServer(library=args.library)
     address = args.server or (local.address if local else "")
     api = Api(address, args.token or os.environ.get("IEC_MOTION_TOKEN"))
     try:

@@ -205,8 +205,10 @@ class PreferenceHooks(Protocol[G]):
         ...
 
 
-#: Share of the offspring pool that is fresh random genes (exploration far from the rated).
-POOL_RANDOM_SHARE = 0.25
+#: Share of the offspring pool that is fresh random genes (exploration far from the rated;
+#: the model, not the share, decides how many are shown). Measured 0.25 / 0.5 / 0.75 on
+#: Retrieve over 2,000 clips: 0.5 found the target at rank 1 most often (docs/iec-core.md).
+POOL_RANDOM_SHARE = 0.5
 
 
 def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -423,14 +425,19 @@ class Evolution(Generic[G]):
                 fresh.append(i)
         mine = self._shown_descriptors(gen)
         post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
-        # The best of this generation stays: top rated, ties broken by the model.
+        # The best of this generation stay, unchanged: every top-rated one (levels often
+        # tie: two "good"), at most half the population, the model's favourite first.
         ratings = hooks.utility(gen.ratings or [])
         top = np.flatnonzero(ratings == ratings.max())
         mu_mine, _ = post.predict(mine[top])
-        best = int(top[int(np.argmax(mu_mine))])
-        mu, cov = post.predict(np.vstack([mine[best : best + 1], pool_x[fresh]]))
-        picks = preference.select(mu, cov, o.population, beta=float(o.exploration), given=[0])
-        genes = [hooks.keep(gen.genes, best)] + [pool[fresh[i - 1]] for i in picks[1:]]
+        kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
+        kept = kept[: max(1, o.population // 2)]
+        mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
+        picks = preference.select(
+            mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
+        )
+        genes = [hooks.keep(gen.genes, i) for i in kept]
+        genes += [pool[fresh[i - len(kept)]] for i in picks[len(kept) :]]
         while len(genes) < o.population:  # a pool with too few new genes: random ones
             genes.append(self.ops.random(rng))
         return genes

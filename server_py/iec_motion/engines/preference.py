@@ -55,14 +55,20 @@ def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.maximum(d, 0.0)
 
 
+#: The kernel's lengthscale as a share of the median distance: half of it lets the model
+#: tell two close candidates apart (Retrieve's near variants of one take; docs/iec-core.md).
+LENGTHSCALE_FACTOR = 0.5
+
+
 def lengthscale(x: np.ndarray) -> float:
-    """The median pairwise distance of the rows (the usual heuristic; no labels needed)."""
+    """Half the median pairwise distance of the rows (the median heuristic, narrowed by
+    LENGTHSCALE_FACTOR; no labels needed)."""
     x = np.asarray(x, dtype=np.float64)
     if len(x) > 400:  # a fixed, evenly spaced subset: deterministic and cheap
         x = x[np.linspace(0, len(x) - 1, 400).astype(int)]
     d = np.sqrt(_sqdist(x, x)[np.triu_indices(len(x), 1)])
     d = d[d > 1e-12]
-    return float(np.median(d)) if len(d) else 1.0
+    return LENGTHSCALE_FACTOR * float(np.median(d)) if len(d) else 1.0
 
 
 @dataclass
