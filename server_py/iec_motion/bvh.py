@@ -13,13 +13,14 @@ import io
 import os
 import re
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from .motion import Motion
+from .motion import POSITION_CHANNELS, ROTATION_CHANNELS, Motion
 
-__all__ = ["BvhError", "BvhWarning", "dump", "dumps", "load", "loads"]
+__all__ = ["BvhError", "BvhWarning", "dump", "dumps", "export_text", "load", "loads", "portable"]
 
 _CANONICAL_CHANNELS = {
     c.lower(): c
@@ -567,6 +568,51 @@ def _convert_rows(body: str, rows: int, num_channels: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- writing
+
+
+def portable(motion: Motion) -> Motion:
+    """The same motion in the channel layout every common reader opens (docs/motion-core.md,
+    "Exporting").
+
+    A joint with one or two rotation channels gets three: the missing axes follow in XYZ
+    order at 0 degrees, so R = R1 R2 R3 is unchanged (Blender's importer raises KeyError on
+    fewer than three). A joint with one or two position channels gets all three, the missing
+    ones at the OFFSET component this reader (and bvhio) uses, where Blender would use 0.
+    Such a joint's channels are written positions first. Joints with full triples (or none)
+    keep their channels and columns as they are, so such files write back exactly.
+    """
+    channels: list[tuple[str, ...]] = []
+    columns: list[np.ndarray] = []
+    changed = False
+    for j, chans in enumerate(motion.channels):
+        start = int(motion.channel_start[j])
+        rot = "".join(c[0] for c in chans if c in ROTATION_CHANNELS)
+        npos = sum(c in POSITION_CHANNELS for c in chans)
+        if len(rot) in (0, 3) and npos in (0, 3):
+            channels.append(tuple(chans))
+            columns.extend(motion.values[:, start + k] for k in range(len(chans)))
+            continue
+        changed = True
+        new = list(POSITION_CHANNELS) if npos else []
+        if rot:
+            new += [a + "rotation" for a in rot + "".join(a for a in "XYZ" if a not in rot)]
+        for c in new:
+            if c in chans:
+                columns.append(motion.values[:, start + chans.index(c)])
+            elif c in POSITION_CHANNELS:
+                columns.append(np.full(motion.num_frames, motion.offsets[j, "XYZ".index(c[0])]))
+            else:
+                columns.append(np.zeros(motion.num_frames))
+        channels.append(tuple(new))
+    if not changed:
+        return motion
+    values = np.column_stack(columns) if columns else np.zeros((motion.num_frames, 0))
+    return replace(motion, channels=channels, values=values)
+
+
+def export_text(motion: Motion, *, precision: int = 9) -> str:
+    """BVH text for sharing (ExportCandidate, ExportMotion): `dumps` of `portable`."""
+    return dumps(portable(motion), precision=precision)
 
 
 def dumps(motion: Motion, *, precision: int = 9) -> str:

@@ -285,7 +285,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
         entry = self.library.get(request.motion_id)
-        text = await self.sessions.run(bvh.dumps, entry.motion)
+        text = await self.sessions.run(bvh.export_text, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
 

@@ -286,7 +286,7 @@ class Sessions:
             raise NotFoundError(
                 f"generation {generation_id} has candidates 0..{len(cands) - 1}, not {index}"
             )
-        text = await self.run(bvh.dumps, cands[index].motion)
+        text = await self.run(bvh.export_text, cands[index].motion)
         return f"{row.kind}-{session_id[:8]}-g{generation_id}-c{index}.bvh", text
 
     async def labels(self, loaded: Loaded, gen_id: int) -> list[str]:
