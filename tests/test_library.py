@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -112,7 +113,7 @@ def test_content_key_follows_the_content(tmp_path: Path) -> None:
     assert Library(folder, cache_dir=tmp_path / "c").content_key != key
 
 
-def test_uploads(tmp_path: Path) -> None:
+def test_uploads_are_owned_content_addressed_and_pinned(tmp_path: Path) -> None:
     folder = tmp_path / "clips"
     folder.mkdir()
     uploads = tmp_path / "uploads"
@@ -120,24 +121,56 @@ def test_uploads(tmp_path: Path) -> None:
     assert len(lib) == 0
     key = lib.content_key
     text = (MOCAP / "cmu" / "max" / "jumping_jacks_30fps.bvh").read_text()
-    e = lib.add("My Jumps!.bvh", text)
-    assert e.id == "uploads/My_Jumps" and e.source == "upload"
-    assert (uploads / "My_Jumps.bvh").read_text() == text
+    e = lib.add("My Jumps!.bvh", text, owner="token:a")
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    assert e.id == f"uploads/My_Jumps-{digest[:12]}" and e.source == "upload"
+    assert e.content_hash == digest and e.owner == "token:a" and e.name == "My_Jumps"
+    assert (uploads / "blobs" / f"{digest}.bvh").read_text() == text
     assert lib.content_key != key
-    e2 = lib.add("My Jumps!.bvh", text.encode())
-    assert e2.id == "uploads/My_Jumps-2"
+    # The same bytes under the same name: the same upload, still its first owner's.
+    assert lib.add("My Jumps!.bvh", text.encode(), owner="token:b").id == e.id
+    assert lib.owner_of(e.id) == "token:a"
+    # Other bytes under the same name: another id; the first is unchanged.
+    shorter = bvh.dumps(lib.get(e.id).motion.slice_frames(0, 20))
+    e2 = lib.add("My Jumps!.bvh", shorter, owner="token:b")
+    assert e2.id != e.id and lib.get(e.id).frames == e.frames
     with pytest.raises(bvh.BvhError):
         lib.add("broken", text[:500])
-    assert not (uploads / "broken.bvh").exists()
+    assert sorted(p.name for p in (uploads / "blobs").iterdir()) == sorted(
+        f"{h}.bvh" for h in {e.content_hash, e2.content_hash}
+    )
     again = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
-    assert again.ids == ["uploads/My_Jumps", "uploads/My_Jumps-2"]
-    again.remove("uploads/My_Jumps")
-    assert not (uploads / "My_Jumps.bvh").exists()
-    assert again.ids == ["uploads/My_Jumps-2"]
+    assert again.ids == sorted([e.id, e2.id])
+    assert again.owner_of(e.id) == "token:a"
+    # Removed: hidden from listings, still found by id (sessions use it), after a restart.
+    again.remove(e.id)
+    assert again.ids == [e2.id] and again.get(e.id).frames == e.frames
+    assert again.is_removed(e.id)
     with pytest.raises(KeyError):
-        again.remove("uploads/My_Jumps")
+        again.remove(e.id)
+    third = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
+    assert third.ids == [e2.id] and third.get(e.id).content_hash == digest
+    # Collected once nothing refers to it: the bytes and the parsed cache go.
+    assert third.collect({e.id}) == []
+    assert third.collect(set()) == [e.id]
+    assert not (uploads / "blobs" / f"{digest}.bvh").exists()
+    assert not list((tmp_path / "cache" / "motions").glob(f"{digest}-*"))
+    assert e.id not in Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
     with pytest.raises(ValueError):
         Library(folder, cache_dir=tmp_path / "cache").add("x", text)
+
+
+def test_uploads_stored_by_an_older_server_still_load(tmp_path: Path) -> None:
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    uploads = tmp_path / "uploads"
+    uploads.mkdir()
+    shutil.copy(MOCAP / "fair" / "dab.bvh", uploads / "old_dab.bvh")
+    lib = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
+    assert lib.ids == ["uploads/old_dab"]
+    lib.remove("uploads/old_dab")
+    again = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
+    assert again.ids == [] and "uploads/old_dab" in again
 
 
 def test_missing_folder(tmp_path: Path) -> None:

@@ -137,13 +137,13 @@ def test_restore_after_the_library_grew(lib: Library, tmp_path: Path) -> None:
     state = json.loads(json.dumps(s.state()))
     grown = Library.default(uploads_dir=tmp_path / "up", cache_dir=lib.cache_dir)
     text = (Path(lib.get("cmu/mb/02_01").path)).read_text()
-    grown.add("another_walk.bvh", text)
+    added = grown.add("another_walk.bvh", text).id
     r = base.restore("retrieve", grown, state)
     assert r.index.clip_ids == s.index.clip_ids
     assert shown(r, 1) == shown(s, 1)
     fresh = session(grown, 5)
-    assert "uploads/another_walk" in fresh.index.clip_ids
-    assert fresh.similarity("uploads/another_walk", "cmu/mb/02_01") == pytest.approx(1.0)
+    assert added.startswith("uploads/another_walk-") and added in fresh.index.clip_ids
+    assert fresh.similarity(added, "cmu/mb/02_01") == pytest.approx(1.0)
 
 
 def test_windows(lib: Library, cache: Path) -> None:

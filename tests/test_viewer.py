@@ -316,7 +316,7 @@ def test_unreachable_server_is_reported_in_plain_words(
 def test_token_is_sent_and_a_missing_one_is_explained(
     tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
 ) -> None:
-    with Server(tmp_path / "data", "--token", "s3cret-t0ken", cache_dir=cache_dir) as srv:
+    with Server(tmp_path / "data", "--token", "s3cret-t0ken-0123456", cache_dir=cache_dir) as srv:
         bad = run_viewer(srv, "--screenshot", str(tmp_path / "t.png"), env=viewer_env)
         assert bad.returncode == 1
         assert "--token" in bad.stderr, bad.stderr
@@ -325,7 +325,7 @@ def test_token_is_sent_and_a_missing_one_is_explained(
             "--screenshot",
             str(tmp_path / "t.png"),
             "--token",
-            "s3cret-t0ken",
+            "s3cret-t0ken-0123456",
             env=viewer_env,
         )
         assert good.returncode == 0, good.stderr

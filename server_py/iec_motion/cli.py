@@ -1,7 +1,7 @@
 """`iec-motion`: serve the API, run the simulated rater, or start everything for a person.
 
 iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir DIR]
-                 [--token T] [--tls-cert F --tls-key F]
+                 [--token T ...] [--admin-token T] [--tls-cert F --tls-key F] [limits]
 iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
 iec-motion run      # local server + the viewer; the server stops when the viewer exits
 """
@@ -63,42 +63,86 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--token",
+        action="append",
         default=None,
-        help="require 'authorization: Bearer <token>' on every call (default: "
-        "$IEC_MOTION_TOKEN); required to bind anything but loopback",
+        help="a client token (repeat for several clients): every call must carry "
+        "'authorization: Bearer <token>' (default: $IEC_MOTION_TOKEN); at least 16 visible "
+        "characters; required to bind anything but loopback (127.0.0.0/8, ::1, localhost)",
+    )
+    p.add_argument(
+        "--admin-token",
+        action="append",
+        default=None,
+        help="a token that may also remove any upload and delete any session "
+        "(default: $IEC_MOTION_ADMIN_TOKEN)",
     )
     p.add_argument("--tls-cert", type=Path, default=None)
     p.add_argument("--tls-key", type=Path, default=None)
     p.add_argument("--max-upload-mb", type=float, default=16.0)
+    p.add_argument("--max-upload-frames", type=int, default=200_000)
+    p.add_argument("--max-upload-joints", type=int, default=1024)
     p.add_argument("--max-sessions", type=int, default=1000)
+    p.add_argument(
+        "--max-sessions-per-client",
+        type=int,
+        default=100,
+        help="sessions one client (token, or peer address without tokens) may hold",
+    )
+    p.add_argument(
+        "--session-idle-days",
+        type=float,
+        default=30.0,
+        help="a session nobody touched for this long is deleted (default 30)",
+    )
+    p.add_argument("--max-streams", type=int, default=256, help="streams sent at once")
+    p.add_argument(
+        "--stream-idle-seconds",
+        type=float,
+        default=30.0,
+        help="a stream whose client reads nothing for this long is ended",
+    )
     p.add_argument("--log-level", default="WARNING")
 
 
 def _config(args: argparse.Namespace) -> ServerConfig:
+    from .service.limits import MotionLimits
     from .service.server import TOKEN_ENV, ServerConfig
 
+    tokens = args.token or [t for t in [os.environ.get(TOKEN_ENV)] if t]
+    admin = args.admin_token or [t for t in [os.environ.get(TOKEN_ENV + "_ADMIN")] if t]
     return ServerConfig(
         host=args.host,
         port=args.port,
         library_dir=args.library,
         data_dir=args.data_dir or user_data_dir(),
         cache_dir=args.cache_dir,
-        token=args.token or os.environ.get(TOKEN_ENV) or None,
+        tokens=tokens,
+        admin_tokens=admin,
         tls_cert=args.tls_cert,
         tls_key=args.tls_key,
-        max_upload_bytes=int(args.max_upload_mb * MiB),
+        motion_limits=MotionLimits(
+            max_bytes=int(args.max_upload_mb * MiB),
+            max_frames=args.max_upload_frames,
+            max_joints=args.max_upload_joints,
+        ),
         max_sessions=args.max_sessions,
+        max_sessions_per_client=args.max_sessions_per_client,
+        session_idle_days=args.session_idle_days,
+        max_streams=args.max_streams,
+        stream_idle_s=args.stream_idle_seconds,
     )
 
 
 async def _serve(args: argparse.Namespace) -> int:
     from .service.server import start
 
-    config = _config(args)
     try:
+        config = _config(args)
         running = await start(config)
-    except (ValueError, OSError) as exc:
-        print(f"iec-motion serve: {exc}", file=sys.stderr)
+    except Exception as exc:  # noqa: BLE001 - every start-up failure: one line, exit 2
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        logging.getLogger("iec_motion.service").debug("start-up failed", exc_info=exc)
+        print(f"iec-motion serve: {message}", file=sys.stderr)
         return 2
     host = config.host
     # The viewer's tests and `iec-motion run` wait for exactly this line.

@@ -1,9 +1,17 @@
 """The motion library: a folder of BVH files, indexed, preprocessed and cached.
 
 Every `.bvh` under the folder (recursively) becomes an entry whose id is its path relative
-to the folder without the suffix, with "/" separators ("cmu/mb/02_01"). Uploads live in a
-separate folder and get ids "uploads/<name>". A file that fails to load is reported in
-`Library.errors` and skipped.
+to the folder without the suffix, with "/" separators ("cmu/mb/02_01"). A file that fails
+to load is reported in `Library.errors` and skipped.
+
+Uploads are owned and immutable. Their bytes are stored by content
+(`uploads/blobs/<sha256>.bvh`) and their id names the content ("uploads/<name>-<12 hex of
+the SHA-256>"), so an id always means the same motion: uploading other bytes under the
+same name makes another id, never changes a session made from the first. `uploads/index.json`
+records each upload's name, owner (an opaque client identity) and whether it was removed.
+Removing hides an upload from listings (`entries`, `ids`) but `get` still finds it, so
+sessions made from it keep working, after a restart too; `collect` deletes removed uploads
+that no session refers to (blob and parsed cache).
 
 Each entry's motion is preprocessed the way the engines want it: the synthetic T-pose
 frame 0 of the CMU MotionBuilder conversions dropped, and Z-up skeletons turned Y-up.
@@ -27,10 +35,18 @@ from typing import Any
 from . import bvh, cache, ops
 from .motion import Motion
 
-__all__ = ["DEFAULT_DATA_DIR", "Entry", "Library", "LoadError", "default_cache_dir"]
+__all__ = [
+    "DEFAULT_DATA_DIR",
+    "Entry",
+    "Library",
+    "LoadError",
+    "default_cache_dir",
+    "preprocess",
+]
 
 DEFAULT_DATA_DIR = Path(__file__).resolve().parent / "data"
 MANIFEST_NAME = "manifest.json"
+INDEX_NAME = "index.json"
 UPLOAD_PREFIX = "uploads/"
 #: Bump when preprocessing changes, so old cache files are not reused.
 PREPROCESS_VERSION = 1
@@ -75,6 +91,7 @@ class Entry:
     provenance: str = ""
     tpose_dropped: bool = False
     original_up_axis: str = "y"
+    owner: str = ""  # uploads: the identity of the client that uploaded it
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -131,16 +148,17 @@ class Library:
         self.use_cache = use_cache
         self.errors: list[LoadError] = []
         self._entries: dict[str, Entry] = {}
+        self._hidden: set[str] = set()  # removed uploads sessions may still use
+        self._uploads: dict[str, dict[str, Any]] = {}
         if not self.folder.is_dir():
             raise ValueError(f"motion library folder {str(self.folder)!r} does not exist")
         manifest = _read_manifest(self.folder)
         for path in _bvh_files(self.folder):
             entry_id = _relative_id(path, self.folder)
             self._load(entry_id, path, "library", manifest.get(entry_id, {}))
+        self._uploads = self._read_index()
         if self.uploads_dir is not None and self.uploads_dir.is_dir():
-            for path in _bvh_files(self.uploads_dir):
-                entry_id = UPLOAD_PREFIX + _relative_id(path, self.uploads_dir)
-                self._load(entry_id, path, "upload", {})
+            self._load_uploads()
 
     @classmethod
     def default(
@@ -156,11 +174,12 @@ class Library:
 
     @property
     def entries(self) -> list[Entry]:
-        return list(self._entries.values())
+        """The entries listed and offered to new sessions (removed uploads left out)."""
+        return [e for e in self._entries.values() if e.id not in self._hidden]
 
     @property
     def ids(self) -> list[str]:
-        return list(self._entries)
+        return [i for i in self._entries if i not in self._hidden]
 
     def get(self, entry_id: str) -> Entry:
         try:
@@ -169,7 +188,7 @@ class Library:
             raise KeyError(f"no motion {entry_id!r} in the library") from None
 
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self._entries) - len(self._hidden)
 
     def __iter__(self) -> Iterator[Entry]:
         return iter(self.entries)
@@ -179,8 +198,9 @@ class Library:
 
     @property
     def content_key(self) -> str:
-        """A hash over every entry's id and content (and the preprocessing version):
-        engines key their own caches (transition tables, features) on it."""
+        """A hash over every entry's id and content (and the preprocessing version),
+        removed uploads still in use included: engines key their own caches (transition
+        tables, features) on it."""
         h = hashlib.sha256(f"v{PREPROCESS_VERSION}".encode())
         for entry in self._entries.values():
             h.update(b"\0" + entry.id.encode() + b"\0" + entry.content_hash.encode())
@@ -188,37 +208,142 @@ class Library:
 
     # ---------------------------------------------------------------- uploads
 
-    def add(self, name: str, text: str | bytes) -> Entry:
-        """Validate and store an uploaded BVH under uploads/<name>; returns its entry.
+    def add(self, name: str, text: str | bytes, owner: str = "") -> Entry:
+        """Validate and store an uploaded BVH; returns its entry (in this process: the
+        server parses in a worker process and calls `add_parsed`).
 
         Raises BvhError (a ValueError) if the text is not a readable BVH, ValueError if
-        there is no uploads folder. A name already taken gets a numeric suffix.
+        there is no uploads folder.
         """
-        if self.uploads_dir is None:
-            raise ValueError("this library has no uploads folder; pass uploads_dir=")
         data = text.encode("utf-8") if isinstance(text, str) else bytes(text)
         slug = _slug(name)
-        bvh.loads(data, path=f"{slug}.bvh")  # refuse bad uploads before storing anything
-        candidate, n = slug, 1
-        while (
-            UPLOAD_PREFIX + candidate in self._entries
-            or (self.uploads_dir / f"{candidate}.bvh").exists()
-        ):
-            n += 1
-            candidate = f"{slug}-{n}"
-        self.uploads_dir.mkdir(parents=True, exist_ok=True)
-        path = self.uploads_dir / f"{candidate}.bvh"
-        cache.atomic_write(path, data)
-        entry = self._load(UPLOAD_PREFIX + candidate, path, "upload", {}, raise_errors=True)
-        assert entry is not None
+        raw = bvh.loads(data, path=f"{slug}.bvh", name=slug)
+        motion, flags = preprocess(raw, None)
+        return self.add_parsed(name, data, motion, flags, owner)
+
+    def add_parsed(
+        self, name: str, data: bytes, motion: Motion, flags: dict[str, Any], owner: str = ""
+    ) -> Entry:
+        """Store an upload already parsed and preprocessed (by `preprocess`)."""
+        if self.uploads_dir is None:
+            raise ValueError("this library has no uploads folder; pass uploads_dir=")
+        digest = hashlib.sha256(data).hexdigest()
+        slug = _slug(name)
+        entry_id = f"{UPLOAD_PREFIX}{slug}-{digest[:12]}"
+        blob = self._blob_path(digest)
+        if not blob.is_file():
+            cache.atomic_write(blob, data)
+        record = self._uploads.get(entry_id)
+        if record is None or record.get("removed"):
+            # New, or uploaded again after its removal: the new uploader owns it.
+            record = {"hash": digest, "name": slug, "owner": owner, "removed": False}
+            self._uploads[entry_id] = record
+            self._write_index()
+        key = f"{digest}-p{PREPROCESS_VERSION}-tNone"
+        self._write_cache(key, motion.with_values(motion.values, name=slug), flags)
+        entry = self._make_entry(entry_id, blob, motion, digest, "upload", {}, flags, slug)
+        entry.owner = str(record.get("owner", ""))
+        self._entries[entry_id] = entry
+        self._hidden.discard(entry_id)
         return entry
 
     def remove(self, entry_id: str) -> None:
-        """Drop an entry; an upload's file is deleted, a library file is left on disk."""
+        """Hide an upload (a library file is only dropped from this process). Sessions
+        made from it still find it by `get`; `collect` deletes it once none does."""
         entry = self.get(entry_id)
-        del self._entries[entry_id]
-        if entry.source == "upload":
-            entry.path.unlink(missing_ok=True)
+        if entry_id in self._hidden:
+            raise KeyError(f"no motion {entry_id!r} in the library (already removed)")
+        if entry.source != "upload":
+            del self._entries[entry_id]
+            return
+        record = self._uploads.get(entry_id)
+        if record is None:  # an upload stored by an older server: its own file
+            record = self._uploads[entry_id] = {"legacy": str(entry.path)}
+        record["removed"] = True
+        self._write_index()
+        self._hidden.add(entry_id)
+
+    def is_removed(self, entry_id: str) -> bool:
+        return entry_id in self._hidden
+
+    def owner_of(self, entry_id: str) -> str:
+        return str(self._uploads.get(entry_id, {}).get("owner", ""))
+
+    def collect(self, referenced: set[str]) -> list[str]:
+        """Delete removed uploads no session refers to: their entry, their bytes (unless
+        another upload has the same bytes) and their parsed cache. Returns their ids."""
+        gone = [i for i in self._hidden if i not in referenced]
+        for entry_id in gone:
+            entry = self._entries.pop(entry_id)
+            self._hidden.discard(entry_id)
+            self._uploads.pop(entry_id, None)
+            still = any(e.content_hash == entry.content_hash for e in self._entries.values())
+            if not still:
+                entry.path.unlink(missing_ok=True)
+                for path in (self.cache_dir / "motions").glob(f"{entry.content_hash}-*.npz"):
+                    path.unlink(missing_ok=True)
+        if gone:
+            self._write_index()
+        return gone
+
+    @property
+    def all_entries(self) -> list[Entry]:
+        """Every entry sessions may refer to, removed uploads still in use included."""
+        return list(self._entries.values())
+
+    def content_key_for(self, ids: list[str] | tuple[str, ...]) -> str:
+        """content_key over the named entries only: what a cache of work on exactly
+        those clips is keyed on, so an unrelated upload does not invalidate it."""
+        h = hashlib.sha256(f"v{PREPROCESS_VERSION}".encode())
+        for entry_id in ids:
+            h.update(b"\0" + entry_id.encode() + b"\0" + self.get(entry_id).content_hash.encode())
+        return h.hexdigest()
+
+    def _blob_path(self, digest: str) -> Path:
+        assert self.uploads_dir is not None
+        return self.uploads_dir / "blobs" / f"{digest}.bvh"
+
+    def _index_path(self) -> Path:
+        assert self.uploads_dir is not None
+        return self.uploads_dir / INDEX_NAME
+
+    def _read_index(self) -> dict[str, dict[str, Any]]:
+        if self.uploads_dir is None:
+            return {}
+        path = self._index_path()
+        if not path.is_file():
+            return {}
+        try:
+            found = json.loads(path.read_text(encoding="utf-8")).get("uploads", {})
+        except (OSError, ValueError, AttributeError) as exc:
+            raise ValueError(
+                f"{path} is damaged ({exc}); restore it from a backup or move it away "
+                "(the uploads it lists then become unknown)"
+            ) from None
+        return {str(k): dict(v) for k, v in found.items() if isinstance(v, dict)}
+
+    def _write_index(self) -> None:
+        text = json.dumps({"version": 1, "uploads": self._uploads}, indent=1, sort_keys=True)
+        cache.atomic_write(self._index_path(), text.encode("utf-8"))
+
+    def _load_uploads(self) -> None:
+        assert self.uploads_dir is not None
+        for entry_id, record in sorted(self._uploads.items()):
+            if "legacy" in record:
+                continue
+            path = self._blob_path(str(record.get("hash", "")))
+            entry = self._load(entry_id, path, "upload", {}, name=str(record.get("name") or ""))
+            if entry is None:
+                continue
+            entry.owner = str(record.get("owner", ""))
+            if record.get("removed"):
+                self._hidden.add(entry_id)
+        # Uploads an older server stored as uploads/<name>.bvh: same ids as before.
+        for path in sorted(p for p in self.uploads_dir.glob("*") if p.suffix.lower() == ".bvh"):
+            entry_id = UPLOAD_PREFIX + path.stem
+            if self._uploads.get(entry_id, {}).get("removed"):
+                self._hidden.add(entry_id)
+            self._load(entry_id, path, "upload", {})
 
     # ---------------------------------------------------------------- loading
 
@@ -230,6 +355,7 @@ class Library:
         info: dict[str, Any],
         *,
         raise_errors: bool = False,
+        name: str = "",
     ) -> Entry | None:
         try:
             data = path.read_bytes()
@@ -244,15 +370,32 @@ class Library:
             motion, flags = cached
         else:
             try:
-                raw = bvh.loads(data, path=path, name=path.stem)
+                raw = bvh.loads(data, path=path, name=name or path.stem)
             except bvh.BvhError as exc:
                 if raise_errors:
                     raise
                 self.errors.append(LoadError(str(path), exc.line, exc.column, exc.reason))
                 return None
-            motion, flags = _preprocess(raw, force_tpose)
+            motion, flags = preprocess(raw, force_tpose)
             self._write_cache(key, motion, flags)
-        entry = Entry(
+        entry = self._make_entry(entry_id, path, motion, digest, source, info, flags, name)
+        self._entries[entry_id] = entry
+        return entry
+
+    @staticmethod
+    def _make_entry(
+        entry_id: str,
+        path: Path,
+        motion: Motion,
+        digest: str,
+        source: str,
+        info: dict[str, Any],
+        flags: dict[str, Any],
+        name: str = "",
+    ) -> Entry:
+        if name and motion.name != name:
+            motion = motion.with_values(motion.values, name=name)
+        return Entry(
             id=entry_id,
             path=path,
             motion=motion,
@@ -264,8 +407,6 @@ class Library:
             tpose_dropped=bool(flags["tpose_dropped"]),
             original_up_axis=str(flags["original_up_axis"]),
         )
-        self._entries[entry_id] = entry
-        return entry
 
     def _cache_path(self, key: str) -> Path:
         return self.cache_dir / "motions" / f"{key}.npz"
@@ -312,7 +453,7 @@ class Library:
         )
 
 
-def _preprocess(raw: Motion, force_tpose: object) -> tuple[Motion, dict[str, Any]]:
+def preprocess(raw: Motion, force_tpose: object = None) -> tuple[Motion, dict[str, Any]]:
     """T-pose dropped (as the manifest says, else as detected), then Y-up."""
     if force_tpose is None:
         drop = ops.has_tpose(raw)

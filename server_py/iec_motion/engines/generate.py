@@ -305,7 +305,10 @@ _PREPARED_MAX = 8
 def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joiner]:
     key = (
         str(getattr(library, "cache_dir", "")),
-        library.content_key,
+        # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
+        library.content_key_for(o["motion_ids"])
+        if hasattr(library, "content_key_for")
+        else library.content_key,
         tuple(o["motion_ids"]),
         o["metric"],
         o["blend_frames"],

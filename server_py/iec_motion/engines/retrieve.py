@@ -136,7 +136,8 @@ def _compute_index(
     clip_ids: list[str] = []
     clip_of, ranges, times, raw, clip_raw = [], [], [], [], []
     skipped: dict[str, str] = {}
-    for entry in library.entries:
+    # Removed uploads still in use count: a stored session searches what it was made with.
+    for entry in getattr(library, "all_entries", library.entries):
         motion = entry.motion
         if motion.num_frames < MIN_FRAMES:
             skipped[entry.id] = f"{motion.num_frames} frames; at least {MIN_FRAMES} needed"

@@ -1,24 +1,25 @@
 """The grpc.aio server: LibraryService and SessionService over the engines.
 
 This layer validates requests, checks tokens and secrets, maps errors to statuses and
-moves bytes; engine work and conversion run on a thread pool, off the event loop.
+moves bytes; engine work and conversion run on a thread pool, off the event loop, and
+uploads are parsed in worker processes (workers.py). What a request may cost is checked
+at the door (limits.py), streams are bounded (streams.py), errors mapped in errors.py,
+callers identified in auth.py.
 """
 
 from __future__ import annotations
 
 import asyncio
-import functools
-import hmac
-import ipaddress
 import json
 import logging
-import math
 import os
-from collections.abc import AsyncIterator, Awaitable, Callable
+import ssl
+import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
@@ -26,10 +27,12 @@ from grpc_reflection.v1alpha import reflection
 
 from .. import bvh
 from ..engines import ga
-from ..library import Library
+from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
-from . import convert
+from . import convert, limits, uploads
+from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
+from .errors import unary
 from .sessions import (
     Loaded,
     NotFoundError,
@@ -38,11 +41,22 @@ from .sessions import (
     Sessions,
 )
 from .store import Store
+from .streams import StreamGate
+from .workers import WorkerPool
 
 log = logging.getLogger("iec_motion.service")
 
 TOKEN_ENV = "IEC_MOTION_TOKEN"
 MiB = 1 << 20
+DAY = 86400.0
+#: Refs one ListSessions call may present (each can cost a session replay).
+MAX_LIST_REFS = 100
+
+__all__ = ["TOKEN_ENV", "Running", "ServerConfig", "StartError", "is_loopback", "start"]
+
+
+class StartError(Exception):
+    """The server cannot start as configured; one line saying what to do."""
 
 
 @dataclass
@@ -52,203 +66,120 @@ class ServerConfig:
     library_dir: Path | None = None  # None = the default library shipped in the package
     data_dir: Path = Path("iec-motion-data")
     cache_dir: Path | None = None  # None = data_dir / "cache"
-    token: str | None = None
+    tokens: Sequence[str] = ()
+    admin_tokens: Sequence[str] = ()
     tls_cert: Path | None = None
     tls_key: Path | None = None
-    max_upload_bytes: int = 16 * MiB
+    motion_limits: limits.MotionLimits = field(default_factory=limits.MotionLimits)
     max_sessions: int = 1000
+    max_sessions_per_client: int = 100
+    session_idle_days: float = 30.0
     cache_sessions: int = 128
+    max_streams: int = 256
+    max_streams_per_client: int = 32
+    stream_idle_s: float = 30.0
+    upload_workers: int = 1
     workers: int = max(2, min(8, os.cpu_count() or 2))
 
+    @property
+    def max_upload_bytes(self) -> int:
+        return self.motion_limits.max_bytes
+
     def check(self) -> None:
-        if not is_loopback(self.host) and not self.token:
+        for token in self.tokens:
+            check_token(token)
+        for token in self.admin_tokens:
+            check_token(token, "admin token")
+        if not is_loopback(self.host) and not (self.tokens or self.admin_tokens):
             raise ValueError(
-                f"binding {self.host!r} (not loopback) needs a token: pass --token or set "
-                f"{TOKEN_ENV}"
+                f"binding {limits.excerpt(self.host)} (not loopback: 127.0.0.0/8, ::1, "
+                f"localhost) needs a token: pass --token or set {TOKEN_ENV}"
             )
         if (self.tls_cert is None) != (self.tls_key is None):
             raise ValueError("TLS needs both --tls-cert and --tls-key")
         if self.max_upload_bytes <= 0 or self.max_sessions <= 0:
             raise ValueError("limits must be positive")
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-# ------------------------------------------------------------------ errors
-
-
-class ClientError(Exception):
-    def __init__(self, code: grpc.StatusCode, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-
-
-def _status(exc: BaseException) -> tuple[grpc.StatusCode, str]:
-    if isinstance(exc, ClientError):
-        return exc.code, str(exc)
-    if isinstance(exc, ga.PreconditionError):
-        return grpc.StatusCode.FAILED_PRECONDITION, str(exc)
-    if isinstance(exc, PermissionDeniedError):
-        return grpc.StatusCode.PERMISSION_DENIED, str(exc)
-    if isinstance(exc, ResourceExhaustedError):
-        return grpc.StatusCode.RESOURCE_EXHAUSTED, str(exc)
-    if isinstance(exc, (NotFoundError, ga.UnknownGenerationError, KeyError)):
-        return grpc.StatusCode.NOT_FOUND, str(exc.args[0] if exc.args else exc)
-    if isinstance(exc, ValueError):
-        return grpc.StatusCode.INVALID_ARGUMENT, str(exc)
-    log.exception("internal error", exc_info=exc)
-    return grpc.StatusCode.INTERNAL, f"internal error ({type(exc).__name__}: {exc}); logged"
-
-
-async def _abort(context: grpc.aio.ServicerContext, exc: BaseException) -> None:
-    code, message = _status(exc)
-    if isinstance(exc, bvh.BvhError) and exc.line is not None:
-        context.set_trailing_metadata(
-            (("bvh-line", str(exc.line)), ("bvh-column", str(exc.column or 0)))
-        )
-    await context.abort(code, message)
-
-
-R = TypeVar("R")
-
-
-def unary(
-    fn: Callable[[Any, Any, grpc.aio.ServicerContext], Awaitable[R]],
-) -> Callable[[Any, Any, grpc.aio.ServicerContext], Awaitable[R]]:
-    @functools.wraps(fn)
-    async def wrapper(self: Any, request: Any, context: grpc.aio.ServicerContext) -> R:
-        try:
-            return await fn(self, request, context)
-        except Exception as exc:  # noqa: BLE001 - every error gets a real status
-            await _abort(context, exc)
-            raise  # unreachable: abort raises
-
-    return wrapper
-
-
-def streaming(
-    fn: Callable[[Any, Any, grpc.aio.ServicerContext], AsyncIterator[R]],
-) -> Callable[[Any, Any, grpc.aio.ServicerContext], AsyncIterator[R]]:
-    @functools.wraps(fn)
-    async def wrapper(
-        self: Any, request: Any, context: grpc.aio.ServicerContext
-    ) -> AsyncIterator[R]:
-        try:
-            async for item in fn(self, request, context):
-                yield item
-        except Exception as exc:  # noqa: BLE001
-            await _abort(context, exc)
-
-    return wrapper
-
-
-# ------------------------------------------------------------------ auth
-
-
-class TokenInterceptor(grpc.aio.ServerInterceptor):
-    """Every call must carry `authorization: Bearer <token>` (compared in constant time)."""
-
-    def __init__(self, token: str) -> None:
-        self._expected = f"Bearer {token}".encode()
-
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler]],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler:
-        given = b""
-        for key, value in handler_call_details.invocation_metadata or ():
-            if key == "authorization":
-                given = value.encode() if isinstance(value, str) else bytes(value)
-        handler = await continuation(handler_call_details)
-        if hmac.compare_digest(given, self._expected):
-            return handler
-        message = (
-            "missing or wrong token: send metadata 'authorization: Bearer <token>' with "
-            "the server's token"
-        )
-        return _refusal(handler, grpc.StatusCode.UNAUTHENTICATED, message)
-
-
-def _refusal(
-    handler: grpc.RpcMethodHandler | None, code: grpc.StatusCode, message: str
-) -> grpc.RpcMethodHandler:
-    async def deny(request: Any, context: grpc.aio.ServicerContext) -> Any:
-        await context.abort(code, message)
-
-    async def deny_stream(request: Any, context: grpc.aio.ServicerContext) -> Any:
-        await context.abort(code, message)
-        yield  # pragma: no cover - makes this an async generator
-
-    if handler is None:
-        return grpc.unary_unary_rpc_method_handler(deny)
-    kw = dict(
-        request_deserializer=handler.request_deserializer,
-        response_serializer=handler.response_serializer,
-    )
-    if handler.request_streaming and handler.response_streaming:
-        return grpc.stream_stream_rpc_method_handler(deny_stream, **kw)
-    if handler.request_streaming:
-        return grpc.stream_unary_rpc_method_handler(deny, **kw)
-    if handler.response_streaming:
-        return grpc.unary_stream_rpc_method_handler(deny_stream, **kw)
-    return grpc.unary_unary_rpc_method_handler(deny, **kw)
+        if self.max_sessions_per_client <= 0 or not self.session_idle_days > 0:
+            raise ValueError("--max-sessions-per-client and --session-idle-days must be positive")
 
 
 def _max_frame_rate(value: float) -> float:
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(
-            f"max_frame_rate is {value}; give frames per second (> 0), or 0 for every frame"
-        )
-    return float(value)
+    return limits.check_frame_rate(value)
+
+
+def _motion_id(value: str) -> str:
+    limits.check_text("motion_id", value)
+    return value
 
 
 # ------------------------------------------------------------------ library
 
 
 class LibraryServicer(rpc.LibraryServiceServicer):
-    def __init__(self, library: Library, sessions: Sessions, config: ServerConfig) -> None:
+    def __init__(
+        self,
+        library: Library,
+        sessions: Sessions,
+        config: ServerConfig,
+        tokens: Tokens,
+        pool: WorkerPool,
+        gate: StreamGate,
+    ) -> None:
         self.library = library
         self.sessions = sessions
         self.config = config
+        self.tokens = tokens
+        self.pool = pool
+        self.gate = gate
         self._lock = asyncio.Lock()
+
+    def _info(self, entry: Entry, caller: Caller) -> pb.MotionInfo:
+        info = convert.motion_info(entry)
+        info.content_hash = entry.content_hash
+        info.owned_by_caller = (
+            entry.source == "upload" and bool(entry.owner) and (entry.owner == caller.identity)
+        )
+        return info
+
+    def _visible(self, motion_id: str) -> Entry:
+        entry = self.library.get(_motion_id(motion_id))
+        if self.library.is_removed(entry.id):
+            raise NotFoundError(f"no motion {limits.excerpt(motion_id)} in the library (removed)")
+        return entry
 
     @unary
     async def ListMotions(
         self, request: pb.ListMotionsRequest, context: grpc.aio.ServicerContext
     ) -> pb.ListMotionsResponse:
-        return pb.ListMotionsResponse(motions=[convert.motion_info(e) for e in self.library])
+        caller = self.tokens.caller(context)
+        return pb.ListMotionsResponse(motions=[self._info(e, caller) for e in self.library])
 
     @unary
     async def GetMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.MotionInfo:
-        return convert.motion_info(self.library.get(request.motion_id))
+        return self._info(self._visible(request.motion_id), self.tokens.caller(context))
 
-    @streaming
+    @unary
     async def StreamMotion(
         self, request: pb.StreamMotionRequest, context: grpc.aio.ServicerContext
-    ) -> AsyncIterator[pb.MotionChunk]:
-        entry = self.library.get(request.motion_id)
+    ) -> None:
+        entry = self._visible(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
-        wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
-        header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
-        for chunk in convert.motion_chunks(
-            wire,
-            header,
-            index=0,
-            count=1,
-            generation_id=0,
-            max_frames=request.max_frames_per_chunk,
-        ):
-            yield chunk
+        async with self.gate.slot(self.tokens.caller(context)):
+            wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
+            header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
+            await self.gate.send(
+                context,
+                convert.motion_chunks(
+                    wire,
+                    header,
+                    index=0,
+                    count=1,
+                    generation_id=0,
+                    max_frames=request.max_frames_per_chunk,
+                ),
+            )
 
     @unary
     async def UploadMotion(
@@ -262,31 +193,56 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             )
         if not request.bvh.strip():
             raise ValueError("the upload is empty: send the BVH file's bytes in 'bvh'")
+        limits.check_text("name", request.name)
+        caller = self.tokens.caller(context)
         name = request.name or "upload"
+        data = bytes(request.bvh)
+        # Parsed in a worker process: seconds and gigabytes for a big file, none of it
+        # on this process's event loop or GIL.
+        motion, flags = uploads.unpack(
+            await self.pool.run(uploads.parse_upload, data, name, self.config.motion_limits)
+        )
         async with self._lock:
-            entry = await self.sessions.run(self.library.add, name, request.bvh)
-        return convert.motion_info(entry)
+            entry = await self.sessions.run(
+                self.library.add_parsed, name, data, motion, flags, caller.identity
+            )
+        return self._info(entry, caller)
 
     @unary
     async def RemoveMotion(
         self, request: pb.RemoveMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.RemoveMotionResponse:
-        entry = self.library.get(request.motion_id)
+        entry = self._visible(request.motion_id)
         if entry.source != "upload":
             raise ga.PreconditionError(
                 f"{entry.id!r} is part of the server's library; only uploads can be removed"
             )
+        caller = self.tokens.caller(context)
+        if not caller.admin and entry.owner != caller.identity:
+            raise PermissionDeniedError(
+                f"{entry.id!r} was uploaded by another client; only its uploader (the same "
+                "token) or an admin token may remove it"
+            )
         async with self._lock:
             await self.sessions.run(self.library.remove, entry.id)
+            await collect_uploads(self.sessions, self.library)
         return pb.RemoveMotionResponse()
 
     @unary
     async def ExportMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
-        entry = self.library.get(request.motion_id)
+        entry = self._visible(request.motion_id)
         text = await self.sessions.run(bvh.dumps, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
+
+
+async def collect_uploads(sessions: Sessions, library: Library) -> None:
+    """Delete removed uploads no stored session refers to (their bytes, their cache)."""
+    referenced = await sessions.run(sessions.referenced_motions)
+    gone = await sessions.run(library.collect, referenced)
+    if gone:
+        log.info("uploads collected: %s", ", ".join(gone))
 
 
 # ------------------------------------------------------------------ sessions
@@ -337,13 +293,39 @@ def session_state(loaded: Loaded, current_labels: list[str]) -> pb.SessionState:
     return state
 
 
+def _named_motions(kind: str, options: dict[str, Any]) -> list[str]:
+    if kind == "edit":
+        return [str(options.get("motion_id", ""))]
+    key = "motion_ids" if kind == "generate" else "entries"
+    return [str(x) for x in options.get(key, [])]
+
+
+def _check_ref(session_id: str, secret: str) -> None:
+    if len(session_id) > limits.MAX_TEXT_CHARS:
+        raise NotFoundError(f"no session {limits.excerpt(session_id)}")
+    if len(secret) > limits.MAX_TEXT_CHARS:
+        raise PermissionDeniedError("the secret is far longer than any this server issues")
+
+
 class SessionServicer(rpc.SessionServiceServicer):
-    def __init__(self, sessions: Sessions) -> None:
+    def __init__(
+        self, sessions: Sessions, library: Library, tokens: Tokens, gate: StreamGate
+    ) -> None:
         self.sessions = sessions
+        self.library = library
+        self.tokens = tokens
+        self.gate = gate
 
     async def _state(self, loaded: Loaded) -> pb.SessionState:
         labels = await self.sessions.labels(loaded, loaded.engine.evolution.current)
         return session_state(loaded, labels)
+
+    def _owner_key(self, caller: Caller) -> str | None:
+        """Who may reach a session without its secret: an admin any, a token client its
+        own; a peer identity is shared (all of loopback), so it always needs the secret."""
+        if caller.admin:
+            return "*"
+        return caller.identity if caller.by_token else None
 
     @unary
     async def CreateSession(
@@ -353,9 +335,19 @@ class SessionServicer(rpc.SessionServiceServicer):
         if kind is None:
             raise ValueError("engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE")
         options = convert.engine_options(request, kind)
+        limits.check_options(type(getattr(request, kind)).__name__, options)
         overrides = convert.ga_overrides(request.ga)
+        limits.check_options("GaOptions", overrides)
+        for motion_id in _named_motions(kind, options):
+            if self.library.is_removed(motion_id):
+                raise NotFoundError(
+                    f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
+                )
         seed = request.seed if request.HasField("seed") else None
-        loaded, secret = await self.sessions.create(kind, options, overrides, seed)
+        caller = self.tokens.caller(context)
+        loaded, secret = await self.sessions.create(
+            kind, options, overrides, seed, owner=caller.identity
+        )
         return pb.CreateSessionResponse(session=await self._state(loaded), secret=secret)
 
     @unary
@@ -370,8 +362,28 @@ class SessionServicer(rpc.SessionServiceServicer):
         self, request: pb.ListSessionsRequest, context: grpc.aio.ServicerContext
     ) -> pb.ListSessionsResponse:
         out = pb.ListSessionsResponse()
+        if len(request.sessions) > MAX_LIST_REFS:
+            raise limits.CostError(
+                f"{len(request.sessions)} session refs; at most {MAX_LIST_REFS} a call "
+                "(ask again for the rest)"
+            )
+        if not request.sessions:
+            # No refs: a token client's own sessions (ids and options, no secrets).
+            caller = self.tokens.caller(context)
+            if caller.by_token:
+                for row in await self.sessions.owned(caller.identity, MAX_LIST_REFS):
+                    out.sessions.append(
+                        pb.SessionState(
+                            session_id=row.id,
+                            engine=convert.ENGINE_ENUMS[row.kind],
+                            seed=row.seed,
+                            created_at=row.created_at,
+                        )
+                    )
+            return out
         for ref in request.sessions:
             try:
+                _check_ref(ref.session_id, ref.secret)
                 loaded = await self.sessions.get(ref.session_id, ref.secret)
             except (NotFoundError, PermissionDeniedError, ValueError):
                 continue  # a client sees only sessions it holds the secret of
@@ -382,38 +394,57 @@ class SessionServicer(rpc.SessionServiceServicer):
     async def DeleteSession(
         self, request: pb.SessionRef, context: grpc.aio.ServicerContext
     ) -> pb.DeleteSessionResponse:
-        await self.sessions.delete(request.session_id, request.secret)
+        _check_ref(request.session_id, request.secret)
+        owner = self._owner_key(self.tokens.caller(context))
+        await self.sessions.delete(request.session_id, request.secret, owner)
+        await collect_uploads(self.sessions, self.library)
         return pb.DeleteSessionResponse()
 
-    @streaming
+    @unary
     async def StreamGeneration(
         self, request: pb.StreamGenerationRequest, context: grpc.aio.ServicerContext
-    ) -> AsyncIterator[pb.MotionChunk]:
+    ) -> None:
+        _check_ref(request.session_id, request.secret)
         gen = request.generation_id if request.HasField("generation_id") else None
         rate = _max_frame_rate(request.max_frame_rate)
-        _, gen_id, cands, wires = await self.sessions.candidates(
-            request.session_id, request.secret, gen, rate
-        )
-        for index, (cand, wire) in enumerate(zip(cands, wires, strict=True)):
-            for chunk in convert.motion_chunks(
-                wire,
-                convert.candidate_header(cand),
-                index=index,
-                count=len(cands),
-                generation_id=gen_id,
-                max_frames=request.max_frames_per_chunk,
-            ):
-                yield chunk
+        async with self.gate.slot(self.tokens.caller(context)):
+            _, gen_id, cands, wires = await self.sessions.candidates(
+                request.session_id, request.secret, gen, rate
+            )
+
+            def chunks() -> Any:
+                for index, (cand, wire) in enumerate(zip(cands, wires, strict=True)):
+                    yield from convert.motion_chunks(
+                        wire,
+                        convert.candidate_header(cand),
+                        index=index,
+                        count=len(cands),
+                        generation_id=gen_id,
+                        max_frames=request.max_frames_per_chunk,
+                    )
+
+            await self.gate.send(context, chunks())
 
     @unary
     async def Rate(
         self, request: pb.RateRequest, context: grpc.aio.ServicerContext
     ) -> pb.GenerationInfo:
+        _check_ref(request.session_id, request.secret)
+        limits.check_text("request_id", request.request_id)
+        if len(request.scores) + len(request.levels) > limits.MAX_LIST:
+            raise limits.CostError(f"more than {limits.MAX_LIST} ratings")
         row = await self.sessions.authorise(request.session_id, request.secret)
         loaded = await self.sessions.get(row.id, request.secret)
         ratings = convert.ratings(row.kind, loaded.engine.rating_kind, request)
+        remaining = context.time_remaining()
+        deadline = None if remaining is None else time.monotonic() + remaining
         loaded, new_id, labels = await self.sessions.rate(
-            request.session_id, request.secret, request.generation_id, ratings
+            request.session_id,
+            request.secret,
+            request.generation_id,
+            ratings,
+            request_id=request.request_id,
+            deadline=deadline,
         )
         return generation_info(loaded, new_id, labels)
 
@@ -421,6 +452,7 @@ class SessionServicer(rpc.SessionServiceServicer):
     async def Branch(
         self, request: pb.BranchRequest, context: grpc.aio.ServicerContext
     ) -> pb.GenerationInfo:
+        _check_ref(request.session_id, request.secret)
         loaded, new_id, labels = await self.sessions.branch(
             request.session_id, request.secret, request.generation_id
         )
@@ -430,6 +462,7 @@ class SessionServicer(rpc.SessionServiceServicer):
     async def ExportCandidate(
         self, request: pb.CandidateRef, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
+        _check_ref(request.session_id, request.secret)
         filename, text = await self.sessions.export(
             request.session_id, request.secret, request.generation_id, request.candidate_index
         )
@@ -447,49 +480,123 @@ class Running:
     health: health.aio.HealthServicer
     executor: ThreadPoolExecutor
     store: Store
+    pool: WorkerPool
+    tasks: list[asyncio.Task[None]] = field(default_factory=list)
 
     async def stop(self, grace: float | None = 1.0) -> None:
+        for task in self.tasks:
+            task.cancel()
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace)
+        self.pool.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
         self.store.close()
 
 
 def load_library(config: ServerConfig) -> Library:
-    uploads = config.data_dir / "uploads"
+    uploads_dir = config.data_dir / "uploads"
     cache = config.cache_dir or config.data_dir / "cache"
     if config.library_dir is None:
-        return Library.default(uploads_dir=uploads, cache_dir=cache)
-    return Library(config.library_dir, uploads_dir=uploads, cache_dir=cache)
+        return Library.default(uploads_dir=uploads_dir, cache_dir=cache)
+    return Library(config.library_dir, uploads_dir=uploads_dir, cache_dir=cache)
+
+
+def _check_data_dir(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StartError(f"cannot create the data dir {path}: {exc.strerror or exc}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise StartError(
+            f"the data dir {path} is not writable by this user: give the server a "
+            "writable --data-dir"
+        )
+
+
+def _tls_credentials(config: ServerConfig) -> grpc.ServerCredentials | None:
+    if config.tls_cert is None or config.tls_key is None:
+        return None
+    try:
+        cert, key = config.tls_cert.read_bytes(), config.tls_key.read_bytes()
+    except OSError as exc:
+        raise StartError(f"cannot read the TLS files: {exc}") from None
+    # gRPC only reports a bad pair as "Failed to bind": check it with ssl first.
+    try:
+        ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(
+            config.tls_cert, config.tls_key
+        )
+    except (ssl.SSLError, ValueError) as exc:
+        raise StartError(
+            f"--tls-cert {config.tls_cert} and --tls-key {config.tls_key} are not a "
+            f"certificate and its private key in PEM ({getattr(exc, 'reason', None) or exc})"
+        ) from None
+    return grpc.ssl_server_credentials([(key, cert)])
+
+
+async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> None:
+    while True:
+        try:
+            gone = await sessions.expire(idle_s)
+            if gone:
+                log.info("expired %d idle sessions", len(gone))
+                await collect_uploads(sessions, library)
+        except Exception:  # noqa: BLE001 - a failed sweep is retried next time
+            log.exception("session expiry failed")
+        await asyncio.sleep(min(3600.0, max(1.0, idle_s / 10)))
 
 
 async def start(config: ServerConfig, library: Library | None = None) -> Running:
+    """Start serving. Any configuration or environment problem is StartError (or
+    ValueError for a bad option) with a one-line message."""
     config.check()
-    config.data_dir.mkdir(parents=True, exist_ok=True)
+    _check_data_dir(config.data_dir)
+    creds = _tls_credentials(config)
+    try:
+        store = Store(config.data_dir / "sessions.sqlite3")
+    except Exception as exc:  # StoreError: already one clear line
+        raise StartError(str(exc)) from None
     executor = ThreadPoolExecutor(max_workers=config.workers, thread_name_prefix="engine")
     loop = asyncio.get_running_loop()
-    if library is None:
-        library = await loop.run_in_executor(executor, load_library, config)
+    try:
+        if library is None:
+            library = await loop.run_in_executor(executor, load_library, config)
+    except (OSError, ValueError) as exc:
+        store.close()
+        executor.shutdown()
+        raise StartError(f"cannot load the motion library: {exc}") from None
     for err in library.errors:
         log.warning("library: skipped %s", err)
-    store = Store(config.data_dir / "sessions.sqlite3")
     sessions = Sessions(
         library,
         store,
         executor,
         max_sessions=config.max_sessions,
+        max_sessions_per_client=config.max_sessions_per_client,
         cache_size=config.cache_sessions,
     )
+    pool = WorkerPool(workers=config.upload_workers)
+    tokens = Tokens(config.tokens, config.admin_tokens)
+    gate = StreamGate(config.max_streams, config.max_streams_per_client, config.stream_idle_s)
     limit = config.max_upload_bytes + MiB  # room for the other fields of the request
     options = [
         ("grpc.max_receive_message_length", limit),
         ("grpc.max_send_message_length", 256 * MiB),
         ("grpc.so_reuseport", 0),
+        # Metadata up to 64 KiB reaches the token check (an over-long token is then
+        # UNAUTHENTICATED, not gRPC's RESOURCE_EXHAUSTED "metadata size exceeds").
+        ("grpc.max_metadata_size", 64 * 1024),
+        ("grpc.absolute_max_metadata_size", 64 * 1024),
+        ("grpc.max_concurrent_streams", 64),  # per connection
+        ("grpc.max_connection_idle_ms", 10 * 60 * 1000),
+        ("grpc.http2.max_pings_without_data", 0),
     ]
-    interceptors = [TokenInterceptor(config.token)] if config.token else []
-    server = grpc.aio.server(options=options, interceptors=interceptors)
-    rpc.add_LibraryServiceServicer_to_server(LibraryServicer(library, sessions, config), server)
-    rpc.add_SessionServiceServicer_to_server(SessionServicer(sessions), server)
+    server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
+    rpc.add_LibraryServiceServicer_to_server(
+        LibraryServicer(library, sessions, config, tokens, pool, gate), server
+    )
+    rpc.add_SessionServiceServicer_to_server(
+        SessionServicer(sessions, library, tokens, gate), server
+    )
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     names = [
@@ -502,16 +609,29 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     address = f"{config.host}:{config.port}"
     if ":" in config.host and not config.host.startswith("["):
         address = f"[{config.host}]:{config.port}"
-    if config.tls_cert is not None and config.tls_key is not None:
-        creds = grpc.ssl_server_credentials(
-            [(config.tls_key.read_bytes(), config.tls_cert.read_bytes())]
+    try:
+        port = (
+            server.add_secure_port(address, creds)
+            if creds is not None
+            else server.add_insecure_port(address)
         )
-        port = server.add_secure_port(address, creds)
-    else:
-        port = server.add_insecure_port(address)
+    except RuntimeError:
+        port = 0
     if port == 0:
-        raise OSError(f"cannot bind {address}")
+        store.close()
+        executor.shutdown()
+        pool.close()
+        raise StartError(
+            f"cannot listen on {address}: the port is in use, or the address is not one of "
+            "this machine's"
+        )
     await server.start()
+    await pool.warm()
+    running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    idle_s = config.session_idle_days * DAY
+    await sessions.expire(idle_s)
+    await collect_uploads(sessions, library)
+    running.tasks.append(asyncio.create_task(_expire_loop(sessions, library, idle_s)))
     for name in names[:2] + [""]:
         await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
-    return Running(server, port, sessions, health_servicer, executor, store)
+    return running

@@ -13,6 +13,7 @@ import asyncio
 import hashlib
 import hmac
 import secrets
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -23,7 +24,7 @@ from .. import bvh
 from ..engines import base, ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Library
-from . import convert
+from . import convert, limits
 from .store import SessionRow, Store
 
 T = TypeVar("T")
@@ -39,6 +40,10 @@ class PermissionDeniedError(Exception):
 
 class ResourceExhaustedError(Exception):
     """A configured limit was reached (RESOURCE_EXHAUSTED)."""
+
+
+class DeadlineError(Exception):
+    """The client's deadline passed before the work was stored (DEADLINE_EXCEEDED)."""
 
 
 class _Tainted(Exception):
@@ -101,13 +106,16 @@ class Sessions:
         executor: Executor,
         *,
         max_sessions: int = 1000,
+        max_sessions_per_client: int = 100,
         cache_size: int = 128,
     ) -> None:
         self.library = library
         self.store = store
         self.executor = executor
         self.max_sessions = max_sessions
+        self.max_sessions_per_client = max_sessions_per_client
         self.cache_size = cache_size
+        self._touched: dict[str, float] = {}
         self._cache: OrderedDict[str, Loaded] = OrderedDict()
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
@@ -120,20 +128,65 @@ class Sessions:
 
     # ------------------------------------------------------------ access
 
-    async def authorise(self, session_id: str, secret: str) -> SessionRow:
+    async def authorise(self, session_id: str, secret: str, owner: str | None = None) -> SessionRow:
+        """The session's row if `secret` is its secret. `owner`: an identity allowed in
+        without the secret (a token client's own session, or an admin's "*")."""
         if not session_id:
             raise ValueError("session_id is empty")
+        # Ids this server issues are 22 characters: a longer one is unknown without a
+        # lookup, and is never quoted back whole.
+        if len(session_id) > limits.MAX_TEXT_CHARS or len(secret) > limits.MAX_TEXT_CHARS:
+            raise NotFoundError(f"no session {limits.excerpt(session_id)}")
         loaded = self._cache.get(session_id)
         row = loaded.row if loaded is not None else await self.run(self.store.row, session_id)
         if row is None:
-            raise NotFoundError(f"no session {session_id!r} (deleted, or never created here)")
+            raise NotFoundError(
+                f"no session {limits.excerpt(session_id)} (deleted, expired, or never created here)"
+            )
+        if not secret and owner is not None and (owner == "*" or owner == row.owner):
+            return row
         # Constant time: a client must not learn a secret byte by byte from timings.
         if not hmac.compare_digest(secret_hash(secret), row.secret_sha256):
             raise PermissionDeniedError(
-                f"wrong or missing secret for session {session_id!r}; use the secret "
-                "CreateSession returned"
+                f"wrong or missing secret for session {limits.excerpt(session_id)}; use the "
+                "secret CreateSession returned"
             )
+        self._touch(row.id)
         return row
+
+    def _touch(self, session_id: str) -> None:
+        """Note a use for idle expiry; stored at most once an hour a session."""
+        now = time.time()
+        if now - self._touched.get(session_id, 0.0) < 3600:
+            return
+        self._touched[session_id] = now
+        if len(self._touched) > 100_000:
+            self._touched.clear()
+        self.executor.submit(self.store.touch, session_id, now)
+
+    async def expire(self, idle_seconds: float) -> list[str]:
+        """Delete sessions idle longer than `idle_seconds` (not those in use now)."""
+        gone = await self.run(self.store.expire, time.time() - idle_seconds)
+        for session_id in gone:
+            self.forget(session_id)
+            self._locks.pop(session_id, None)
+        return gone
+
+    async def owned(self, owner: str, limit: int) -> list[SessionRow]:
+        return await self.run(self.store.owned, owner, limit)
+
+    def referenced_motions(self) -> set[str]:
+        """Library ids any stored session was made from (blocking: the executor)."""
+        out: set[str] = set()
+        for head in self.store.heads():
+            options = head.get("engine_options", {})
+            for key in ("motion_ids", "entries"):
+                value = options.get(key)
+                if isinstance(value, list):
+                    out.update(str(v) for v in value)
+            if isinstance(options.get("motion_id"), str):
+                out.add(options["motion_id"])
+        return out
 
     async def _loaded(self, row: SessionRow) -> Loaded:
         """The session's engine, restored from the store if needed. Call under its lock."""
@@ -165,24 +218,36 @@ class Sessions:
     # ------------------------------------------------------------ operations
 
     async def create(
-        self, kind: str, options: dict[str, Any], ga_overrides: dict[str, Any], seed: int | None
+        self,
+        kind: str,
+        options: dict[str, Any],
+        ga_overrides: dict[str, Any],
+        seed: int | None,
+        owner: str = "",
     ) -> tuple[Loaded, str]:
         if seed is None:
             seed = secrets.randbits(63)
         async with self._create_lock:
+            if await self.run(self.store.count_owned, owner) >= self.max_sessions_per_client:
+                raise ResourceExhaustedError(
+                    f"this client holds its limit of {self.max_sessions_per_client} sessions; "
+                    "delete some (DeleteSession; ListSessions with no refs lists a token "
+                    "client's own) or wait for idle ones to expire"
+                )
             if await self.run(self.store.count) >= self.max_sessions:
                 raise ResourceExhaustedError(
                     f"this server holds its limit of {self.max_sessions} sessions; delete "
-                    "some (DeleteSession) or start it with a larger --max-sessions"
+                    "some (DeleteSession), wait for idle ones to expire, or start it with a "
+                    "larger --max-sessions"
                 )
             engine = await self.run(base.create, kind, self.library, options, ga_overrides, seed)
             session_id = secrets.token_urlsafe(16)
             secret = secrets.token_urlsafe(32)
             state = engine.state()
             created = await self.run(
-                self.store.create, session_id, kind, secret_hash(secret), state
+                self.store.create, session_id, kind, secret_hash(secret), state, owner
             )
-        row = SessionRow(session_id, kind, secret_hash(secret), created, int(engine.seed))
+        row = SessionRow(session_id, kind, secret_hash(secret), created, int(engine.seed), owner)
         loaded = Loaded(row, engine)
         self._remember(loaded)
         return loaded, secret
@@ -192,8 +257,8 @@ class Sessions:
         async with self.lock(session_id):
             return await self._loaded(row)
 
-    async def delete(self, session_id: str, secret: str) -> None:
-        await self.authorise(session_id, secret)
+    async def delete(self, session_id: str, secret: str, owner: str | None = None) -> None:
+        await self.authorise(session_id, secret, owner)
         async with self.lock(session_id):
             await self.run(self.store.delete, session_id)
             self.forget(session_id)
@@ -216,19 +281,50 @@ class Sessions:
             return loaded, gen_id, cands, wires
 
     async def rate(
-        self, session_id: str, secret: str, generation_id: int, ratings: list[Any]
+        self,
+        session_id: str,
+        secret: str,
+        generation_id: int,
+        ratings: list[Any],
+        request_id: str = "",
+        deadline: float | None = None,
     ) -> tuple[Loaded, int, list[str]]:
         """Rate, store (committed), then build and convert the next generation, which the
         client streams right after: one job on the executor, so a Rate waits in the
-        executor's queue once, not once per step behind every other session's steps."""
+        executor's queue once, not once per step behind every other session's steps.
+
+        `request_id`: a Rate already stored under it answers with what it produced (a
+        retry after a lost reply). `deadline` (time.monotonic()): past it, the Rate is
+        not stored and the caller gets DeadlineError, so a client told DEADLINE_EXCEEDED
+        by this server knows nothing changed."""
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             loaded = await self._loaded(row)
             engine = loaded.engine
+            if request_id:
+                done = await self.run(self.store.rate_request, session_id, request_id)
+                if done is not None:
+                    rated, produced = done
+                    if rated != generation_id:
+                        raise ValueError(
+                            f"request_id {limits.excerpt(request_id)} was used to rate "
+                            f"generation {rated}, not {generation_id}; use a new id per Rate"
+                        )
+                    labels = await self.run(self._prepared, loaded, produced)
+                    return loaded, produced, labels
+            request = None
 
             def work() -> tuple[int, list[str]]:
+                nonlocal request
                 new_id = engine.rate(generation_id, ratings)
-                self._store_or_taint(session_id, engine, [generation_id, new_id])
+                if deadline is not None and time.monotonic() > deadline:
+                    raise DeadlineError(
+                        "the call's deadline passed before the rating was stored; nothing "
+                        "was stored: rate again"
+                    )
+                if request_id:
+                    request = (request_id, generation_id, new_id)
+                self._store_or_taint(session_id, engine, [generation_id, new_id], request)
                 return new_id, self._prepared(loaded, new_id)
 
             new_id, labels = await self._engine_job(session_id, work)
@@ -250,9 +346,15 @@ class Sessions:
             new_id, labels = await self._engine_job(session_id, work)
             return loaded, new_id, labels
 
-    def _store_or_taint(self, session_id: str, engine: EngineSession, gens: list[int]) -> None:
+    def _store_or_taint(
+        self,
+        session_id: str,
+        engine: EngineSession,
+        gens: list[int],
+        request: tuple[str, int, int] | None = None,
+    ) -> None:
         try:
-            self.store.update(session_id, engine.state(), gens)
+            self.store.update(session_id, engine.state(), gens, request)
         except BaseException as exc:
             raise _Tainted(exc) from exc
 

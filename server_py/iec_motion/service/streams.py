@@ -1,0 +1,74 @@
+"""Server-streaming calls with bounded cost: how many run, and how long one may stall.
+
+A stream holds its candidates' bytes (and gRPC's buffers) until it ends, so a client that
+opens streams and never reads pins memory. Three bounds:
+
+- at most `max_streams` streams at once, and `max_streams_per_client` per client
+  identity; the next is RESOURCE_EXHAUSTED at once (never queued);
+- each message is handed to gRPC with `context.write` and must be taken within
+  `idle_timeout_s` (the client reading, HTTP/2 flow control letting it through): a
+  stream whose client stopped reading is ended with DEADLINE_EXCEEDED and its memory
+  freed;
+- per connection, gRPC's own `max_concurrent_streams` and an idle-connection timeout
+  (set in server.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections import Counter
+from collections.abc import AsyncIterator, Iterable
+from typing import Any
+
+import grpc
+
+from .auth import Caller
+from .sessions import ResourceExhaustedError
+
+
+class StalledError(Exception):
+    """The client stopped reading its stream."""
+
+
+class StreamGate:
+    def __init__(
+        self, max_streams: int = 256, max_streams_per_client: int = 32, idle_timeout_s: float = 30.0
+    ) -> None:
+        self.max_streams = max_streams
+        self.max_streams_per_client = max_streams_per_client
+        self.idle_timeout_s = idle_timeout_s
+        self._open: Counter[str] = Counter()
+
+    @property
+    def open(self) -> int:
+        return sum(self._open.values())
+
+    @contextlib.asynccontextmanager
+    async def slot(self, caller: Caller) -> AsyncIterator[None]:
+        if self.open >= self.max_streams:
+            raise ResourceExhaustedError(
+                f"this server already sends {self.max_streams} streams; retry when one ends"
+            )
+        if self._open[caller.identity] >= self.max_streams_per_client:
+            raise ResourceExhaustedError(
+                f"this client already has {self.max_streams_per_client} streams open; read "
+                "or cancel one first"
+            )
+        self._open[caller.identity] += 1
+        try:
+            yield
+        finally:
+            self._open[caller.identity] -= 1
+            if self._open[caller.identity] <= 0:
+                del self._open[caller.identity]
+
+    async def send(self, context: grpc.aio.ServicerContext, messages: Iterable[Any]) -> None:
+        """Write each message, ending the call if one is not taken in time."""
+        for message in messages:
+            try:
+                await asyncio.wait_for(context.write(message), self.idle_timeout_s)
+            except TimeoutError:
+                raise StalledError(
+                    f"the client read nothing for {self.idle_timeout_s:g} s; stream ended"
+                ) from None
