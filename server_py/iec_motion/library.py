@@ -277,11 +277,13 @@ class Library:
             entry = self._entries.pop(entry_id)
             self._hidden.discard(entry_id)
             self._uploads.pop(entry_id, None)
-            still = any(e.content_hash == entry.content_hash for e in self._entries.values())
+            still = any(e.path == entry.path for e in self._entries.values())
             if not still:
                 entry.path.unlink(missing_ok=True)
+                shared = any(e.content_hash == entry.content_hash for e in self._entries.values())
                 for path in (self.cache_dir / "motions").glob(f"{entry.content_hash}-*.npz"):
-                    path.unlink(missing_ok=True)
+                    if not shared:  # a library file with the same bytes uses it
+                        path.unlink(missing_ok=True)
         if gone:
             self._write_index()
         return gone

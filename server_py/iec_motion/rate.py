@@ -32,6 +32,8 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
+import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,20 +133,31 @@ class Profiler:
 class Api:
     """Stubs plus the call metadata (token)."""
 
-    def __init__(self, address: str, token: str | None = None, channel: Any = None) -> None:
+    def __init__(
+        self,
+        address: str,
+        token: str | None = None,
+        channel: Any = None,
+        tls: Any = None,
+    ) -> None:
+        """`tls`: grpc.ssl_channel_credentials (see `tls_credentials`), else plaintext."""
         import grpc
 
         from .proto import iec_motion_pb2 as pb
         from .proto import iec_motion_pb2_grpc as rpc
 
         self.pb = pb
-        self.channel = channel or grpc.insecure_channel(
-            address,
-            options=[
-                ("grpc.max_receive_message_length", 256 << 20),
-                ("grpc.max_send_message_length", 64 << 20),
-            ],
-        )
+        options = [
+            ("grpc.max_receive_message_length", 256 << 20),
+            ("grpc.max_send_message_length", 64 << 20),
+        ]
+        if channel is None:
+            channel = (
+                grpc.secure_channel(address, tls, options=options)
+                if tls is not None
+                else grpc.insecure_channel(address, options=options)
+            )
+        self.channel = channel
         self.md = (("authorization", f"Bearer {token}"),) if token else ()
         self.library = rpc.LibraryServiceStub(self.channel)
         self.sessions = rpc.SessionServiceStub(self.channel)
@@ -170,11 +183,12 @@ class LibraryProfile:
     scale: np.ndarray
 
     @classmethod
-    def fetch(cls, api: Api, profiler: Profiler) -> LibraryProfile:
-        ids = [
-            m.id
-            for m in api.library.ListMotions(api.pb.ListMotionsRequest(), metadata=api.md).motions
-        ]
+    def fetch(cls, api: Api, profiler: Profiler, also: Sequence[str] = ()) -> LibraryProfile:
+        """The server's own library (not every client's uploads: a rater must not pay
+        for others' big files), plus the motions named in `also`."""
+        motions = api.library.ListMotions(api.pb.ListMotionsRequest(), metadata=api.md).motions
+        ids = [m.id for m in motions if not m.uploaded]
+        ids += [m for m in also if m not in ids]
         feats = {}
         for motion_id in ids:
             try:
@@ -359,12 +373,15 @@ def run(
     ids = [m.id for m in api.library.ListMotions(pb.ListMotionsRequest(), metadata=api.md).motions]
     created = api.sessions.CreateSession(session_request(api, s, ids), metadata=api.md)
     sid, secret, state = created.session.session_id, created.secret, created.session
+    # Before anything else can fail: with these, an interrupted run's session can still
+    # be deleted (DeleteSession), or reached, by whoever ran it.
+    print(f"iec-motion rate: session {sid} secret {secret}", file=sys.stderr, flush=True)
     target: Target
     if s.engine == "edit":
         weights = None if s.target is None else [float(x) for x in s.target.split(",")]
         target = edit_target(api, state, weights, s.seed)
     else:
-        profile = profile or LibraryProfile.fetch(api, profiler)
+        profile = profile or LibraryProfile.fetch(api, profiler, [s.target] if s.target else [])
         pool = sorted(profile.features)
         if s.engine == "generate" and state.generate.motion_ids:
             pool = [m for m in state.generate.motion_ids if m in profile.features] or pool
@@ -403,9 +420,44 @@ def run(
             else:
                 req.scores.extend(scores_for(sims))
                 ratings += len(sims)
-            generation = api.sessions.Rate(req, metadata=api.md).generation_id
+            req.request_id = uuid.uuid4().hex
+            generation = rate_with_retries(api, req).generation_id
     finally:
         api.sessions.DeleteSession(pb.SessionRef(session_id=sid, secret=secret), metadata=api.md)
+
+
+def rate_with_retries(api: Api, req: Any, attempts: int = 4) -> Any:
+    """Rate; if the reply is lost (UNAVAILABLE, DEADLINE_EXCEEDED) send the same request
+    again: its request_id makes the server answer a stored Rate with what it produced
+    instead of rating twice or refusing."""
+    import grpc
+
+    for attempt in range(attempts):
+        try:
+            return api.sessions.Rate(req, metadata=api.md, timeout=120)
+        except grpc.RpcError as exc:
+            retry = exc.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
+            if not retry or attempt == attempts - 1:
+                raise
+            time.sleep(0.5 * 2**attempt)
+    raise AssertionError("unreachable")
+
+
+def tls_credentials(ca: Path | None, cert: Path | None = None, key: Path | None = None) -> Any:
+    """Credentials that verify the server against `ca` (PEM; None = the system's roots)
+    and, with cert and key, present a client certificate."""
+    import grpc
+
+    if (cert is None) != (key is None):
+        raise ValueError("a client certificate needs both --tls-cert and --tls-key")
+    try:
+        return grpc.ssl_channel_credentials(
+            root_certificates=ca.read_bytes() if ca else None,
+            private_key=key.read_bytes() if key else None,
+            certificate_chain=cert.read_bytes() if cert else None,
+        )
+    except OSError as exc:
+        raise ValueError(f"cannot read the TLS files: {exc}") from None
 
 
 # ------------------------------------------------------------------ local server
@@ -475,6 +527,15 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motion", default=None, help="edit: the motion to edit (default: drawn)")
     p.add_argument("--server", default=None, help="HOST:PORT (default: a local server)")
     p.add_argument("--token", default=None, help="default: $IEC_MOTION_TOKEN")
+    p.add_argument(
+        "--tls-ca",
+        type=Path,
+        default=None,
+        help="talk TLS to --server, verifying its certificate against this PEM file",
+    )
+    p.add_argument("--tls", action="store_true", help="TLS with the system's root certificates")
+    p.add_argument("--tls-cert", type=Path, default=None, help="client certificate (optional)")
+    p.add_argument("--tls-key", type=Path, default=None, help="its private key")
     p.add_argument("--generations", type=int, default=10, help="generations shown")
     p.add_argument("--preset", default="", choices=("", "default", "paper"))
     p.add_argument("--population", type=int, default=0)
@@ -505,7 +566,14 @@ def cmd_rate(args: argparse.Namespace) -> int:
     )
     local = None if args.server else LocalServer()
     address = args.server or (local.address if local else "")
-    api = Api(address, args.token or os.environ.get("IEC_MOTION_TOKEN"))
+    try:
+        tls = None
+        if args.tls or args.tls_ca or args.tls_cert:
+            tls = tls_credentials(args.tls_ca, args.tls_cert, args.tls_key)
+    except ValueError as exc:
+        print(f"iec-motion rate: {exc}", file=sys.stderr)
+        return 2
+    api = Api(address, args.token or os.environ.get("IEC_MOTION_TOKEN"), tls=tls)
     try:
         for record in run(api, settings):
             if args.json:

@@ -13,6 +13,7 @@ import asyncio
 import json
 import logging
 import os
+import socket
 import ssl
 import time
 from collections.abc import Sequence
@@ -533,6 +534,27 @@ def _tls_credentials(config: ServerConfig) -> grpc.ServerCredentials | None:
     return grpc.ssl_server_credentials([(key, cert)])
 
 
+def _check_port(host: str, port: int, address: str) -> None:
+    """Try the address with a plain socket first: gRPC only logs a core error line and
+    returns 0 for a port in use."""
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        raise StartError(f"cannot listen on {address}: {exc.strerror or exc}") from None
+    for family, kind, proto, _, sockaddr in infos[:1]:
+        with socket.socket(family, kind, proto) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind(sockaddr)
+            except OSError as exc:
+                raise StartError(
+                    f"cannot listen on {address}: {exc.strerror or exc} (is another server "
+                    "running there? pick another --port)"
+                ) from None
+
+
 async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> None:
     while True:
         try:
@@ -609,6 +631,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     address = f"{config.host}:{config.port}"
     if ":" in config.host and not config.host.startswith("["):
         address = f"[{config.host}]:{config.port}"
+    _check_port(config.host, config.port, address)
     try:
         port = (
             server.add_secure_port(address, creds)
