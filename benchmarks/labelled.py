@@ -1,6 +1,6 @@
 """A labelled development set for descriptors: windows of the shared clips, by action.
 
-Labels come from the clips' descriptions in ../shared/mocap/README.md (the shared set's
+Labels come from the clips' descriptions in tests/data/mocap/manifest.json (the sources'
 own words, not from looking at the descriptors). Each clip also gives variants made in
 position space: mirrored (reflected across a vertical plane, left and right swapped) and
 time-warped (played 0.8x and 1.25x as fast, positions interpolated), so a descriptor
@@ -26,14 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 from iec_motion import bvh, ops  # noqa: E402
 from iec_motion.engines import descriptors, laban  # noqa: E402
 
-# The full shared set beside the repository when it is there (19 labelled clips), else
-# the repository's own copy of its freely licensed part (15).
-_SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
-MOCAP = (
-    _SHARED
-    if _SHARED.is_dir()
-    else Path(__file__).resolve().parents[1] / "tests" / "data" / "mocap"
-)
+# The repository's own test data (15 labelled clips, the freely licensed ones), so a clone
+# gives the same figures anywhere; a bigger labelled set can be passed in (`--mocap` in
+# benchmarks/descriptors.py), whose files not present here are left out.
+MOCAP = Path(__file__).resolve().parents[1] / "tests" / "data" / "mocap"
 
 # file -> (action, style); the style says who / how, for the within-walking check.
 LABELS: dict[str, tuple[str, str]] = {
