@@ -1,6 +1,6 @@
 """Load: many concurrent sessions in one server process, loopback only, bounded.
 
-    python benchmarks/load.py [--sessions 50] [--rounds 8] [--think 2.0]
+    python benchmarks/load.py [--sessions 50] [--rounds 8] [--think 2.0] [--upload-mb 16]
                               [--no-pause-rounds 3] [--max-frame-rate 0] [--engines ...]
 
 What it models. Each simulated user creates a session (engines in turn: generate, edit,
@@ -23,6 +23,14 @@ Two phases on the same server, each with its own sessions:
   the moment its stream ends, as automatic raters (`iec-motion rate`) do. This measures
   saturation: the latency then is the queue of all users' work, so compare its
   throughput (generations / s, MB/s) rather than its latency with the target.
+
+Heavy work beside the think phase (--upload-mb, default 16; 0 = none): while the users
+rate, another client uploads a legal BVH of that size (the library's walk repeated,
+~21,000 frames of 38 joints for 16 MB: parsed in the server's worker process), then
+creates a retrieve session, which needs the feature index of the grown library (the
+"library rebuild", warmed in a worker process after the upload). A health check every
+50 ms measures the event loop meanwhile (the issue's bound: 50 ms). The p99 target is
+200 ms for up to 50 sessions and 500 ms for more (200).
 
 --max-frame-rate asks the server for at most that many frames a second (0, the default,
 = the motion's own rate, 120 fps for most of the library): a viewer drawing at 60 Hz can
@@ -120,10 +128,72 @@ def _client_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def heavy_upload(megabytes: float) -> bytes:
+    """A legal BVH of about `megabytes` MB: the library's walk, repeated."""
+    from iec_motion import bvh
+    from iec_motion.library import Library
+
+    walk = Library.default(cache_dir=None).get("cmu/mb/02_01").motion
+    one = len(bvh.dumps(walk).encode()) / walk.num_frames
+    repeats = max(1, int(megabytes * 1e6 / one / walk.num_frames))
+    return bvh.dumps(walk.with_values(np.tile(walk.values, (repeats, 1)))).encode()
+
+
+@dataclass
+class Heavy:
+    upload_s: float = 0.0
+    rebuild_s: float = 0.0
+    frames: int = 0
+    health: list[float] = field(default_factory=list)
+    error: str = ""
+
+
+async def heavy_work(channel: grpc.aio.Channel, data: bytes, heavy: Heavy) -> None:
+    library = rpc.LibraryServiceStub(channel)
+    sessions = rpc.SessionServiceStub(channel)
+    try:
+        t0 = time.perf_counter()
+        info = await library.UploadMotion(pb.UploadMotionRequest(name="heavy", bvh=data))
+        heavy.upload_s = time.perf_counter() - t0
+        heavy.frames = info.num_frames
+        t0 = time.perf_counter()
+        created = await sessions.CreateSession(REQUESTS["retrieve"](7))
+        heavy.rebuild_s = time.perf_counter() - t0
+        await sessions.DeleteSession(
+            pb.SessionRef(session_id=created.session.session_id, secret=created.secret)
+        )
+        await library.RemoveMotion(pb.RemoveMotionRequest(motion_id=info.id))
+    except grpc.RpcError as exc:
+        heavy.error = f"{exc.code().name}: {exc.details()}"
+
+
+async def probe_health(channel: grpc.aio.Channel, heavy: Heavy, stop: asyncio.Event) -> None:
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    stub = health_pb2_grpc.HealthStub(channel)
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        await stub.Check(health_pb2.HealthCheckRequest())
+        heavy.health.append(time.perf_counter() - t0)
+        await asyncio.sleep(0.05)
+
+
 async def run_phase(
-    stub: rpc.SessionServiceStub, args: argparse.Namespace, phase: Phase, server_pid: int | None
+    stub: rpc.SessionServiceStub,
+    args: argparse.Namespace,
+    phase: Phase,
+    server_pid: int | None,
+    channel: grpc.aio.Channel | None = None,
+    upload: bytes = b"",
 ) -> None:
     cpu0, client0 = _server_cpu(server_pid), _client_cpu()
+    heavy = Heavy()
+    stop = asyncio.Event()
+    side = []
+    if channel is not None:
+        side.append(asyncio.create_task(probe_health(channel, heavy, stop)))
+        if upload:
+            side.append(asyncio.create_task(heavy_work(channel, upload, heavy)))
     t0 = time.perf_counter()
     await asyncio.gather(
         *(
@@ -132,12 +202,15 @@ async def run_phase(
         )
     )
     wall = time.perf_counter() - t0
+    stop.set()
+    await asyncio.gather(*side)
     cpu1, client1 = _server_cpu(server_pid), _client_cpu()
     lat = np.array(phase.latencies) * 1000
     p99 = float(np.percentile(lat, 99))
     verdict = ""
     if phase.think > 0:
-        verdict = f" (target p99 <= 200 ms: {'met' if p99 <= 200 else 'NOT met'})"
+        target = 200 if args.sessions <= 50 else 500
+        verdict = f" (target p99 <= {target} ms: {'met' if p99 <= target else 'NOT met'})"
     think = f"think {phase.think:.1f} s (uniform {phase.think / 2:.1f}-{phase.think * 1.5:.1f})"
     print(
         f"[{phase.name}] {args.sessions} sessions x {phase.rounds} rounds, "
@@ -157,6 +230,18 @@ async def run_phase(
         f"{phase.volume / wall / 1e6:.1f} MB/s ({phase.volume / 1e6:.0f} MB, mean generation "
         f"{phase.volume / max(1, phase.generations) / 1e3:.0f} kB)"
     )
+    if upload:
+        what = heavy.error or (
+            f"{len(upload) / 1e6:.1f} MB upload ({heavy.frames} frames) {heavy.upload_s:.1f} s, "
+            f"then a retrieve session on the grown library {heavy.rebuild_s:.1f} s"
+        )
+        print(f"  beside it: {what}")
+    if heavy.health:
+        h = np.array(heavy.health) * 1000
+        print(
+            f"  health checks ({len(h)}): p50 {np.percentile(h, 50):.1f} ms, "
+            f"p99 {np.percentile(h, 99):.1f} ms, max {h.max():.1f} ms (bound 50 ms)"
+        )
     if cpu0 is not None and cpu1 is not None:
         print(
             f"  CPU: server {cpu1 - cpu0:.1f} s ({(cpu1 - cpu0) / wall:.2f} cores, "
@@ -166,7 +251,10 @@ async def run_phase(
 
 
 async def main_async(args: argparse.Namespace, address: str, server_pid: int | None) -> None:
-    options = [("grpc.max_receive_message_length", 256 << 20)]
+    options = [
+        ("grpc.max_receive_message_length", 256 << 20),
+        ("grpc.max_send_message_length", 64 << 20),
+    ]
     async with grpc.aio.insecure_channel(address, options=options) as channel:
         stub = rpc.SessionServiceStub(channel)
         # Warm each engine once (tables, features, caches), outside the measurement.
@@ -188,8 +276,13 @@ async def main_async(args: argparse.Namespace, address: str, server_pid: int | N
             else "every frame (the motion's own rate)"
         )
         print(f"engines {', '.join(args.engines)}; streams {rate_note}; {os.cpu_count()} CPUs")
+        upload = heavy_upload(args.upload_mb) if args.upload_mb > 0 else b""
         if args.rounds > 0:
-            await run_phase(stub, args, Phase("think", args.think, args.rounds), server_pid)
+            phase = Phase("think", args.think, args.rounds)
+            # Its own connection: the health probe measures the server, not this client's
+            # queue behind 50 users' streams.
+            async with grpc.aio.insecure_channel(address, options=options) as side:
+                await run_phase(stub, args, phase, server_pid, side, upload)
         if args.no_pause_rounds > 0:
             phase = Phase("no pause", 0.0, args.no_pause_rounds)
             await run_phase(stub, args, phase, server_pid)
@@ -203,6 +296,12 @@ def main() -> int:
     p.add_argument("--no-pause-rounds", type=int, default=3, help="rounds back to back")
     p.add_argument("--max-frame-rate", type=float, default=0.0, help="0 = every frame")
     p.add_argument("--engines", nargs="+", default=["generate", "edit", "retrieve"])
+    p.add_argument(
+        "--upload-mb",
+        type=float,
+        default=16.0,
+        help="size of the upload made during the think phase (0 = none)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--server", default=None, help="HOST:PORT of a running loopback server")
     p.add_argument("--server-pid", type=int, default=None, help="--server's pid, for its CPU")

@@ -96,3 +96,33 @@ def test_rating_policies() -> None:
     levels = rate.levels_for(list(np.linspace(0, 1, 8)))
     assert levels.count("good") == 2 and levels.count("bad") == 2
     assert levels[-1] == "good" and levels[0] == "bad"
+
+
+def test_rater_prints_its_session_first_and_skips_others_uploads(
+    server: Server, api: rate.Api, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from service_harness import MOCAP, pb
+
+    from iec_motion import bvh
+
+    walk = bvh.load(MOCAP / "cmu" / "mb" / "02_01.bvh")
+    big = bvh.dumps(walk.with_values(np.tile(walk.values, (4, 1)))).encode()
+    info = api.library.UploadMotion(pb.UploadMotionRequest(name="someone_elses", bvh=big))
+    streamed: list[str] = []
+    original = api.stream_motion
+
+    def counting(motion_id: str) -> rate.Shown:
+        streamed.append(motion_id)
+        return original(motion_id)
+
+    api.stream_motion = counting  # type: ignore[method-assign]
+    try:
+        settings = rate.Settings(engine="retrieve", generations=2, seed=3)
+        records = list(rate.run(api, settings))
+    finally:
+        api.stream_motion = original  # type: ignore[method-assign]
+    assert len(records) == 2
+    assert info.id not in streamed and streamed
+    err = capsys.readouterr().err
+    assert err.startswith("iec-motion rate: session ") and " secret " in err
+    api.library.RemoveMotion(pb.RemoveMotionRequest(motion_id=info.id))

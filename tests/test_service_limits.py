@@ -201,3 +201,15 @@ def test_health_answers_while_a_heavy_upload_parses(tmp_path: Path) -> None:
         assert float(np.median(waits)) < 0.05, waits
         assert max(waits) < 1.0, max(waits)
         c.close()
+
+
+def test_wire_copies_per_motion_are_bounded() -> None:
+    """Each max_frame_rate is another frame step; 60 rates once kept 60 copies."""
+    from iec_motion import bvh
+    from iec_motion.service import convert
+
+    motion = bvh.load(WALK)
+    for rate in range(1, 61):
+        convert.wire_motion(motion, convert.frame_step(motion.frame_time, rate))
+    kept = convert._WIRE_CACHE[motion]
+    assert len(kept) <= convert.WIRE_STEPS_KEPT

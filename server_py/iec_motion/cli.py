@@ -85,7 +85,7 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-sessions-per-client",
         type=int,
-        default=100,
+        default=250,
         help="sessions one client (token, or peer address without tokens) may hold",
     )
     p.add_argument(

@@ -58,6 +58,7 @@ def _le32(array: np.ndarray) -> bytes:
 # candidate's entry goes away with the candidate.
 _WIRE_CACHE: weakref.WeakKeyDictionary[Motion, dict[int, WireMotion]] = weakref.WeakKeyDictionary()
 _WIRE_LOCK = threading.Lock()
+WIRE_STEPS_KEPT = 3
 # Skeletons (names, parents, End Sites, rest offsets in wire space) by their layout: the
 # library has a handful, and every candidate of a session shares one.
 _SKELETONS: dict[tuple[Any, ...], pb.Skeleton] = {}
@@ -82,7 +83,12 @@ def wire_motion(motion: Motion, step: int = 1) -> WireMotion:
         return cached
     wire = _convert(motion, step)
     with _WIRE_LOCK:
-        _WIRE_CACHE.setdefault(motion, {})[step] = wire
+        steps = _WIRE_CACHE.setdefault(motion, {})
+        steps[step] = wire
+        # Every distinct max_frame_rate a client asks for is another frame step: keep
+        # the latest few per motion, not one copy per rate ever asked (memory bound).
+        while len(steps) > WIRE_STEPS_KEPT:
+            steps.pop(next(iter(steps)))
     return wire
 
 

@@ -34,6 +34,7 @@ from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .errors import unary
+from .prepare import Preparer
 from .sessions import (
     Loaded,
     NotFoundError,
@@ -73,7 +74,7 @@ class ServerConfig:
     tls_key: Path | None = None
     motion_limits: limits.MotionLimits = field(default_factory=limits.MotionLimits)
     max_sessions: int = 1000
-    max_sessions_per_client: int = 100
+    max_sessions_per_client: int = 250
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
@@ -125,6 +126,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         tokens: Tokens,
         pool: WorkerPool,
         gate: StreamGate,
+        preparer: Preparer,
     ) -> None:
         self.library = library
         self.sessions = sessions
@@ -132,6 +134,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self.tokens = tokens
         self.pool = pool
         self.gate = gate
+        self.preparer = preparer
         self._lock = asyncio.Lock()
 
     def _info(self, entry: Entry, caller: Caller) -> pb.MotionInfo:
@@ -204,9 +207,12 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             await self.pool.run(uploads.parse_upload, data, name, self.config.motion_limits)
         )
         async with self._lock:
+            known = set(self.library.ids)
             entry = await self.sessions.run(
                 self.library.add_parsed, name, data, motion, flags, caller.identity
             )
+        if entry.id not in known:
+            self.preparer.library_changed()
         return self._info(entry, caller)
 
     @unary
@@ -310,12 +316,18 @@ def _check_ref(session_id: str, secret: str) -> None:
 
 class SessionServicer(rpc.SessionServiceServicer):
     def __init__(
-        self, sessions: Sessions, library: Library, tokens: Tokens, gate: StreamGate
+        self,
+        sessions: Sessions,
+        library: Library,
+        tokens: Tokens,
+        gate: StreamGate,
+        preparer: Preparer,
     ) -> None:
         self.sessions = sessions
         self.library = library
         self.tokens = tokens
         self.gate = gate
+        self.preparer = preparer
 
     async def _state(self, loaded: Loaded) -> pb.SessionState:
         labels = await self.sessions.labels(loaded, loaded.engine.evolution.current)
@@ -345,6 +357,8 @@ class SessionServicer(rpc.SessionServiceServicer):
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
         seed = request.seed if request.HasField("seed") else None
+        if kind == "retrieve":
+            await self.preparer.ready()  # its index is being built in a worker
         caller = self.tokens.caller(context)
         loaded, secret = await self.sessions.create(
             kind, options, overrides, seed, owner=caller.identity
@@ -599,6 +613,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     pool = WorkerPool(workers=config.upload_workers)
     tokens = Tokens(config.tokens, config.admin_tokens)
     gate = StreamGate(config.max_streams, config.max_streams_per_client, config.stream_idle_s)
+    preparer = Preparer(library, pool)
     limit = config.max_upload_bytes + MiB  # room for the other fields of the request
     options = [
         ("grpc.max_receive_message_length", limit),
@@ -614,10 +629,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
     rpc.add_LibraryServiceServicer_to_server(
-        LibraryServicer(library, sessions, config, tokens, pool, gate), server
+        LibraryServicer(library, sessions, config, tokens, pool, gate, preparer), server
     )
     rpc.add_SessionServiceServicer_to_server(
-        SessionServicer(sessions, library, tokens, gate), server
+        SessionServicer(sessions, library, tokens, gate, preparer), server
     )
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)

@@ -106,7 +106,7 @@ class Sessions:
         executor: Executor,
         *,
         max_sessions: int = 1000,
-        max_sessions_per_client: int = 100,
+        max_sessions_per_client: int = 250,
         cache_size: int = 128,
     ) -> None:
         self.library = library
