@@ -266,6 +266,11 @@ class Library:
     def is_removed(self, entry_id: str) -> bool:
         return entry_id in self._hidden
 
+    @property
+    def removed(self) -> list[str]:
+        """Removed uploads not yet collected (sessions may still use them)."""
+        return sorted(self._hidden)
+
     def owner_of(self, entry_id: str) -> str:
         return str(self._uploads.get(entry_id, {}).get("owner", ""))
 

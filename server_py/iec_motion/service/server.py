@@ -246,6 +246,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
 
 async def collect_uploads(sessions: Sessions, library: Library) -> None:
     """Delete removed uploads no stored session refers to (their bytes, their cache)."""
+    if not library.removed:
+        return  # the common case: no store scan
     referenced = await sessions.run(sessions.referenced_motions)
     gone = await sessions.run(library.collect, referenced)
     if gone:

@@ -59,6 +59,7 @@ def secret_hash(secret: str) -> bytes:
 
 
 KEEP_WIRES = 2
+MAX_CREATE_WAITING = 256
 
 
 @dataclass
@@ -116,6 +117,7 @@ class Sessions:
         self.max_sessions_per_client = max_sessions_per_client
         self.cache_size = cache_size
         self._touched: dict[str, float] = {}
+        self._create_waiting = 0
         self._cache: OrderedDict[str, Loaded] = OrderedDict()
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
@@ -227,6 +229,25 @@ class Sessions:
     ) -> tuple[Loaded, str]:
         if seed is None:
             seed = secrets.randbits(63)
+        # Creations run one at a time; a bounded queue of them, not an unbounded one.
+        if self._create_waiting >= MAX_CREATE_WAITING:
+            raise ResourceExhaustedError(
+                f"{MAX_CREATE_WAITING} sessions are being created already; retry in a moment"
+            )
+        self._create_waiting += 1
+        try:
+            return await self._create(kind, options, ga_overrides, seed, owner)
+        finally:
+            self._create_waiting -= 1
+
+    async def _create(
+        self,
+        kind: str,
+        options: dict[str, Any],
+        ga_overrides: dict[str, Any],
+        seed: int,
+        owner: str,
+    ) -> tuple[Loaded, str]:
         async with self._create_lock:
             if await self.run(self.store.count_owned, owner) >= self.max_sessions_per_client:
                 raise ResourceExhaustedError(
