@@ -12,12 +12,18 @@ build the shown candidates for comparison. The ratings are random (timing only).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+# One BLAS thread, as benchmarks/retrieve.py: the model's products are small, and on a
+# loaded machine a threaded BLAS spends more time waking threads than multiplying
+# (measured 10x slower under load). Set OPENBLAS_NUM_THREADS to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 
 import numpy as np  # noqa: E402

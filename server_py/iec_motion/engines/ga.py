@@ -411,7 +411,9 @@ class Evolution(Generic[G]):
             population=o.offspring,
             elitism=0,
             immigrants=int(o.offspring * POOL_RANDOM_SHARE),
-            unique_children=True,
+            # Duplicates are dropped below by what they show; refusing them while breeding
+            # costs up to 20 tries a child once the population has converged.
+            unique_children=False,
         )
         pool = breed(gen.genes, fitness, self.ops, pool_options, rng)
         pool_x = np.asarray(hooks.describe(pool, False), dtype=np.float64)
