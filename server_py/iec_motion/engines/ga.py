@@ -209,6 +209,8 @@ class PreferenceHooks(Protocol[G]):
 #: the model, not the share, decides how many are shown). Measured 0.25 / 0.5 / 0.75 on
 #: Retrieve over 2,000 clips: 0.5 found the target at rank 1 most often (docs/iec-core.md).
 POOL_RANDOM_SHARE = 0.5
+#: Rounds of breeding to fill the pool with distinct genes.
+POOL_ROUNDS = 3
 
 
 def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -406,16 +408,27 @@ class Evolution(Generic[G]):
         x = np.concatenate([self._shown_descriptors(g) for g in rated])
         y = np.concatenate([hooks.utility(g.ratings or []) for g in rated])
         groups = np.concatenate([np.full(len(g.genes), g.id) for g in rated])
-        pool_options = replace(
-            o,
-            population=o.offspring,
-            elitism=0,
-            immigrants=int(o.offspring * POOL_RANDOM_SHARE),
-            # Duplicates are dropped below by what they show; refusing them while breeding
-            # costs up to 20 tries a child once the population has converged.
-            unique_children=False,
-        )
-        pool = breed(gen.genes, fitness, self.ops, pool_options, rng)
+        # The pool: bred without refusing duplicates (refusals cost up to 20 tries a
+        # child once a population has converged: 190 ms of a Generate generation), the
+        # duplicates dropped, and the gap bred again, a few rounds.
+        pool: list[G] = []
+        keys: set[str] = set()
+        for _round in range(POOL_ROUNDS):
+            need = o.offspring - len(pool)
+            if need <= 0:
+                break
+            batch_options = replace(
+                o,
+                population=need,
+                elitism=0,
+                immigrants=int(round(need * POOL_RANDOM_SHARE)),
+                unique_children=False,
+            )
+            for child in breed(gen.genes, fitness, self.ops, batch_options, rng):
+                key = _key(self.ops, child)
+                if key not in keys:
+                    keys.add(key)
+                    pool.append(child)
         pool_x = np.asarray(hooks.describe(pool, False), dtype=np.float64)
         # Nothing shown already (by what it shows, not by its gene), nothing twice.
         seen = {row.tobytes() for row in x}
