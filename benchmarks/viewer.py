@@ -1,8 +1,9 @@
 """The viewer's speed: frames per second of the whole window offscreen, and Evolve to the
 first frame of the next generation on screen, against a real server on loopback.
 
-Targets (issue 7): at least 60 fps at 1280x720 with 8 candidates of a 31-joint skeleton
-under lavapipe on the 2-core machine, and Evolve-to-first-frame at most 150 ms.
+Targets (issues 7 and 15): at least 60 fps at 1280x720 with 8 candidates of a 31-joint
+skeleton under lavapipe on the 2-core machine, with motion trails off and on (runs
+alternate, so both see the same load), and Evolve-to-first-frame at most 150 ms.
 
     python benchmarks/viewer.py [--frames 600] [--evolves 10] [--size 1280x720]
 
@@ -62,12 +63,16 @@ def main() -> None:
         server, address = start_server(Path(tmp) / "data")
         try:
             env = dict(os.environ, IEC_MOTION_VIEWER_DATA=str(Path(tmp) / "viewer"))
-            fps: list[float] = []
+            fps: dict[bool, list[float]] = {False: [], True: []}
+            headers: dict[bool, str] = {}
             evolve = ""
-            header = ""
-            for run in range(args.runs):
+            # Trails off and on alternate, so both see the same machine load.
+            for run in range(2 * args.runs):
+                trails = run % 2 == 1
                 cmd = [str(binary), "--server", f"http://{address}", "--size", args.size]
                 cmd += ["--bench-frames", str(args.frames)]
+                if trails:
+                    cmd += ["--trails"]
                 if run == 0:
                     cmd += ["--bench-evolve", str(args.evolves)]
                 t0 = time.perf_counter()
@@ -76,8 +81,10 @@ def main() -> None:
                     raise SystemExit(f"viewer failed:\n{out.stderr}")
                 m = re.search(r"^fps: ([0-9.]+)", out.stdout, re.M)
                 assert m, out.stdout
-                fps.append(float(m.group(1)))
-                header = next(ln for ln in out.stdout.splitlines() if ln.startswith("frames:"))
+                fps[trails].append(float(m.group(1)))
+                headers[trails] = next(
+                    ln for ln in out.stdout.splitlines() if ln.startswith("frames:")
+                )
                 e = re.search(r"^evolve_to_first_frame_ms: .*$", out.stdout, re.M)
                 if e:
                     evolve = e.group(0)
@@ -85,17 +92,23 @@ def main() -> None:
                     (ln for ln in out.stderr.splitlines() if ln.startswith("renderer:")), ""
                 )
                 print(
-                    f"run {run + 1}: {fps[-1]:.1f} fps ({time.perf_counter() - t0:.1f} s wall)",
+                    f"run {run + 1} (trails {'on' if trails else 'off'}): {fps[trails][-1]:.1f} fps"
+                    f" ({time.perf_counter() - t0:.1f} s wall)",
                     file=sys.stderr,
                 )
         finally:
             server.terminate()
             server.wait(15)
-    best = max(fps)
     print(renderer)
-    print(header + "  (joints include End Sites)")
-    print(f"fps: {best:.1f}  (best of {len(fps)}: {', '.join(f'{f:.1f}' for f in fps)})")
-    print(f"fps vs target 60: {best / 60:.2f}x")
+    for trails in (False, True):
+        best = max(fps[trails])
+        runs = ", ".join(f"{f:.1f}" for f in fps[trails])
+        print(headers[trails] + "  (joints include End Sites)")
+        print(
+            f"fps trails {'on' if trails else 'off'}: {best:.1f}  (best of {len(fps[trails])}:"
+            f" {runs}); vs target 60: {best / 60:.2f}x"
+        )
+    print(f"trails on / off: {max(fps[True]) / max(fps[False]):.2f}")
     print(evolve)
     m = re.search(r"median ([0-9.]+)", evolve)
     if m:

@@ -1,6 +1,9 @@
-"""The native viewer against the real server: offscreen renders through real wgpu (lavapipe
-where there is no GPU), rating input that must reach the server, export, reconnect, and the
-real window under Xvfb.
+"""The native viewer against the real server, as a user runs it: offscreen renders through
+real wgpu (lavapipe where there is no GPU) checked pixel by pixel (skeletons, trails), TLS,
+the errors of a missing server or token, and the real window under Xvfb with real X input.
+
+Rating, the library panel, uploads, best so far and reconnecting are tested in Rust with
+egui_kittest against a real server (viewer_rs/tests/ui.rs).
 
 The viewer binary comes from IEC_MOTION_VIEWER or the shared release build; these tests
 are skipped (with the reason) only when it is missing. They run serially: lavapipe is slow
@@ -84,6 +87,16 @@ def bone_mask(img: np.ndarray) -> np.ndarray:
     """Pixels of the bones' orange (shaded), which nothing else in the interface uses."""
     r, g, b = (img[..., k].astype(np.int32) for k in range(3))
     return (r > 110) & (r - b > 70) & (g > 0.3 * r) & (g < 0.85 * r)
+
+
+def trail_mask(img: np.ndarray) -> np.ndarray:
+    """Pixels of the trails' hues (root green, hand cyan, foot magenta), which nothing else
+    in a cell's view uses."""
+    r, g, b = (img[..., k].astype(np.int32) for k in range(3))
+    cyan = (b > 100) & (g > 0.6 * b) & (r < 0.45 * g)
+    magenta = (r > 100) & (b > 100) & (np.abs(r - b) < 40) & (g < 0.5 * r)
+    green = (g > 100) & (r < 0.75 * g) & (b < 0.5 * g)
+    return cyan | magenta | green
 
 
 def run_viewer(
@@ -198,98 +211,122 @@ def test_screenshot_changes_with_playback_time(
     assert (ma != mb).sum() > 500, "the skeletons did not move between 0.2 s and 1.4 s"
 
 
-def test_rating_keys_on_hovered_cells_reach_the_server(
+def test_trails_are_drawn_in_every_cell_only_when_on(
     server: Server, tmp_path: Path, viewer_env: dict[str, str]
 ) -> None:
-    script = "key 0 5; key 1 1; key 3 4; key 6 2; key 1 2; evolve; wait"
-    proc = run_viewer(
-        server,
-        "--screenshot",
-        str(tmp_path / "after.png"),
-        "--script",
-        script,
-        "--print-session",
-        "--seed",
-        "11",
-        env=viewer_env,
+    masks = {}
+    for trails in (False, True):
+        png = tmp_path / f"trails-{trails}.png"
+        flags = ["--trails"] if trails else []
+        proc = run_viewer(
+            server,
+            "--screenshot",
+            str(png),
+            "--at",
+            "1.0",
+            "--print-session",
+            *flags,
+            env=viewer_env,
+        )
+        info = session_json(proc)
+        masks[trails] = (trail_mask(read_png(png)), info)
+    off, info_off = masks[False]
+    on, info = masks[True]
+    assert info["cells"] == info_off["cells"]
+    assert int(info["trail_vertices"]) > 0 and int(info_off["trail_vertices"]) == 0
+    boxes = [[round(v) for v in c] for c in info["cells"]]  # type: ignore[union-attr]
+    assert len(boxes) == 8
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        n_on = int(on[y0:y1, x0:x1].sum())
+        n_off = int(off[y0:y1, x0:x1].sum())
+        assert n_on > 40, f"cell {i}: only {n_on} trail pixels with trails on"
+        assert n_off == 0, f"cell {i}: {n_off} trail-coloured pixels with trails off"
+
+
+def _ca_and_server_cert(tmp: Path) -> tuple[Path, Path, Path]:
+    """A CA and a server certificate it signed for 127.0.0.1 (rustls, like browsers,
+    refuses a CA certificate as the server's own)."""
+
+    def ssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+
+    ca, ca_key = tmp / "ca.pem", tmp / "ca.key"
+    cert, key, csr, ext = tmp / "srv.pem", tmp / "srv.key", tmp / "srv.csr", tmp / "ext.cnf"
+    ssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=test-ca",
+        "-keyout",
+        str(ca_key),
+        "-out",
+        str(ca),
     )
-    info = session_json(proc)
-    st = state(server, info)
-    first = next(g for g in st.generations if g.generation_id == 0)
-    assert first.rated
-    # Unrated cells go as the middle of the scale; the last key on a cell wins.
-    assert list(first.scores) == [5, 2, 3, 4, 3, 3, 2, 3]
-    assert st.current_generation_id == 1
-    assert info["generation_id"] == 1, "the viewer did not move on to the new generation"
+    ssl(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=localhost",
+        "-keyout",
+        str(key),
+        "-out",
+        str(csr),
+    )
+    ext.write_text(
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
+        "extendedKeyUsage=serverAuth\n"
+    )
+    ssl(
+        "x509",
+        "-req",
+        "-in",
+        str(csr),
+        "-CA",
+        str(ca),
+        "-CAkey",
+        str(ca_key),
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-out",
+        str(cert),
+        "-extfile",
+        str(ext),
+    )
+    return ca, cert, key
 
 
-def test_retrieve_clicks_reach_the_server(
-    server: Server, tmp_path: Path, viewer_env: dict[str, str]
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
+def test_tls_with_the_servers_ca(
+    tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
 ) -> None:
-    script = "click 0 left; click 2 right; click 5 left; click 5 left; click 7 left; evolve; wait"
-    proc = run_viewer(
-        server,
-        "--screenshot",
-        str(tmp_path / "retrieve.png"),
-        "--engine",
-        "retrieve",
-        "--script",
-        script,
-        "--print-session",
-        env=viewer_env,
-    )
-    info = session_json(proc)
-    st = state(server, info)
-    first = next(g for g in st.generations if g.generation_id == 0)
-    assert first.rated
-    n = first.candidate_count
-    want = [pb.LEVEL_NORMAL] * n
-    want[0], want[2], want[7] = pb.LEVEL_GOOD, pb.LEVEL_BAD, pb.LEVEL_GOOD
-    # Levels may be sent in full or trimmed of trailing normals; compare padded.
-    got = list(first.levels) + [pb.LEVEL_NORMAL] * (n - len(first.levels))
-    assert got == want
-
-
-def test_export_writes_the_candidates_bvh(
-    server: Server, tmp_path: Path, viewer_env: dict[str, str]
-) -> None:
-    out = tmp_path / "exports"
-    proc = run_viewer(
-        server,
-        "--screenshot",
-        str(tmp_path / "x.png"),
-        "--script",
-        "export 2",
-        "--export-dir",
-        str(out),
-        env=viewer_env,
-    )
-    assert proc.returncode == 0, proc.stderr
-    files = list(out.glob("*.bvh"))
-    assert len(files) == 1, proc.stderr
-    text = files[0].read_text()
-    assert text.startswith("HIERARCHY") and "MOTION" in text and "Frame Time:" in text
-
-
-def test_branching_from_an_earlier_generation(
-    server: Server, tmp_path: Path, viewer_env: dict[str, str]
-) -> None:
-    script = "key 0 5; evolve; wait; key 1 4; evolve; wait; branch 0"
-    proc = run_viewer(
-        server,
-        "--screenshot",
-        str(tmp_path / "b.png"),
-        "--script",
-        script,
-        "--print-session",
-        env=viewer_env,
-    )
-    info = session_json(proc)
-    st = state(server, info)
-    current = next(g for g in st.generations if g.generation_id == st.current_generation_id)
-    assert st.current_generation_id == 3
-    assert current.parent_id == 0 and not current.rated and current.depth == 0
-    assert info["generation_id"] == 3, "the viewer does not show the branch"
+    ca, cert, key = _ca_and_server_cert(tmp_path)
+    with Server(
+        tmp_path / "data", "--tls-cert", str(cert), "--tls-key", str(key), cache_dir=cache_dir
+    ) as srv:
+        png = tmp_path / "tls.png"
+        env = dict(os.environ, **viewer_env)
+        base = [str(BINARY), "--server", srv.address, "--screenshot", str(png)]
+        good = subprocess.run(
+            base + ["--tls-ca", str(ca)], capture_output=True, text=True, timeout=240, env=env
+        )
+        assert good.returncode == 0, good.stderr
+        assert bone_mask(read_png(png)).sum() > 8 * 300
+        png.unlink()
+        # Plaintext to a TLS server fails in plain words, and writes nothing.
+        plain = subprocess.run(
+            base + ["--give-up", "2"], capture_output=True, text=True, timeout=120, env=env
+        )
+        assert plain.returncode == 1
+        assert "Cannot reach the server" in plain.stderr or "failed" in plain.stderr, plain.stderr
+        assert not png.exists()
 
 
 def test_unreachable_server_is_reported_in_plain_words(
@@ -330,47 +367,6 @@ def test_token_is_sent_and_a_missing_one_is_explained(
         )
         assert good.returncode == 0, good.stderr
         assert bone_mask(read_png(tmp_path / "t.png")).sum() > 8 * 300
-
-
-def test_viewer_rides_out_a_server_restart(
-    tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
-) -> None:
-    srv = Server(tmp_path / "data", cache_dir=cache_dir).start()
-    try:
-        env = dict(os.environ)
-        env.update(viewer_env)
-        proc = subprocess.Popen(
-            [
-                str(BINARY),
-                "--server",
-                f"http://{srv.address}",
-                "--screenshot",
-                str(tmp_path / "r.png"),
-                "--script",
-                "key 0 5; sleep 4; evolve; wait",
-                "--print-session",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            if "script: sleeping" in line:
-                break
-        else:
-            raise AssertionError("the viewer never reached its sleep step")
-        srv.kill()
-        time.sleep(0.5)
-        srv.start()  # same port, same data dir
-        out, err = proc.communicate(timeout=180)
-        info = session_json(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
-        st = state(srv, info)
-        assert st.generations[0].rated and st.generations[0].scores[0] == 5
-        assert info["generation_id"] == 1
-    finally:
-        srv.stop()
 
 
 def free_display() -> int:

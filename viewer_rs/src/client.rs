@@ -2,8 +2,11 @@
 //! answering with events, so the UI thread never waits on the network.
 //!
 //! A server that goes away (restart, crash) is retried with backoff; the session id and
-//! secret are all it takes to carry on, since the server persists sessions.
+//! secret are all it takes to carry on, since the server persists sessions. Every call
+//! goes through one helper (`Worker::call`, and `Worker::session_call` for the calls that
+//! name the session), and every failure comes back as a typed `ViewerError`.
 
+use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::mpsc;
@@ -12,9 +15,10 @@ use std::time::{Duration, Instant};
 use tokio::sync::mpsc as tmpsc;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
-use tonic::{Code, Status};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic::{Code, Status, Streaming};
 
+use crate::error::ViewerError;
 use crate::pb;
 use crate::pb::library_service_client::LibraryServiceClient;
 use crate::pb::session_service_client::SessionServiceClient;
@@ -22,9 +26,19 @@ use crate::pb::session_service_client::SessionServiceClient;
 /// Long motions come in chunks, but a whole BVH export is one message.
 const MAX_MESSAGE: usize = 256 * 1024 * 1024;
 
+/// Where a stream's chunks go: the shown generation, the pinned best candidate, or the
+/// library preview.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    Current,
+    Best,
+    Preview,
+}
+
 #[derive(Debug, Clone)]
 pub enum Command {
     ListMotions,
+    LibraryStatus,
     Create(Box<pb::CreateSessionRequest>),
     Resume {
         session_id: String,
@@ -34,10 +48,16 @@ pub enum Command {
     ListSaved(Vec<pb::SessionRef>),
     /// Streams a generation of the current session (None: its current one).
     View(Option<u32>),
+    /// Streams a generation for its best candidate (the UI keeps only that one).
+    FetchBest(u32),
+    /// Streams a library motion for the preview.
+    Preview(String),
     Rate {
         generation_id: u32,
         scores: Vec<u32>,
         levels: Vec<i32>,
+        /// Sent with every try, so a retry after a lost reply is the same Rate.
+        request_id: String,
     },
     Branch(u32),
     Export {
@@ -45,6 +65,8 @@ pub enum Command {
         candidate_index: u32,
         dir: PathBuf,
     },
+    Upload(Vec<PathBuf>),
+    RemoveMotion(String),
     Delete {
         session_id: String,
         secret: String,
@@ -62,6 +84,8 @@ pub enum Connection {
 pub enum Event {
     Connection(Connection),
     Motions(Vec<pb::MotionInfo>),
+    /// None: the server has no GetLibraryStatus (older servers); nothing to show.
+    LibraryStatus(Option<pb::LibraryStatus>),
     /// The session's state after create, resume, rate, branch or a reconnect.
     Session {
         state: Box<pb::SessionState>,
@@ -74,19 +98,30 @@ pub enum Event {
         rated: u32,
         next: Box<pb::GenerationInfo>,
     },
-    StreamStart(u32),
-    Chunk(Box<pb::MotionChunk>),
-    StreamEnd(u32),
+    StreamStart(Target, u32),
+    Chunk(Target, Box<pb::MotionChunk>),
+    StreamEnd(Target, u32),
     Exported(PathBuf),
+    Uploaded(Box<pb::MotionInfo>),
+    Removed(String),
     Deleted(String),
-    /// A failure, already in plain words.
-    Error(String),
+    Error(ViewerError),
+}
+
+/// Files for a TLS connection: the CA that signed the server's certificate, and
+/// optionally the viewer's own certificate and key (servers that ask for one).
+#[derive(Clone, Debug, Default)]
+pub struct Tls {
+    pub ca: PathBuf,
+    pub cert: Option<PathBuf>,
+    pub key: Option<PathBuf>,
 }
 
 #[derive(Clone)]
 pub struct Config {
     pub server: String,
     pub token: Option<String>,
+    pub tls: Option<Tls>,
     /// How long to keep retrying an unreachable server before giving up on a command;
     /// None = forever (the interactive viewer).
     pub give_up_after: Option<Duration>,
@@ -113,17 +148,53 @@ impl tonic::service::Interceptor for Auth {
 
 type Svc = InterceptedService<Channel, Auth>;
 
-/// Starts the client thread. `wake` is called after each event (to repaint the UI).
-pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
-    let endpoint = Endpoint::from_shared(cfg.server.clone())
-        .map_err(|e| {
-            format!(
-                "'{}' is not a server URL ({e}); use e.g. http://127.0.0.1:50051",
-                cfg.server
-            )
-        })?
+/// Both services over one channel; cheap to clone for each try.
+#[derive(Clone)]
+struct Clients {
+    sessions: SessionServiceClient<Svc>,
+    library: LibraryServiceClient<Svc>,
+}
+
+fn read(path: &PathBuf, what: &str) -> Result<Vec<u8>, String> {
+    std::fs::read(path).map_err(|e| format!("cannot read the {what} {}: {e}", path.display()))
+}
+
+/// The endpoint for `cfg`: plain HTTP/2, or TLS checked against the given CA.
+fn endpoint(cfg: &Config) -> Result<Endpoint, String> {
+    let url = match (&cfg.tls, cfg.server.strip_prefix("http://")) {
+        // TLS needs the https scheme (tonic speaks plaintext to http:// URLs).
+        (Some(_), Some(rest)) => format!("https://{rest}"),
+        _ => cfg.server.clone(),
+    };
+    let mut ep = Endpoint::from_shared(url.clone())
+        .map_err(|e| format!("'{url}' is not a server URL ({e}); use e.g. http://127.0.0.1:50051"))?
         .connect_timeout(Duration::from_secs(2))
         .tcp_nodelay(true);
+    if let Some(tls) = &cfg.tls {
+        let mut t = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(
+            &tls.ca,
+            "CA certificate (--tls-ca)",
+        )?));
+        match (&tls.cert, &tls.key) {
+            (Some(c), Some(k)) => {
+                t = t.identity(Identity::from_pem(
+                    read(c, "client certificate (--tls-cert)")?,
+                    read(k, "client key (--tls-key)")?,
+                ))
+            }
+            (None, None) => {}
+            _ => return Err("--tls-cert and --tls-key go together".into()),
+        }
+        ep = ep
+            .tls_config(t)
+            .map_err(|e| format!("cannot set up TLS: {e}"))?;
+    }
+    Ok(ep)
+}
+
+/// Starts the client thread. `wake` is called after each event (to repaint the UI).
+pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
+    let endpoint = endpoint(&cfg)?;
     let auth = match &cfg.token {
         Some(t) => Some(
             format!("Bearer {t}")
@@ -143,8 +214,9 @@ pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
             {
                 Ok(rt) => rt,
                 Err(e) => {
-                    let _ = etx.send(Event::Error(format!(
-                        "cannot start the network thread: {e}"
+                    let _ = etx.send(Event::Error(ViewerError::local(
+                        "Starting the network thread",
+                        e.to_string(),
                     )));
                     return;
                 }
@@ -154,20 +226,23 @@ pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
                 // is picked up by the next call.
                 let channel = endpoint.connect_lazy();
                 let mut w = Worker {
-                    sessions: SessionServiceClient::with_interceptor(
-                        channel.clone(),
-                        Auth(auth.clone()),
-                    )
-                    .max_decoding_message_size(MAX_MESSAGE)
-                    .max_encoding_message_size(MAX_MESSAGE),
-                    library: LibraryServiceClient::with_interceptor(channel, Auth(auth))
+                    clients: Clients {
+                        sessions: SessionServiceClient::with_interceptor(
+                            channel.clone(),
+                            Auth(auth.clone()),
+                        )
                         .max_decoding_message_size(MAX_MESSAGE)
                         .max_encoding_message_size(MAX_MESSAGE),
+                        library: LibraryServiceClient::with_interceptor(channel, Auth(auth))
+                            .max_decoding_message_size(MAX_MESSAGE)
+                            .max_encoding_message_size(MAX_MESSAGE),
+                    },
                     events: etx,
                     wake,
                     cfg,
                     current: None,
                     connection: Connection::Connecting,
+                    library_status: LibraryPoll::Wanted,
                 };
                 w.emit(Event::Connection(Connection::Connecting));
                 loop {
@@ -184,14 +259,22 @@ pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
     Ok(Handle { tx, rx })
 }
 
+/// Whether the heartbeat should ask for the library's preparation progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum LibraryPoll {
+    Wanted,
+    Ready,
+    Unimplemented,
+}
+
 struct Worker {
-    sessions: SessionServiceClient<Svc>,
-    library: LibraryServiceClient<Svc>,
+    clients: Clients,
     events: mpsc::Sender<Event>,
     wake: Option<Wake>,
     cfg: Config,
     current: Option<pb::SessionRef>,
     connection: Connection,
+    library_status: LibraryPoll,
 }
 
 /// True for failures that a reconnect can cure.
@@ -200,27 +283,7 @@ fn transient(s: &Status) -> bool {
         || (s.code() == Code::Unknown && s.message().contains("transport"))
 }
 
-/// A status in words a person can act on.
-pub fn plain_words(server: &str, what: &str, s: &Status) -> String {
-    let msg = s.message();
-    match s.code() {
-        Code::Unavailable => {
-            format!("Cannot reach the server at {server} ({msg}). Is `iec-motion serve` running?")
-        }
-        Code::Unauthenticated => format!(
-            "The server at {server} wants a token: start the viewer with --token TOKEN ({msg})."
-        ),
-        Code::PermissionDenied => {
-            format!("{what}: the server refused the token or the session secret ({msg}).")
-        }
-        Code::NotFound => format!("{what}: not found on the server: {msg}"),
-        Code::InvalidArgument => format!("{what}: the server rejected the request: {msg}"),
-        Code::FailedPrecondition => format!("{what}: not possible now: {msg}"),
-        Code::ResourceExhausted => format!("{what}: the server is at a limit: {msg}"),
-        Code::DeadlineExceeded => format!("{what}: the server took too long: {msg}"),
-        _ => format!("{what} failed ({:?}): {msg}", s.code()),
-    }
-}
+type Chunks = Result<tonic::Response<Streaming<pb::MotionChunk>>, Status>;
 
 impl Worker {
     fn emit(&self, e: Event) {
@@ -237,51 +300,76 @@ impl Worker {
         }
     }
 
-    fn session_ref(&self) -> Result<pb::SessionRef, String> {
-        self.current
-            .clone()
-            .ok_or_else(|| "No session yet: create one or resume a saved one.".to_string())
+    fn error(&self, action: &str, s: &Status) -> ViewerError {
+        ViewerError::status(&self.cfg.server, action, s)
     }
 
-    /// Runs `op` until it succeeds or fails for a reason a retry cannot cure.
-    async fn retry<T, F, Fut>(&mut self, what: &str, mut op: F) -> Result<T, String>
+    fn session_ref(&self, action: &str) -> Result<pb::SessionRef, ViewerError> {
+        self.current.clone().ok_or_else(|| {
+            ViewerError::local(action, "no session yet: create one or resume a saved one.")
+        })
+    }
+
+    /// The one request-and-retry: runs `op` until it succeeds or fails for a reason a
+    /// retry cannot cure. `op` gets fresh clients each try and must send the same
+    /// request (Rate's request id makes a repeated Rate harmless).
+    async fn call<T, F, Fut>(&mut self, action: &str, mut op: F) -> Result<T, ViewerError>
     where
-        F: FnMut(SessionServiceClient<Svc>, LibraryServiceClient<Svc>) -> Fut,
-        Fut: std::future::Future<Output = Result<T, Status>>,
+        F: FnMut(Clients) -> Fut,
+        Fut: Future<Output = Result<tonic::Response<T>, Status>>,
     {
         let start = Instant::now();
         let mut backoff = Duration::from_millis(100);
         loop {
-            match op(self.sessions.clone(), self.library.clone()).await {
+            match op(self.clients.clone()).await {
                 Ok(v) => {
                     self.set_connection(Connection::Connected);
-                    return Ok(v);
+                    return Ok(v.into_inner());
                 }
-                Err(s) if transient(&s) => self.back_off(what, &s, start, &mut backoff).await?,
+                Err(s) if transient(&s) => self.back_off(action, &s, start, &mut backoff).await?,
                 Err(s) => {
                     self.set_connection(Connection::Connected);
-                    return Err(plain_words(&self.cfg.server, what, &s));
+                    return Err(self.error(action, &s));
                 }
             }
         }
     }
 
+    /// `call` for requests that name the current session: `make` builds the request
+    /// from its id and secret.
+    async fn session_call<R, T, M, F, Fut>(
+        &mut self,
+        action: &str,
+        make: M,
+        mut op: F,
+    ) -> Result<T, ViewerError>
+    where
+        R: Clone,
+        M: FnOnce(&pb::SessionRef) -> R,
+        F: FnMut(SessionServiceClient<Svc>, R) -> Fut,
+        Fut: Future<Output = Result<tonic::Response<T>, Status>>,
+    {
+        let r = self.session_ref(action)?;
+        let req = make(&r);
+        self.call(action, |c| op(c.sessions, req.clone())).await
+    }
+
     /// After a failure a retry may cure: say so and wait before the next try, or give
-    /// up with the words to show once `give_up_after` has passed.
+    /// up once `give_up_after` has passed.
     async fn back_off(
         &mut self,
-        what: &str,
+        action: &str,
         status: &Status,
         start: Instant,
         backoff: &mut Duration,
-    ) -> Result<(), String> {
-        let words = plain_words(&self.cfg.server, what, status);
+    ) -> Result<(), ViewerError> {
+        let err = self.error(action, status);
         if let Some(limit) = self.cfg.give_up_after
             && start.elapsed() > limit
         {
-            return Err(words);
+            return Err(err);
         }
-        self.set_connection(Connection::Reconnecting(words));
+        self.set_connection(Connection::Reconnecting(err.words()));
         tokio::time::sleep(*backoff).await;
         *backoff = (*backoff * 2).min(Duration::from_secs(2));
         Ok(())
@@ -290,6 +378,7 @@ impl Worker {
     async fn handle(&mut self, cmd: Command) {
         let result = match cmd {
             Command::ListMotions => self.list_motions().await,
+            Command::LibraryStatus => self.library_status().await,
             Command::Create(req) => self.create(*req).await,
             Command::Resume { session_id, secret } => {
                 self.current = Some(pb::SessionRef {
@@ -298,7 +387,7 @@ impl Worker {
                     ..Default::default()
                 });
                 match self.refresh().await {
-                    Ok(()) => self.stream(None).await,
+                    Ok(()) => self.stream_generation(Target::Current, None).await,
                     Err(e) => {
                         self.current = None;
                         Err(e)
@@ -306,44 +395,46 @@ impl Worker {
                 }
             }
             Command::ListSaved(refs) => {
-                let r = self
-                    .retry("Listing saved sessions", |mut s, _| {
-                        let refs = refs.clone();
-                        async move {
-                            s.list_sessions(pb::ListSessionsRequest {
-                                sessions: refs,
-                                ..Default::default()
-                            })
-                            .await
-                        }
-                    })
-                    .await;
-                r.map(|resp| self.emit(Event::Saved(resp.into_inner().sessions)))
+                let req = pb::ListSessionsRequest {
+                    sessions: refs,
+                    ..Default::default()
+                };
+                self.call("Listing saved sessions", |mut c| {
+                    let req = req.clone();
+                    async move { c.sessions.list_sessions(req).await }
+                })
+                .await
+                .map(|resp| self.emit(Event::Saved(resp.sessions)))
             }
-            Command::View(g) => self.stream(g).await,
+            Command::View(g) => self.stream_generation(Target::Current, g).await,
+            Command::FetchBest(g) => self.stream_generation(Target::Best, Some(g)).await,
+            Command::Preview(motion_id) => self.preview(motion_id).await,
             Command::Rate {
                 generation_id,
                 scores,
                 levels,
-            } => self.rate(generation_id, scores, levels).await,
+                request_id,
+            } => self.rate(generation_id, scores, levels, request_id).await,
             Command::Branch(g) => self.branch(g).await,
             Command::Export {
                 generation_id,
                 candidate_index,
                 dir,
             } => self.export(generation_id, candidate_index, dir).await,
+            Command::Upload(paths) => self.upload(paths).await,
+            Command::RemoveMotion(id) => self.remove_motion(id).await,
             Command::Delete { session_id, secret } => {
-                let r = self
-                    .retry("Deleting the session", |mut s, _| {
-                        let req = pb::SessionRef {
-                            session_id: session_id.clone(),
-                            secret: secret.clone(),
-                            ..Default::default()
-                        };
-                        async move { s.delete_session(req).await }
-                    })
-                    .await;
-                r.map(|_| {
+                let req = pb::SessionRef {
+                    session_id: session_id.clone(),
+                    secret,
+                    ..Default::default()
+                };
+                self.call("Deleting the session", |mut c| {
+                    let req = req.clone();
+                    async move { c.sessions.delete_session(req).await }
+                })
+                .await
+                .map(|_| {
                     if self.current.as_ref().map(|c| &c.session_id) == Some(&session_id) {
                         self.current = None;
                     }
@@ -361,11 +452,11 @@ impl Worker {
         let probe = match &self.current {
             Some(r) => {
                 let r = r.clone();
-                let mut s = self.sessions.clone();
+                let mut s = self.clients.sessions.clone();
                 s.get_session(r).await.map(|resp| Some(resp.into_inner()))
             }
             None => {
-                let mut l = self.library.clone();
+                let mut l = self.clients.library.clone();
                 l.list_motions(pb::ListMotionsRequest::default())
                     .await
                     .map(|_| None)
@@ -383,36 +474,68 @@ impl Worker {
                         created: false,
                     });
                 }
+                if self.library_status == LibraryPoll::Wanted {
+                    let _ = self.library_status().await;
+                }
             }
             Err(s) if transient(&s) => {
-                let words = plain_words(&self.cfg.server, "Checking the server", &s);
+                let words = self.error("Checking the server", &s).words();
                 self.set_connection(Connection::Reconnecting(words));
             }
             Err(_) => self.set_connection(Connection::Connected),
         }
     }
 
-    async fn list_motions(&mut self) -> Result<(), String> {
+    async fn list_motions(&mut self) -> Result<(), ViewerError> {
         let resp = self
-            .retry("Listing motions", |_, mut l| async move {
-                l.list_motions(pb::ListMotionsRequest::default()).await
+            .call("Listing motions", |mut c| async move {
+                c.library
+                    .list_motions(pb::ListMotionsRequest::default())
+                    .await
             })
             .await?;
-        self.emit(Event::Motions(resp.into_inner().motions));
+        self.emit(Event::Motions(resp.motions));
         Ok(())
     }
 
-    async fn create(&mut self, req: pb::CreateSessionRequest) -> Result<(), String> {
+    /// One look at the library's preparation; the heartbeat repeats it until the
+    /// library is ready. A server without the call is no error.
+    async fn library_status(&mut self) -> Result<(), ViewerError> {
+        let mut l = self.clients.library.clone();
+        match l
+            .get_library_status(pb::GetLibraryStatusRequest::default())
+            .await
+        {
+            Ok(resp) => {
+                let st = resp.into_inner();
+                self.library_status = if st.ready {
+                    LibraryPoll::Ready
+                } else {
+                    LibraryPoll::Wanted
+                };
+                self.emit(Event::LibraryStatus(Some(st)));
+            }
+            Err(s) if s.code() == Code::Unimplemented => {
+                self.library_status = LibraryPoll::Unimplemented;
+                self.emit(Event::LibraryStatus(None));
+            }
+            // Transient or otherwise: the next heartbeat asks again.
+            Err(_) => {}
+        }
+        Ok(())
+    }
+
+    async fn create(&mut self, req: pb::CreateSessionRequest) -> Result<(), ViewerError> {
+        let action = "Creating the session";
         let resp = self
-            .retry("Creating the session", |mut s, _| {
+            .call(action, |mut c| {
                 let req = req.clone();
-                async move { s.create_session(req).await }
+                async move { c.sessions.create_session(req).await }
             })
-            .await?
-            .into_inner();
-        let state = resp
-            .session
-            .ok_or("the server created a session but sent no state")?;
+            .await?;
+        let state = resp.session.ok_or_else(|| {
+            ViewerError::local(action, "the server created a session but sent no state")
+        })?;
         self.current = Some(pb::SessionRef {
             session_id: state.session_id.clone(),
             secret: resp.secret.clone(),
@@ -423,76 +546,101 @@ impl Worker {
             secret: resp.secret,
             created: true,
         });
-        self.stream(None).await
+        self.stream_generation(Target::Current, None).await
     }
 
-    async fn refresh(&mut self) -> Result<(), String> {
-        let r = self.session_ref()?;
+    async fn refresh(&mut self) -> Result<(), ViewerError> {
         let state = self
-            .retry("Loading the session", |mut s, _| {
-                let r = r.clone();
-                async move { s.get_session(r).await }
+            .session_call("Loading the session", Clone::clone, |mut s, r| async move {
+                s.get_session(r).await
             })
-            .await?
-            .into_inner();
+            .await?;
+        let secret = self
+            .current
+            .as_ref()
+            .map(|r| r.secret.clone())
+            .unwrap_or_default();
         self.emit(Event::Session {
             state: Box::new(state),
-            secret: r.secret,
+            secret,
             created: false,
         });
         Ok(())
     }
 
-    async fn stream(&mut self, generation_id: Option<u32>) -> Result<(), String> {
-        let r = self.session_ref()?;
+    /// Forwards a stream of chunks to the UI, restarting it when the connection drops.
+    async fn forward<F, Fut>(
+        &mut self,
+        action: &str,
+        target: Target,
+        mut open: F,
+    ) -> Result<(), ViewerError>
+    where
+        F: FnMut(Clients) -> Fut,
+        Fut: Future<Output = Chunks>,
+    {
         let start = Instant::now();
         let mut backoff = Duration::from_millis(100);
         loop {
-            let req = pb::StreamGenerationRequest {
-                session_id: r.session_id.clone(),
-                secret: r.secret.clone(),
-                generation_id,
-                max_frames_per_chunk: 0,
-                ..Default::default()
-            };
-            let mut s = self.sessions.clone();
+            let clients = self.clients.clone();
             let attempt: Result<(), Status> = async {
-                let mut stream = s.stream_generation(req).await?.into_inner();
-                let mut started = false;
-                let mut gen_id = generation_id.unwrap_or(u32::MAX);
+                let mut stream = open(clients).await?.into_inner();
+                let mut started = None;
                 while let Some(chunk) = stream.message().await? {
-                    if !started {
+                    if started.is_none() {
                         if std::env::var_os("IEC_MOTION_VIEWER_TRACE").is_some() {
                             eprintln!("first chunk {:?}", start.elapsed());
                         }
-                        started = true;
-                        gen_id = chunk.generation_id;
+                        started = Some(chunk.generation_id);
                         self.set_connection(Connection::Connected);
-                        self.emit(Event::StreamStart(gen_id));
+                        self.emit(Event::StreamStart(target, chunk.generation_id));
                     }
-                    self.emit(Event::Chunk(Box::new(chunk)));
+                    self.emit(Event::Chunk(target, Box::new(chunk)));
                 }
-                if started {
-                    self.emit(Event::StreamEnd(gen_id));
+                if let Some(g) = started {
+                    self.emit(Event::StreamEnd(target, g));
                 }
                 Ok(())
             }
             .await;
             match attempt {
                 Ok(()) => return Ok(()),
-                Err(s) if transient(&s) => {
-                    self.back_off("Streaming the generation", &s, start, &mut backoff)
-                        .await?
-                }
-                Err(s) => {
-                    return Err(plain_words(
-                        &self.cfg.server,
-                        "Streaming the generation",
-                        &s,
-                    ));
-                }
+                Err(s) if transient(&s) => self.back_off(action, &s, start, &mut backoff).await?,
+                Err(s) => return Err(self.error(action, &s)),
             }
         }
+    }
+
+    async fn stream_generation(
+        &mut self,
+        target: Target,
+        generation_id: Option<u32>,
+    ) -> Result<(), ViewerError> {
+        let action = "Streaming the generation";
+        let r = self.session_ref(action)?;
+        let req = pb::StreamGenerationRequest {
+            session_id: r.session_id,
+            secret: r.secret,
+            generation_id,
+            ..Default::default()
+        };
+        self.forward(action, target, |mut c| {
+            let req = req.clone();
+            async move { c.sessions.stream_generation(req).await }
+        })
+        .await
+    }
+
+    async fn preview(&mut self, motion_id: String) -> Result<(), ViewerError> {
+        let req = pb::StreamMotionRequest {
+            motion_id,
+            ..Default::default()
+        };
+        self.forward("Previewing the motion", Target::Preview, |mut c| {
+            let req = req.clone();
+            async move { c.library.stream_motion(req).await }
+        })
+        .await
     }
 
     async fn rate(
@@ -500,28 +648,29 @@ impl Worker {
         generation_id: u32,
         scores: Vec<u32>,
         levels: Vec<i32>,
-    ) -> Result<(), String> {
-        let r = self.session_ref()?;
-        let req = pb::RateRequest {
-            session_id: r.session_id.clone(),
-            secret: r.secret.clone(),
-            generation_id,
-            scores,
-            levels,
-            ..Default::default()
-        };
+        request_id: String,
+    ) -> Result<(), ViewerError> {
         let t0 = Instant::now();
         let result = self
-            .retry("Rating the generation", |mut s, _| {
-                let req = req.clone();
-                async move { s.rate(req).await }
-            })
+            .session_call(
+                "Rating the generation",
+                |r| pb::RateRequest {
+                    session_id: r.session_id.clone(),
+                    secret: r.secret.clone(),
+                    generation_id,
+                    scores,
+                    levels,
+                    request_id,
+                    ..Default::default()
+                },
+                |mut s, req| async move { s.rate(req).await },
+            )
             .await;
         let info = match result {
-            Ok(info) => info.into_inner(),
+            Ok(info) => info,
             Err(e) => {
-                // A rating the server made durable just before it went away looks like a
-                // rating of a rated generation on retry; show where the session now is.
+                // A server without idempotent Rate refuses the retry of a Rate it made
+                // durable just before it went away; show where the session now is.
                 self.refresh().await?;
                 return Err(e);
             }
@@ -535,30 +684,30 @@ impl Worker {
             rated: generation_id,
             next: Box::new(info.clone()),
         });
-        self.stream(Some(info.generation_id)).await?;
+        self.stream_generation(Target::Current, Some(info.generation_id))
+            .await?;
         self.refresh().await
     }
 
-    async fn branch(&mut self, generation_id: u32) -> Result<(), String> {
-        let r = self.session_ref()?;
-        let req = pb::BranchRequest {
-            session_id: r.session_id.clone(),
-            secret: r.secret.clone(),
-            generation_id,
-            ..Default::default()
-        };
+    async fn branch(&mut self, generation_id: u32) -> Result<(), ViewerError> {
         let info = self
-            .retry("Branching", |mut s, _| {
-                let req = req.clone();
-                async move { s.branch(req).await }
-            })
-            .await?
-            .into_inner();
+            .session_call(
+                "Branching",
+                |r| pb::BranchRequest {
+                    session_id: r.session_id.clone(),
+                    secret: r.secret.clone(),
+                    generation_id,
+                    ..Default::default()
+                },
+                |mut s, req| async move { s.branch(req).await },
+            )
+            .await?;
         self.emit(Event::Advanced {
             rated: u32::MAX,
             next: Box::new(info.clone()),
         });
-        self.stream(Some(info.generation_id)).await?;
+        self.stream_generation(Target::Current, Some(info.generation_id))
+            .await?;
         self.refresh().await
     }
 
@@ -567,29 +716,108 @@ impl Worker {
         generation_id: u32,
         candidate_index: u32,
         dir: PathBuf,
-    ) -> Result<(), String> {
-        let r = self.session_ref()?;
-        let req = pb::CandidateRef {
-            session_id: r.session_id.clone(),
-            secret: r.secret.clone(),
-            generation_id,
-            candidate_index,
-            ..Default::default()
-        };
+    ) -> Result<(), ViewerError> {
+        let action = "Exporting the candidate";
         let resp = self
-            .retry("Exporting the candidate", |mut s, _| {
-                let req = req.clone();
-                async move { s.export_candidate(req).await }
-            })
-            .await?
-            .into_inner();
+            .session_call(
+                action,
+                |r| pb::CandidateRef {
+                    session_id: r.session_id.clone(),
+                    secret: r.secret.clone(),
+                    generation_id,
+                    candidate_index,
+                    ..Default::default()
+                },
+                |mut s, req| async move { s.export_candidate(req).await },
+            )
+            .await?;
         let name = safe_filename(&resp.filename, generation_id, candidate_index);
         let path = dir.join(name);
         std::fs::create_dir_all(&dir)
             .and_then(|_| std::fs::write(&path, resp.bvh.as_bytes()))
-            .map_err(|e| format!("Cannot write {}: {e}", path.display()))?;
+            .map_err(|e| {
+                ViewerError::local(action, format!("cannot write {}: {e}", path.display()))
+            })?;
         self.emit(Event::Exported(path));
         Ok(())
+    }
+
+    /// Uploads each file in turn (one bad file does not stop the others), then lists the
+    /// library again.
+    async fn upload(&mut self, paths: Vec<PathBuf>) -> Result<(), ViewerError> {
+        for path in paths {
+            let file = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| path.display().to_string());
+            let action = format!("Uploading {file}");
+            let bvh = match std::fs::read(&path) {
+                Ok(b) => b,
+                Err(e) => {
+                    self.emit(Event::Error(ViewerError::local(
+                        &action,
+                        format!("cannot read {}: {e}", path.display()),
+                    )));
+                    continue;
+                }
+            };
+            let req = pb::UploadMotionRequest {
+                name: upload_name(&file),
+                bvh,
+                ..Default::default()
+            };
+            match self
+                .call(&action, |mut c| {
+                    let req = req.clone();
+                    async move { c.library.upload_motion(req).await }
+                })
+                .await
+            {
+                Ok(info) => self.emit(Event::Uploaded(Box::new(info))),
+                Err(e) => self.emit(Event::Error(e)),
+            }
+        }
+        self.library_status = LibraryPoll::Wanted;
+        self.list_motions().await
+    }
+
+    async fn remove_motion(&mut self, motion_id: String) -> Result<(), ViewerError> {
+        let req = pb::RemoveMotionRequest {
+            motion_id: motion_id.clone(),
+            ..Default::default()
+        };
+        self.call("Removing the motion", |mut c| {
+            let req = req.clone();
+            async move { c.library.remove_motion(req).await }
+        })
+        .await?;
+        self.emit(Event::Removed(motion_id));
+        self.list_motions().await
+    }
+}
+
+/// The name an upload goes by: the file's stem in the letters the server accepts.
+pub fn upload_name(file: &str) -> String {
+    let stem = file
+        .rsplit_once('.')
+        .filter(|(s, ext)| !s.is_empty() && ext.eq_ignore_ascii_case("bvh"))
+        .map(|(s, _)| s)
+        .unwrap_or(file);
+    let name: String = stem
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let name = name.trim_matches('.').to_string();
+    if name.is_empty() {
+        "upload".into()
+    } else {
+        name
     }
 }
 
@@ -616,6 +844,23 @@ pub fn safe_filename(suggested: &str, generation_id: u32, candidate_index: u32) 
     }
 }
 
+/// A fresh id for one Rate (128 random bits from the OS-seeded hasher, no extra crate).
+pub fn request_id() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let mut out = String::with_capacity(32);
+    for _ in 0..2 {
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u128(
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0),
+        );
+        out.push_str(&format!("{:016x}", h.finish()));
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -629,11 +874,40 @@ mod tests {
     }
 
     #[test]
-    fn errors_say_what_to_do() {
-        let s = Status::unauthenticated("missing token");
-        let w = plain_words("http://h:1", "Rating", &s);
-        assert!(w.contains("--token"), "{w}");
-        let s = Status::unavailable("connection refused");
-        assert!(plain_words("http://h:1", "x", &s).contains("iec-motion serve"));
+    fn upload_names_are_what_the_server_accepts() {
+        assert_eq!(upload_name("my walk.bvh"), "my_walk");
+        assert_eq!(upload_name("run.BVH"), "run");
+        assert_eq!(upload_name(".bvh"), "bvh");
+        assert_eq!(upload_name("ü.bvh"), "_");
+    }
+
+    #[test]
+    fn request_ids_differ() {
+        let (a, b) = (request_id(), request_id());
+        assert_eq!(a.len(), 32);
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn tls_needs_both_halves_of_a_client_identity() {
+        let dir = std::env::temp_dir();
+        let ca = dir.join(format!("iec-viewer-ca-{}.pem", std::process::id()));
+        std::fs::write(&ca, "not a certificate").unwrap();
+        let cfg = |cert: Option<PathBuf>, key: Option<PathBuf>| Config {
+            server: "http://127.0.0.1:1".into(),
+            token: None,
+            tls: Some(Tls {
+                ca: ca.clone(),
+                cert,
+                key,
+            }),
+            give_up_after: None,
+        };
+        let e = endpoint(&cfg(Some(ca.clone()), None)).unwrap_err();
+        assert!(e.contains("together"), "{e}");
+        let mut missing = cfg(None, None);
+        missing.tls.as_mut().unwrap().ca = dir.join("no-such-ca.pem");
+        assert!(endpoint(&missing).unwrap_err().contains("--tls-ca"));
+        std::fs::remove_file(&ca).unwrap();
     }
 }

@@ -1,37 +1,33 @@
 //! iec-motion-viewer: streams a session's candidates from the iec-motion server, animates
 //! them in a grid and sends the user's ratings back.
-
-// API v1 only ever adds fields: request literals end in `..Default::default()` so a new
-// field never breaks the build, even where every current field is already set.
-#![allow(clippy::needless_update)]
-
-mod app;
-mod client;
-mod model;
-mod offscreen;
-mod render;
-mod saved;
-
-#[allow(clippy::all, clippy::pedantic)]
-mod pb {
-    tonic::include_proto!("iec_motion.v1");
-}
+//!
+//! This file is the command line: flags, the window, and the two offscreen modes users
+//! and benchmarks need (`--screenshot`, `--bench-frames`). The interface itself is the
+//! library's `app::App`; the UI tests drive it in Rust (viewer_rs/tests/ui.rs).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use eframe::egui;
 use eframe::egui_wgpu;
+use iec_motion_viewer::app::{self, EngineKind, Panel};
+use iec_motion_viewer::{client, offscreen, pb, render};
 
 const USAGE: &str = "\
 iec-motion-viewer: rate character motions into shape (iec-motion's native viewer)
 
-usage: iec-motion-viewer [--server URL] [--token T]
+usage: iec-motion-viewer [--server URL] [--token T] [--tls-ca FILE] [--resume ID|last]
        iec-motion-viewer --screenshot FILE.png [--at SECONDS] [options]
        iec-motion-viewer --bench-frames N [--bench-evolve K] [options]
 
   --server URL       the iec-motion server (default http://127.0.0.1:50051)
   --token T          sent as `authorization: Bearer T` (servers not on loopback need one)
+  --tls-ca FILE      connect with TLS, trusting the server certificate this CA signed (PEM)
+  --tls-cert FILE    with --tls-key: the viewer's own certificate, for servers that ask
+  --tls-key FILE     the private key of --tls-cert (PEM)
+  --resume ID|last   resume a saved session (default: the newest one of this server,
+                     or a new generate session when there is none)
+  --export-dir DIR   where BVH exports go (default: the current folder)
   --screenshot FILE  no window: start a seeded session, render the window at --at seconds
                      of playback into FILE (PNG), exit
   --at SECONDS       playback time of the screenshot (default 1.0)
@@ -42,13 +38,10 @@ usage: iec-motion-viewer [--server URL] [--token T]
   --seed S           offscreen session seed (default 7)
   --population N     offscreen session candidates (default 8)
   --motion ID        edit: the motion to edit (default: the library's first)
-  --script STEPS     offscreen input, ';'-separated: `key CELL 1..5`, `click CELL left|right`,
-                     `evolve`, `wait` (for the next generation), `branch GEN`,
-                     `export CELL`, `sleep SECONDS`, `time SECONDS`
-  --print-session    offscreen: print the session id, secret and generation as JSON
+  --trails           offscreen: draw the motion trails
+  --panel P          offscreen: show the side panel: sessions, library or none (default)
+  --print-session    offscreen: print the session id, secret, generation and cells as JSON
   --give-up SECONDS  offscreen: stop retrying an unreachable server after this (default 20)
-  --resume ID|last   window: resume a saved session (from the saved-sessions file)
-  --export-dir DIR   where BVH exports go (default: the current folder)
   --version          print the version
 ";
 
@@ -56,16 +49,18 @@ usage: iec-motion-viewer [--server URL] [--token T]
 struct Args {
     server: String,
     token: Option<String>,
+    tls: Option<client::Tls>,
     screenshot: Option<PathBuf>,
     at: f64,
     bench_frames: Option<u32>,
     bench_evolve: u32,
     size: [u32; 2],
-    engine: app::EngineKind,
+    engine: EngineKind,
     seed: u64,
     population: u32,
     motion: Option<String>,
-    script: Option<String>,
+    trails: bool,
+    panel: Panel,
     print_session: bool,
     resume: Option<String>,
     give_up: f64,
@@ -78,21 +73,25 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
         token: std::env::var("IEC_MOTION_TOKEN")
             .ok()
             .filter(|t| !t.is_empty()),
+        tls: None,
         screenshot: None,
         at: 1.0,
         bench_frames: None,
         bench_evolve: 0,
         size: [1280, 720],
-        engine: app::EngineKind::Generate,
+        engine: EngineKind::Generate,
         seed: 7,
         population: 8,
         motion: None,
-        script: None,
+        trails: false,
+        panel: Panel::Hidden,
         print_session: false,
         resume: None,
         give_up: 20.0,
         export_dir: None,
     };
+    let mut server_given = None;
+    let (mut ca, mut cert, mut key) = (None, None, None);
     fn num<T: std::str::FromStr>(s: String, flag: &str) -> Result<T, String> {
         s.parse()
             .map_err(|_| format!("{flag}: '{s}' is not a valid number"))
@@ -119,15 +118,11 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
                 println!("iec-motion-viewer {}", env!("CARGO_PKG_VERSION"));
                 return Ok(None);
             }
-            "--server" => {
-                let s = v(&mut it)?;
-                a.server = if s.contains("://") {
-                    s
-                } else {
-                    format!("http://{s}")
-                };
-            }
+            "--server" => server_given = Some(v(&mut it)?),
             "--token" => a.token = Some(v(&mut it)?),
+            "--tls-ca" => ca = Some(PathBuf::from(v(&mut it)?)),
+            "--tls-cert" => cert = Some(PathBuf::from(v(&mut it)?)),
+            "--tls-key" => key = Some(PathBuf::from(v(&mut it)?)),
             "--screenshot" => a.screenshot = Some(PathBuf::from(v(&mut it)?)),
             "--at" => a.at = num(v(&mut it)?, "--at")?,
             "--bench-frames" => a.bench_frames = Some(num(v(&mut it)?, "--bench-frames")?),
@@ -143,23 +138,49 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
                 }
             }
             "--engine" => {
-                a.engine = match v(&mut it)?.as_str() {
-                    "generate" => app::EngineKind::Generate,
-                    "edit" => app::EngineKind::Edit,
-                    "retrieve" => app::EngineKind::Retrieve,
-                    o => return Err(format!("--engine: '{o}' is not generate, edit or retrieve")),
-                }
+                let e = v(&mut it)?;
+                a.engine = EngineKind::parse(&e)
+                    .ok_or_else(|| format!("--engine: '{e}' is not generate, edit or retrieve"))?;
             }
             "--seed" => a.seed = num(v(&mut it)?, "--seed")?,
             "--population" => a.population = num(v(&mut it)?, "--population")?,
             "--motion" => a.motion = Some(v(&mut it)?),
-            "--script" => a.script = Some(v(&mut it)?),
+            "--trails" => a.trails = true,
+            "--panel" => {
+                a.panel = match v(&mut it)?.as_str() {
+                    "sessions" => Panel::Sessions,
+                    "library" => Panel::Library,
+                    "none" => Panel::Hidden,
+                    o => return Err(format!("--panel: '{o}' is not sessions, library or none")),
+                }
+            }
             "--print-session" => a.print_session = true,
             "--resume" => a.resume = Some(v(&mut it)?),
             "--give-up" => a.give_up = num(v(&mut it)?, "--give-up")?,
             "--export-dir" => a.export_dir = Some(v(&mut it)?),
             _ => return Err(format!("unknown argument '{arg}' (see --help)")),
         }
+    }
+    match (ca, cert, key) {
+        (Some(ca), cert, key) => {
+            if cert.is_some() != key.is_some() {
+                return Err("--tls-cert and --tls-key go together".into());
+            }
+            a.tls = Some(client::Tls { ca, cert, key });
+        }
+        (None, None, None) => {}
+        _ => return Err("--tls-cert and --tls-key need --tls-ca".into()),
+    }
+    if let Some(s) = server_given {
+        a.server = if s.contains("://") {
+            s
+        } else if a.tls.is_some() {
+            format!("https://{s}")
+        } else {
+            format!("http://{s}")
+        };
+    } else if a.tls.is_some() {
+        a.server = a.server.replacen("http://", "https://", 1);
     }
     Ok(Some(a))
 }
@@ -191,6 +212,15 @@ fn main() {
     }
 }
 
+fn client_config(args: &Args, give_up_after: Option<Duration>) -> client::Config {
+    client::Config {
+        server: args.server.clone(),
+        token: args.token.clone(),
+        tls: args.tls.clone(),
+        give_up_after,
+    }
+}
+
 fn window(args: &Args) -> Result<(), String> {
     let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
     setup.instance_descriptor.backends =
@@ -208,20 +238,17 @@ fn window(args: &Args) -> Result<(), String> {
         viewport: egui::ViewportBuilder::default()
             .with_title("iec-motion")
             .with_inner_size([1280.0, 720.0])
-            .with_min_inner_size([640.0, 400.0]),
+            .with_min_inner_size([640.0, 400.0])
+            .with_drag_and_drop(true),
         depth_buffer: 24,
         multisampling: 0,
         wgpu_options,
         ..Default::default()
     };
-    let cfg = client::Config {
-        server: args.server.clone(),
-        token: args.token.clone(),
-        give_up_after: None,
-    };
-    let server = args.server.clone();
+    let cfg = client_config(args, None);
+    let mut opts = app::Options::window(&args.server);
+    opts.export_dir = args.export_dir.clone();
     let resume = args.resume.clone();
-    let export_dir = args.export_dir.clone();
     eframe::run_native(
         "iec-motion",
         options,
@@ -240,13 +267,8 @@ fn window(args: &Args) -> Result<(), String> {
                 cfg,
                 Some(std::sync::Arc::new(move || ctx.request_repaint())),
             )?;
-            let mut app = app::App::new(handle, server);
-            if let Some(d) = export_dir {
-                app.export_dir = d;
-            }
-            if let Some(r) = &resume {
-                app.resume_saved(r);
-            }
+            let mut app = app::App::new(handle, opts);
+            app.start(resume.as_deref());
             Ok(Box::new(Window(app)))
         }),
     )
@@ -273,40 +295,35 @@ fn headless(args: &Args) -> Result<(), String> {
     let [w, h] = args.size;
     let mut off = offscreen::Offscreen::new(w, h)?;
     eprintln!("renderer: {}", off.adapter_name);
-    let handle = client::spawn(
-        client::Config {
-            server: args.server.clone(),
-            token: args.token.clone(),
-            give_up_after: Some(Duration::from_secs_f64(args.give_up.max(0.0))),
-        },
-        None,
-    )?;
-    let mut app = app::App::new(handle, args.server.clone());
-    app.wall_clock = false;
-    app.persist = false;
-    app.side_panel = false;
-    if let Some(d) = &args.export_dir {
-        app.export_dir = d.clone();
-    }
-    app.play.playing = false;
+    let give_up = Duration::from_secs_f64(args.give_up.max(0.0));
+    let handle = client::spawn(client_config(args, Some(give_up)), None)?;
+    let mut opts = app::Options::window(&args.server);
+    opts.wall_clock = false;
+    opts.persist = false;
+    opts.export_dir = args.export_dir.clone();
+    let mut app = app::App::new(handle, opts);
+    app.view.panel = args.panel;
+    app.view.trails = args.trails;
+    app.view.play.playing = false;
     app.form.engine = args.engine;
     app.form.seed = args.seed.to_string();
     app.form.population = args.population;
     app.form.results = args.population;
-    if args.engine == app::EngineKind::Edit {
-        wait_until(&mut off, &mut app, "the motion library", |a| {
-            !a.motions.is_empty()
+    if args.engine == EngineKind::Edit || args.panel == Panel::Library {
+        wait_until(&mut app, "the motion library", |a| {
+            !a.library.motions.is_empty()
         })?;
         if let Some(m) = &args.motion {
             app.form.edit_motion = m.clone();
         }
     }
     app.create_session();
-    wait_for_generation(&mut off, &mut app)?;
-    app.play.time = args.at;
-    if let Some(script) = &args.script {
-        run_script(&mut off, &mut app, script)?;
-    }
+    wait_until(
+        &mut app,
+        "the generation's candidates",
+        app::App::generation_ready,
+    )?;
+    app.view.play.time = args.at;
     // Two passes: egui lays out text on the first and settles on the second.
     off.frame(&mut app, Vec::new(), 0.0);
     off.frame(&mut app, Vec::new(), 0.0);
@@ -314,31 +331,32 @@ fn headless(args: &Args) -> Result<(), String> {
         bench(&mut off, &mut app, n, args.bench_evolve)?;
     }
     if let Some(path) = &args.screenshot {
-        app.play.time = args.at;
+        app.view.play.time = args.at;
         off.frame(&mut app, Vec::new(), 0.0);
         off.write_png(path)?;
         eprintln!("wrote {}", path.display());
     }
     if args.print_session
-        && let Some(s) = &app.session
+        && let Some(s) = &app.session.state
     {
+        let rect = |r: &egui::Rect| [r.min.x, r.min.y, r.max.x, r.max.y];
         println!(
             "{}",
             serde_json::json!({
                 "session_id": s.session_id,
-                "secret": app.secret,
-                "generation_id": app.generation.as_ref().map(|g| g.generation_id),
+                "secret": app.session.secret,
+                "generation_id": app.session.generation.as_ref().map(|g| g.generation_id),
                 "current_generation_id": s.current_generation_id,
-                "cells": app.frame.cells.iter().map(|r| [r.min.x, r.min.y, r.max.x, r.max.y]).collect::<Vec<_>>(),
+                "cells": app.frame.cells.iter().map(rect).collect::<Vec<_>>(),
+                "trail_vertices": app.frame.trail_vertices,
             })
         );
     }
     Ok(())
 }
 
-/// Renders frames (so events are applied) until `done`, or fails after a minute.
+/// Applies the network's events until `done`, or fails on an error or after a minute.
 fn wait_until(
-    off: &mut offscreen::Offscreen,
     app: &mut app::App,
     what: &str,
     done: impl Fn(&app::App) -> bool,
@@ -349,163 +367,14 @@ fn wait_until(
         if done(app) {
             return Ok(());
         }
-        if let Some(e) = app.errors.first() {
-            return Err(e.clone());
+        if let Some(e) = app.messages.errors.first() {
+            return Err(e.words());
         }
         if start.elapsed() > Duration::from_secs(60) {
             return Err(format!("timed out waiting for {what}"));
         }
         std::thread::sleep(Duration::from_millis(5));
-        let _ = &off;
     }
-}
-
-fn wait_for_generation(off: &mut offscreen::Offscreen, app: &mut app::App) -> Result<(), String> {
-    wait_until(off, app, "the generation's candidates", |a| {
-        !a.busy
-            && a.generation.as_ref().is_some_and(|g| g.complete)
-            && a.session
-                .as_ref()
-                .zip(a.generation.as_ref())
-                .is_some_and(|(s, g)| s.current_generation_id == g.generation_id)
-    })
-}
-
-fn cell_point(app: &app::App, cell: usize) -> Result<egui::Pos2, String> {
-    app.frame
-        .cells
-        .get(cell)
-        .map(|r| r.center())
-        .ok_or_else(|| {
-            format!(
-                "script: there is no cell {cell} (cells 0..{})",
-                app.frame.cells.len()
-            )
-        })
-}
-
-fn key_event(key: egui::Key, pressed: bool) -> egui::Event {
-    egui::Event::Key {
-        key,
-        physical_key: Some(key),
-        pressed,
-        repeat: false,
-        modifiers: egui::Modifiers::NONE,
-    }
-}
-
-/// Drives the interface with real egui input events, as a person's mouse and keys would.
-fn run_script(
-    off: &mut offscreen::Offscreen,
-    app: &mut app::App,
-    script: &str,
-) -> Result<(), String> {
-    // Lay out once so the cells exist.
-    off.frame(app, Vec::new(), 0.0);
-    off.frame(app, Vec::new(), 0.0);
-    for step in script.split(';').map(str::trim).filter(|s| !s.is_empty()) {
-        let words: Vec<&str> = step.split_whitespace().collect();
-        match words.as_slice() {
-            ["key", cell, level] => {
-                let cell: usize = cell
-                    .parse()
-                    .map_err(|_| format!("script: bad cell in '{step}'"))?;
-                let key = match *level {
-                    "1" => egui::Key::Num1,
-                    "2" => egui::Key::Num2,
-                    "3" => egui::Key::Num3,
-                    "4" => egui::Key::Num4,
-                    "5" => egui::Key::Num5,
-                    _ => return Err(format!("script: '{step}': the level must be 1 to 5")),
-                };
-                let p = cell_point(app, cell)?;
-                off.frame(app, vec![egui::Event::PointerMoved(p)], 0.0);
-                off.frame(app, vec![key_event(key, true)], 0.0);
-                off.frame(app, vec![key_event(key, false)], 0.0);
-            }
-            ["click", cell, button] => {
-                let cell: usize = cell
-                    .parse()
-                    .map_err(|_| format!("script: bad cell in '{step}'"))?;
-                let button = match *button {
-                    "left" => egui::PointerButton::Primary,
-                    "right" => egui::PointerButton::Secondary,
-                    _ => return Err(format!("script: '{step}': left or right")),
-                };
-                let p = cell_point(app, cell)?;
-                let press = |pressed| egui::Event::PointerButton {
-                    pos: p,
-                    button,
-                    pressed,
-                    modifiers: egui::Modifiers::NONE,
-                };
-                off.frame(app, vec![egui::Event::PointerMoved(p)], 0.0);
-                off.frame(app, vec![press(true)], 0.0);
-                off.frame(app, vec![press(false)], 0.0);
-            }
-            ["evolve"] => {
-                off.frame(app, vec![key_event(egui::Key::Enter, true)], 0.0);
-                off.frame(app, vec![key_event(egui::Key::Enter, false)], 0.0);
-                if app.evolving_since.is_none() {
-                    return Err(
-                        "script: Evolve did nothing (is the generation rated already?)".into(),
-                    );
-                }
-            }
-            ["wait"] => {
-                wait_for_generation(off, app)?;
-                off.frame(app, Vec::new(), 0.0);
-            }
-            ["sleep", secs] => {
-                let secs: f64 = secs
-                    .parse()
-                    .map_err(|_| format!("script: bad seconds in '{step}'"))?;
-                eprintln!("script: sleeping {secs} s");
-                let until = Instant::now() + Duration::from_secs_f64(secs);
-                while Instant::now() < until {
-                    app.poll();
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-                app.errors.clear();
-                eprintln!("script: awake");
-            }
-            ["export", cell] => {
-                let cell: usize = cell
-                    .parse()
-                    .map_err(|_| format!("script: bad cell in '{step}'"))?;
-                app.notice = None;
-                app.export(cell);
-                wait_until(off, app, "the export", |a| a.notice.is_some())?;
-                eprintln!("script: {}", app.notice.as_deref().unwrap_or(""));
-            }
-            ["branch", g] => {
-                let g: u32 = g
-                    .parse()
-                    .map_err(|_| format!("script: bad generation in '{step}'"))?;
-                app.branch(g);
-                wait_until(off, app, "the branch", |a| {
-                    a.session.as_ref().is_some_and(|s| {
-                        s.generations.iter().any(|x| {
-                            x.generation_id == s.current_generation_id
-                                && x.parent_id == Some(g)
-                                && !x.rated
-                        })
-                    })
-                })?;
-                wait_for_generation(off, app)?;
-            }
-            ["time", t] => {
-                app.play.time = t
-                    .parse()
-                    .map_err(|_| format!("script: bad time in '{step}'"))?
-            }
-            _ => return Err(format!("script: cannot read the step '{step}'")),
-        }
-        if let Some(e) = app.errors.first() {
-            return Err(e.clone());
-        }
-    }
-    Ok(())
 }
 
 fn bench(
@@ -514,13 +383,15 @@ fn bench(
     n: u32,
     evolves: u32,
 ) -> Result<(), String> {
-    app.play.playing = true;
+    app.view.play.playing = true;
     let joints = app
+        .session
         .generation
         .as_ref()
         .and_then(|g| g.candidates.iter().flatten().next().map(|c| c.num_joints()))
         .unwrap_or(0);
     let cells = app
+        .session
         .generation
         .as_ref()
         .map(|g| g.candidate_count)
@@ -540,16 +411,20 @@ fn bench(
     let secs = start.elapsed().as_secs_f64();
     off.pipelined = false;
     println!(
-        "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {}",
-        off.size[0], off.size[1], app.frame.triangles
+        "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {} trails: {} trail_vertices: {}",
+        off.size[0],
+        off.size[1],
+        app.frame.triangles,
+        if app.view.trails { "on" } else { "off" },
+        app.frame.trail_vertices
     );
     println!("fps: {:.1}", n as f64 / secs);
     let mut lat = Vec::new();
     for k in 0..evolves {
-        if let Some(g) = &app.generation {
+        if let Some(g) = &app.session.generation {
             let n = g.candidate_count as usize;
-            app.scores = (0..n).map(|i| ((i + k as usize) % 5) as u32 + 1).collect();
-            app.levels = (0..n)
+            app.session.scores = (0..n).map(|i| ((i + k as usize) % 5) as u32 + 1).collect();
+            app.session.levels = (0..n)
                 .map(|i| {
                     if (i + k as usize).is_multiple_of(3) {
                         pb::Level::Good
@@ -560,23 +435,27 @@ fn bench(
                 .collect();
         }
         app.evolve();
-        if app.evolving_since.is_none() {
+        if app.session.evolving_since.is_none() {
             return Err("bench: Evolve did nothing".into());
         }
         let start = Instant::now();
-        while app.evolving_since.is_some() {
-            if let Some(e) = app.errors.first() {
-                return Err(e.clone());
+        while app.session.evolving_since.is_some() {
+            if let Some(e) = app.messages.errors.first() {
+                return Err(e.words());
             }
             if start.elapsed() > Duration::from_secs(30) {
                 return Err("bench: no new generation within 30 s".into());
             }
             off.frame(app, Vec::new(), 1.0 / 60.0);
         }
-        if let Some(l) = app.last_evolve_latency {
+        if let Some(l) = app.session.last_evolve_latency {
             lat.push(l.as_secs_f64() * 1e3);
         }
-        wait_for_generation(off, app)?;
+        wait_until(
+            app,
+            "the generation's candidates",
+            app::App::generation_ready,
+        )?;
     }
     if !lat.is_empty() {
         lat.sort_by(f64::total_cmp);
@@ -610,5 +489,25 @@ mod tests {
         assert!(parse(&["--bogus"]).unwrap_err().contains("unknown"));
         assert!(parse(&["--size", "10x10"]).unwrap_err().contains("outside"));
         assert!(parse(&["--engine", "x"]).unwrap_err().contains("generate"));
+        assert!(parse(&["--panel", "x"]).unwrap_err().contains("library"));
+    }
+
+    #[test]
+    fn tls_flags_make_an_https_server() {
+        let a = parse(&["--tls-ca", "ca.pem", "--server", "127.0.0.1:9"])
+            .unwrap()
+            .unwrap();
+        assert_eq!(a.server, "https://127.0.0.1:9");
+        assert_eq!(a.tls.unwrap().ca, PathBuf::from("ca.pem"));
+        assert!(
+            parse(&["--tls-ca", "ca.pem", "--tls-cert", "c.pem"])
+                .unwrap_err()
+                .contains("together")
+        );
+        assert!(
+            parse(&["--tls-key", "k.pem"])
+                .unwrap_err()
+                .contains("--tls-ca")
+        );
     }
 }

@@ -11,6 +11,7 @@
 //! triangles, so 8 cells are ~4.2k triangles.
 
 use std::num::NonZeroU64;
+use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 use eframe::egui_wgpu;
@@ -39,6 +40,15 @@ pub struct Instance {
     pub meta: [u32; 4],
 }
 
+/// One end of a trail segment (trails are line lists: two vertices a segment).
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable, Debug, Default, PartialEq)]
+pub struct TrailVertex {
+    pub pos: [f32; 3],
+    pub cell: u32,
+    pub color: [f32; 4],
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable, Debug, Default)]
 pub struct CellUniform {
@@ -63,6 +73,8 @@ pub struct CellDraw {
     pub uniform: CellUniform,
     pub bones: std::ops::Range<u32>,
     pub joints: std::ops::Range<u32>,
+    /// Vertices of the scene's trail list drawn in this cell.
+    pub trails: std::ops::Range<u32>,
 }
 
 /// Everything one frame draws; built by the UI, uploaded in `prepare`.
@@ -70,6 +82,10 @@ pub struct CellDraw {
 pub struct Scene {
     pub cells: Vec<CellDraw>,
     pub instances: Vec<Instance>,
+    /// Every cell's trails; uploaded only when `trail_version` changes (they change
+    /// when frames arrive, not every frame).
+    pub trails: Option<Arc<Vec<TrailVertex>>>,
+    pub trail_version: u64,
 }
 
 impl Scene {
@@ -123,6 +139,10 @@ pub struct Renderer3d {
     joint_pipeline: wgpu::RenderPipeline,
     floor_pipeline: wgpu::RenderPipeline,
     bg_pipeline: wgpu::RenderPipeline,
+    trail_pipeline: wgpu::RenderPipeline,
+    trail_buffer: wgpu::Buffer,
+    trail_capacity: usize,
+    trail_version: u64,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     cyl_indices: std::ops::Range<u32>,
@@ -218,6 +238,43 @@ impl Renderer3d {
         let joint_pipeline = pipeline("vs_joint", "fs_joint", "joints", true);
         let floor_pipeline = pipeline("vs_floor", "fs_floor", "floor grid", false);
         let bg_pipeline = pipeline("vs_bg", "fs_bg", "cell background", false);
+        // Trails: 1-pixel lines, the cheapest primitive a software rasteriser draws;
+        // depth-tested (a body hides the path behind it), not written.
+        let trail_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<TrailVertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Uint32, 2 => Float32x4],
+        };
+        let trail_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("trails"),
+            layout: Some(&layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_trail"),
+                compilation_options: Default::default(),
+                buffers: &[Some(trail_layout)],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::LineList,
+                ..Default::default()
+            },
+            depth_stencil: Some(depth(false)),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_trail"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: color,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let trail_capacity = 4096;
+        let trail_buffer = Self::trail_buffer(device, trail_capacity);
         let (cv, ci) = cylinder();
         let (sv, si) = impostor();
         let mut verts = cv.clone();
@@ -255,6 +312,10 @@ impl Renderer3d {
             joint_pipeline,
             floor_pipeline,
             bg_pipeline,
+            trail_pipeline,
+            trail_buffer,
+            trail_capacity,
+            trail_version: u64::MAX,
             vertices,
             indices,
             cyl_indices: 0..ci.len() as u32,
@@ -278,7 +339,28 @@ impl Renderer3d {
         })
     }
 
+    fn trail_buffer(device: &wgpu::Device, n: usize) -> wgpu::Buffer {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("trails"),
+            size: (n * std::mem::size_of::<TrailVertex>()) as u64,
+            usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
     pub fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, scene: &Scene) {
+        if let Some(t) = &scene.trails
+            && scene.trail_version != self.trail_version
+        {
+            if t.len() > self.trail_capacity {
+                self.trail_capacity = t.len().next_power_of_two();
+                self.trail_buffer = Self::trail_buffer(device, self.trail_capacity);
+            }
+            if !t.is_empty() {
+                queue.write_buffer(&self.trail_buffer, 0, bytemuck::cast_slice(t));
+            }
+            self.trail_version = scene.trail_version;
+        }
         if scene.instances.len() > self.instance_capacity {
             self.instance_capacity = scene.instances.len().next_power_of_two();
             self.instances = Self::instance_buffer(device, self.instance_capacity);
@@ -332,6 +414,12 @@ impl Renderer3d {
             }
             pass.set_pipeline(&self.floor_pipeline);
             pass.draw(0..6, i as u32..i as u32 + 1);
+            if !c.trails.is_empty() {
+                pass.set_pipeline(&self.trail_pipeline);
+                pass.set_vertex_buffer(0, self.trail_buffer.slice(..));
+                pass.draw(c.trails.clone(), 0..1);
+                pass.set_vertex_buffer(0, self.vertices.slice(..));
+            }
             pass.set_pipeline(&self.mesh_pipeline);
             if !c.bones.is_empty() {
                 pass.draw_indexed(self.cyl_indices.clone(), self.cyl_base, c.bones.clone());

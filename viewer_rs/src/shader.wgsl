@@ -200,3 +200,22 @@ fn fs_floor(v: FOut) -> @location(0) vec4<f32> {
     c = c * (1.0 - 0.35 * sh * sh);
     return vec4<f32>(c, 1.0);
 }
+
+// Trails: each cell's hand, foot and root paths, as a line list in world space.
+struct TOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) color: vec3<f32>,
+};
+
+@vertex
+fn vs_trail(@location(0) pos: vec3<f32>, @location(1) cell: u32, @location(2) color: vec4<f32>) -> TOut {
+    var o: TOut;
+    o.clip = g.cells[cell].view_proj * vec4<f32>(pos, 1.0);
+    o.color = color.rgb;
+    return o;
+}
+
+@fragment
+fn fs_trail(v: TOut) -> @location(0) vec4<f32> {
+    return vec4<f32>(v.color, 1.0);
+}

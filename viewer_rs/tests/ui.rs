@@ -1,0 +1,601 @@
+//! UI tests: the viewer's real `App` driven by egui_kittest (mouse and keyboard events,
+//! AccessKit queries) against a real `iec-motion serve` on loopback, started by each
+//! test. What reaches the server is read back from it with a separate gRPC client.
+//!
+//! The server is the repository's Python package: `$IEC_MOTION_PYTHON`, else the CI
+//! venv's python, else `python3`, with PYTHONPATH=server_py.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use eframe::egui::{self, Key, PointerButton, Pos2, Vec2};
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use iec_motion_viewer::app::{App, EngineKind, Options, Panel};
+use iec_motion_viewer::client;
+use iec_motion_viewer::pb;
+
+const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+fn python() -> String {
+    if let Ok(p) = std::env::var("IEC_MOTION_PYTHON") {
+        return p;
+    }
+    let venv = "/var/cache/iec-motion/venv/bin/python";
+    if Path::new(venv).is_file() {
+        return venv.into();
+    }
+    "python3".into()
+}
+
+/// A scratch folder for one test, under cargo's temporary folder for tests.
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("ui-{}", std::process::id()))
+        .join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// One cache folder for every server of this test run: the library's prepared tables
+/// are built once, not per test.
+fn shared_cache() -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("ui-{}", std::process::id()))
+        .join("cache")
+}
+
+struct Server {
+    child: Option<Child>,
+    port: u16,
+    dir: PathBuf,
+}
+
+impl Server {
+    fn start(dir: &Path) -> Self {
+        let mut s = Self {
+            child: None,
+            port: 0,
+            dir: dir.to_path_buf(),
+        };
+        s.spawn();
+        s
+    }
+
+    fn spawn(&mut self) {
+        let log = std::fs::File::create(self.dir.join("server.log")).unwrap();
+        let mut child = Command::new(python())
+            .args(["-m", "iec_motion", "serve", "--host", "127.0.0.1", "--port"])
+            .arg(self.port.to_string())
+            .arg("--data-dir")
+            .arg(self.dir.join("data"))
+            .arg("--cache-dir")
+            .arg(shared_cache())
+            .env("PYTHONPATH", Path::new(REPO).join("server_py"))
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start the server with {}: {e}", python()));
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        out.read_line(&mut line).unwrap();
+        let Some(addr) = line.trim().strip_prefix("listening on ") else {
+            let _ = child.kill();
+            let log = std::fs::read_to_string(self.dir.join("server.log")).unwrap_or_default();
+            panic!("the server did not start: {line:?}\n{log}");
+        };
+        self.port = addr.rsplit(':').next().unwrap().parse().unwrap();
+        // Keep reading its stdout so it never blocks on a full pipe.
+        std::thread::spawn(move || for _ in out.lines() {});
+        self.child = Some(child);
+    }
+
+    fn url(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    /// SIGKILL: nothing is flushed, as in a crash.
+    fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// Starts again on the same port and data.
+    fn restart(&mut self) {
+        self.kill();
+        self.spawn();
+    }
+
+    fn rt() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+
+    /// The session as the server has it, read with a client of its own.
+    fn session(&self, id: &str, secret: &str) -> pb::SessionState {
+        let url = self.url();
+        Self::rt().block_on(async move {
+            let mut c = pb::session_service_client::SessionServiceClient::connect(url)
+                .await
+                .unwrap();
+            c.get_session(pb::SessionRef {
+                session_id: id.into(),
+                secret: secret.into(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+        })
+    }
+
+    fn export(&self, id: &str, secret: &str, generation_id: u32, candidate_index: u32) -> String {
+        let url = self.url();
+        let req = pb::CandidateRef {
+            session_id: id.into(),
+            secret: secret.into(),
+            generation_id,
+            candidate_index,
+        };
+        Self::rt().block_on(async move {
+            let mut c = pb::session_service_client::SessionServiceClient::connect(url)
+                .await
+                .unwrap();
+            c.export_candidate(req).await.unwrap().into_inner().bvh
+        })
+    }
+
+    fn motions(&self) -> Vec<pb::MotionInfo> {
+        let url = self.url();
+        Self::rt().block_on(async move {
+            let mut c = pb::library_service_client::LibraryServiceClient::connect(url)
+                .await
+                .unwrap();
+            c.list_motions(pb::ListMotionsRequest {})
+                .await
+                .unwrap()
+                .into_inner()
+                .motions
+        })
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The App as the window makes it, with its saved sessions and exports in `dir`.
+fn harness(server: &Server, dir: &Path) -> Harness<'static, App> {
+    let handle = client::spawn(
+        client::Config {
+            server: server.url(),
+            token: None,
+            tls: None,
+            give_up_after: Some(Duration::from_secs(30)),
+        },
+        None,
+    )
+    .unwrap();
+    let mut opts = Options::window(&server.url());
+    opts.saved_path = dir.join("sessions.json");
+    opts.export_dir = Some(dir.join("exports").display().to_string());
+    opts.wall_clock = false;
+    let app = App::new(handle, opts);
+    Harness::builder()
+        .with_size(Vec2::new(1280.0, 720.0))
+        .build_ui_state(
+            |ui, app: &mut App| {
+                app.ui(ui);
+                // As the window does once the frame is presented.
+                app.frame_done();
+            },
+            app,
+        )
+}
+
+/// Runs frames until `done`; fails on a shown error or after 90 s.
+#[track_caller]
+fn wait(h: &mut Harness<'_, App>, what: &str, done: impl Fn(&App) -> bool) {
+    let start = Instant::now();
+    loop {
+        h.step();
+        if done(h.state()) {
+            return;
+        }
+        if let Some(e) = h.state().messages.errors.first() {
+            panic!(
+                "waiting for {what}: the viewer shows an error: {}",
+                e.words()
+            );
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "timed out waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn wait_ready(h: &mut Harness<'_, App>, generation: u32) {
+    wait(h, &format!("generation {generation}"), |a| {
+        a.generation_ready()
+            && a.session
+                .generation
+                .as_ref()
+                .is_some_and(|g| g.generation_id == generation)
+    });
+    // Lay out the cells of what arrived.
+    h.run_steps(2);
+}
+
+fn cell_center(h: &Harness<'_, App>, cell: usize) -> Pos2 {
+    h.state().frame.cells[cell].center()
+}
+
+fn press_on_cell(h: &mut Harness<'_, App>, cell: usize, key: Key) {
+    h.hover_at(cell_center(h, cell));
+    h.key_press(key);
+    h.run_steps(1);
+}
+
+fn click_cell(h: &mut Harness<'_, App>, cell: usize, button: PointerButton) {
+    let pos = cell_center(h, cell);
+    h.hover_at(pos);
+    for pressed in [true, false] {
+        h.event(egui::Event::PointerButton {
+            pos,
+            button,
+            pressed,
+            modifiers: egui::Modifiers::NONE,
+        });
+    }
+    h.run_steps(1);
+}
+
+fn ids(h: &Harness<'_, App>) -> (String, String) {
+    let a = h.state();
+    let s = a.session.state.as_ref().expect("a session");
+    (s.session_id.clone(), a.session.secret.clone())
+}
+
+const NUM: [Key; 5] = [Key::Num1, Key::Num2, Key::Num3, Key::Num4, Key::Num5];
+
+#[test]
+fn first_start_lands_in_a_session_and_ratings_by_keys_and_clicks_reach_the_server() {
+    let dir = scratch("first-start");
+    let server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    // No saved session: the first start creates a generate session at once.
+    h.state_mut().start(None);
+    wait_ready(&mut h, 0);
+    assert_eq!(h.state().engine(), Some(EngineKind::Generate));
+    h.get_by_label_contains("then Enter to evolve");
+    let saved = std::fs::read_to_string(dir.join("sessions.json")).unwrap();
+    let (id, secret) = ids(&h);
+    assert!(saved.contains(&id), "the session was not saved: {saved}");
+
+    // Keys 1-5 on hovered cells; the last one on a cell wins.
+    for (cell, level) in [(0, 5), (1, 1), (3, 4), (6, 2), (1, 2)] {
+        press_on_cell(&mut h, cell, NUM[level - 1]);
+    }
+    // Buttons under the cells: cell 4's "5", then cell 7's "1".
+    h.get_all_by_label(" 5 ").nth(4).unwrap().click();
+    h.run_steps(3);
+    h.get_all_by_label(" 1 ").nth(7).unwrap().click();
+    h.run_steps(3);
+    assert_eq!(h.state().session.scores, [5, 2, 0, 4, 5, 0, 2, 1]);
+    h.key_press(Key::Enter);
+    wait_ready(&mut h, 1);
+    assert!(
+        h.query_by_label_contains("then Enter to evolve").is_none(),
+        "the hint stays after the first Evolve"
+    );
+    let st = server.session(&id, &secret);
+    let first = st
+        .generations
+        .iter()
+        .find(|g| g.generation_id == 0)
+        .unwrap();
+    assert!(first.rated);
+    // Unrated cells go as the middle of the scale.
+    assert_eq!(first.scores, [5, 2, 3, 4, 5, 3, 2, 1]);
+    assert_eq!(st.current_generation_id, 1);
+}
+
+#[test]
+fn retrieve_clicks_reach_the_server_as_levels() {
+    let dir = scratch("retrieve");
+    let server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    h.state_mut().form.engine = EngineKind::Retrieve;
+    h.state_mut().form.seed = "3".into();
+    h.state_mut().create_session();
+    wait_ready(&mut h, 0);
+    let n = h.state().frame.cells.len();
+    assert!(n >= 8, "{n} cells");
+    for (cell, button) in [
+        (0, PointerButton::Primary),
+        (2, PointerButton::Secondary),
+        (5, PointerButton::Primary),
+        (5, PointerButton::Primary),
+        (7, PointerButton::Primary),
+    ] {
+        click_cell(&mut h, cell, button);
+    }
+    h.key_press(Key::Enter);
+    wait_ready(&mut h, 1);
+    let (id, secret) = ids(&h);
+    let st = server.session(&id, &secret);
+    let first = st
+        .generations
+        .iter()
+        .find(|g| g.generation_id == 0)
+        .unwrap();
+    assert!(first.rated);
+    let mut want = vec![pb::Level::Normal as i32; n];
+    want[0] = pb::Level::Good as i32;
+    want[2] = pb::Level::Bad as i32;
+    want[7] = pb::Level::Good as i32;
+    let mut got = first.levels.clone();
+    got.resize(n, pb::Level::Normal as i32);
+    assert_eq!(got, want);
+}
+
+#[test]
+fn best_so_far_survives_evolves_exports_and_branching() {
+    let dir = scratch("best");
+    let server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    h.state_mut().form.seed = "11".into();
+    h.state_mut().create_session();
+    wait_ready(&mut h, 0);
+    assert!(h.state().best.is_none() && h.state().frame.best_cell.is_none());
+    press_on_cell(&mut h, 2, Key::Num5);
+    press_on_cell(&mut h, 4, Key::Num4);
+    h.key_press(Key::Enter);
+    wait_ready(&mut h, 1);
+    let best = h
+        .state()
+        .best
+        .clone()
+        .expect("a best candidate after rating a 5");
+    assert_eq!((best.generation_id, best.index, best.score), (0, 2, 5));
+    let c = best
+        .candidate
+        .as_ref()
+        .expect("its frames, kept from generation 0");
+    assert!(c.frames_received > 0 && c.frames_received == c.num_frames);
+    assert!(h.state().frame.best_cell.is_some(), "no pinned cell");
+    h.get_by_label("rated 5");
+
+    // A 4 in the next generation does not replace a 5.
+    press_on_cell(&mut h, 0, Key::Num4);
+    h.key_press(Key::Enter);
+    wait_ready(&mut h, 2);
+    let b = h.state().best.clone().unwrap();
+    assert_eq!((b.generation_id, b.index), (0, 2));
+
+    // The pinned cell's BVH button exports the best candidate (the last BVH button).
+    h.get_all_by_label("BVH").last().unwrap().click();
+    h.run_steps(2);
+    wait(&mut h, "the export", |a| a.messages.notice.is_some());
+    let files: Vec<_> = std::fs::read_dir(dir.join("exports"))
+        .unwrap()
+        .flatten()
+        .collect();
+    assert_eq!(files.len(), 1);
+    let text = std::fs::read_to_string(files[0].path()).unwrap();
+    let (id, secret) = ids(&h);
+    assert!(text.starts_with("HIERARCHY"));
+    assert_eq!(
+        text,
+        server.export(&id, &secret, 0, 2),
+        "not the best candidate"
+    );
+
+    // Branch from generation 0 in the sessions panel; the best stays.
+    h.get_by_label("branch 0").scroll_to_me();
+    h.run_steps(3);
+    h.get_by_label("branch 0").click();
+    h.run_steps(2);
+    wait(&mut h, "the branch", |a| {
+        a.generation_ready() && a.session.generation.as_ref().unwrap().generation_id == 3
+    });
+    let st = server.session(&id, &secret);
+    let current = st
+        .generations
+        .iter()
+        .find(|g| g.generation_id == st.current_generation_id)
+        .unwrap();
+    assert_eq!(st.current_generation_id, 3);
+    assert!(current.parent_id == Some(0) && !current.rated);
+    let b = h.state().best.clone().unwrap();
+    assert_eq!((b.generation_id, b.index), (0, 2));
+}
+
+#[test]
+fn trails_toggle_by_button_and_key() {
+    let dir = scratch("trails");
+    let server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    h.state_mut().create_session();
+    wait_ready(&mut h, 0);
+    assert_eq!(h.state().frame.trail_vertices, 0);
+    h.get_by_label("Trails").click();
+    h.run_steps(3);
+    assert!(h.state().view.trails);
+    let on = h.state().frame.trail_vertices;
+    // Root, two hands and two feet per cell, each a path of many segments.
+    let cells = h.state().frame.cells.len() as u32;
+    assert!(
+        on >= cells * 5 * 2 * 10,
+        "{on} trail vertices for {cells} cells"
+    );
+    h.hover_at(cell_center(&h, 0));
+    h.key_press(Key::T);
+    h.run_steps(2);
+    assert!(!h.state().view.trails);
+    assert_eq!(h.state().frame.trail_vertices, 0);
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+}
+
+#[derive(Debug)]
+struct Dropped(PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &Path {
+        &self.0
+    }
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+fn drop_file(h: &mut Harness<'_, App>, path: &Path) {
+    h.input_mut()
+        .dropped_files
+        .push(Arc::new(Dropped(path.to_path_buf())));
+    h.run_steps(1);
+}
+
+const BVH: &str = "HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 0 0 0
+1 90 0 0 5 0 0 5 0
+2 90 0 0 10 0 0 10 0
+";
+
+#[test]
+fn library_panel_lists_the_motions_previews_and_uploads() {
+    let dir = scratch("library");
+    let server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    h.get_by_label("Library").click();
+    h.run_steps(2);
+    assert_eq!(h.state().view.panel, Panel::Library);
+    wait(&mut h, "the motion list", |a| !a.library.motions.is_empty());
+    h.run_steps(2);
+    let motions = server.motions();
+    assert!(!motions.is_empty());
+    for m in &motions {
+        assert!(
+            h.query_all_by_label(&m.name).next().is_some(),
+            "{} is not in the library panel",
+            m.name
+        );
+    }
+    let facts = iec_motion_viewer::app::motion_facts(&motions[0]);
+    assert!(
+        h.query_all_by_label(&facts).next().is_some(),
+        "no '{facts}'"
+    );
+
+    // A click previews the motion in the grid.
+    h.get_all_by_label(&motions[0].name).next().unwrap().click();
+    h.run_steps(2);
+    wait(&mut h, "the preview", |a| {
+        a.library
+            .preview
+            .as_ref()
+            .and_then(|p| p.generation.as_ref())
+            .is_some_and(|g| g.complete && g.has_frames())
+    });
+    let p = h.state().library.preview.clone().unwrap();
+    assert_eq!(p.motion_id, motions[0].id);
+    let c = p.generation.unwrap().candidates[0].clone().unwrap();
+    assert_eq!(c.num_frames, motions[0].num_frames);
+
+    // A malformed file dropped on the window: the server's line and column, in words.
+    let bad = dir.join("broken walk.bvh");
+    write(
+        &bad,
+        &BVH.replace("1 90 0 0 5 0 0 5 0", "1 90 0 oops 5 0 0 5 0"),
+    );
+    drop_file(&mut h, &bad);
+    let start = Instant::now();
+    while h.state().messages.errors.is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(60), "no upload error");
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let e = h.state().messages.errors[0].clone();
+    assert_eq!(e.code(), Some(tonic::Code::InvalidArgument), "{e:?}");
+    let (line, column) = e.location().unwrap_or_else(|| panic!("no place in {e:?}"));
+    assert_eq!((line, column), (20, 8), "{e:?}");
+    h.run_steps(2);
+    h.get_by_label_contains("line 20, column 8");
+    h.get_by_label_contains("Uploading broken walk.bvh");
+
+    // A good one appears in the list; the uploader may remove it.
+    let good = dir.join("tiny_wave.bvh");
+    write(&good, BVH);
+    h.state_mut().messages.errors.clear();
+    drop_file(&mut h, &good);
+    wait(&mut h, "the upload", |a| {
+        a.library.uploading == 0 && a.library.motions.iter().any(|m| m.name == "tiny_wave")
+    });
+    h.run_steps(2);
+    h.get_by_label("tiny_wave");
+    let up = server
+        .motions()
+        .into_iter()
+        .find(|m| m.name == "tiny_wave")
+        .expect("the upload on the server");
+    assert!(up.uploaded);
+    if up.owned_by_caller {
+        h.get_by_label("Remove").click();
+        h.run_steps(2);
+        wait(&mut h, "the removal", |a| {
+            !a.library.motions.iter().any(|m| m.name == "tiny_wave")
+        });
+        assert!(!server.motions().iter().any(|m| m.name == "tiny_wave"));
+    } else {
+        // A server from before owned uploads: nothing to remove from here.
+        assert!(h.query_by_label("Remove").is_none());
+    }
+}
+
+#[test]
+fn a_rating_survives_a_server_restart_before_evolve() {
+    let dir = scratch("restart");
+    let mut server = Server::start(&dir);
+    let mut h = harness(&server, &dir);
+    h.state_mut().create_session();
+    wait_ready(&mut h, 0);
+    press_on_cell(&mut h, 0, Key::Num5);
+    server.restart();
+    h.key_press(Key::Enter);
+    wait_ready(&mut h, 1);
+    let (id, secret) = ids(&h);
+    let st = server.session(&id, &secret);
+    assert!(st.generations[0].rated);
+    assert_eq!(st.generations[0].scores[0], 5);
+}
