@@ -40,7 +40,7 @@ pub struct Instance {
     pub meta: [u32; 4],
 }
 
-/// One end of a trail segment (trails are line lists: two vertices a segment).
+/// A point of a trail (trails are line strips, one per path, split by primitive restart).
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable, Debug, Default, PartialEq)]
 pub struct TrailVertex {
@@ -73,9 +73,19 @@ pub struct CellDraw {
     pub uniform: CellUniform,
     pub bones: std::ops::Range<u32>,
     pub joints: std::ops::Range<u32>,
-    /// Vertices of the scene's trail list drawn in this cell.
+    /// Indices of the scene's trail mesh drawn in this cell.
     pub trails: std::ops::Range<u32>,
 }
+
+/// Line strips: `indices` lists each path's vertices, then `RESTART`.
+#[derive(Clone, Debug, Default)]
+pub struct TrailMesh {
+    pub vertices: Vec<TrailVertex>,
+    pub indices: Vec<u32>,
+}
+
+/// Ends one line strip and starts the next within a draw (primitive restart).
+pub const RESTART: u32 = u32::MAX;
 
 /// Everything one frame draws; built by the UI, uploaded in `prepare`.
 #[derive(Clone, Debug, Default)]
@@ -84,7 +94,7 @@ pub struct Scene {
     pub instances: Vec<Instance>,
     /// Every cell's trails; uploaded only when `trail_version` changes (they change
     /// when frames arrive, not every frame).
-    pub trails: Option<Arc<Vec<TrailVertex>>>,
+    pub trails: Option<Arc<TrailMesh>>,
     pub trail_version: u64,
 }
 
@@ -140,7 +150,8 @@ pub struct Renderer3d {
     floor_pipeline: wgpu::RenderPipeline,
     bg_pipeline: wgpu::RenderPipeline,
     trail_pipeline: wgpu::RenderPipeline,
-    trail_buffer: wgpu::Buffer,
+    trail_vertices: wgpu::Buffer,
+    trail_indices: wgpu::Buffer,
     trail_capacity: usize,
     trail_version: u64,
     vertices: wgpu::Buffer,
@@ -238,8 +249,9 @@ impl Renderer3d {
         let joint_pipeline = pipeline("vs_joint", "fs_joint", "joints", true);
         let floor_pipeline = pipeline("vs_floor", "fs_floor", "floor grid", false);
         let bg_pipeline = pipeline("vs_bg", "fs_bg", "cell background", false);
-        // Trails: 1-pixel lines, the cheapest primitive a software rasteriser draws;
-        // depth-tested (a body hides the path behind it), not written.
+        // Trails: 1-pixel line strips, the cheapest primitive a software rasteriser
+        // draws, each point shaded once; depth-tested (a body hides the path behind
+        // it), not written.
         let trail_layout = wgpu::VertexBufferLayout {
             array_stride: std::mem::size_of::<TrailVertex>() as u64,
             step_mode: wgpu::VertexStepMode::Vertex,
@@ -255,7 +267,8 @@ impl Renderer3d {
                 buffers: &[Some(trail_layout)],
             },
             primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::LineList,
+                topology: wgpu::PrimitiveTopology::LineStrip,
+                strip_index_format: Some(wgpu::IndexFormat::Uint32),
                 ..Default::default()
             },
             depth_stencil: Some(depth(false)),
@@ -274,7 +287,7 @@ impl Renderer3d {
             cache: None,
         });
         let trail_capacity = 4096;
-        let trail_buffer = Self::trail_buffer(device, trail_capacity);
+        let (trail_vertices, trail_indices) = Self::trail_buffers(device, trail_capacity);
         let (cv, ci) = cylinder();
         let (sv, si) = impostor();
         let mut verts = cv.clone();
@@ -313,7 +326,8 @@ impl Renderer3d {
             floor_pipeline,
             bg_pipeline,
             trail_pipeline,
-            trail_buffer,
+            trail_vertices,
+            trail_indices,
             trail_capacity,
             trail_version: u64::MAX,
             vertices,
@@ -339,25 +353,39 @@ impl Renderer3d {
         })
     }
 
-    fn trail_buffer(device: &wgpu::Device, n: usize) -> wgpu::Buffer {
-        device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("trails"),
-            size: (n * std::mem::size_of::<TrailVertex>()) as u64,
-            usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        })
+    /// Room for `n` trail vertices and `n` indices.
+    fn trail_buffers(device: &wgpu::Device, n: usize) -> (wgpu::Buffer, wgpu::Buffer) {
+        let buffer = |label, size, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: size as u64,
+                usage: usage | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        (
+            buffer(
+                "trail vertices",
+                n * std::mem::size_of::<TrailVertex>(),
+                wgpu::BufferUsages::VERTEX,
+            ),
+            buffer("trail indices", n * 4, wgpu::BufferUsages::INDEX),
+        )
     }
 
     pub fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, scene: &Scene) {
         if let Some(t) = &scene.trails
             && scene.trail_version != self.trail_version
         {
-            if t.len() > self.trail_capacity {
-                self.trail_capacity = t.len().next_power_of_two();
-                self.trail_buffer = Self::trail_buffer(device, self.trail_capacity);
+            let need = t.vertices.len().max(t.indices.len());
+            if need > self.trail_capacity {
+                self.trail_capacity = need.next_power_of_two();
+                (self.trail_vertices, self.trail_indices) =
+                    Self::trail_buffers(device, self.trail_capacity);
             }
-            if !t.is_empty() {
-                queue.write_buffer(&self.trail_buffer, 0, bytemuck::cast_slice(t));
+            if !t.indices.is_empty() {
+                queue.write_buffer(&self.trail_vertices, 0, bytemuck::cast_slice(&t.vertices));
+                queue.write_buffer(&self.trail_indices, 0, bytemuck::cast_slice(&t.indices));
             }
             self.trail_version = scene.trail_version;
         }
@@ -416,9 +444,11 @@ impl Renderer3d {
             pass.draw(0..6, i as u32..i as u32 + 1);
             if !c.trails.is_empty() {
                 pass.set_pipeline(&self.trail_pipeline);
-                pass.set_vertex_buffer(0, self.trail_buffer.slice(..));
-                pass.draw(c.trails.clone(), 0..1);
+                pass.set_vertex_buffer(0, self.trail_vertices.slice(..));
+                pass.set_index_buffer(self.trail_indices.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(c.trails.clone(), 0, 0..1);
                 pass.set_vertex_buffer(0, self.vertices.slice(..));
+                pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
             }
             pass.set_pipeline(&self.mesh_pipeline);
             if !c.bones.is_empty() {

@@ -434,10 +434,10 @@ fn trails_toggle_by_button_and_key() {
     h.run_steps(3);
     assert!(h.state().view.trails);
     let on = h.state().frame.trail_vertices;
-    // Root, two hands and two feet per cell, each a path of many segments.
+    // Root, two hands and two feet per cell, each a path of many points.
     let cells = h.state().frame.cells.len() as u32;
     assert!(
-        on >= cells * 5 * 2 * 10,
+        on >= cells * 5 * 20,
         "{on} trail vertices for {cells} cells"
     );
     h.hover_at(cell_center(&h, 0));
@@ -571,6 +571,8 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
         .expect("the upload on the server");
     assert!(up.uploaded);
     if up.owned_by_caller {
+        h.get_by_label("Remove").scroll_to_me();
+        h.run_steps(3);
         h.get_by_label("Remove").click();
         h.run_steps(2);
         wait(&mut h, "the removal", |a| {

@@ -129,7 +129,7 @@ impl App {
         );
         drop(contents);
         self.scene = cache;
-        let trail_vertices = scene.cells.iter().map(|c| c.trails.len() as u32).sum();
+        let trail_vertices = scene::trail_vertices(&scene);
         self.frame = FrameInfo {
             cells: kinds
                 .iter()

@@ -8,7 +8,9 @@ use eframe::egui::{Color32, Rect};
 
 use super::{BONE_COLOR, CELL_BG};
 use crate::model::Candidate;
-use crate::render::{CellDraw, CellUniform, Instance, Orbit, Scene, TrailVertex};
+use crate::render::{
+    CellDraw, CellUniform, Instance, Orbit, RESTART, Scene, TrailMesh, TrailVertex,
+};
 use crate::trails::{self, Traced};
 
 const JOINT_COLOR: [f32; 3] = [0.97, 0.92, 0.82];
@@ -20,8 +22,8 @@ pub const TRAIL_COLORS: [(Traced, [f32; 3]); 3] = [
     (Traced::Foot, [0.95, 0.35, 0.95]),
 ];
 /// Points per path: enough for a smooth curve over a few seconds, few enough that 8
-/// cells of 5 paths stay a few thousand line vertices.
-const TRAIL_POINTS: usize = 72;
+/// cells of 5 paths stay ~2k vertices (lavapipe shades vertices on one thread).
+const TRAIL_POINTS: usize = 48;
 
 /// One cell of the grid: where, what, on which background.
 pub struct CellContent<'a> {
@@ -36,7 +38,7 @@ pub struct CellContent<'a> {
 pub struct SceneCache {
     pose: Vec<[f32; 3]>,
     trail_keys: Vec<(String, u32)>,
-    trails: Option<Arc<Vec<TrailVertex>>>,
+    trails: Option<Arc<TrailMesh>>,
     ranges: Vec<Range<u32>>,
     version: u64,
 }
@@ -64,39 +66,50 @@ impl SceneCache {
         if self.trails.is_some() && keys == self.trail_keys {
             return;
         }
-        let mut verts = Vec::new();
+        let mut mesh = TrailMesh::default();
         let mut ranges = Vec::with_capacity(cells.len());
         for (i, cell) in cells.iter().enumerate() {
-            let start = verts.len() as u32;
+            let start = mesh.indices.len() as u32;
             if let Some(c) = cell.candidate {
                 for (joint, kind) in trails::traced_joints(c) {
                     let color = trail_color(kind);
                     let path = trails::path(c, joint, TRAIL_POINTS);
-                    let n = path.len().max(2) as f32;
-                    for (k, w) in path.windows(2).enumerate() {
-                        // Brighter towards the end of the loop: the path's direction.
-                        let f = 0.5 + 0.5 * (k as f32 + 1.0) / (n - 1.0);
-                        let col = [color[0] * f, color[1] * f, color[2] * f, 1.0];
-                        for p in w {
-                            verts.push(TrailVertex {
-                                pos: *p,
-                                cell: i as u32,
-                                color: col,
-                            });
-                        }
+                    if path.len() < 2 {
+                        continue;
                     }
+                    let n = (path.len() - 1) as f32;
+                    for (k, p) in path.iter().enumerate() {
+                        // Brighter towards the end of the loop: the path's direction.
+                        let f = 0.5 + 0.5 * k as f32 / n;
+                        mesh.indices.push(mesh.vertices.len() as u32);
+                        mesh.vertices.push(TrailVertex {
+                            pos: *p,
+                            cell: i as u32,
+                            color: [color[0] * f, color[1] * f, color[2] * f, 1.0],
+                        });
+                    }
+                    mesh.indices.push(RESTART);
                 }
             }
-            ranges.push(start..verts.len() as u32);
+            ranges.push(start..mesh.indices.len() as u32);
         }
         self.trail_keys = keys;
-        self.trails = Some(Arc::new(verts));
+        self.trails = Some(Arc::new(mesh));
         self.ranges = ranges;
         self.version += 1;
     }
 }
 
 /// Instances and cameras for every cell at playback time `t`.
+/// Trail vertices in the last built mesh (0 with trails off).
+pub fn trail_vertices(scene: &Scene) -> u32 {
+    scene
+        .trails
+        .as_ref()
+        .map(|t| t.vertices.len() as u32)
+        .unwrap_or(0)
+}
+
 pub fn build(
     cache: &mut SceneCache,
     cells: &[CellContent],
