@@ -59,6 +59,7 @@ def secret_hash(secret: str) -> bytes:
 
 
 KEEP_WIRES = 2
+MAX_CREATE_WAITING = 256
 
 
 @dataclass
@@ -106,7 +107,7 @@ class Sessions:
         executor: Executor,
         *,
         max_sessions: int = 1000,
-        max_sessions_per_client: int = 100,
+        max_sessions_per_client: int = 250,
         cache_size: int = 128,
     ) -> None:
         self.library = library
@@ -116,6 +117,7 @@ class Sessions:
         self.max_sessions_per_client = max_sessions_per_client
         self.cache_size = cache_size
         self._touched: dict[str, float] = {}
+        self._create_waiting = 0
         self._cache: OrderedDict[str, Loaded] = OrderedDict()
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
@@ -227,6 +229,25 @@ class Sessions:
     ) -> tuple[Loaded, str]:
         if seed is None:
             seed = secrets.randbits(63)
+        # Creations run one at a time; a bounded queue of them, not an unbounded one.
+        if self._create_waiting >= MAX_CREATE_WAITING:
+            raise ResourceExhaustedError(
+                f"{MAX_CREATE_WAITING} sessions are being created already; retry in a moment"
+            )
+        self._create_waiting += 1
+        try:
+            return await self._create(kind, options, ga_overrides, seed, owner)
+        finally:
+            self._create_waiting -= 1
+
+    async def _create(
+        self,
+        kind: str,
+        options: dict[str, Any],
+        ga_overrides: dict[str, Any],
+        seed: int,
+        owner: str,
+    ) -> tuple[Loaded, str]:
         async with self._create_lock:
             if await self.run(self.store.count_owned, owner) >= self.max_sessions_per_client:
                 raise ResourceExhaustedError(
@@ -388,7 +409,7 @@ class Sessions:
             raise NotFoundError(
                 f"generation {generation_id} has candidates 0..{len(cands) - 1}, not {index}"
             )
-        text = await self.run(bvh.dumps, cands[index].motion)
+        text = await self.run(bvh.export_text, cands[index].motion)
         return f"{row.kind}-{session_id[:8]}-g{generation_id}-c{index}.bvh", text
 
     async def labels(self, loaded: Loaded, gen_id: int) -> list[str]:
