@@ -78,6 +78,9 @@ pub enum Connection {
     Connecting,
     Connected,
     Reconnecting(String),
+    /// The server answers but is not ready (UNAVAILABLE from the server itself, e.g.
+    /// while it prepares the library): the call is retried.
+    Waiting(String),
 }
 
 #[derive(Debug)]
@@ -369,7 +372,15 @@ impl Worker {
         {
             return Err(err);
         }
-        self.set_connection(Connection::Reconnecting(err.words()));
+        self.set_connection(if err.reached() {
+            Connection::Waiting(err.words())
+        } else {
+            Connection::Reconnecting(err.words())
+        });
+        if err.reached() && self.library_status != LibraryPoll::Unimplemented {
+            // Its progress, for the top bar, while we wait.
+            let _ = self.library_status().await;
+        }
         tokio::time::sleep(*backoff).await;
         *backoff = (*backoff * 2).min(Duration::from_secs(2));
         Ok(())
@@ -448,7 +459,10 @@ impl Worker {
     }
 
     async fn heartbeat(&mut self) {
-        let was_down = matches!(self.connection, Connection::Reconnecting(_));
+        let was_down = matches!(
+            self.connection,
+            Connection::Reconnecting(_) | Connection::Waiting(_)
+        );
         let probe = match &self.current {
             Some(r) => {
                 let r = r.clone();

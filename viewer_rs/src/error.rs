@@ -9,8 +9,13 @@ use tonic::{Code, Status};
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Problem {
-    /// The server answered with this status.
-    Status { code: Code, message: String },
+    /// A call ended with this status; `reached`: the server itself sent it (false:
+    /// the connection failed before any answer).
+    Status {
+        code: Code,
+        message: String,
+        reached: bool,
+    },
     /// A failure on this side: a file, a broken stream, a form field, a setting.
     Local(String),
 }
@@ -32,6 +37,9 @@ impl ViewerError {
             problem: Problem::Status {
                 code: s.code(),
                 message: s.message().to_string(),
+                // tonic attaches the transport's error as the source; a status the
+                // server sent has none.
+                reached: std::error::Error::source(s).is_none(),
             },
         }
     }
@@ -42,6 +50,11 @@ impl ViewerError {
             server: String::new(),
             problem: Problem::Local(message.into()),
         }
+    }
+
+    /// True when the server answered (it is up, and said no or not yet).
+    pub fn reached(&self) -> bool {
+        matches!(self.problem, Problem::Status { reached: true, .. })
     }
 
     pub fn code(&self) -> Option<Code> {
@@ -72,12 +85,18 @@ impl ViewerError {
     /// The words a person can act on.
     pub fn words(&self) -> String {
         let what = &self.action;
-        let (code, msg) = match &self.problem {
+        let (code, msg, reached) = match &self.problem {
             Problem::Local(m) => return format!("{what}: {m}"),
-            Problem::Status { code, message } => (*code, message.as_str()),
+            Problem::Status {
+                code,
+                message,
+                reached,
+            } => (*code, message.as_str(), *reached),
         };
         let server = &self.server;
         match code {
+            // Up, but not ready (e.g. still preparing the library's tables).
+            Code::Unavailable if reached => format!("{what}: the server is not ready yet: {msg}"),
             Code::Unavailable => {
                 format!(
                     "Cannot reach the server at {server} ({msg}). Is `iec-motion serve` running?"
@@ -134,10 +153,19 @@ mod tests {
         let s = Status::unauthenticated("missing token");
         let w = ViewerError::status("http://h:1", "Rating", &s).words();
         assert!(w.contains("--token"), "{w}");
-        let s = Status::unavailable("connection refused");
+        let mut s = Status::unavailable("connection refused");
+        s.set_source(std::sync::Arc::new(std::io::Error::other("refused")));
         let e = ViewerError::status("http://h:1", "x", &s);
         assert!(e.words().contains("iec-motion serve"));
         assert_eq!(e.code(), Some(Code::Unavailable));
+        assert!(!e.reached());
+        let busy = Status::unavailable("preparing transitions: 40/100");
+        let e = ViewerError::status("http://h:1", "Creating the session", &busy);
+        assert!(e.reached());
+        assert_eq!(
+            e.words(),
+            "Creating the session: the server is not ready yet: preparing transitions: 40/100"
+        );
     }
 
     #[test]

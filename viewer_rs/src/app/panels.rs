@@ -42,6 +42,7 @@ impl App {
                 Connection::Connected => (Color32::from_rgb(90, 200, 110), "connected"),
                 Connection::Connecting => (Color32::from_rgb(220, 200, 90), "connecting"),
                 Connection::Reconnecting(_) => (Color32::from_rgb(230, 110, 80), "reconnecting"),
+                Connection::Waiting(_) => (Color32::from_rgb(220, 200, 90), "busy"),
             };
             let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
             ui.painter().circle_filled(r.center(), 4.5, dot);
@@ -109,8 +110,14 @@ impl App {
                 }
             });
         });
-        if let Connection::Reconnecting(why) = &self.net.connection {
-            ui.colored_label(Color32::from_rgb(240, 150, 100), format!("{why} Retrying…"));
+        match &self.net.connection {
+            Connection::Reconnecting(why) => {
+                ui.colored_label(Color32::from_rgb(240, 150, 100), format!("{why} Retrying…"));
+            }
+            Connection::Waiting(why) => {
+                ui.colored_label(Color32::from_rgb(220, 200, 120), format!("{why} Waiting…"));
+            }
+            _ => {}
         }
         let mut dismiss = None;
         for (i, e) in self.messages.errors.iter().enumerate() {
