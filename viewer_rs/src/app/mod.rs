@@ -988,6 +988,53 @@ mod tests {
     }
 
     #[test]
+    fn evolve_sends_the_ratings_with_a_fresh_request_id() {
+        let (tx, mut commands) = tokio::sync::mpsc::unbounded_channel();
+        let (_events, rx) = std::sync::mpsc::channel();
+        let dir = std::env::temp_dir().join(format!("iec-viewer-evolve-{}", std::process::id()));
+        let mut opts = Options::window("http://127.0.0.1:1");
+        opts.saved_path = dir.join("sessions.json");
+        opts.persist = false;
+        let mut app = App::new(Handle { tx, rx }, opts);
+        let gen0 = pb::GenerationInfo {
+            generation_id: 0,
+            candidate_count: 3,
+            ..Default::default()
+        };
+        app.session.state = Some(pb::SessionState {
+            engine: pb::Engine::Generate as i32,
+            min_score: 1,
+            max_score: 5,
+            generations: vec![gen0],
+            ..Default::default()
+        });
+        app.session.generation = Some(Generation {
+            generation_id: 0,
+            candidate_count: 3,
+            candidates: vec![None, None, None],
+            complete: true,
+        });
+        app.session.scores = vec![5, 0, 1];
+        let mut rates = Vec::new();
+        for _ in 0..2 {
+            app.evolve();
+            app.session.busy = false;
+            while let Ok(c) = commands.try_recv() {
+                if let Command::Rate {
+                    scores, request_id, ..
+                } = c
+                {
+                    rates.push((scores, request_id));
+                }
+            }
+        }
+        assert_eq!(rates.len(), 2);
+        assert_eq!(rates[0].0, [5, 3, 1], "unrated = the middle of the scale");
+        assert_eq!(rates[0].1.len(), 32);
+        assert_ne!(rates[0].1, rates[1].1, "each Evolve is a new Rate");
+    }
+
+    #[test]
     fn best_in_retrieve_is_the_newest_good_one() {
         let g = |id, levels: Vec<pb::Level>| pb::GenerationInfo {
             generation_id: id,
