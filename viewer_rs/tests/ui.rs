@@ -312,6 +312,26 @@ fn first_start_lands_in_a_session_and_ratings_by_keys_and_clicks_reach_the_serve
 }
 
 #[test]
+fn first_start_replaces_a_saved_session_the_server_no_longer_has() {
+    let dir = scratch("gone");
+    let server = Server::start(&dir);
+    let gone = "AAAAAAAAAAAAAAAAAAAAAA";
+    let saved = serde_json::json!({"sessions": [{
+        "server": server.url(), "session_id": gone, "secret": "x".repeat(32),
+        "engine": "generate", "created_at": 1.0,
+    }]});
+    std::fs::write(dir.join("sessions.json"), saved.to_string()).unwrap();
+    let mut h = harness(&server, &dir);
+    h.state_mut().start(None);
+    wait_ready(&mut h, 0);
+    let (id, _) = ids(&h);
+    assert_ne!(id, gone);
+    let notice = h.state().messages.notice.clone().unwrap_or_default();
+    assert!(notice.contains("gone from the server"), "{notice:?}");
+    h.get_by_label_contains("then Enter to evolve");
+}
+
+#[test]
 fn retrieve_clicks_reach_the_server_as_levels() {
     let dir = scratch("retrieve");
     let server = Server::start(&dir);

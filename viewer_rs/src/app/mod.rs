@@ -186,6 +186,9 @@ pub struct App {
     pub persist: bool,
     last_tick: Option<Instant>,
     scene: scene::SceneCache,
+    /// Set while the first start resumes the newest saved session: if the server no
+    /// longer has it (expired, deleted), a new session is started instead.
+    start_fallback: bool,
 }
 
 impl App {
@@ -237,6 +240,7 @@ impl App {
             persist: opts.persist,
             last_tick: None,
             scene: scene::SceneCache::default(),
+            start_fallback: false,
         };
         app.send(Command::ListMotions);
         app.send(Command::LibraryStatus);
@@ -260,6 +264,7 @@ impl App {
                 .next()
                 .is_some() =>
             {
+                self.start_fallback = true;
                 self.resume_saved("last")
             }
             None => {
@@ -389,6 +394,7 @@ impl App {
                 self.saved
                     .states
                     .insert(state.session_id.clone(), (*state).clone());
+                self.start_fallback = false;
                 self.session.secret = secret;
                 self.session.state = Some(*state);
                 self.session.pending_rate = None;
@@ -480,6 +486,24 @@ impl App {
                 }
             }
             Event::Error(e) => {
+                let gone = matches!(
+                    e.code(),
+                    Some(
+                        tonic::Code::NotFound
+                            | tonic::Code::PermissionDenied
+                            | tonic::Code::InvalidArgument
+                    )
+                );
+                if self.start_fallback && gone {
+                    self.start_fallback = false;
+                    self.messages.notice = Some(format!(
+                        "The last saved session is gone from the server ({}); started a new one.",
+                        e.words()
+                    ));
+                    self.messages.hint = true;
+                    self.create_session();
+                    return;
+                }
                 if e.action.starts_with("Uploading") {
                     self.library.uploading = self.library.uploading.saturating_sub(1);
                 } else {

@@ -392,7 +392,7 @@ impl App {
             ui.horizontal(|ui| {
                 if ui
                     .selectable_label(previewing.as_deref() == Some(m.id.as_str()), &m.name)
-                    .on_hover_text(format!("{}\nclick to preview it in the grid", m.id))
+                    .on_hover_text(motion_details(m))
                     .clicked()
                 {
                     preview = Some(m.clone());
@@ -444,6 +444,31 @@ pub fn motion_facts(m: &pb::MotionInfo) -> String {
         "{:.1} s · {:.0} fps · {} joints · group {group} · height {height}",
         m.duration, m.frame_rate, m.num_joints
     )
+}
+
+/// The hover text of a motion: its id, where it comes from, and how its units and up
+/// axis were decided.
+pub fn motion_details(m: &pb::MotionInfo) -> String {
+    let mut lines = vec![m.id.clone()];
+    if !m.source.is_empty() {
+        lines.push(format!("source: {}", m.source));
+    }
+    if !m.licence.is_empty() {
+        lines.push(format!("licence: {}", m.licence));
+    }
+    if !m.unit.is_empty() || !m.up_axis.is_empty() {
+        let how = if m.units_stated { "stated" } else { "guessed" };
+        let mut l = format!("unit {} · up {} ({how})", m.unit, m.up_axis);
+        if !m.units_reason.is_empty() {
+            l.push_str(&format!(": {}", m.units_reason));
+        }
+        lines.push(l);
+    }
+    if !m.description.is_empty() {
+        lines.push(m.description.clone());
+    }
+    lines.push("click to preview it in the grid".into());
+    lines.join("\n")
 }
 
 /// Which engines can use the motion, with the reason for those that cannot.
