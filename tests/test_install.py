@@ -87,23 +87,32 @@ def test_pip_install_into_a_fresh_venv_without_protoc(tmp_path: Path) -> None:
 
     # The installed server (not the repository's code: no PYTHONPATH, another cwd) serves
     # the bundled library that the wheel carries.
+    log = tmp_path / "server.log"  # a file, not a pipe nobody reads (it could fill)
     proc = subprocess.Popen(
         [str(bin_dir / "iec-motion"), "serve", "--port", "0", "--data-dir", str(tmp_path / "d")],
         cwd=tmp_path,
         env=env,
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=log.open("w"),
         text=True,
     )
     try:
         assert proc.stdout is not None
         start = time.monotonic()
         line = proc.stdout.readline()
-        assert line.startswith("listening on "), (line, proc.stderr and proc.stderr.read())
+        assert line.startswith("listening on "), (line, log.read_text()[-3000:])
         assert time.monotonic() - start < 120
         client = Client(f"127.0.0.1:{int(line.strip().rsplit(':', 1)[1])}")
         try:
-            listed = client.library.ListMotions(pb.ListMotionsRequest())
+            # Timeouts: a server whose workers cannot start hangs rather than fails (the
+            # console script once ran the CLI again in each spawned worker).
+            listed = client.library.ListMotions(pb.ListMotionsRequest(), timeout=120)
+            created = client.sessions.CreateSession(
+                pb.CreateSessionRequest(
+                    engine=pb.ENGINE_EDIT, seed=1, edit=pb.EditOptions(motion_id="cmu/mb/02_01")
+                ),
+                timeout=300,
+            )
         finally:
             client.close()
     finally:
@@ -111,5 +120,6 @@ def test_pip_install_into_a_fresh_venv_without_protoc(tmp_path: Path) -> None:
         proc.wait(15)
     bundled = {p.relative_to(BUNDLED).with_suffix("").as_posix() for p in BUNDLED.rglob("*.bvh")}
     assert {m.id for m in listed.motions} == bundled
+    assert created.session.generations[-1].candidate_count == 4
     site = next((venv / "lib").glob("python3*/site-packages/iec_motion"))
     assert not (site / "__init__.py").resolve().is_relative_to(REPO)
