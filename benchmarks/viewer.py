@@ -65,6 +65,7 @@ def main() -> None:
             env = dict(os.environ, IEC_MOTION_VIEWER_DATA=str(Path(tmp) / "viewer"))
             fps: dict[bool, list[float]] = {False: [], True: []}
             headers: dict[bool, str] = {}
+            cpu: dict[bool, list[float]] = {False: [], True: []}
             evolve = ""
             # Trails off and on alternate, so both see the same machine load.
             for run in range(2 * args.runs):
@@ -82,6 +83,9 @@ def main() -> None:
                 m = re.search(r"^fps: ([0-9.]+)", out.stdout, re.M)
                 assert m, out.stdout
                 fps[trails].append(float(m.group(1)))
+                c = re.search(r"^cpu_ms_per_frame: ([0-9.]+)", out.stdout, re.M)
+                if c:
+                    cpu[trails].append(float(c.group(1)))
                 headers[trails] = next(
                     ln for ln in out.stdout.splitlines() if ln.startswith("frames:")
                 )
@@ -109,6 +113,10 @@ def main() -> None:
             f" {runs}); vs target 60: {best / 60:.2f}x"
         )
     print(f"trails on / off: {max(fps[True]) / max(fps[False]):.2f}")
+    if cpu[False] and cpu[True]:
+        # CPU time per frame (lavapipe's threads included): less disturbed by other load.
+        off, on = min(cpu[False]), min(cpu[True])
+        print(f"cpu ms per frame: trails off {off:.2f}, on {on:.2f} (on / off {on / off:.2f})")
     print(evolve)
     m = re.search(r"median ([0-9.]+)", evolve)
     if m:

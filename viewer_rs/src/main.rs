@@ -355,6 +355,17 @@ fn headless(args: &Args) -> Result<(), String> {
     Ok(())
 }
 
+/// CPU seconds this process has used (all threads), from /proc (Linux; None elsewhere).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name in parentheses: state is the first, utime the 12th,
+    // stime the 13th, in clock ticks (100 a second on Linux).
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 /// Applies the network's events until `done`, or fails on an error or after a minute.
 fn wait_until(
     app: &mut app::App,
@@ -403,12 +414,14 @@ fn bench(
     // One frame in flight, as a swapchain allows: the CPU builds frame n+1 while the
     // GPU draws frame n.
     off.pipelined = true;
+    let cpu0 = process_cpu_seconds();
     let start = Instant::now();
     for _ in 0..n {
         off.frame(app, Vec::new(), 1.0 / 60.0);
     }
     off.finish();
     let secs = start.elapsed().as_secs_f64();
+    let cpu = process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
     off.pipelined = false;
     println!(
         "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {} trails: {} trail_vertices: {}",
@@ -419,6 +432,11 @@ fn bench(
         app.frame.trail_vertices
     );
     println!("fps: {:.1}", n as f64 / secs);
+    if let Some(c) = cpu {
+        // Lavapipe draws on this process's threads, so this is the whole frame's work,
+        // which other processes on a shared machine disturb less than the wall time.
+        println!("cpu_ms_per_frame: {:.2}", c * 1e3 / n as f64);
+    }
     let mut lat = Vec::new();
     for k in 0..evolves {
         if let Some(g) = &app.session.generation {
