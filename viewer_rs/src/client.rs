@@ -765,6 +765,22 @@ impl Worker {
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_else(|| path.display().to_string());
             let action = format!("Uploading {file}");
+            // Never read more than one message may carry (the server's own limit is
+            // lower and it says so).
+            if let Ok(meta) = std::fs::metadata(&path)
+                && meta.len() > MAX_MESSAGE as u64
+            {
+                self.emit(Event::Error(ViewerError::local(
+                    &action,
+                    format!(
+                        "{} is {} MiB, more than the {} MiB one upload may be",
+                        path.display(),
+                        meta.len() >> 20,
+                        MAX_MESSAGE >> 20
+                    ),
+                )));
+                continue;
+            }
             let bvh = match std::fs::read(&path) {
                 Ok(b) => b,
                 Err(e) => {

@@ -327,7 +327,7 @@ impl App {
             (Kind::Candidate(i), None) => format!("{} waiting…", i + 1),
             (Kind::Best, _) => match &self.best {
                 Some(b) => format!(
-                    "★ best so far · generation {} #{}",
+                    "best so far · generation {} #{}",
                     b.generation_id,
                     b.index + 1
                 ),
@@ -459,7 +459,7 @@ impl App {
             ui.horizontal(|ui| {
                 ui.label(egui::RichText::new(text).strong());
                 if ui
-                    .small_button("✕")
+                    .small_button("×")
                     .on_hover_text("Hide the hint")
                     .clicked()
                 {

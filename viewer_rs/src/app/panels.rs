@@ -123,7 +123,7 @@ impl App {
         for (i, e) in self.messages.errors.iter().enumerate() {
             ui.horizontal(|ui| {
                 ui.colored_label(ERROR_RED, e.words());
-                if ui.small_button("✕").on_hover_text("Dismiss").clicked() {
+                if ui.small_button("×").on_hover_text("Dismiss").clicked() {
                     dismiss = Some(i);
                 }
             });
@@ -134,7 +134,7 @@ impl App {
         if let Some(n) = self.messages.notice.clone() {
             ui.horizontal(|ui| {
                 ui.colored_label(OK_GREEN, n);
-                if ui.small_button("✕").on_hover_text("Dismiss").clicked() {
+                if ui.small_button("×").on_hover_text("Dismiss").clicked() {
                     self.messages.notice = None;
                 }
             });
@@ -484,7 +484,7 @@ pub fn engine_lines(m: &pb::MotionInfo) -> Vec<String> {
         .collect();
     let mut lines = Vec::new();
     if !usable.is_empty() {
-        lines.push(format!("✔ {}", usable.join(", ")));
+        lines.push(format!("usable by {}", usable.join(", ")));
     }
     for e in m.engines.iter().filter(|e| !e.usable) {
         let reason = if e.reason.is_empty() {
@@ -493,7 +493,7 @@ pub fn engine_lines(m: &pb::MotionInfo) -> Vec<String> {
             e.reason.as_str()
         };
         lines.push(format!(
-            "✖ {}: {reason}",
+            "not by {}: {reason}",
             EngineKind::from_pb(e.engine).name()
         ));
     }
@@ -540,7 +540,10 @@ mod tests {
         );
         assert_eq!(
             engine_lines(&m),
-            ["✔ generate, edit", "✖ retrieve: shorter than the window"]
+            [
+                "usable by generate, edit",
+                "not by retrieve: shorter than the window"
+            ]
         );
     }
 }
