@@ -15,6 +15,7 @@ import logging
 import os
 import socket
 import ssl
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -81,6 +82,7 @@ class ServerConfig:
     max_streams_per_client: int = 32
     stream_idle_s: float = 30.0
     upload_workers: int = 1
+    switch_interval_s: float = float(os.environ.get("IEC_MOTION_SWITCH_INTERVAL", "0.001"))
     workers: int = max(2, min(8, os.cpu_count() or 2))
 
     @property
@@ -587,6 +589,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     """Start serving. Any configuration or environment problem is StartError (or
     ValueError for a bad option) with a one-line message."""
     config.check()
+    if config.switch_interval_s > 0:
+        # Engine threads hold the GIL in 5 ms slices by default; the event loop thread
+        # (health checks, streams, token checks) then waits up to that per step.
+        sys.setswitchinterval(config.switch_interval_s)
     _check_data_dir(config.data_dir)
     creds = _tls_credentials(config)
     try:
