@@ -8,6 +8,7 @@ import uuid
 from pathlib import Path
 
 import grpc
+import numpy as np
 import pytest
 from service_harness import MOCAP, Client, Server, pb, status_of
 
@@ -246,4 +247,19 @@ def test_a_rate_past_its_deadline_is_safe_to_retry(tmp_path: Path) -> None:
         state = c.sessions.GetSession(pb.SessionRef(session_id=sid, secret=secret))
         assert state.current_generation_id == reply.generation_id
         assert len(state.generations) == 2
+        c.close()
+
+
+def test_an_upload_does_not_change_others_default_sessions(tmp_path: Path) -> None:
+    """Generate's default clips are the server's library: a compatible upload (here a
+    copy of a library walk, 4x longer) no longer joins everyone's new sessions, which
+    rebuilt the transition tables for all (184 s for a 16 MB upload)."""
+    walk = bvh.load(WALK)
+    longer = bvh.dumps(walk.with_values(np.tile(walk.values, (4, 1)))).encode()
+    with Server(tmp_path) as s:
+        c = Client(s.address)
+        before = c.create(pb.ENGINE_GENERATE, seed=1).session.generate.motion_ids
+        info = upload(c, "long_walk", longer)
+        after = c.create(pb.ENGINE_GENERATE, seed=1).session.generate.motion_ids
+        assert list(after) == list(before) and info.id not in after
         c.close()

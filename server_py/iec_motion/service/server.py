@@ -29,6 +29,7 @@ from grpc_reflection.v1alpha import reflection
 
 from .. import bvh
 from ..engines import ga
+from ..engines.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
@@ -304,6 +305,16 @@ def session_state(loaded: Loaded, current_labels: list[str]) -> pb.SessionState:
     return state
 
 
+class _LibraryOnly:
+    """The server's own library without uploads, for generate's default clips: an upload
+    joins a session only when named, so one client's upload never changes (or forces a
+    rebuild of the transition tables of) everyone's default sessions."""
+
+    def __init__(self, library: Library) -> None:
+        self.entries = [e for e in library.entries if e.source != "upload"]
+        self.get = library.get
+
+
 def _named_motions(kind: str, options: dict[str, Any]) -> list[str]:
     if kind == "edit":
         return [str(options.get("motion_id", ""))]
@@ -360,6 +371,10 @@ class SessionServicer(rpc.SessionServiceServicer):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
+        if kind == "generate" and not options.get("motion_ids"):
+            own = _LibraryOnly(self.library)
+            if own.entries:
+                options["motion_ids"] = await self.sessions.run(default_motion_ids, own)
         seed = request.seed if request.HasField("seed") else None
         if kind == "retrieve":
             await self.preparer.ready()  # its index is being built in a worker
