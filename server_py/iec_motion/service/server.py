@@ -80,7 +80,8 @@ class ServerConfig:
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
-    max_streams_per_client: int = 32
+    max_streams_per_client: int = 64
+    max_connections: int = 1024
     stream_idle_s: float = 30.0
     upload_workers: int = 1
     switch_interval_s: float = float(os.environ.get("IEC_MOTION_SWITCH_INTERVAL", "0.001"))
@@ -646,7 +647,8 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # UNAUTHENTICATED, not gRPC's RESOURCE_EXHAUSTED "metadata size exceeds").
         ("grpc.max_metadata_size", 64 * 1024),
         ("grpc.absolute_max_metadata_size", 64 * 1024),
-        ("grpc.max_concurrent_streams", 64),  # per connection
+        ("grpc.max_concurrent_streams", 64),  # per connection (clients queue the rest)
+        ("grpc.max_allowed_incoming_connections", config.max_connections),
         ("grpc.max_connection_idle_ms", 10 * 60 * 1000),
         ("grpc.http2.max_pings_without_data", 0),
     ]

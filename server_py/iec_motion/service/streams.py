@@ -33,7 +33,7 @@ class StalledError(Exception):
 
 class StreamGate:
     def __init__(
-        self, max_streams: int = 256, max_streams_per_client: int = 32, idle_timeout_s: float = 30.0
+        self, max_streams: int = 256, max_streams_per_client: int = 64, idle_timeout_s: float = 30.0
     ) -> None:
         self.max_streams = max_streams
         self.max_streams_per_client = max_streams_per_client
