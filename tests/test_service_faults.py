@@ -230,7 +230,7 @@ def test_unread_streams_are_bounded(tmp_path: Path) -> None:
     walk = bvh.load(MOCAP / "cmu" / "mb" / "02_01.bvh")
     # 20,000 frames (9 MB of positions): more than HTTP/2 windows let through unread.
     long = walk.with_values(np.tile(walk.values, (60, 1)))
-    with Server(tmp_path, "--stream-idle-seconds", "2", "--max-streams", "6") as s:
+    with Server(tmp_path, "--stream-idle-seconds", "8", "--max-streams", "6") as s:
         c = Client(s.address)
         info = c.library.UploadMotion(
             pb.UploadMotionRequest(name="long", bvh=bvh.dumps(long).encode())

@@ -98,7 +98,7 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--stream-idle-seconds",
         type=float,
-        default=30.0,
+        default=120.0,
         help="a stream whose client reads nothing for this long is ended",
     )
     p.add_argument("--log-level", default="WARNING")

@@ -28,7 +28,7 @@ from .sessions import (
     ResourceExhaustedError,
 )
 from .store import DiskFullError
-from .streams import StalledError
+from .streams import ClientGoneError, StalledError
 from .workers import BusyError
 
 log = logging.getLogger("iec_motion.service")
@@ -50,6 +50,8 @@ def status_of(exc: BaseException) -> tuple[grpc.StatusCode, str]:
 def _classify(exc: BaseException) -> tuple[grpc.StatusCode, str]:
     if isinstance(exc, ClientError):
         return exc.code, str(exc)
+    if isinstance(exc, ClientGoneError):
+        return grpc.StatusCode.CANCELLED, str(exc)
     if isinstance(exc, (DeadlineError, StalledError)):
         return grpc.StatusCode.DEADLINE_EXCEEDED, str(exc)
     if isinstance(exc, ga.PreconditionError):

@@ -80,9 +80,9 @@ class ServerConfig:
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
-    max_streams_per_client: int = 64
+    max_streams_per_client: int = 128
     max_connections: int = 1024
-    stream_idle_s: float = 30.0
+    stream_idle_s: float = 120.0
     upload_workers: int = 1
     switch_interval_s: float = float(os.environ.get("IEC_MOTION_SWITCH_INTERVAL", "0.001"))
     workers: int = max(2, min(8, os.cpu_count() or 2))
@@ -155,6 +155,11 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             raise NotFoundError(f"no motion {limits.excerpt(motion_id)} in the library (removed)")
         return entry
 
+    def _pinned(self, motion_id: str) -> Entry:
+        """Any motion a session may use, removed uploads still in use included (a client
+        of such a session can still fetch the motion it was made from)."""
+        return self.library.get(_motion_id(motion_id))
+
     @unary
     async def ListMotions(
         self, request: pb.ListMotionsRequest, context: grpc.aio.ServicerContext
@@ -166,13 +171,13 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def GetMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.MotionInfo:
-        return self._info(self._visible(request.motion_id), self.tokens.caller(context))
+        return self._info(self._pinned(request.motion_id), self.tokens.caller(context))
 
     @unary
     async def StreamMotion(
         self, request: pb.StreamMotionRequest, context: grpc.aio.ServicerContext
     ) -> None:
-        entry = self._visible(request.motion_id)
+        entry = self._pinned(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
             wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
@@ -243,7 +248,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def ExportMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
-        entry = self._visible(request.motion_id)
+        entry = self._pinned(request.motion_id)
         text = await self.sessions.run(bvh.dumps, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
@@ -647,7 +652,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # UNAUTHENTICATED, not gRPC's RESOURCE_EXHAUSTED "metadata size exceeds").
         ("grpc.max_metadata_size", 64 * 1024),
         ("grpc.absolute_max_metadata_size", 64 * 1024),
-        ("grpc.max_concurrent_streams", 64),  # per connection (clients queue the rest)
+        # Per connection: far above what a client needs (the gate below refuses with a
+        # clear status first); a client bursting past it before SETTINGS arrive would
+        # get REFUSED_STREAM (UNAVAILABLE) instead.
+        ("grpc.max_concurrent_streams", 1000),
         ("grpc.max_allowed_incoming_connections", config.max_connections),
         ("grpc.max_connection_idle_ms", 10 * 60 * 1000),
         ("grpc.http2.max_pings_without_data", 0),

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections import Counter
 from collections.abc import AsyncIterator, Iterable
 from typing import Any
@@ -28,47 +29,77 @@ from .sessions import ResourceExhaustedError
 
 
 class StalledError(Exception):
-    """The client stopped reading its stream."""
+    """The client stopped reading its stream (DEADLINE_EXCEEDED)."""
+
+
+class ClientGoneError(Exception):
+    """The stream was cancelled or reset under a write (CANCELLED; nothing to report)."""
 
 
 class StreamGate:
     def __init__(
-        self, max_streams: int = 256, max_streams_per_client: int = 64, idle_timeout_s: float = 30.0
+        self,
+        max_streams: int = 256,
+        max_streams_per_client: int = 128,
+        idle_timeout_s: float = 120.0,
+        wait_s: float = 5.0,
     ) -> None:
         self.max_streams = max_streams
         self.max_streams_per_client = max_streams_per_client
         self.idle_timeout_s = idle_timeout_s
+        self.wait_s = wait_s  # a burst waits this long for a slot before it is refused
         self._open: Counter[str] = Counter()
+        self._freed = asyncio.Condition()
 
     @property
     def open(self) -> int:
         return sum(self._open.values())
 
-    @contextlib.asynccontextmanager
-    async def slot(self, caller: Caller) -> AsyncIterator[None]:
+    def _full(self, identity: str) -> str | None:
         if self.open >= self.max_streams:
-            raise ResourceExhaustedError(
-                f"this server already sends {self.max_streams} streams; retry when one ends"
-            )
-        if self._open[caller.identity] >= self.max_streams_per_client:
-            raise ResourceExhaustedError(
+            return f"this server already sends {self.max_streams} streams; retry when one ends"
+        if self._open[identity] >= self.max_streams_per_client:
+            return (
                 f"this client already has {self.max_streams_per_client} streams open; read "
                 "or cancel one first"
             )
-        self._open[caller.identity] += 1
+        return None
+
+    @contextlib.asynccontextmanager
+    async def slot(self, caller: Caller) -> AsyncIterator[None]:
+        identity = caller.identity
+        async with self._freed:
+            try:
+                await asyncio.wait_for(
+                    self._freed.wait_for(lambda: self._full(identity) is None), self.wait_s
+                )
+            except TimeoutError:
+                raise ResourceExhaustedError(str(self._full(identity))) from None
+            self._open[identity] += 1
         try:
             yield
         finally:
-            self._open[caller.identity] -= 1
-            if self._open[caller.identity] <= 0:
-                del self._open[caller.identity]
+            async with self._freed:
+                self._open[identity] -= 1
+                if self._open[identity] <= 0:
+                    del self._open[identity]
+                self._freed.notify_all()
 
     async def send(self, context: grpc.aio.ServicerContext, messages: Iterable[Any]) -> None:
         """Write each message, ending the call if one is not taken in time."""
         for message in messages:
+            started = time.monotonic()
             try:
                 await asyncio.wait_for(context.write(message), self.idle_timeout_s)
             except TimeoutError:
                 raise StalledError(
                     f"the client read nothing for {self.idle_timeout_s:g} s; stream ended"
                 ) from None
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - gRPC's ExecuteBatchError and kin
+                if time.monotonic() - started >= self.idle_timeout_s:
+                    raise StalledError(
+                        f"the client read nothing for {self.idle_timeout_s:g} s; stream ended"
+                    ) from None
+                raise ClientGoneError(f"the stream ended under a write ({exc})") from None
