@@ -697,8 +697,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
             "this machine's"
         )
     await server.start()
-    await pool.warm()
     running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    # Warm the worker in the background: serving starts now, the first upload finds
+    # numpy imported.
+    running.tasks.append(asyncio.create_task(pool.warm()))
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)

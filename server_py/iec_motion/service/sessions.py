@@ -14,7 +14,7 @@ import hashlib
 import hmac
 import secrets
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -118,6 +118,8 @@ class Sessions:
         self.cache_size = cache_size
         self._touched: dict[str, float] = {}
         self._create_waiting = 0
+        self._reserved: Counter[str] = Counter()  # creations under way, by owner
+        self._kind_locks: dict[str, asyncio.Lock] = {}
         self._cache: OrderedDict[str, Loaded] = OrderedDict()
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
@@ -248,26 +250,40 @@ class Sessions:
         seed: int,
         owner: str,
     ) -> tuple[Loaded, str]:
-        async with self._create_lock:
-            if await self.run(self.store.count_owned, owner) >= self.max_sessions_per_client:
+        async with self._create_lock:  # the quota check and a reservation, nothing slow
+            held = await self.run(self.store.count_owned, owner) + self._reserved[owner]
+            if held >= self.max_sessions_per_client:
                 raise ResourceExhaustedError(
                     f"this client holds its limit of {self.max_sessions_per_client} sessions; "
                     "delete some (DeleteSession; ListSessions with no refs lists a token "
                     "client's own) or wait for idle ones to expire"
                 )
-            if await self.run(self.store.count) >= self.max_sessions:
+            if await self.run(self.store.count) + sum(self._reserved.values()) >= (
+                self.max_sessions
+            ):
                 raise ResourceExhaustedError(
                     f"this server holds its limit of {self.max_sessions} sessions; delete "
                     "some (DeleteSession), wait for idle ones to expire, or start it with a "
                     "larger --max-sessions"
                 )
-            engine = await self.run(base.create, kind, self.library, options, ga_overrides, seed)
+            self._reserved[owner] += 1
+        try:
+            # One creation at a time per engine: a cold cache (tables, indexes) is then
+            # built once, not by every waiting session; other engines go on meanwhile.
+            async with self._kind_locks.setdefault(kind, asyncio.Lock()):
+                engine = await self.run(
+                    base.create, kind, self.library, options, ga_overrides, seed
+                )
             session_id = secrets.token_urlsafe(16)
             secret = secrets.token_urlsafe(32)
             state = engine.state()
             created = await self.run(
                 self.store.create, session_id, kind, secret_hash(secret), state, owner
             )
+        finally:
+            self._reserved[owner] -= 1
+            if self._reserved[owner] <= 0:
+                del self._reserved[owner]
         row = SessionRow(session_id, kind, secret_hash(secret), created, int(engine.seed), owner)
         loaded = Loaded(row, engine)
         self._remember(loaded)

@@ -84,9 +84,12 @@ class WorkerPool:
 
     async def warm(self) -> None:
         loop = asyncio.get_running_loop()
-        await asyncio.gather(
-            *(loop.run_in_executor(self._pool, _warm) for _ in range(self.workers))
-        )
+        try:
+            await asyncio.gather(
+                *(loop.run_in_executor(self._pool, _warm) for _ in range(self.workers))
+            )
+        except Exception:  # noqa: BLE001 - only a head start; a job spawns its worker
+            log.warning("warming the worker pool failed", exc_info=True)
 
     async def run(self, fn: Callable[..., T], *args: Any, timeout_s: float | None = None) -> T:
         if self._slots.locked():
