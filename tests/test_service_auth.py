@@ -140,3 +140,35 @@ def test_tls(tmp_path: Path, cache: Path) -> None:
             lambda: plain.library.ListMotions(pb.ListMotionsRequest(), timeout=10)
         ) in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
         plain.close()
+
+
+@pytest.mark.skipif(
+    not any((Path(p) / "openssl").is_file() for p in os.environ.get("PATH", "").split(os.pathsep)),
+    reason="openssl is needed to make a test certificate",
+)
+def test_the_rater_verifies_a_tls_server(tmp_path: Path, cache: Path) -> None:
+    """`iec-motion rate --tls-ca` talks TLS and sends its token only inside it; without
+    the CA it cannot connect (the certificate is not trusted)."""
+    cert, key = _self_signed(tmp_path)
+    token = "rater-tls-token-0123456789"
+    with Server(
+        tmp_path / "d",
+        "--tls-cert",
+        str(cert),
+        "--tls-key",
+        str(key),
+        "--token",
+        token,
+        cache_dir=cache,
+    ) as s:
+        env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_TOKEN=token)
+        base = [sys.executable, "-m", "iec_motion", "rate", "--engine", "retrieve"]
+        base += ["--generations", "2", "--json", "--server", f"localhost:{s.port}"]
+        ok = subprocess.run(
+            [*base, "--tls-ca", str(cert)], capture_output=True, text=True, env=env, timeout=300
+        )
+        assert ok.returncode == 0, ok.stderr
+        assert len(ok.stdout.splitlines()) == 2
+        assert "session " in ok.stderr and " secret " in ok.stderr
+        plain = subprocess.run(base, capture_output=True, text=True, env=env, timeout=300)
+        assert plain.returncode != 0
