@@ -263,3 +263,21 @@ def test_an_upload_does_not_change_others_default_sessions(tmp_path: Path) -> No
         after = c.create(pb.ENGINE_GENERATE, seed=1).session.generate.motion_ids
         assert list(after) == list(before) and info.id not in after
         c.close()
+
+
+def test_uploads_per_client_are_bounded(tmp_path: Path) -> None:
+    walk = bvh.load(WALK)
+    with Server(tmp_path, *tokens("--max-uploads-per-client", "2")) as s:
+        alice, bob = Client(s.address, ALICE), Client(s.address, BOB)
+        clips = [bvh.dumps(walk.slice_frames(0, 50 + i)).encode() for i in range(3)]
+        first = upload(alice, "a", clips[0])
+        upload(alice, "b", clips[1])
+        code = status_of(lambda: upload(alice, "c", clips[2]))
+        assert code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        upload(bob, "c", clips[2])  # another client is not affected
+        alice.library.RemoveMotion(
+            pb.RemoveMotionRequest(motion_id=first.id), metadata=alice.metadata
+        )
+        upload(alice, "c", clips[2])
+        alice.close()
+        bob.close()

@@ -81,6 +81,12 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-upload-mb", type=float, default=16.0)
     p.add_argument("--max-upload-frames", type=int, default=200_000)
     p.add_argument("--max-upload-joints", type=int, default=1024)
+    p.add_argument(
+        "--max-uploads-per-client",
+        type=int,
+        default=100,
+        help="uploads one client may hold (each at most --max-upload-mb)",
+    )
     p.add_argument("--max-sessions", type=int, default=1000)
     p.add_argument(
         "--max-sessions-per-client",
@@ -127,6 +133,7 @@ def _config(args: argparse.Namespace) -> ServerConfig:
         ),
         max_sessions=args.max_sessions,
         max_sessions_per_client=args.max_sessions_per_client,
+        max_uploads_per_client=args.max_uploads_per_client,
         session_idle_days=args.session_idle_days,
         max_streams=args.max_streams,
         stream_idle_s=args.stream_idle_seconds,

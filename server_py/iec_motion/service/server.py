@@ -77,6 +77,7 @@ class ServerConfig:
     motion_limits: limits.MotionLimits = field(default_factory=limits.MotionLimits)
     max_sessions: int = 1000
     max_sessions_per_client: int = 250
+    max_uploads_per_client: int = 100
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
@@ -208,6 +209,14 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             raise ValueError("the upload is empty: send the BVH file's bytes in 'bvh'")
         limits.check_text("name", request.name)
         caller = self.tokens.caller(context)
+        held = sum(
+            1 for e in self.library.entries if e.source == "upload" and e.owner == caller.identity
+        )
+        if held >= self.config.max_uploads_per_client:
+            raise ResourceExhaustedError(
+                f"this client holds its limit of {self.config.max_uploads_per_client} uploads; "
+                "remove some (RemoveMotion) first"
+            )
         name = request.name or "upload"
         data = bytes(request.bvh)
         # Parsed in a worker process: seconds and gigabytes for a big file, none of it
