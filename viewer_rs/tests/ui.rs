@@ -31,11 +31,32 @@ fn python() -> String {
     "python3".into()
 }
 
-/// A scratch folder for one test, under cargo's temporary folder for tests.
+/// This run's folder under cargo's temporary folder for tests; the first call removes
+/// those of earlier runs whose process is gone.
+fn run_dir() -> PathBuf {
+    static CLEAN: std::sync::Once = std::sync::Once::new();
+    let base = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    CLEAN.call_once(|| {
+        for e in std::fs::read_dir(base).into_iter().flatten().flatten() {
+            let pid = e
+                .file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix("ui-"))
+                .and_then(|p| p.parse::<u32>().ok());
+            if let Some(pid) = pid
+                && pid != std::process::id()
+                && !Path::new(&format!("/proc/{pid}")).exists()
+            {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    });
+    base.join(format!("ui-{}", std::process::id()))
+}
+
+/// A scratch folder for one test.
 fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("ui-{}", std::process::id()))
-        .join(name);
+    let d = run_dir().join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -44,9 +65,7 @@ fn scratch(name: &str) -> PathBuf {
 /// One cache folder for every server of this test run: the library's prepared tables
 /// are built once, not per test.
 fn shared_cache() -> PathBuf {
-    Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("ui-{}", std::process::id()))
-        .join("cache")
+    run_dir().join("cache")
 }
 
 struct Server {
