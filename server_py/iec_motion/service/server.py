@@ -15,6 +15,7 @@ import logging
 import os
 import socket
 import ssl
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -28,6 +29,7 @@ from grpc_reflection.v1alpha import reflection
 
 from .. import bvh
 from ..engines import ga
+from ..engines.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
@@ -75,12 +77,15 @@ class ServerConfig:
     motion_limits: limits.MotionLimits = field(default_factory=limits.MotionLimits)
     max_sessions: int = 1000
     max_sessions_per_client: int = 250
+    max_uploads_per_client: int = 100
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
-    max_streams_per_client: int = 32
-    stream_idle_s: float = 30.0
+    max_streams_per_client: int = 128
+    max_connections: int = 1024
+    stream_idle_s: float = 120.0
     upload_workers: int = 1
+    switch_interval_s: float = float(os.environ.get("IEC_MOTION_SWITCH_INTERVAL", "0.001"))
     workers: int = max(2, min(8, os.cpu_count() or 2))
 
     @property
@@ -151,6 +156,11 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             raise NotFoundError(f"no motion {limits.excerpt(motion_id)} in the library (removed)")
         return entry
 
+    def _pinned(self, motion_id: str) -> Entry:
+        """Any motion a session may use, removed uploads still in use included (a client
+        of such a session can still fetch the motion it was made from)."""
+        return self.library.get(_motion_id(motion_id))
+
     @unary
     async def ListMotions(
         self, request: pb.ListMotionsRequest, context: grpc.aio.ServicerContext
@@ -162,13 +172,13 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def GetMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.MotionInfo:
-        return self._info(self._visible(request.motion_id), self.tokens.caller(context))
+        return self._info(self._pinned(request.motion_id), self.tokens.caller(context))
 
     @unary
     async def StreamMotion(
         self, request: pb.StreamMotionRequest, context: grpc.aio.ServicerContext
     ) -> None:
-        entry = self._visible(request.motion_id)
+        entry = self._pinned(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
             wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
@@ -199,6 +209,14 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             raise ValueError("the upload is empty: send the BVH file's bytes in 'bvh'")
         limits.check_text("name", request.name)
         caller = self.tokens.caller(context)
+        held = sum(
+            1 for e in self.library.entries if e.source == "upload" and e.owner == caller.identity
+        )
+        if held >= self.config.max_uploads_per_client:
+            raise ResourceExhaustedError(
+                f"this client holds its limit of {self.config.max_uploads_per_client} uploads; "
+                "remove some (RemoveMotion) first"
+            )
         name = request.name or "upload"
         data = bytes(request.bvh)
         # Parsed in a worker process: seconds and gigabytes for a big file, none of it
@@ -239,7 +257,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def ExportMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
-        entry = self._visible(request.motion_id)
+        entry = self._pinned(request.motion_id)
         text = await self.sessions.run(bvh.export_text, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
@@ -302,6 +320,16 @@ def session_state(loaded: Loaded, current_labels: list[str]) -> pb.SessionState:
     return state
 
 
+class _LibraryOnly:
+    """The server's own library without uploads, for generate's default clips: an upload
+    joins a session only when named, so one client's upload never changes (or forces a
+    rebuild of the transition tables of) everyone's default sessions."""
+
+    def __init__(self, library: Library) -> None:
+        self.entries = [e for e in library.entries if e.source != "upload"]
+        self.get = library.get
+
+
 def _named_motions(kind: str, options: dict[str, Any]) -> list[str]:
     if kind == "edit":
         return [str(options.get("motion_id", ""))]
@@ -358,6 +386,10 @@ class SessionServicer(rpc.SessionServiceServicer):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
+        if kind == "generate" and not options.get("motion_ids"):
+            own = _LibraryOnly(self.library)
+            if own.entries:
+                options["motion_ids"] = await self.sessions.run(default_motion_ids, own)
         seed = request.seed if request.HasField("seed") else None
         if kind == "retrieve":
             await self.preparer.ready()  # its index is being built in a worker
@@ -587,6 +619,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     """Start serving. Any configuration or environment problem is StartError (or
     ValueError for a bad option) with a one-line message."""
     config.check()
+    if config.switch_interval_s > 0:
+        # Engine threads hold the GIL in 5 ms slices by default; the event loop thread
+        # (health checks, streams, token checks) then waits up to that per step.
+        sys.setswitchinterval(config.switch_interval_s)
     _check_data_dir(config.data_dir)
     creds = _tls_credentials(config)
     try:
@@ -625,7 +661,11 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # UNAUTHENTICATED, not gRPC's RESOURCE_EXHAUSTED "metadata size exceeds").
         ("grpc.max_metadata_size", 64 * 1024),
         ("grpc.absolute_max_metadata_size", 64 * 1024),
-        ("grpc.max_concurrent_streams", 64),  # per connection
+        # Per connection: far above what a client needs (the gate below refuses with a
+        # clear status first); a client bursting past it before SETTINGS arrive would
+        # get REFUSED_STREAM (UNAVAILABLE) instead.
+        ("grpc.max_concurrent_streams", 1000),
+        ("grpc.max_allowed_incoming_connections", config.max_connections),
         ("grpc.max_connection_idle_ms", 10 * 60 * 1000),
         ("grpc.http2.max_pings_without_data", 0),
     ]
@@ -666,8 +706,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
             "this machine's"
         )
     await server.start()
-    await pool.warm()
     running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    # Warm the worker in the background: serving starts now, the first upload finds
+    # numpy imported.
+    running.tasks.append(asyncio.create_task(pool.warm()))
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)
