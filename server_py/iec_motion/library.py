@@ -6,8 +6,17 @@ separate folder and get ids "uploads/<name>". A file that fails to load is repor
 `Library.errors` and skipped.
 
 Each entry's motion is preprocessed the way the engines want it: the synthetic T-pose
-frame 0 of the CMU MotionBuilder conversions dropped, and Z-up skeletons turned Y-up.
-Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert).
+frame 0 of the CMU MotionBuilder conversions dropped, and turned Y-up. Its skeleton facts
+(up axis, standing height, unit: skeleton.analyse, from the animation) are read first;
+a folder may state its unit and up axis in a small TOML file (`iec-motion.toml` or
+`library.toml`, the nearest one above a file within the library wins):
+
+    unit = "cm"        # m, cm, mm, inch, cmu; or metres_per_unit = 0.01
+    up_axis = "+Z"     # +X -X +Y -Y +Z -Z
+
+Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert). Motions
+of one skeleton form a group (skeleton.compatible); every entry says which engines can
+use it and, where one cannot, why (Entry.engines).
 
 Parsed, preprocessed motions are cached on disk as .npz keyed by the SHA-256 of the file
 bytes (plus the preprocessing version), so a restart reads no BVH text at all.
@@ -19,21 +28,34 @@ import hashlib
 import json
 import os
 import re
+import tomllib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from . import bvh, cache, ops
+from . import bvh, cache, ops, skeleton
 from .motion import Motion
 
-__all__ = ["DEFAULT_DATA_DIR", "Entry", "Library", "LoadError", "default_cache_dir"]
+__all__ = [
+    "DEFAULT_DATA_DIR",
+    "ENGINES",
+    "SETTINGS_NAMES",
+    "Entry",
+    "Library",
+    "LoadError",
+    "default_cache_dir",
+    "read_settings",
+]
 
 DEFAULT_DATA_DIR = Path(__file__).resolve().parent / "data"
 MANIFEST_NAME = "manifest.json"
 UPLOAD_PREFIX = "uploads/"
 #: Bump when preprocessing changes, so old cache files are not reused.
-PREPROCESS_VERSION = 1
+PREPROCESS_VERSION = 2
+#: A folder's statement of its unit and up axis (the first name found wins).
+SETTINGS_NAMES = ("iec-motion.toml", "library.toml")
+ENGINES = ("generate", "edit", "retrieve")
 
 
 def default_cache_dir() -> Path:
@@ -74,7 +96,10 @@ class Entry:
     licence: str = ""
     provenance: str = ""
     tpose_dropped: bool = False
-    original_up_axis: str = "y"
+    original_up_axis: str = "+Y"
+    facts: skeleton.Facts | None = None  # as read from the file (its own up axis)
+    skeleton_group: str = ""  # the id of the group's first entry
+    engines: dict[str, str] = field(default_factory=dict)  # engine -> "" or why not
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -111,6 +136,11 @@ class Entry:
             "provenance": self.provenance,
             "tpose_dropped": self.tpose_dropped,
             "original_up_axis": self.original_up_axis,
+            "standing_height": self.facts.standing_height_m if self.facts else 0.0,
+            "unit": self.facts.unit if self.facts else "",
+            "units_reason": self.facts.reason if self.facts else "",
+            "skeleton_group": self.skeleton_group,
+            "engines": dict(self.engines),
         }
 
 
@@ -134,6 +164,7 @@ class Library:
         if not self.folder.is_dir():
             raise ValueError(f"motion library folder {str(self.folder)!r} does not exist")
         manifest = _read_manifest(self.folder)
+        self._settings: dict[Path, skeleton.Stated] = {}
         for path in _bvh_files(self.folder):
             entry_id = _relative_id(path, self.folder)
             self._load(entry_id, path, "library", manifest.get(entry_id, {}))
@@ -141,6 +172,7 @@ class Library:
             for path in _bvh_files(self.uploads_dir):
                 entry_id = UPLOAD_PREFIX + _relative_id(path, self.uploads_dir)
                 self._load(entry_id, path, "upload", {})
+        self._group()
 
     @classmethod
     def default(
@@ -211,6 +243,7 @@ class Library:
         cache.atomic_write(path, data)
         entry = self._load(UPLOAD_PREFIX + candidate, path, "upload", {}, raise_errors=True)
         assert entry is not None
+        self._group()
         return entry
 
     def remove(self, entry_id: str) -> None:
@@ -219,6 +252,26 @@ class Library:
         del self._entries[entry_id]
         if entry.source == "upload":
             entry.path.unlink(missing_ok=True)
+        self._group()
+
+    # ---------------------------------------------------------------- skeletons
+
+    def skeleton_groups(self) -> list[list[str]]:
+        """Entry ids by skeleton (skeleton.compatible), each group in library order,
+        groups in the order of their first entry."""
+        out: dict[str, list[str]] = {}
+        for entry in self._entries.values():
+            out.setdefault(entry.skeleton_group, []).append(entry.id)
+        return list(out.values())
+
+    def _group(self) -> None:
+        entries = list(self._entries.values())
+        for members in skeleton.groups([e.motion for e in entries]):
+            head = entries[members[0]].id
+            for i in members:
+                entries[i].skeleton_group = head
+        for entry in entries:
+            entry.engines = engine_support(entry)
 
     # ---------------------------------------------------------------- loading
 
@@ -238,7 +291,15 @@ class Library:
             return None
         digest = hashlib.sha256(data).hexdigest()
         force_tpose = info.get("tpose_frame0")
-        key = f"{digest}-p{PREPROCESS_VERSION}-t{force_tpose}"
+        try:
+            stated = self._stated(path)
+        except ValueError as exc:
+            if raise_errors:
+                raise
+            self.errors.append(LoadError(str(path), None, None, str(exc)))
+            return None
+        said = hashlib.sha256(repr(stated).encode()).hexdigest()[:12]
+        key = f"{digest}-p{PREPROCESS_VERSION}-t{force_tpose}-s{said}"
         cached = self._read_cache(key)
         if cached is not None:
             motion, flags = cached
@@ -250,8 +311,10 @@ class Library:
                     raise
                 self.errors.append(LoadError(str(path), exc.line, exc.column, exc.reason))
                 return None
-            motion, flags = _preprocess(raw, force_tpose)
+            motion, flags = _preprocess(raw, force_tpose, stated)
             self._write_cache(key, motion, flags)
+        facts = skeleton.Facts.from_json(flags["facts"])
+        skeleton.stamp(motion, replace(facts, up_axis="+Y"))
         entry = Entry(
             id=entry_id,
             path=path,
@@ -262,10 +325,27 @@ class Library:
             licence=str(info.get("licence", "")),
             provenance=str(info.get("source", "")),
             tpose_dropped=bool(flags["tpose_dropped"]),
-            original_up_axis=str(flags["original_up_axis"]),
+            original_up_axis=facts.up_axis,
+            facts=facts,
         )
         self._entries[entry_id] = entry
         return entry
+
+    def _stated(self, path: Path) -> skeleton.Stated:
+        """What the nearest settings file above `path` (within the library) states."""
+        top = (
+            self.uploads_dir
+            if self.uploads_dir and _within(path, self.uploads_dir)
+            else self.folder
+        )
+        folder = path.parent
+        while True:
+            if folder not in self._settings:
+                self._settings[folder] = read_settings(folder)
+            found = self._settings[folder]
+            if found.source or folder == top or folder == folder.parent or not _within(folder, top):
+                return found
+            folder = folder.parent
 
     def _cache_path(self, key: str) -> Path:
         return self.cache_dir / "motions" / f"{key}.npz"
@@ -312,16 +392,92 @@ class Library:
         )
 
 
-def _preprocess(raw: Motion, force_tpose: object) -> tuple[Motion, dict[str, Any]]:
-    """T-pose dropped (as the manifest says, else as detected), then Y-up."""
+def _preprocess(
+    raw: Motion, force_tpose: object, stated: skeleton.Stated | None = None
+) -> tuple[Motion, dict[str, Any]]:
+    """T-pose dropped (as the manifest says, else as detected), facts read, then Y-up."""
     if force_tpose is None:
         drop = ops.has_tpose(raw)
     else:
         drop = bool(force_tpose) and raw.num_frames >= 2
     motion = raw.slice_frames(1) if drop else raw
-    original_up = ops.up_axis(motion)
+    facts = skeleton.analyse(motion, stated)
+    skeleton.stamp(motion, facts)
     motion = ops.to_y_up(motion)
-    return motion, {"tpose_dropped": drop, "original_up_axis": original_up}
+    return motion, {"tpose_dropped": drop, "facts": facts.to_json()}
+
+
+def read_settings(folder: Path) -> skeleton.Stated:
+    """The unit and up axis a folder's settings file states (SETTINGS_NAMES); nothing
+    stated if there is none. A file that says something unreadable is an error (a
+    ValueError naming the file), never silently ignored."""
+    for name in SETTINGS_NAMES:
+        path = folder / name
+        if not path.is_file():
+            continue
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable TOML file ({exc})") from None
+        unit = data.get("unit")
+        mpu = data.get("metres_per_unit")
+        up = data.get("up_axis")
+        if unit is not None and unit not in skeleton.UNITS:
+            raise ValueError(f"{path}: unit must be one of {list(skeleton.UNITS)}, got {unit!r}")
+        if mpu is not None and not (isinstance(mpu, (int, float)) and 0 < float(mpu) < 1e6):
+            raise ValueError(f"{path}: metres_per_unit must be a positive number, got {mpu!r}")
+        if up is not None:
+            try:
+                k, sign = skeleton.parse_axis(str(up))
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from None
+            up = ("+" if sign > 0 else "-") + "XYZ"[k]
+        return skeleton.Stated(
+            unit=unit,
+            metres_per_unit=float(mpu) if mpu is not None else None,
+            up_axis=up,
+            source=str(path),
+        )
+    return skeleton.Stated()
+
+
+def engine_support(entry: Entry) -> dict[str, str]:
+    """Per engine, "" if it can use the entry's motion, else why not in plain words."""
+    from .engines.retrieve import MIN_FRAMES
+    from .engines.transitions import Params
+
+    motion = entry.motion
+    out: dict[str, str] = {}
+    need = Params.of(motion.frame_time).min_segment
+    out["generate"] = (
+        ""
+        if motion.num_frames >= need
+        else f"{motion.num_frames} frames: Generate cuts and joins pieces of at least {need}"
+    )
+    has_rotations = any(motion.rotation_order(j) for j in range(motion.num_joints))
+    out["edit"] = (
+        ""
+        if has_rotations and motion.num_frames >= 2
+        else "Edit needs rotation channels and at least two frames"
+    )
+    try:
+        skeleton.end_nodes(motion)
+        out["retrieve"] = (
+            ""
+            if motion.num_frames >= MIN_FRAMES
+            else f"{motion.num_frames} frames: Retrieve measures motion over at least {MIN_FRAMES}"
+        )
+    except skeleton.EndNodeError as exc:
+        out["retrieve"] = f"Retrieve needs a humanoid's head, hands and feet: {exc}"
+    return out
+
+
+def _within(path: Path, folder: Path) -> bool:
+    try:
+        path.relative_to(folder)
+    except ValueError:
+        return False
+    return True
 
 
 def _bvh_files(folder: Path) -> list[Path]:

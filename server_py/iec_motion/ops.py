@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import rotations as rot
+from . import skeleton
 from .kinematics import positions_from_channels
 from .motion import Motion
 
@@ -26,14 +27,8 @@ __all__ = [
     "wire_positions",
 ]
 
-#: CMU FAQ: multiply by (1.0/0.45) * 2.54 / 100 to get metres.
-CMU_UNIT_METRES = (1.0 / 0.45) * 2.54 / 100.0
-#: Height assumed for a skeleton in unknown units.
-NOMINAL_HEIGHT_M = 1.7
-
-# Rotating Z-up to Y-up: -90 degrees about X takes +Z to +Y (and +Y to -Z).
-_Z_TO_Y = np.array([-np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)])
-_Z_TO_Y_MATRIX = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+CMU_UNIT_METRES = skeleton.CMU_UNIT_METRES
+NOMINAL_HEIGHT_M = skeleton.NOMINAL_HEIGHT_M
 
 
 # -------------------------------------------------------------------------- resampling
@@ -65,50 +60,26 @@ def resample(motion: Motion, frame_time: float) -> Motion:
 
 
 # ---------------------------------------------------------------- up axis, height, units
+#
+# Read from the animation by skeleton.py (one home for skeleton analysis); a motion the
+# library loaded carries the facts it was read with (skeleton.stamp), so what engines
+# derive from it keeps them.
 
 
 def up_axis(motion: Motion) -> str:
-    """ "y" or "z": the axis the skeleton's bones mostly run along in its rest pose.
-
-    In a rest pose (T-pose, A-pose or arms down) legs, spine and neck, which together are
-    longer than both arms, lie along the up axis, so the summed |OFFSET| per axis picks it
-    out even when the arms are spread sideways.
-    """
-    extent = np.abs(motion.offsets[motion.parents >= 0]).sum(axis=0)
-    return "z" if extent[2] > extent[1] else "y"
-
-
-def _up_index(motion: Motion) -> int:
-    return 2 if up_axis(motion) == "z" else 1
+    """The file's up axis as read from the animation: "+Y", "+Z", "-X", ..."""
+    return skeleton.facts(motion).up_axis
 
 
 def height(motion: Motion) -> float:
-    """Standing height in file units: the rest pose's extent along the up axis (End Sites
-    included, so from the toe tips to the head top)."""
-    rest = motion.rest_positions()
-    axis = _up_index(motion)
-    return float(rest[:, axis].max() - rest[:, axis].min()) if len(rest) else 0.0
+    """Standing height in file units: the median over frames of the skeleton's extent
+    along its up axis (feet to head top)."""
+    return skeleton.facts(motion).height
 
 
 def metres_per_unit(motion: Motion) -> float:
-    """Scale factor from file units to metres, guessed from the skeleton's height.
-
-    CMU's scaled inches (skeletons 20-32 units tall) x0.056444; centimetres (100-250)
-    x0.01; millimetres (1000-2500) x0.001; metres (0.8-2.5) x1; anything else is scaled
-    to a nominal 1.7 m person.
-    """
-    h = height(motion)
-    if not (np.isfinite(h) and h > 0):
-        return 1.0
-    if 0.8 <= h <= 2.5:
-        return 1.0
-    if 20.0 <= h <= 32.0:
-        return CMU_UNIT_METRES
-    if 100.0 <= h <= 250.0:
-        return 0.01
-    if 1000.0 <= h <= 2500.0:
-        return 0.001
-    return NOMINAL_HEIGHT_M / h
+    """Scale factor from file units to metres (skeleton.guess_unit, or as stated)."""
+    return skeleton.facts(motion).metres_per_unit
 
 
 def scaled(motion: Motion, factor: float) -> Motion:
@@ -117,28 +88,53 @@ def scaled(motion: Motion, factor: float) -> Motion:
     for j in range(motion.num_joints):
         for col, _axis in motion.position_columns(j):
             values[:, col] *= factor
+    before = skeleton.facts(motion)
     out = motion.with_values(values)
     out.offsets = motion.offsets * factor
-    return out
+    return skeleton.restamp(
+        out,
+        before,
+        height=before.height * factor,
+        metres_per_unit=before.metres_per_unit / factor,
+    )
 
 
 def to_metres(motion: Motion) -> Motion:
-    return scaled(motion, metres_per_unit(motion))
+    out = scaled(motion, metres_per_unit(motion))
+    return skeleton.restamp(out, skeleton.facts(out), unit="m", metres_per_unit=1.0)
+
+
+def _to_y(up: str) -> np.ndarray:
+    """(3, 3) rotation taking the signed axis `up` onto +Y."""
+    k, sign = skeleton.parse_axis(up)
+    v = np.zeros(3)
+    v[k] = sign
+    y = np.array([0.0, 1.0, 0.0])
+    if v @ y > 0.5:
+        return np.eye(3)
+    if v @ y < -0.5:  # upside down: half a turn about X
+        return np.diag([1.0, -1.0, -1.0])
+    axis = np.cross(v, y)  # a quarter turn about v x Y
+    axis /= np.linalg.norm(axis)
+    vx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + vx + vx @ vx
 
 
 def to_y_up(motion: Motion) -> Motion:
-    """A Y-up motion. A Z-up one is turned -90 degrees about X as a whole: every OFFSET
-    and position channel is rotated and every local rotation conjugated (q -> R q R^-1),
-    so world positions turn by R, the rest pose is Y-up too (up_axis() then says "y"),
-    and the result is still an ordinary BVH motion with the same channel layout.
-    Y-up motions come back unchanged."""
-    if up_axis(motion) == "y":
+    """A Y-up motion. Any other up axis is turned onto +Y as a whole (+Z: -90 degrees
+    about X): every OFFSET and position channel is rotated and every local rotation
+    conjugated (q -> R q R^-1), so world positions turn by R and the result is still an
+    ordinary BVH motion with the same channel layout. Y-up motions come back unchanged."""
+    before = skeleton.facts(motion)
+    if before.up_axis == "+Y":
         return motion
-    rotations = rot.quat_mul(rot.quat_mul(_Z_TO_Y, motion.local_rotations()), rot.quat_inv(_Z_TO_Y))
-    translations = motion.local_translations() @ _Z_TO_Y_MATRIX.T
+    m = _to_y(before.up_axis)
+    q = rot.matrix_to_quat(m)
+    rotations = rot.quat_mul(rot.quat_mul(q, motion.local_rotations()), rot.quat_inv(q))
+    translations = motion.local_translations() @ m.T
     out = motion.with_pose(rotations, translations)
-    out.offsets = motion.offsets @ _Z_TO_Y_MATRIX.T
-    return out
+    out.offsets = motion.offsets @ m.T
+    return skeleton.restamp(out, before, up_axis="+Y")
 
 
 # -------------------------------------------------------------------------- T-pose
@@ -190,9 +186,10 @@ def wire_positions(motion: Motion) -> np.ndarray:
 
 
 def to_wire(motion: Motion, vectors: np.ndarray) -> np.ndarray:
-    """(..., 3) float64 vectors in `motion`'s file space (positions or bone offsets) in
+    """(..., 3) float64 vectors in `motion`'s file space (positions or bone vectors) in
     metres, Y-up: the transform wire_positions applies, for other vectors (the service's
-    rest offsets) without running FK."""
-    if up_axis(motion) == "z":
-        vectors = vectors @ _Z_TO_Y_MATRIX.T
-    return vectors * metres_per_unit(motion)
+    bone vectors) without running FK."""
+    f = skeleton.facts(motion)
+    if f.up_axis != "+Y":
+        vectors = vectors @ _to_y(f.up_axis).T
+    return vectors * f.metres_per_unit

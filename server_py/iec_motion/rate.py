@@ -93,7 +93,7 @@ def collect(chunks: Iterator[Any]) -> tuple[int, list[Shown]]:
 
 
 def skeleton_motion(skeleton: Any, frame_time: float) -> Motion:
-    """A channel-less Motion holding only the skeleton (for end-node detection)."""
+    """A channel-less Motion holding only the wire skeleton (its bone vectors as OFFSETs)."""
     joints = len(skeleton.joint_names)
     return Motion(
         name="wire",
@@ -108,20 +108,36 @@ def skeleton_motion(skeleton: Any, frame_time: float) -> Motion:
 
 
 class Profiler:
-    """Laban features (engines.laban) of streamed positions, end nodes cached per skeleton."""
+    """Laban features (engines.laban) of streamed positions. End nodes come from the
+    first streamed candidate of each skeleton (its animation) and the body size from the
+    wire skeleton's bone vectors, as the server measures its library."""
 
     def __init__(self) -> None:
-        self._nodes: dict[tuple[str, ...], tuple[Any, float]] = {}
+        self._nodes: dict[tuple[Any, ...], tuple[Any, float]] = {}
 
     def features(self, s: Shown) -> np.ndarray:
+        from . import skeleton
         from .engines import laban
 
-        key = tuple(s.skeleton.joint_names)
+        key = (tuple(s.skeleton.joint_names), bytes(s.skeleton.rest_offsets))
         if key not in self._nodes:
-            skel = skeleton_motion(s.skeleton, s.frame_time)
-            self._nodes[key] = (laban.end_nodes(skel), ops.height(skel))
-        nodes, height = self._nodes[key]
-        q = laban.frame_quantities(s.positions, s.frame_time, nodes, height)
+            parents = np.array(s.skeleton.parents, dtype=np.int64)
+            joints = len(parents)
+            bones = np.frombuffer(s.skeleton.rest_offsets, dtype="<f4").reshape(joints, 3)
+            lengths = np.linalg.norm(bones.astype(np.float64), axis=1)
+            if not lengths.any():  # an old server: measure the streamed frames instead
+                lengths = skeleton.lengths_from_positions(parents, s.positions)
+            nodes = skeleton.end_nodes_from_positions(
+                list(s.skeleton.joint_names),
+                parents,
+                np.array(s.skeleton.is_end_site, dtype=bool),
+                s.positions[:: max(1, len(s.positions) // 240)],
+                lengths,
+                what="the streamed skeleton",
+            )
+            self._nodes[key] = (nodes, skeleton.body_size(lengths, parents, nodes))
+        nodes, size = self._nodes[key]
+        q = laban.frame_quantities(s.positions, s.frame_time, nodes, size)
         return laban.range_features(q, np.array([[0, q.num_frames]]))[0]
 
 

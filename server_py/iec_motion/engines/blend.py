@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import rotations as rot
+from .. import skeleton
 from ..motion import Motion
 from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
 
@@ -302,7 +303,7 @@ class Joiner:
         # Blends and the root are written within +-180 degrees, the clips as captured:
         # unwrapping keeps every channel continuous (the same rotations).
         out[:, self.rot_cols] = rot.unwrap_degrees(out[:, self.rot_cols], axis=0)
-        motion = self.template.with_values(out, name=name, meta={})
+        motion = self.template.with_values(out, name=name, meta=skeleton.facts_meta(self.template))
         return Joined(motion, seams, pieces)
 
     def splice(self, ca: int, i: int, cb: int, j: int, context: int) -> Motion:
@@ -322,7 +323,9 @@ class Joiner:
         values[:, self.root_rot_cols] = rot.quat_to_euler(q, self.order)
         for col, axis in self.root_pos_cols:
             values[:, col] = p[:, axis]
-        return self.template.with_values(values, name="splice", meta={})
+        return self.template.with_values(
+            values, name="splice", meta=skeleton.facts_meta(self.template)
+        )
 
 
 class SeamScreen:

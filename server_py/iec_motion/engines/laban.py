@@ -3,12 +3,12 @@
 Pure functions over numpy arrays. The pipeline:
 
 1. `end_nodes(motion)` finds the five end nodes (head, both hands, both feet) plus the
-   pelvis and chest of any humanoid skeleton from its topology, with joint names only as
-   hints (see docs/retrieve.md for the rules).
-2. World positions are divided by the body height (so CMU units, centimetres and metres
-   compare), optionally smoothed in time (a Gaussian whose width is in seconds, so 30 and
-   120 fps clips get the same filter), and differentiated per second (velocity,
-   acceleration, jerk).
+   pelvis and chest of any humanoid skeleton from its topology and animation, with joint
+   names only as hints (skeleton.py; see docs/motion-core.md for the rules).
+2. World positions are divided by the body size (`body_size`: bone lengths from the
+   animation, so CMU units, centimetres and metres compare), optionally smoothed in
+   time (a Gaussian whose width is in seconds, so 30 and 120 fps clips get the same
+   filter), and differentiated per second (velocity, acceleration, jerk).
 3. Per-frame quantities are summed with cumulative sums, so the features of any frame
    range (a whole clip, or every overlapping window of it) cost O(1) each.
 
@@ -18,14 +18,14 @@ effort (five Weights, five Spaces, five Times), then Table, Door, Wheel.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import correlate1d
 
-from .. import ops
+from .. import skeleton
 from ..motion import Motion
+from ..skeleton import EndNodeError, EndNodes
 
 __all__ = [
     "DEFAULT_SMOOTHING",
@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 #: Bump when any feature definition changes: cached library indexes are keyed on it.
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2
 
 NODE_ORDER = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
 FEATURE_NAMES: tuple[str, ...] = (
@@ -63,252 +63,14 @@ FEATURE_NAMES: tuple[str, ...] = (
 #: (benchmarks/retrieve.py prints the ratios) while gait (1-2 Hz) keeps 80-95 %.
 DEFAULT_SMOOTHING = 0.05
 
-#: A child subtree that reaches less than this fraction of the body size from its parent
-#: joint is a detail (fingers, toes, eyes, a hand's end bone), not one of the five chains.
-_MINOR_REACH = 0.11
 #: Derivative kernels reach 6 sigma each side (the Gaussian is 1.5e-8 there).
 _TRUNCATE = 6.0
 
 
-class EndNodeError(ValueError):
-    """The skeleton does not have the five chains of a humanoid."""
-
-
-# ---------------------------------------------------------------------- end nodes
-
-
-@dataclass(frozen=True)
-class EndNodes:
-    """Joint indices of the five end nodes and the joints the body frame is built from."""
-
-    pelvis: int
-    chest: int
-    head: int
-    left_hand: int
-    right_hand: int
-    left_foot: int
-    right_foot: int
-    left_hip: int  # the first joint of the leg that is away from the pelvis
-    right_hip: int
-
-    @property
-    def nodes(self) -> tuple[int, int, int, int, int]:
-        """The five end nodes in NODE_ORDER."""
-        return (self.head, self.left_hand, self.right_hand, self.left_foot, self.right_foot)
-
-    def names(self, motion: Motion) -> dict[str, str]:
-        keys = ("pelvis", "chest", *NODE_ORDER, "left_hip", "right_hip")
-        return {k: motion.joint_names[getattr(self, k)] for k in keys}
-
-
-_LEFT_WORD = re.compile(r"left", re.IGNORECASE)
-_RIGHT_WORD = re.compile(r"right", re.IGNORECASE)
-# "lThigh", "LHipJoint", "mixamorig:LThumb", "hand_L", "hand.l": a lone l/L, cased
-# so that "lowerback" and "LowerBack" do not count.
-_LEFT_LETTER = re.compile(r"(?:^|[:_.\- ])[lL](?=[A-Z_.\-\d ])|[_.\- ][lL]$")
-_RIGHT_LETTER = re.compile(r"(?:^|[:_.\- ])[rR](?=[A-Z_.\-\d ])|[_.\- ][rR]$")
-_FOOT = re.compile(r"foot|ankle", re.IGNORECASE)
-_TOE = re.compile(r"toe", re.IGNORECASE)
-_HAND = re.compile(r"hand|wrist", re.IGNORECASE)
-_FINGER = re.compile(r"finger|thumb|index|middle|ring|pinky|end", re.IGNORECASE)
-_HEAD = re.compile(r"head", re.IGNORECASE)
-
-
-def name_side(name: str) -> int:
-    """+1 if a joint name says left, -1 right, 0 neither (or both)."""
-    left = bool(_LEFT_WORD.search(name) or _LEFT_LETTER.search(name))
-    right = bool(_RIGHT_WORD.search(name) or _RIGHT_LETTER.search(name))
-    return int(left) - int(right)
-
-
-def _side_vote(motion: Motion, joints: list[int]) -> int:
-    """+1 if the names along a chain say left, -1 right, 0 unclear."""
-    return int(np.sign(sum(name_side(motion.joint_names[j]) for j in joints)))
-
-
 def end_nodes(motion: Motion) -> EndNodes:
-    """The five end nodes of a humanoid skeleton, found by topology.
-
-    The skeleton is pruned of minor subtrees (fingers, toes, eyes: anything reaching less
-    than 11 % of the body size from its parent); what is left has five leaves. The lowest
-    common ancestor of all five is the pelvis; at the pelvis the leaves split into a group
-    of three (the upper body, their common ancestor is the chest) and two legs. Of the
-    upper three, the head is the leaf with the shortest chain from the chest. Names decide
-    left from right when they agree (Left*/l*/*_L...), else geometry does: left is
-    up x forward, with up from pelvis to head and forward from heel to toe in the rest pose.
-    Hands are the chain tips; a foot is the ankle: the end of the last leg bone that runs
-    along the leg (the toe bone turns forward), a joint named foot/ankle winning if present.
-    """
-    parents = motion.parents
-    n = motion.num_joints
-    if n < 6:
-        raise EndNodeError(f"{motion.name!r} has {n} joints; a humanoid needs at least six")
-    rest = motion.rest_positions()
-    size = float(np.ptp(rest, axis=0).max())
-    if not size > 0:
-        raise EndNodeError(f"{motion.name!r} has a rest pose of zero size")
-    children: list[list[int]] = [[] for _ in range(n)]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            children[int(p)].append(j)
-    # subtree members, children after parents so one reverse pass suffices
-    reach = np.zeros(n)  # farthest distance from the joint's parent to its subtree
-    subtree_points: list[list[int]] = [[j] for j in range(n)]
-    for j in range(n - 1, -1, -1):
-        for c in children[j]:
-            subtree_points[j].extend(subtree_points[c])
-    for j in range(n):
-        p = int(parents[j])
-        if p >= 0:
-            reach[j] = np.linalg.norm(rest[subtree_points[j]] - rest[p], axis=1).max()
-    kept_children = [[c for c in children[j] if reach[c] >= _MINOR_REACH * size] for j in range(n)]
-    roots = [j for j in range(n) if parents[j] < 0]
-    if len(roots) != 1:
-        raise EndNodeError(f"{motion.name!r} has {len(roots)} root joints; use one skeleton")
-    leaves: list[int] = []
-    stack = [roots[0]]
-    while stack:
-        j = stack.pop()
-        if kept_children[j]:
-            stack.extend(reversed(kept_children[j]))
-        else:
-            leaves.append(j)
-    if len(leaves) != 5:
-        names = [motion.joint_names[j] for j in leaves]
-        raise EndNodeError(
-            f"{motion.name!r}: expected five limb chains (head, two arms, two legs), "
-            f"found {len(leaves)} ending at {names}"
-        )
-
-    def path(j: int) -> list[int]:
-        out = [j]
-        while parents[out[-1]] >= 0:
-            out.append(int(parents[out[-1]]))
-        return out[::-1]  # root first
-
-    paths = {leaf: path(leaf) for leaf in leaves}
-
-    def lca(group: list[int]) -> int:
-        common = paths[group[0]]
-        for leaf in group[1:]:
-            other = paths[leaf]
-            k = 0
-            while k < min(len(common), len(other)) and common[k] == other[k]:
-                k += 1
-            common = common[:k]
-        return common[-1]
-
-    pelvis = lca(leaves)
-    groups: dict[int, list[int]] = {}
-    for leaf in leaves:
-        branch = paths[leaf][paths[leaf].index(pelvis) + 1]
-        groups.setdefault(branch, []).append(leaf)
-    upper = next((g for g in groups.values() if len(g) == 3), None)
-    if upper is None:
-        if len(groups) != 5:
-            raise EndNodeError(
-                f"{motion.name!r}: cannot tell the upper body from the legs "
-                f"(chains split {sorted(len(g) for g in groups.values())} at the pelvis)"
-            )
-        # all five chains leave one joint: the legs are the two lowest tips
-        up = 2 if ops.up_axis(motion) == "z" else 1
-        by_height = sorted(leaves, key=lambda leaf: rest[leaf, up])
-        legs, upper = by_height[:2], by_height[2:]
-        chest = pelvis
-    else:
-        legs = [leaf for leaf in leaves if leaf not in upper]
-        chest = lca(upper)
-
-    def chain_length(leaf: int, start: int) -> float:
-        p = paths[leaf]
-        seg = rest[p[p.index(start) :]]
-        return float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum())
-
-    head_tip = min(upper, key=lambda leaf: chain_length(leaf, chest))
-    arms = [leaf for leaf in upper if leaf != head_tip]
-
-    def chain(leaf: int, start: int) -> list[int]:
-        p = paths[leaf]
-        return p[p.index(start) + 1 :]
-
-    up_vec = rest[head_tip] - rest[pelvis]
-    up_vec = up_vec / (np.linalg.norm(up_vec) or 1.0)
-
-    def ankle(leaf: int) -> int:
-        joints = chain(leaf, pelvis)
-        named = [j for j in joints if _FOOT.search(motion.joint_names[j])]
-        named = [j for j in named if not _TOE.search(motion.joint_names[j])]
-        if named:
-            return named[-1]
-        best = joints[-1]
-        for j in joints:
-            bone = motion.offsets[j]
-            length = float(np.linalg.norm(bone))
-            if length > 0.02 * size and abs(float(bone @ up_vec)) >= 0.7 * length:
-                best = j
-        return best
-
-    def hand(leaf: int) -> int:
-        joints = chain(leaf, chest)
-        named = [
-            j
-            for j in joints
-            if _HAND.search(motion.joint_names[j]) and not _FINGER.search(motion.joint_names[j])
-        ]
-        return named[-1] if named else leaf
-
-    def head(leaf: int) -> int:
-        # The head bone can be shorter than the minor-subtree threshold (the retargeted
-        # CMU rig ends in a 7 % head with a zero End Site), so the hint also looks below
-        # the pruned tip.
-        joints = chain(leaf, chest) + sorted(subtree_points[leaf])[1:]
-        named = [
-            j for j in joints if _HEAD.search(motion.joint_names[j]) and not motion.is_end_site[j]
-        ]
-        return named[0] if named else leaf
-
-    def hip(leaf: int) -> int:
-        for j in chain(leaf, pelvis):
-            if np.linalg.norm(rest[j] - rest[pelvis]) > 0.02 * size:
-                return j
-        return chain(leaf, pelvis)[0]
-
-    # forward: heel-to-toe of both feet in the rest pose, across the up direction
-    forward = np.zeros(3)
-    for leaf in legs:
-        a = ankle(leaf)
-        tip = max(subtree_points[a], key=lambda k: float(np.linalg.norm(rest[k] - rest[a])))
-        forward += rest[tip] - rest[a]
-    forward -= (forward @ up_vec) * up_vec
-    left_dir = np.cross(up_vec, forward)
-
-    def order_pair(pair: list[int], start: int) -> tuple[int, int]:
-        """(left, right) of two chains leaving `start`."""
-        a, b = pair
-        va, vb = _side_vote(motion, chain(a, start)), _side_vote(motion, chain(b, start))
-        if va != vb and va != 0 and vb != 0:
-            return (a, b) if va > vb else (b, a)
-        if np.linalg.norm(left_dir) < 1e-9 * size:
-            raise EndNodeError(
-                f"{motion.name!r}: joint names do not say left from right and the rest "
-                "pose has no feet pointing forward to tell them apart"
-            )
-        sa = float((rest[a] - rest[b]) @ left_dir)
-        return (a, b) if sa > 0 else (b, a)
-
-    left_leg, right_leg = order_pair(legs, pelvis)
-    left_arm, right_arm = order_pair(arms, chest)
-    return EndNodes(
-        pelvis=pelvis,
-        chest=chest,
-        head=head(head_tip),
-        left_hand=hand(left_arm),
-        right_hand=hand(right_arm),
-        left_foot=ankle(left_leg),
-        right_foot=ankle(right_leg),
-        left_hip=hip(left_leg),
-        right_hip=hip(right_leg),
-    )
+    """The five end nodes of a humanoid skeleton, found on its animation
+    (skeleton.end_nodes: topology, joint names as hints, geometry over the frames)."""
+    return skeleton.end_nodes(motion)
 
 
 # ----------------------------------------------------------------------- features
@@ -504,23 +266,11 @@ def window_ranges(num_frames: int, frame_time: float, window_seconds: float) -> 
 
 
 def body_size(motion: Motion, nodes: EndNodes) -> float:
-    """The length features are measured in: the rest pose's ankle-to-head distance
-    (hip midpoint to the head node plus the mean hip-to-ankle distance).
-
-    Built from the five anatomical nodes rather than the skeleton's extent, so it does not
-    depend on what a conversion adds above the head (an End Site at the skull top, eyes)
-    or below the ankles (toes); it is about 0.85 of the standing height.
-    """
-    rest = motion.rest_positions()
-    hips = 0.5 * (rest[nodes.left_hip] + rest[nodes.right_hip])
-    legs = 0.5 * (
-        np.linalg.norm(rest[nodes.left_hip] - rest[nodes.left_foot])
-        + np.linalg.norm(rest[nodes.right_hip] - rest[nodes.right_foot])
-    )
-    size = float(np.linalg.norm(rest[nodes.head] - hips) + legs)
-    if not size > 0:
-        raise EndNodeError(f"{motion.name!r} has a rest pose of zero size")
-    return size
+    """The length features are measured in: the bone chain from the pelvis to the head
+    plus the mean leg chain from hip to ankle (skeleton.body_size), with the bone lengths
+    the animation uses, so neither the pose, the frame convention nor the OFFSET lines
+    change it."""
+    return skeleton.body_size(skeleton.bones(motion).lengths, motion.parents, nodes)
 
 
 def motion_quantities(

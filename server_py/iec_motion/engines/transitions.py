@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from .. import cache, ops
+from .. import cache, ops, skeleton
 from ..motion import Motion
 
 if TYPE_CHECKING:
@@ -66,11 +66,9 @@ __all__ = [
 
 METRICS = ("point_cloud", "paper")
 #: Bump when anything that changes the cached candidates changes.
-TABLE_VERSION = 1
+TABLE_VERSION = 2
 #: Coarse sampling rate of the distance computation (Kovar et al. sample at 30 Hz too).
 DISTANCE_RATE_HZ = 30.0
-#: Bone directions of two skeletons in one group may differ by at most this much.
-MAX_BONE_ANGLE_DEG = 30.0
 #: Automatic threshold: the quantile of the distances between windows (excluding a
 #: clip's nearly identical neighbourhood) ...
 AUTO_QUANTILE = 0.02
@@ -108,66 +106,20 @@ class TableError(ValueError):
 
 
 # -------------------------------------------------------------- skeleton groups
-
-
-def _bone_units(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    h = max(ops.height(motion), 1e-9)
-    lengths = np.linalg.norm(motion.offsets, axis=1)
-    nonzero = lengths > 1e-6 * h
-    units = np.zeros_like(motion.offsets)
-    units[nonzero] = motion.offsets[nonzero] / lengths[nonzero, None]
-    return units, nonzero
-
-
-def _layout(motion: Motion) -> tuple[Any, ...]:
-    rot_counts = tuple(len(motion.rotation_order(j)) for j in range(motion.num_joints))
-    pos_axes = tuple(
-        tuple(axis for _, axis in motion.position_columns(j)) for j in range(motion.num_joints)
-    )
-    return (
-        tuple(motion.parents.tolist()),
-        tuple(motion.is_end_site.tolist()),
-        rot_counts,
-        pos_axes,
-    )
+#
+# Compatibility, groups and the frame changes between skeletons live in skeleton.py (one
+# home for skeleton analysis, from the animation); these are the engine's views of them.
 
 
 def compatible(a: Motion, b: Motion) -> str | None:
-    """None if b can be put onto a's skeleton, else the reason it cannot.
-
-    Same joint tree, End Sites, channel kinds (Euler orders may differ) and rest-pose bone
-    directions within MAX_BONE_ANGLE_DEG; bone lengths may differ (other CMU subjects).
-    Joint names are not compared: one CMU conversion renamed the finger joints between
-    releases.
-    """
-    if a.num_joints != b.num_joints:
-        return f"{a.num_joints} joints vs {b.num_joints}"
-    if _layout(a) != _layout(b):
-        return "a different joint tree or channel layout"
-    ua, na = _bone_units(a)
-    ub, nb = _bone_units(b)
-    if not np.array_equal(na, nb):
-        return "zero-length bones in different places"
-    cos = np.sum(ua[na] * ub[na], axis=1)
-    if len(cos) and cos.min() < np.cos(np.deg2rad(MAX_BONE_ANGLE_DEG)):
-        worst = int(np.flatnonzero(na)[np.argmin(cos)])
-        return f"rest-pose bone {a.joint_names[worst]!r} points another way"
-    return None
+    """None if b can be put onto a's skeleton, else the reason it cannot
+    (skeleton.compatible: joint tree, names, bone lengths after scaling)."""
+    return skeleton.compatible(a, b)
 
 
 def skeleton_groups(library: Library) -> list[list[str]]:
     """Library ids grouped by skeleton compatibility, in library order."""
-    groups: list[list[str]] = []
-    heads: list[Motion] = []
-    for entry in library.entries:
-        for group, head in zip(groups, heads, strict=True):
-            if compatible(head, entry.motion) is None:
-                group.append(entry.id)
-                break
-        else:
-            groups.append([entry.id])
-            heads.append(entry.motion)
-    return groups
+    return library.skeleton_groups()
 
 
 def default_motion_ids(library: Library) -> list[str]:
@@ -183,9 +135,11 @@ def default_motion_ids(library: Library) -> list[str]:
 
 
 def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -> Motion:
-    """The motion on the reference skeleton: its joint rotations, the reference's names,
-    offsets and channel layout, position channels scaled by the height ratio, frames
-    resampled to the reference frame time."""
+    """The motion on the reference skeleton: the reference's names, bones and channel
+    layout turned frame by frame so that every bone points where the motion's does
+    (skeleton.retarget: whatever frame convention either file uses), the root's path
+    scaled by the ratio of standing heights, frames resampled to the reference frame
+    time. The result carries the reference's facts (unit, height)."""
     why = compatible(reference, motion)
     if why is not None:
         raise SkeletonMismatch(
@@ -194,17 +148,8 @@ def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -
     if abs(motion.frame_time - reference.frame_time) > 1e-6 * reference.frame_time:
         motion = ops.resample(motion, reference.frame_time)
     scale = ops.height(reference) / max(ops.height(motion), 1e-12)
-    if motion.channels == reference.channels:
-        values = motion.values.copy()
-        for j in range(motion.num_joints):
-            for col, _axis in motion.position_columns(j):
-                values[:, col] *= scale
-    else:
-        template = reference.with_values(np.zeros((motion.num_frames, reference.num_channels)))
-        values = template.with_pose(
-            motion.local_rotations(), motion.local_translations() * scale
-        ).values
-    return Motion(
+    values = skeleton.retarget(motion, reference, scale)
+    out = Motion(
         name=name or motion.name,
         joint_names=list(reference.joint_names),
         parents=reference.parents.copy(),
@@ -215,16 +160,20 @@ def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -
         values=values,
         meta=dict(motion.meta),
     )
+    return skeleton.stamp(out, skeleton.facts(reference))
 
 
 # -------------------------------------------------------------- distances
 
 
 def cloud_joints(motion: Motion) -> np.ndarray:
-    """Joints whose positions form the point cloud: the root and every joint that is not
-    co-located with its parent (zero-length bones would count a point twice)."""
-    _, nonzero = _bone_units(motion)
-    return np.flatnonzero(nonzero | (motion.parents < 0))
+    """Joints whose positions form the point cloud: the effective root and every joint
+    that is not co-located with its parent (zero-length bones would count a point twice;
+    a constant reference root above the hips is not part of the body)."""
+    b = skeleton.bones(motion)
+    nonzero = b.lengths > 1e-6 * max(ops.height(motion), 1e-9)
+    nonzero[b.root] = True
+    return np.flatnonzero(nonzero)
 
 
 @dataclass

@@ -13,6 +13,7 @@ import numpy as np
 from google.protobuf.message import Message
 
 from .. import ops
+from .. import skeleton as sk
 from ..engines.base import Candidate
 from ..library import Entry
 from ..motion import Motion
@@ -93,19 +94,18 @@ def skeleton(motion: Motion) -> pb.Skeleton:
         motion.offsets.tobytes(),
         motion.is_end_site.tobytes(),
         tuple(motion.channels),
+        motion.meta.get("iec.facts", "") if motion.meta else "",
     )
     with _WIRE_LOCK:
         found = _SKELETONS.get(key)
     if found is not None:
         return found
-    # Rest offsets: the pose with every channel at zero, i.e. no rotation and each
-    # position channel's component of the OFFSET replaced by 0 (the root sits at the
-    # origin), turned and scaled into wire space by ops exactly as the frames are.
-    bones = np.array(motion.offsets, dtype=np.float64)
-    for j in range(motion.num_joints):
-        for _col, axis in motion.position_columns(j):
-            bones[j, axis] = 0.0
-    offsets = ops.to_wire(motion, bones)
+    # The bone vectors the server uses (skeleton.bones: from the animation where position
+    # channels carry them, zero for a root whose OFFSET position channels replace),
+    # turned and scaled into wire space by ops exactly as the frames are. Only the
+    # bones' lengths and the layout are shared by every frame; the first frame's
+    # position-channel bones stand for all (they never change).
+    offsets = ops.to_wire(motion, sk.bones(motion).vectors)
     parents = np.asarray(motion.parents, dtype=np.int64)
     found = pb.Skeleton(
         joint_names=list(motion.joint_names),
@@ -205,7 +205,21 @@ def positions_from_chunks(chunks: Sequence[pb.MotionChunk]) -> list[np.ndarray]:
 
 def motion_info(entry: Entry) -> pb.MotionInfo:
     source = entry.provenance or str(entry.path.name)
+    facts = entry.facts
+    engines = [
+        pb.EngineSupport(engine=ENGINE_ENUMS[kind], usable=not why, reason=why)
+        for kind, why in entry.engines.items()
+        if kind in ENGINE_ENUMS
+    ]
     return pb.MotionInfo(
+        standing_height=facts.standing_height_m if facts else 0.0,
+        up_axis=facts.up_axis if facts else "",
+        unit=facts.unit if facts else "",
+        metres_per_unit=facts.metres_per_unit if facts else 0.0,
+        units_stated=facts.units_stated if facts else False,
+        units_reason=facts.reason if facts else "",
+        skeleton_group=entry.skeleton_group,
+        engines=engines,
         id=entry.id,
         name=entry.name,
         num_frames=entry.frames,
