@@ -59,7 +59,9 @@ _REL = {
     "left_foot": (0.1, -0.9, 0.0),
     "right_foot": (-0.1, -0.9, 0.0),
 }
-SIZE = 0.75 + 0.9  # hip midpoint to head + hip to ankle
+# The body size is measured along bone chains: pelvis to head (0.2 + 0.25 + 0.15 + 0.1)
+# plus hip to ankle (0.45 + 0.45).
+SIZE = 0.7 + 0.9
 
 
 def body(
@@ -287,6 +289,8 @@ _EXPECTED = {
 def _family(rel: str) -> str:
     if rel.startswith("fair/"):
         return "fair"
+    if rel.startswith("quirks/"):  # the Daz conversions, re-expressed
+        return "daz"
     return {"daz": "daz", "daz_scaled": "daz", "max": "max"}.get(rel.split("/")[1], "mb")
 
 
@@ -296,7 +300,7 @@ def raw_motions() -> dict[str, Motion]:
 
 
 def test_every_file_is_checked() -> None:
-    assert len(ALL_FILES) == 20
+    assert len(ALL_FILES) == 27
 
 
 @pytest.mark.parametrize("rel", ALL_FILES)
@@ -357,9 +361,11 @@ def test_nearest_neighbour_is_of_its_kind(
 
 
 def test_same_take_in_two_conversions(shared_index: tuple[list[str], np.ndarray]) -> None:
-    """CMU 01_01 as MotionBuilder (31 joints, CMU units) and Daz (43 joints, cm) files."""
+    """CMU 01_01 as MotionBuilder (31 joints, CMU units) and Daz (43 joints, cm) files,
+    and the Daz file re-expressed (quirks/: other joint frames, 30 fps)."""
     ids, sims = shared_index
-    assert ids[int(np.argmax(sims[ids.index("cmu/daz/01_01")]))] == "cmu/mb/01_01"
+    nearest = ids[int(np.argmax(sims[ids.index("cmu/daz/01_01")]))]
+    assert nearest in ("cmu/mb/01_01", "quirks/lying/01_01", "quirks/zero-offsets/01_01")
 
 
 def test_library_motions_are_y_up_and_features_match_raw(raw_motions: dict[str, Motion]) -> None:

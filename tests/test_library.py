@@ -30,7 +30,9 @@ def test_default_library(default_lib: Library) -> None:
         assert meta["description"] and meta["licence"] and meta["provenance"]
         assert meta["frames"] == e.motion.num_frames > 0
         assert meta["duration"] == pytest.approx(e.frames * e.frame_time)
-        assert ops.up_axis(e.motion) == "y"
+        assert ops.up_axis(e.motion) == "+Y"
+        assert e.facts is not None and e.facts.standing_height_m > 0.9
+        assert set(e.engines) == {"generate", "edit", "retrieve"}
     assert default_lib.get("fair/dab").licence.startswith("MIT")
     with pytest.raises(KeyError):
         default_lib.get("nope")
@@ -42,7 +44,7 @@ def test_default_library_preprocessing(default_lib: Library) -> None:
     assert mb.tpose_dropped and mb.frames == raw.num_frames - 1
     np.testing.assert_array_equal(mb.motion.values, raw.values[1:])
     fair = default_lib.get("fair/jumping")
-    assert fair.original_up_axis == "z" and not fair.tpose_dropped
+    assert fair.original_up_axis == "+Z" and not fair.tpose_dropped
     assert not default_lib.get("cmu/daz/85_02").tpose_dropped
 
 

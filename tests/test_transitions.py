@@ -10,6 +10,7 @@ import pytest
 from iec_motion import ops
 from iec_motion.engines import transitions as tr
 from iec_motion.library import Library
+from iec_motion.motion import Motion
 
 
 @pytest.fixture(scope="module")
@@ -148,19 +149,26 @@ def test_default_library_has_four_skeleton_groups(library: Library) -> None:
         "cmu/mb/02_01",
         "cmu/mb/unidentified_walk",
     ]
-    # Same joint tree, but the 3dsMax conversion hangs the arms down in its rest pose.
+    # Same joint tree, but the 3dsMax conversion names its joints otherwise.
     why = tr.compatible(library.get("cmu/mb/01_01").motion, library.get("cmu/max/131_01").motion)
-    assert why is not None and "points another way" in why
+    assert why is not None and "names agree" in why
 
 
-def test_onto_reference_keeps_rotations_and_scales_the_root(library: Library) -> None:
+def test_onto_reference_keeps_bone_directions_and_scales_the_root(library: Library) -> None:
     ref = library.get("cmu/mb/01_01").motion
     other = library.get("cmu/mb/02_01").motion
     moved = tr.onto_reference(other, ref, name="x")
     assert moved.joint_names == ref.joint_names
     assert np.array_equal(moved.offsets, ref.offsets)
-    qa, qb = other.local_rotations(), moved.local_rotations()
-    assert np.allclose(np.abs(np.sum(qa * qb, axis=-1)), 1.0, atol=1e-9)
+
+    def directions(m: Motion) -> np.ndarray:
+        p = m.positions()
+        d = p[:, 1:] - p[:, m.parents[1:]]
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        return np.where(n > 1e-9, d / np.maximum(n, 1e-12), 0.0)
+
+    # every bone points where the other subject's does, frame by frame
+    np.testing.assert_allclose(directions(moved), directions(other), atol=1e-7)
     ratio = ops.height(ref) / ops.height(other)
     assert ratio != pytest.approx(1.0, abs=1e-3)
     assert np.allclose(moved.local_translations()[:, 0], other.local_translations()[:, 0] * ratio)

@@ -405,6 +405,30 @@ def _ankle(tree: _Tree, leaf: int, pelvis: int, up: np.ndarray) -> int:
     return best
 
 
+def _knees_forward(tree: _Tree, legs: list[int], pelvis: int, ankles: dict[int, int]) -> np.ndarray:
+    """(S, 3) forward from the knees, for feet without toes: a knee bends forward, so it
+    lies in front of the line from its hip to its ankle."""
+    p = tree.positions
+    out = np.zeros((len(p), 3))
+    for leaf in legs:
+        a = ankles[leaf]
+        chain = tree.chain(a, pelvis)
+        if len(chain) < 3:
+            continue
+        hip = chain[0]
+        line = _unit(p[:, a] - p[:, hip])
+        best, offset = None, 0.0
+        for j in chain[1:-1]:
+            v = p[:, j] - p[:, hip]
+            v = v - np.sum(v * line, axis=-1, keepdims=True) * line
+            size = float(np.median(np.linalg.norm(v, axis=-1)))
+            if best is None or size > offset:
+                best, offset = v, size
+        if best is not None:
+            out += best
+    return out
+
+
 def _hand(tree: _Tree, leaf: int, chest: int) -> int:
     joints = tree.chain(leaf, chest)
     named = [j for j in joints if _HAND.search(tree.names[j]) and not _FINGER.search(tree.names[j])]
@@ -503,6 +527,8 @@ def end_nodes_from_positions(
         d = np.linalg.norm(p[:, below] - p[:, a, None], axis=-1)
         tip = below[int(np.argmax(np.median(d, axis=0)))]
         forward += p[:, tip] - p[:, a]
+    if float(np.median(np.linalg.norm(forward, axis=-1))) < 1e-3 * tree.size:
+        forward = _knees_forward(tree, legs, pelvis, ankles)
     forward -= np.sum(forward * up, axis=-1, keepdims=True) * up
     left_dir = np.cross(up, forward)
     left_leg, right_leg = _left_right(tree, legs, pelvis, left_dir, what)
