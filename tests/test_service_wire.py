@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mocap import MOCAP
 
-from iec_motion import bvh, ops
+from iec_motion import bvh, ops, skeleton
 from iec_motion.engines import base
 from iec_motion.kinematics import positions_from_channels
 from iec_motion.library import Library
@@ -104,20 +104,27 @@ Frame Time: 0.0083333
 
 
 @pytest.mark.parametrize("source", ["zup", "cmu/mb/02_01", "fair/zombie"])
-def test_rest_offsets_are_the_zero_pose_bones_in_wire_space(library: Library, source: str) -> None:
+def test_rest_offsets_are_the_bones_the_frames_use(library: Library, source: str) -> None:
+    """Skeleton.rest_offsets: each joint's bone vector in wire space (metres, Y-up), so a
+    client measures from it the bone lengths the streamed frames have; the root's
+    translation places the body and is no bone."""
     motion = _zup_motion() if source == "zup" else library.get(source).motion
     if source == "zup":
-        assert ops.up_axis(motion) == "z"
+        assert ops.up_axis(motion) == "+Z"
     wire = convert.wire_motion(motion)
     got = np.frombuffer(wire.skeleton.rest_offsets, dtype="<f4").reshape(-1, 3)
-    # The definition: positions of the pose with every channel at zero, differenced
-    # along the tree, computed here the slow way (full FK in float64).
-    zero = motion.with_values(np.zeros((1, motion.num_channels)))
-    rest = positions_from_channels(zero.parents, zero.offsets, zero.channels, zero.values)[0]
-    rest = ops.to_wire(motion, rest)
+    frames = np.frombuffer(wire.positions, dtype="<f4").reshape(wire.num_frames, -1, 3)
     parents = motion.parents
-    want = rest - np.where(parents[:, None] >= 0, rest[np.maximum(parents, 0)], 0.0)
-    np.testing.assert_allclose(got, want, atol=1e-6)
+    # joints whose translation never changes (the synthetic Spine's Zposition moves: its
+    # bone is its median translation)
+    child = (parents >= 0) & skeleton.bones(motion).fixed
+    measured = np.linalg.norm(frames[:, child] - frames[:, parents[child]], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(got[child], axis=1), measured.max(0), atol=1e-5)
+    np.testing.assert_allclose(measured.max(0), measured.min(0), atol=1e-5)
+    assert not got[parents < 0].any()
+    # and in the frames' own space: the bone vectors the animation has, turned and scaled
+    bones = skeleton.bones(motion).vectors
+    np.testing.assert_allclose(got, ops.to_wire(motion, bones), atol=1e-6)
     assert list(wire.skeleton.parents) == [int(p) for p in parents]
 
 
