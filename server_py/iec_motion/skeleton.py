@@ -902,7 +902,7 @@ def compatible(a: Motion, b: Motion) -> str | None:
 
     One skeleton: the same joint tree below the effective roots (a constant reference
     root above the hips does not count), the same rotation channels per joint, mostly the
-    same joint names, and bone lengths (from the animation) within
+    same joint names, and bone lengths (from the animation; End Sites aside) within
     BONE_TOLERANCE_OF_HEIGHT of the standing height after scaling to one size. OFFSETs,
     rest-pose directions, frame conventions, units and up axes may all differ.
     """
@@ -916,6 +916,10 @@ def compatible(a: Motion, b: Motion) -> str | None:
     agree = float(np.mean([x == y for x, y in zip(names_a, names_b, strict=True)]))
     if agree < NAME_AGREEMENT:
         return f"only {agree:.0%} of the joint names agree"
+    # End Sites only say where the last bone's tip is; exporters write them zero-length
+    # as often as not, so their lengths are no part of the skeleton.
+    ja = [j for j in ja if not a.is_end_site[j]]
+    jb = [j for j in jb if not b.is_end_site[j]]
     la, lb = bones(a).lengths[ja], bones(b).lengths[jb]
     sa, sb = float(la.sum()), float(lb.sum())
     if not (sa > 0 and sb > 0):

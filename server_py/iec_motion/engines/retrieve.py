@@ -439,6 +439,9 @@ class RetrieveSession(EngineSession):
             ids = [c for c in ids if c in set(full.clip_ids)]
             o["entries"] = ids
         self.index = full.subset(ids)
+        if o["results"] == DEFAULTS["results"] and 0 < len(self.index) < o["results"]:
+            # A small library (seven files) still gets a session: the default shows all.
+            o["results"] = len(self.index)
         if len(self.index) < o["results"]:
             raise ValueError(
                 f"results ({o['results']}) must not exceed the {len(self.index)} searchable "
