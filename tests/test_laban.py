@@ -4,11 +4,13 @@ skeleton moving in known ways, invariances, and nearest neighbours on the real c
 from __future__ import annotations
 
 import re
+import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import MOCAP
+from mocap import FILES, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh, ops
 from iec_motion.engines import laban
@@ -16,7 +18,7 @@ from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 
-ALL_FILES = sorted(p.relative_to(MOCAP).as_posix() for p in MOCAP.rglob("*.bvh"))
+ALL_FILES = [rel(p) for p in FILES]
 
 # ----------------------------------------------------------------- synthetic body
 
@@ -289,9 +291,9 @@ _EXPECTED = {
 def _family(rel: str) -> str:
     if rel.startswith("fair/"):
         return "fair"
-    if rel.startswith("quirks/"):  # the Daz conversions, re-expressed
+    if rel.startswith("quirks/"):  # all made from cmu/daz
         return "daz"
-    return {"daz": "daz", "daz_scaled": "daz", "max": "max"}.get(rel.split("/")[1], "mb")
+    return {"daz": "daz", "max": "max"}.get(rel.split("/")[1], "mb")
 
 
 @pytest.fixture(scope="module")
@@ -300,7 +302,7 @@ def raw_motions() -> dict[str, Motion]:
 
 
 def test_every_file_is_checked() -> None:
-    assert len(ALL_FILES) == 27
+    assert len(ALL_FILES) == len(MANIFEST) == 22
 
 
 @pytest.mark.parametrize("rel", ALL_FILES)
@@ -326,16 +328,33 @@ def test_end_nodes_on_real_skeletons(rel: str, raw_motions: dict[str, Motion]) -
 # ---------------------------------------------------------- nearest neighbours
 
 
-@pytest.fixture(scope="module")
-def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], np.ndarray]:
-    lib = Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
+def _index(folder: Path, cache: Path) -> tuple[list[str], np.ndarray, list[str]]:
+    lib = Library(folder, cache_dir=cache)
     assert lib.errors == []
     index = build_index(lib, use_cache=False)
-    assert set(index.skipped) == {"cmu/mb_retargeted/rest"}  # one frame: nothing to measure
     unit = Normaliser(index.raw, "log-zscore")(index.raw)
     sims = CosineIndex(unit).similarities(unit)
     np.fill_diagonal(sims, -np.inf)
-    return index.clip_ids, sims
+    return index.clip_ids, sims, list(index.skipped)
+
+
+@pytest.fixture(scope="module")
+def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], np.ndarray]:
+    """The captured clips, without the quirks: those re-express cmu/daz clips, so each
+    would be its source's nearest neighbour."""
+    folder = tmp_path_factory.mktemp("clips")
+    for name in ALL_FILES:
+        if not name.startswith("quirks/"):
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(MOCAP / name, folder / name)
+    ids, sims, skipped = _index(folder, tmp_path_factory.mktemp("cache"))
+    assert skipped == []
+    return ids, sims
+
+
+def test_retrieve_skips_no_file(tmp_path: Path) -> None:
+    ids, _, skipped = _index(MOCAP, tmp_path)
+    assert skipped == [] and len(ids) == len(ALL_FILES)
 
 
 @pytest.mark.parametrize(
@@ -343,9 +362,6 @@ def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], n
     [
         ("cmu/mb/02_01", r"walk|02_01"),
         ("cmu/mb/unidentified_walk", r"walk|02_01"),
-        ("cmu/mb_retargeted/02_01", r"walk|02_01"),
-        ("cmu/daz_scaled/60_10_scaled", r"61_10"),
-        ("cmu/daz_scaled/61_10_scaled", r"60_10"),
         ("cmu/max/131_01", r"cmu/max/131_"),
         ("cmu/max/131_02", r"cmu/max/131_"),
         ("cmu/max/131_03", r"cmu/max/131_"),
@@ -361,11 +377,9 @@ def test_nearest_neighbour_is_of_its_kind(
 
 
 def test_same_take_in_two_conversions(shared_index: tuple[list[str], np.ndarray]) -> None:
-    """CMU 01_01 as MotionBuilder (31 joints, CMU units) and Daz (43 joints, cm) files,
-    and the Daz file re-expressed (quirks/: other joint frames, 30 fps)."""
+    """CMU 01_01 as MotionBuilder (31 joints, CMU units) and Daz (43 joints, cm) files."""
     ids, sims = shared_index
-    nearest = ids[int(np.argmax(sims[ids.index("cmu/daz/01_01")]))]
-    assert nearest in ("cmu/mb/01_01", "quirks/lying/01_01", "quirks/zero-offsets/01_01")
+    assert ids[int(np.argmax(sims[ids.index("cmu/daz/01_01")]))] == "cmu/mb/01_01"
 
 
 def test_library_motions_are_y_up_and_features_match_raw(raw_motions: dict[str, Motion]) -> None:

@@ -81,7 +81,11 @@ def test_narrowing_from_ratings(lib: Library) -> None:
     target = "cmu/mb/02_01"
     rated, control, found = [], [], 0
     for seed in range(4):
-        s, c = session(lib, seed), session(lib, seed)
+        # the plain GA on the 18 features, whose cosines this test's margins were set on
+        # (the preference model's test is below)
+        ga = {"preference": False}
+        s = session(lib, seed, ga, descriptor="lma")
+        c = session(lib, seed, ga, descriptor="lma")
         for _ in range(8):
             s.rate(s.evolution.current, rate_towards(s, target))
             c.rate(c.evolution.current, [])
@@ -91,7 +95,7 @@ def test_narrowing_from_ratings(lib: Library) -> None:
         found += target in [x.motion_id for x in s.candidates(s.evolution.current)]
         # the genes themselves moved towards the target's feature vector
         unit = s.normaliser(s.gene_vectors(s.evolution.get(s.evolution.current).genes))
-        goal = s.normaliser(s.index.clip_raw[s.index.clip_ids.index(target)])[0]
+        goal = s.normaliser(s.clip_raw[s.index.clip_ids.index(target)])[0]
         start = s.normaliser(s.gene_vectors(s.evolution.get(0).genes))
         assert (unit @ goal).mean() > (start @ goal).mean() + 0.2
     assert np.mean(rated) > np.mean(control) + 0.15
@@ -137,13 +141,13 @@ def test_restore_after_the_library_grew(lib: Library, tmp_path: Path) -> None:
     state = json.loads(json.dumps(s.state()))
     grown = Library.default(uploads_dir=tmp_path / "up", cache_dir=lib.cache_dir)
     text = (Path(lib.get("cmu/mb/02_01").path)).read_text()
-    grown.add("another_walk.bvh", text)
+    added = grown.add("another_walk.bvh", text).id
     r = base.restore("retrieve", grown, state)
     assert r.index.clip_ids == s.index.clip_ids
     assert shown(r, 1) == shown(s, 1)
     fresh = session(grown, 5)
-    assert "uploads/another_walk" in fresh.index.clip_ids
-    assert fresh.similarity("uploads/another_walk", "cmu/mb/02_01") == pytest.approx(1.0)
+    assert added.startswith("uploads/another_walk-") and added in fresh.index.clip_ids
+    assert fresh.similarity(added, "cmu/mb/02_01") == pytest.approx(1.0)
 
 
 def test_windows(lib: Library, cache: Path) -> None:
@@ -183,7 +187,7 @@ def test_similarity_and_search(lib: Library) -> None:
     s = session(lib)
     ids = s.index.clip_ids
     walk = s.similarity("cmu/mb/02_01", "cmu/mb/unidentified_walk")
-    assert walk > 0.5
+    assert walk > 0.25  # cosines of 153 whitened statistics are smaller than of 18
     assert all(
         walk >= s.similarity("cmu/mb/02_01", b)
         for b in ids

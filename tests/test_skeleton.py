@@ -139,14 +139,14 @@ def test_streams_upright_at_its_height_for_every_engine(
     above = y[:, nodes.head] > y[:, [nodes.left_foot, nodes.right_foot]].min(axis=1)
     assert above.mean() >= 0.95, above.mean()
     # ... at its standing height: the quirks README's truth within 5 %; a person otherwise
-    # (the daz_scaled pair reads 1.13 m in the metres its author scaled it to).
+    # (the median over frames of CMU subjects in CMU units: 1.34-1.48 m; docs/motion-core.md).
     height = float(np.median(np.ptp(y, axis=1)))
     assert info.standing_height == pytest.approx(height, rel=1e-3)
     if rel(path) in TRUTH:
         assert height == pytest.approx(TRUTH[rel(path)] / 100.0, rel=0.05)
         assert info.unit == "cm" and info.metres_per_unit == 0.01
     else:
-        assert 1.1 <= height <= 2.0, height
+        assert 1.3 <= height <= 2.0, height
     assert info.up_axis == ("+Z" if rel(path).startswith("fair/") else "+Y")
     assert not info.units_stated and info.units_reason.startswith("guessed")
     # ... usable by every engine (the one-frame rest pose has no motion to cut or index)
