@@ -61,9 +61,7 @@ _REL = {
     "left_foot": (0.1, -0.9, 0.0),
     "right_foot": (-0.1, -0.9, 0.0),
 }
-# The body size is measured along bone chains: pelvis to head (0.2 + 0.25 + 0.15 + 0.1)
-# plus hip to ankle (0.45 + 0.45).
-SIZE = 0.7 + 0.9
+SIZE = 0.75 + 0.9  # hip midpoint to head + hip to ankle
 
 
 def body(

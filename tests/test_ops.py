@@ -87,7 +87,10 @@ def test_units_by_family() -> None:
     assert factor("cmu/daz/01_01.bvh") == 0.01
     # the Daz figure scaled by 1/128 (1.2 units tall, as some archives have it): metres
     daz = bvh.load(MOCAP / "cmu" / "daz" / "85_02.bvh")
-    assert ops.metres_per_unit(ops.scaled(daz, 1 / 128)) == 1.0
+    small = bvh.loads(bvh.dumps(ops.scaled(daz, 1 / 128)))  # written as a file of its own
+    assert ops.metres_per_unit(small) == 1.0
+    # a scaled motion itself keeps its size in metres: the unit is what changed
+    assert ops.metres_per_unit(ops.scaled(daz, 1 / 128)) == pytest.approx(1.28)
     fair = bvh.load(MOCAP / "fair" / "zombie.bvh")  # unknown units: a nominal 1.7 m
     assert ops.height(fair) * ops.metres_per_unit(fair) == pytest.approx(1.7)
 

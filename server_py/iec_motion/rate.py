@@ -110,9 +110,9 @@ def skeleton_motion(skeleton: Any, frame_time: float) -> Motion:
 
 
 class Profiler:
-    """Laban features (engines.laban) of streamed positions. End nodes come from the
-    first streamed candidate of each skeleton (its animation) and the body size from the
-    wire skeleton's bone vectors, as the server measures its library."""
+    """Laban features (engines.laban) of streamed positions. End nodes and the body size
+    come from the first streamed candidate of each skeleton (its animation), found as the
+    server finds them in its library."""
 
     def __init__(self) -> None:
         self._nodes: dict[tuple[Any, ...], tuple[Any, float]] = {}
@@ -137,7 +137,7 @@ class Profiler:
                 lengths,
                 what="the streamed skeleton",
             )
-            self._nodes[key] = (nodes, skeleton.body_size(lengths, parents, nodes))
+            self._nodes[key] = (nodes, skeleton.body_size(s.positions, nodes))
         nodes, size = self._nodes[key]
         q = laban.frame_quantities(s.positions, s.frame_time, nodes, size)
         return laban.range_features(q, np.array([[0, q.num_frames]]))[0]

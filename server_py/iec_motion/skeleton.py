@@ -574,25 +574,41 @@ def end_nodes(motion: Motion) -> EndNodes:
     return found
 
 
-def body_size(lengths: np.ndarray, parents: np.ndarray, nodes: EndNodes) -> float:
-    """The length Laban features are measured in: the bone chain from the pelvis to the
-    head node plus the mean leg chain from hip to ankle. Bone lengths only, so it is the
-    same in every pose and frame convention (about 0.85 of the standing height)."""
-    parents = np.asarray(parents, dtype=np.int64)
+#: body_size takes this percentile over frames: the frames where legs and spine are
+#: nearly straight, so that the size hardly depends on how much a clip crouches.
+BODY_SIZE_PERCENTILE = 90.0
 
-    def chain(tip: int, stop: int) -> float:
-        total, j = 0.0, tip
-        while j != stop and j >= 0:
-            total += float(lengths[j])
-            j = int(parents[j])
-        return total
 
-    hip_l = chain(nodes.left_foot, nodes.left_hip)
-    hip_r = chain(nodes.right_foot, nodes.right_hip)
-    size = chain(nodes.head, nodes.pelvis) + 0.5 * (hip_l + hip_r)
+def body_size(positions: np.ndarray, nodes: EndNodes) -> float:
+    """The length Laban features are measured in: the hip midpoint to the head node plus
+    the mean hip-to-ankle distance, each the 90th percentile over the frames (so legs
+    and back nearly straight). Built from the five anatomical nodes rather than the
+    skeleton's extent or its bone chains, so it does not depend on how a rig divides the
+    spine or what it adds above the head or below the ankles; from world positions, so
+    neither OFFSET lines nor frame conventions change it (about 0.85 of the standing
+    height)."""
+    p = np.asarray(positions, dtype=np.float64)
+    hips = 0.5 * (p[:, nodes.left_hip] + p[:, nodes.right_hip])
+    trunk = np.linalg.norm(p[:, nodes.head] - hips, axis=-1)
+    legs = 0.5 * (
+        np.linalg.norm(p[:, nodes.left_hip] - p[:, nodes.left_foot], axis=-1)
+        + np.linalg.norm(p[:, nodes.right_hip] - p[:, nodes.right_foot], axis=-1)
+    )
+    q = BODY_SIZE_PERCENTILE
+    size = float(np.percentile(trunk, q) + np.percentile(legs, q)) if len(p) else 0.0
     if not size > 0:
-        raise EndNodeError("the skeleton's bones have zero length")
+        raise EndNodeError("the skeleton has no size: head, hips and feet coincide")
     return size
+
+
+def motion_body_size(motion: Motion, nodes: EndNodes) -> float:
+    """body_size of a motion's sampled frames; cached per motion."""
+    key = f"size{nodes.nodes}{nodes.left_hip}{nodes.right_hip}"
+    cached = _cache_get(motion, key)
+    if cached is None:
+        cached = body_size(sample_positions(motion), nodes)
+        _cache_put(motion, key, cached)
+    return float(cached)
 
 
 # --------------------------------------------------------------- up, forward, height

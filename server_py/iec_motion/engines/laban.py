@@ -5,8 +5,8 @@ Pure functions over numpy arrays. The pipeline:
 1. `end_nodes(motion)` finds the five end nodes (head, both hands, both feet) plus the
    pelvis and chest of any humanoid skeleton from its topology and animation, with joint
    names only as hints (skeleton.py; see docs/motion-core.md for the rules).
-2. World positions are divided by the body size (`body_size`: bone lengths from the
-   animation, so CMU units, centimetres and metres compare), optionally smoothed in
+2. World positions are divided by the body size (`body_size`, from the animation, so CMU
+   units, centimetres and metres compare), optionally smoothed in
    time (a Gaussian whose width is in seconds, so 30 and 120 fps clips get the same
    filter), and differentiated per second (velocity, acceleration, jerk).
 3. Per-frame quantities are summed with cumulative sums, so the features of any frame
@@ -266,11 +266,9 @@ def window_ranges(num_frames: int, frame_time: float, window_seconds: float) -> 
 
 
 def body_size(motion: Motion, nodes: EndNodes) -> float:
-    """The length features are measured in: the bone chain from the pelvis to the head
-    plus the mean leg chain from hip to ankle (skeleton.body_size), with the bone lengths
-    the animation uses, so neither the pose, the frame convention nor the OFFSET lines
-    change it."""
-    return skeleton.body_size(skeleton.bones(motion).lengths, motion.parents, nodes)
+    """The length features are measured in (skeleton.body_size: hip midpoint to head plus
+    hip to ankle, 90th percentile over the frames), cached with the motion's facts."""
+    return skeleton.motion_body_size(motion, nodes)
 
 
 def motion_quantities(
