@@ -491,3 +491,66 @@ def test_both_bulk_readers_give_identical_values(path: Path) -> None:
 )
 def test_the_fast_reader_leaves_anything_odd_to_the_checks(block: bytes) -> None:
     assert bvh._read_pandas(block) is None
+
+
+# ------------------------------------------------- the one-statement-a-line fast path
+
+
+def _same(a: bvh.Motion, b: bvh.Motion) -> None:
+    assert a.joint_names == b.joint_names and a.channels == b.channels
+    assert np.array_equal(a.parents, b.parents) and np.array_equal(a.is_end_site, b.is_end_site)
+    assert np.array_equal(a.offsets, b.offsets) and a.frame_time == b.frame_time
+    assert np.array_equal(a.values, b.values)
+
+
+@pytest.mark.parametrize("path", FILES, ids=rel)
+def test_fast_header_reads_every_file_as_the_token_reader(
+    path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = path.read_bytes()
+    assert bvh._fast_header(bvh._decode(data)) is not None  # exporters' layout
+    fast = bvh.loads(data)
+    monkeypatch.setattr(bvh, "_fast_header", lambda text: None)
+    _same(fast, bvh.loads(data))
+
+
+# (old, new, whether the fast path reads it too)
+_ODD = {
+    "brace on the name's line": ("JOINT Leg\n  {", "JOINT Leg {", True),
+    "lower-case keywords": ("End Site", "end site", True),
+    "OFFSET over two lines": ("OFFSET 10.0 0.0 -90.0", "OFFSET 10.0\n 0.0 -90.0", False),
+    "Frames:3 in one token": ("Frames: 3", "Frames:3", False),
+    "two statements a line": ("  }\n}\nMOTION", "  } }\nMOTION", False),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_ODD))
+def test_other_layouts_go_to_the_token_reader(case: str) -> None:
+    base = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Leg
+  {
+    OFFSET 10.0 0.0 -90.0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0.0 8.0 -80.0
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0083333
+1 2 3 10 20 30 7 5 6
+2 3 4 11 21 31 8 6 7
+3 4 5 12 22 32 9 7 8
+"""
+    old, new, fast = _ODD[case]
+    assert old in base
+    odd = base.replace(old, new)
+    assert bvh._fast_header(base) is not None
+    assert (bvh._fast_header(odd) is not None) == fast
+    _same(bvh.loads(odd), bvh.loads(base))

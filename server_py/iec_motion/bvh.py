@@ -10,10 +10,11 @@ bad line to name it. See docs/motion-core.md for the reading rules.
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,148 @@ def _decode(text: str | bytes) -> str:
     return text
 
 
+@dataclass
+class _Header:
+    names: list[str]
+    parents: list[int]
+    offsets: list[tuple[float, float, float]]
+    end_sites: list[bool]
+    channels: list[tuple[str, ...]]
+    frames: int
+    frames_pos: int
+    frame_time: float
+    body: int  # where the motion rows start
+
+
+def _fast_header(text: str) -> _Header | None:
+    """The hierarchy and MOTION header of a file laid out one statement a line (what
+    every exporter writes), in one pass over its lines, with the same checks and results
+    as _Reader; None as soon as anything is laid out otherwise or wrong, and _Reader,
+    which tracks every token's position, reads it again and says where. Reading the
+    header token by token was most of the fixed cost of a small file."""
+    motion = text.find("\nMOTION")
+    if motion < 0:
+        return None
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[tuple[float, float, float]] = []
+    end_sites: list[bool] = []
+    channels: list[tuple[str, ...]] = []
+    # per open block: joint, has OFFSET, has CHANNELS
+    stack: list[list[int]] = []
+    expect_brace = False
+    started = False
+    for line in text[:motion].split("\n"):
+        words = line.split()
+        if not words:
+            continue
+        key = words[0].upper()
+        if expect_brace:
+            if words != ["{"]:
+                return None
+            expect_brace = False
+            continue
+        if not started:
+            if key != "HIERARCHY" or len(words) != 1:
+                return None
+            started = True
+            continue
+        if key in ("ROOT", "JOINT") or (key == "END" and len(words) >= 2):
+            if key == "ROOT":
+                if stack:
+                    return None
+                parent = -1
+            else:
+                if not stack:
+                    return None
+                top = stack[-1]
+                if end_sites[top[0]] or not (top[1] and top[2]):
+                    return None
+                parent = top[0]
+            rest = words[1:]
+            end_site = key == "END"
+            if rest and (rest[-1] == "{" or (not end_site and rest[-1].endswith("{"))):
+                rest[-1] = rest[-1][:-1]
+                if not rest[-1]:
+                    rest.pop()
+            else:
+                expect_brace = True
+            if end_site:
+                if [w.upper() for w in rest] != ["SITE"]:
+                    return None
+                name = f"{names[parent]}_End"
+            else:
+                if not rest:
+                    return None
+                name = " ".join(rest)
+            names.append(name)
+            parents.append(parent)
+            offsets.append((0.0, 0.0, 0.0))
+            end_sites.append(end_site)
+            channels.append(())
+            stack.append([len(names) - 1, 0, 1 if end_site else 0])
+        elif key == "OFFSET":
+            if not stack or stack[-1][1] or len(words) != 4:
+                return None
+            x, y, z = words[1], words[2], words[3]
+            if not (_NUMBER.match(x) and _NUMBER.match(y) and _NUMBER.match(z)):
+                return None
+            xyz = (float(x), float(y), float(z))
+            if not math.isfinite(xyz[0] + xyz[1] + xyz[2]):
+                return None
+            offsets[stack[-1][0]] = xyz
+            stack[-1][1] = 1
+        elif key == "CHANNELS":
+            if not stack or stack[-1][2] or len(words) < 2 or not _INT.match(words[1]):
+                return None
+            n = int(words[1])
+            if n > 6 or len(words) != 2 + n:
+                return None
+            chans = tuple([_CANONICAL_CHANNELS.get(w.lower(), "") for w in words[2:]])
+            if "" in chans or len(set(chans)) != n:
+                return None
+            channels[stack[-1][0]] = chans
+            stack[-1][2] = 1
+        elif key == "}" and len(words) == 1:
+            if not stack or not (stack[-1][1] and stack[-1][2]):
+                return None
+            stack.pop()
+        else:
+            return None
+    if stack or expect_brace or not names:
+        return None
+    # MOTION / Frames: n / Frame Time: t, one a line
+    lines = text[motion + 1 :].split("\n", 3)
+    if len(lines) < 3:
+        return None
+    head, frames_line, time_line = lines[0].split(), lines[1].split(), lines[2].split()
+    if head != ["MOTION"] or len(frames_line) != 2 or frames_line[0].upper() != "FRAMES:":
+        return None
+    if len(time_line) != 3 or [w.upper() for w in time_line[:2]] != ["FRAME", "TIME:"]:
+        return None
+    if not _INT.match(frames_line[1]) or not _NUMBER.match(time_line[2]):
+        return None
+    frame_time = float(time_line[2])
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        return None
+    frames_pos = motion + 1 + len(lines[0]) + 1 + lines[1].index(frames_line[1])
+    time_start = motion + 1 + len(lines[0]) + 1 + len(lines[1]) + 1
+    # the body starts right after the frame time, as _Reader leaves it
+    body = time_start + lines[2].index(time_line[2], lines[2].upper().index("TIME:") + 5)
+    body += len(time_line[2])
+    return _Header(
+        names,
+        parents,
+        offsets,
+        end_sites,
+        channels,
+        int(frames_line[1]),
+        frames_pos,
+        frame_time,
+        body,
+    )
+
+
 class _Reader:
     def __init__(
         self, text: str, strict: bool, path: str | os.PathLike[str] | None, name: str
@@ -188,6 +331,22 @@ class _Reader:
     # -- HIERARCHY
 
     def read(self) -> Motion:
+        fast = _fast_header(self.text)
+        if fast is not None:
+            self.last_end = fast.body
+            values = self.motion_block(
+                sum(len(c) for c in fast.channels), fast.frames, fast.frames_pos
+            )
+            return Motion(
+                name=self.name,
+                joint_names=fast.names,
+                parents=np.array(fast.parents, dtype=np.int64),
+                offsets=np.array(fast.offsets, dtype=np.float64).reshape(-1, 3),
+                is_end_site=np.array(fast.end_sites, dtype=bool),
+                channels=fast.channels,
+                frame_time=fast.frame_time,
+                values=values,
+            )
         tok, pos = self.next("HIERARCHY")
         if tok.upper() != "HIERARCHY":
             raise self.error(f"expected HIERARCHY at the start of a BVH file, found {tok!r}", pos)
@@ -409,7 +568,7 @@ class _Reader:
                     start + m.start(),
                 )
             return np.zeros((frames, 0))
-        values = _bulk(body, num_channels)
+        values = _bulk(body, num_channels, frames)
         if values is not None and (len(values) == frames):
             return values
         return self.scan_rows(body, start, first_line, num_channels, frames, frames_pos)
@@ -507,14 +666,22 @@ class _Reader:
         return start + len(body)
 
 
-def _bulk(body: str, num_channels: int) -> np.ndarray | None:
+#: pandas builds one block per column before it hands back one array, a cost that grows
+#: with the columns and not the rows: below this many rows per column loadtxt, whose
+#: cost is per value, is the faster reader (benchmarks/bvh.py, small files).
+PANDAS_MIN_ROWS_PER_COLUMN = 20.0
+
+
+def _bulk(body: str, num_channels: int, frames: int = 0) -> np.ndarray | None:
     """All rows at once, or None when anything looks off (the row scan then explains).
 
-    pandas' C tokenizer reads the numbers about twice as fast as numpy's loadtxt, with the
-    same values (tested on every shared file); whatever it does not take cleanly goes to
-    loadtxt, which checks that every non-blank row has the same number of values and
-    accepts exactly the numbers _NUMBER does, plus nan/inf, which the finite check below
-    catches.
+    pandas' C tokenizer reads the numbers of a long file about twice as fast as numpy's
+    loadtxt, with the same values (tested on every shared file); a short wide file (a
+    few hundred frames with 6 channels on every joint) goes to loadtxt first, for which
+    pandas' fixed per-column cost was 2-10x the whole parse. Whatever one reader does
+    not take cleanly goes to the other; loadtxt checks that every non-blank row has the
+    same number of values and accepts exactly the numbers _NUMBER does, plus nan/inf,
+    which the finite check below catches.
     """
     try:
         raw = body.encode("ascii")
@@ -522,7 +689,10 @@ def _bulk(body: str, num_channels: int) -> np.ndarray | None:
         return None
     if not raw.strip():
         return np.zeros((0, num_channels))
-    for read in (_read_pandas, _read_loadtxt):
+    readers = (_read_pandas, _read_loadtxt)
+    if frames < PANDAS_MIN_ROWS_PER_COLUMN * num_channels:
+        readers = (_read_loadtxt, _read_pandas)
+    for read in readers:
         values = read(raw)
         if values is not None and values.ndim == 2 and values.shape[1] == num_channels:
             if np.isfinite(values).all():

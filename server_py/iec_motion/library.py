@@ -62,7 +62,7 @@ MANIFEST_NAME = "manifest.json"
 INDEX_NAME = "index.json"
 UPLOAD_PREFIX = "uploads/"
 #: Bump when preprocessing changes, so old cache files are not reused.
-PREPROCESS_VERSION = 2
+PREPROCESS_VERSION = 3
 #: A folder's statement of its unit and up axis (the first name found wins).
 SETTINGS_NAMES = ("iec-motion.toml", "library.toml")
 ENGINES = ("generate", "edit", "retrieve")

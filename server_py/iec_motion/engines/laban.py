@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 #: Bump when any feature definition changes: cached library indexes are keyed on it.
-FEATURE_VERSION = 2
+FEATURE_VERSION = 3
 
 NODE_ORDER = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
 FEATURE_NAMES: tuple[str, ...] = (
