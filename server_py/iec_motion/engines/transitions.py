@@ -118,8 +118,13 @@ def compatible(a: Motion, b: Motion) -> str | None:
 
 
 def skeleton_groups(library: Library) -> list[list[str]]:
-    """Library ids grouped by skeleton compatibility, in library order."""
-    return library.skeleton_groups()
+    """Library ids grouped by skeleton compatibility (the groups the library found,
+    Entry.skeleton_group), in library order. Anything with `entries` will do (the
+    service passes its library without uploads)."""
+    groups: dict[str, list[str]] = {}
+    for entry in library.entries:
+        groups.setdefault(entry.skeleton_group or entry.id, []).append(entry.id)
+    return list(groups.values())
 
 
 def default_motion_ids(library: Library) -> list[str]:
