@@ -166,9 +166,11 @@ class Joiner:
         self.blend_frames = int(blend_frames)
         self.weights = blend_weights(self.blend_frames)
         self.joints = cloud_joints(self.template)
-        # Per clip: root rotation and translation tracks (the only per-frame data that
-        # the floor transforms change).
-        self._root_q = [m.local_rotations()[:, self.root] for m in self.clips]
+        # Per clip: every joint's rotations (each blend reads a slice: converting the
+        # Euler angles of each slice again cost the seam screen most of its time), and
+        # the root's translation track (the floor transforms change only the root).
+        self._q = [m.local_rotations() for m in self.clips]
+        self._root_q = [q[:, self.root] for q in self._q]
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
         self._blocks: dict[tuple[int, int], _Block] = {}
 
@@ -205,7 +207,7 @@ class Joiner:
             raise ValueError(
                 f"a transition at frames {i} -> {j} has fewer than {f} frames to blend"
             )
-        qa, qb = wa.local_rotations(), wb.local_rotations()
+        qa, qb = self._q[ca][i : i + f], self._q[cb][j : j + f]
         ta, tb = wa.local_translations(), wb.local_translations()
         if self.alignment == "point_cloud":
             step = FloorTransform(

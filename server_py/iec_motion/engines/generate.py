@@ -42,17 +42,14 @@ from typing import Any
 import numpy as np
 
 from .base import Candidate, ScoredSession, register
-from .blend import ALIGNMENTS, BLENDS, Joiner, SeamScreen
+from .blend import ALIGNMENTS, BLENDS, Joiner
 from .transitions import (
     METRICS,
     PAIR_TRANSITIONS,
     TableError,
     TransitionTable,
-    coarse_stride,
     default_blend_frames,
     default_motion_ids,
-    reference_clips,
-    table_for_library,
 )
 
 __all__ = ["DEFAULT_OPTIONS", "GenerateOps", "GenerateSession", "Gene"]
@@ -318,27 +315,13 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
     )
     if key in _PREPARED:
         return _PREPARED[key]
-    clips = reference_clips(library, o["motion_ids"])
-    screen = None
-    if o["seam_limit"] > 0:
-        screen = SeamScreen(
-            clips,
-            o["blend_frames"],
-            coarse_stride(clips[0].frame_time),
-            limit=o["seam_limit"],
-            alignment=o["alignment"],
-        )
-    table, clips = table_for_library(
-        library,
-        o["motion_ids"],
-        metric=o["metric"],
-        blend_frames=o["blend_frames"],
-        threshold=o["threshold"],
-        motions=clips,
-        accept=screen,
-        pair_transitions=o["pair_transitions"],
-        pair_threshold=o["pair_threshold"],
-    )
+    # Built (and cached per clip contents and options) by prepare.py; a server builds it
+    # in worker processes before sessions need it (service/preparation.py).
+    from ..prepare import generate_table
+
+    built = generate_table(library, o)
+    assert built is not None
+    table, clips = built
     joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
     joiner.warm()
     if len(_PREPARED) >= _PREPARED_MAX:

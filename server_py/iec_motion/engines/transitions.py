@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import hashlib
 from bisect import bisect_left
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,6 +41,7 @@ from scipy.ndimage import minimum_filter
 
 from .. import cache, ops
 from ..motion import Motion
+from . import transition_index
 
 if TYPE_CHECKING:
     from ..library import Library
@@ -65,8 +66,16 @@ __all__ = [
 ]
 
 METRICS = ("point_cloud", "paper")
+#: How transition candidates are found (see compute_candidates).
+SEARCHES = ("auto", "index", "exhaustive")
+#: "auto" searches exhaustively up to this many coarse frames (about 4 minutes of
+#: motion): exact, and there no slower than building the index.
+EXHAUSTIVE_MAX_WINDOWS = 8000
+#: The index follows minima along their valleys below this multiple of the automatic
+#: threshold (engines/transition_index.py).
+FOLLOW_OF_THRESHOLD = 1.5
 #: Bump when anything that changes the cached candidates changes.
-TABLE_VERSION = 1
+TABLE_VERSION = 2
 #: Coarse sampling rate of the distance computation (Kovar et al. sample at 30 Hz too).
 DISTANCE_RATE_HZ = 30.0
 #: Bone directions of two skeletons in one group may differ by at most this much.
@@ -97,6 +106,11 @@ _BLOCK_ROWS = 256
 Accept = Callable[[int, int, int, int], bool]
 #: measure(clip_a, frame_a, clip_b, frame_b): the distance of the windows there.
 Measure = Callable[[int, int, int, int], float]
+#: map_blocks(prepared, blocks): the index's query blocks' results, in block order
+#: (a process pool's or a Dask client's map).
+MapBlocks = Callable[
+    [transition_index.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]
+]
 
 
 class SkeletonMismatch(ValueError):
@@ -722,14 +736,91 @@ class Params:
         return cls(stride, window, bf, min_segment, -(-min_segment // stride))
 
 
-def compute_candidates(motions: Sequence[Motion], metric: str, params: Params) -> Candidates:
-    """The local minima of the chosen distance over all clip pairs (the costly part)."""
-    return find_minima(
-        tracks_for(motions, metric, params.stride),
-        metric=metric,
+def clip_features(
+    motion: Motion, track: np.ndarray, reference: Motion, params: Params
+) -> np.ndarray:
+    """The index's window features of one clip on the reference skeleton."""
+    axis = transition_index.lateral_axis(reference)
+    headings = transition_index.clip_headings(motion, params.stride, axis)
+    return transition_index.window_features(track, headings, params.window)
+
+
+def resolve_search(search: str, metric: str, windows: int) -> str:
+    """ "index" or "exhaustive" for a search option ("auto": the exhaustive search for
+    the paper's metric and for small libraries, where it is exact and no slower)."""
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    if metric != "point_cloud":
+        return "exhaustive"
+    if search == "auto":
+        return "exhaustive" if windows <= EXHAUSTIVE_MAX_WINDOWS else "index"
+    return search
+
+
+def compute_candidates(
+    motions: Sequence[Motion],
+    metric: str,
+    params: Params,
+    search: str = "auto",
+    map_blocks: MapBlocks | None = None,
+) -> Candidates:
+    """The local minima of the chosen distance over all clip pairs (the costly part):
+    by the exhaustive search or by the index (engines/transition_index.py); map_blocks
+    runs the index's query blocks (default: here, one after another)."""
+    tracks = tracks_for(motions, metric, params.stride)
+    windows = sum(len(t) for t in tracks)
+    if resolve_search(search, metric, windows) == "exhaustive":
+        return find_minima(
+            tracks,
+            metric=metric,
+            window=params.window,
+            min_gap=params.margin,
+            margin=params.margin,
+        )
+    features = [
+        clip_features(m, t, motions[0], params) for m, t in zip(motions, tracks, strict=True)
+    ]
+    return index_candidates(tracks, features, params, motions[0], map_blocks)
+
+
+def index_candidates(
+    tracks: Sequence[np.ndarray],
+    features: Sequence[np.ndarray],
+    params: Params,
+    reference: Motion,
+    map_blocks: MapBlocks | None = None,
+) -> Candidates:
+    """Candidates by the index from per-clip tracks and features (see compute_candidates)."""
+    height = ops.height(reference)
+
+    def follow(quantiles: np.ndarray) -> float:
+        # Valleys are followed below (a margin over) the automatic threshold.
+        e = np.zeros(0)
+        auto = auto_threshold(Candidates(e, e, e, e, e, quantiles), "point_cloud", height)
+        return FOLLOW_OF_THRESHOLD * auto
+
+    prep = transition_index.prepare(
+        tracks,
+        features,
         window=params.window,
         min_gap=params.margin,
         margin=params.margin,
+        levels=QUANTILE_LEVELS,
+        follow=follow,
+    )
+    blocks = prep.blocks()
+    if map_blocks is None:
+        parts = [transition_index.run_block(prep, b) for b in blocks]
+    else:
+        parts = list(map_blocks(prep, blocks))
+    ca, fa, cb, fb, dist, quantiles = transition_index.merge_blocks(prep, parts)
+    return Candidates(
+        ca.astype(np.int64),
+        fa.astype(np.int64),
+        cb.astype(np.int64),
+        fb.astype(np.int64),
+        dist.astype(np.float64),
+        quantiles,
     )
 
 
@@ -763,6 +854,7 @@ def build_table(
     accept: Accept | None = None,
     pair_transitions: int = PAIR_TRANSITIONS,
     pair_threshold: float | None = None,
+    search: str = "auto",
 ) -> TransitionTable:
     """The transition table of clips already on one skeleton (see onto_reference).
 
@@ -781,7 +873,7 @@ def build_table(
     frame_time = motions[0].frame_time
     params = Params.of(frame_time, blend_frames)
     if candidates is None:
-        candidates = compute_candidates(motions, metric, params)
+        candidates = compute_candidates(motions, metric, params, search)
     height = ops.height(motions[0])
     if threshold is None:
         limit = auto_threshold(candidates, metric, height)
@@ -855,8 +947,10 @@ def build_table(
 # ---------------------------------------------------------------- library + cache
 
 
-def _cache_key(library: Library, clip_ids: Sequence[str], metric: str, params: Params) -> str:
-    h = hashlib.sha256(f"transitions-v{TABLE_VERSION}-{metric}-{params}".encode())
+def _cache_key(
+    library: Library, clip_ids: Sequence[str], metric: str, params: Params, search: str
+) -> str:
+    h = hashlib.sha256(f"transitions-v{TABLE_VERSION}-{metric}-{params}-{search}".encode())
     for cid in clip_ids:
         h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
     return h.hexdigest()[:32]
@@ -909,17 +1003,22 @@ def table_for_library(
     accept: Accept | None = None,
     pair_transitions: int = PAIR_TRANSITIONS,
     pair_threshold: float | None = None,
+    search: str = "auto",
+    candidates: Candidates | None = None,
 ) -> tuple[TransitionTable, list[Motion]]:
     """The table for library clips; the distance minima are cached on disk under
-    library.cache_dir, keyed by the clips' content, the metric and the window."""
+    library.cache_dir, keyed by the clips' content, the metric, the window and the
+    search (unless given: candidates)."""
     motions = list(motions) if motions is not None else reference_clips(library, clip_ids)
     params = Params.of(motions[0].frame_time, blend_frames)
-    key = _cache_key(library, clip_ids, metric, params)
+    key = _cache_key(library, clip_ids, metric, params, search)
     path = Path(library.cache_dir) / "transitions" / f"{key}.npz"
     use_cache = bool(getattr(library, "use_cache", True))
-    cand = _load_candidates(path) if use_cache else None
+    cand = candidates
+    if cand is None and use_cache:
+        cand = _load_candidates(path)
     if cand is None:
-        cand = compute_candidates(motions, metric, params)
+        cand = compute_candidates(motions, metric, params, search)
         if use_cache:
             _save_candidates(path, cand)
     table = build_table(

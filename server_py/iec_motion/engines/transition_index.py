@@ -1,0 +1,528 @@
+"""Transition candidates by indexed search: near-linear in the frames of a library.
+
+The exhaustive search (transitions.find_minima) computes the distance of every pair of
+windows, O(windows^2). Here (docs/generate.md gives the figures):
+
+1. Each window of k coarse frames gets a pose feature that does not change when the
+   window is turned about the vertical axis or moved over the floor: its joint positions
+   at FEATURE_FRAMES of its frames, relative to the window's floor centroid and turned
+   to the window's heading (the root's left-right axis, averaged over the window). The
+   squared feature distance is then about the mean squared point distance of the
+   windows after that alignment, an upper bound of the point-cloud metric, which picks
+   the best alignment.
+2. Every window asks an index (scipy's cKDTree over the features projected onto their
+   first FEATURE_DIMS principal axes) for its nearest windows: these pairs are the seeds.
+3. Each seed is re-scored exactly with the point-cloud metric, with its 3x3
+   neighbourhood of window pairs, and kept if it is a local minimum there: the test the
+   exhaustive search applies to every cell of the distance matrix, so every candidate
+   found is one the exhaustive search finds too; what the index can miss is a minimum
+   that is no window's near neighbour (the recall, measured against the exhaustive
+   search in tests and benchmarks).
+
+Pure numpy/scipy, no I/O: work is split into query blocks (`query_block`) that run
+anywhere the features are (worker processes, Dask), and the result does not depend on
+the split.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .. import rotations as rot
+from ..motion import Motion
+
+__all__ = [
+    "FEATURE_DIMS",
+    "NEIGHBOURS",
+    "Index",
+    "SearchSpace",
+    "build_index",
+    "lateral_axis",
+    "clip_headings",
+    "exact_pairs",
+    "descend",
+    "follow_valleys",
+    "query_block",
+    "sample_quantiles",
+    "window_features",
+]
+
+#: Frames of a window that make its feature, as fractions of the window (first, middle,
+#: last): the metric sums over every frame, but poses change smoothly within 1/3 s.
+FEATURE_FRAMES = (0.0, 0.5, 1.0)
+#: Principal axes kept for the index (kd-trees stay fast up to a few tens of dimensions).
+FEATURE_DIMS = 24
+#: Nearest windows asked per window (beyond those of its own clip's neighbourhood).
+NEIGHBOURS = 64
+#: Nearest windows the index returns per seeding window (before keeping the nearest
+#: of each clip).
+ASK = 192
+#: A seeding window's seeds in any one clip, at most.
+PER_CLIP = 8
+#: Every this many windows of a clip seed the search.
+ROW_STEP = 2
+#: How far along a valley (windows of both clips) the walks from a minimum start.
+VALLEY_STEPS = (3, 6)
+#: Windows sampled to fit the principal axes (every n-th window, in library order).
+PCA_SAMPLE = 20_000
+#: Random window pairs whose exact distances give the automatic threshold's quantiles.
+QUANTILE_SAMPLE = 50_000
+
+
+# ------------------------------------------------------------------ features (per clip)
+
+
+def lateral_axis(reference: Motion) -> np.ndarray:
+    """The rest pose's left-right axis in the root's frame: the horizontal direction of
+    its widest spread (arms or hips), which stays horizontal when the body bends."""
+    rest = reference.rest_positions()
+    xz = rest[:, [0, 2]] - rest[:, [0, 2]].mean(axis=0)
+    _, vecs = np.linalg.eigh(xz.T @ xz)
+    v = vecs[:, -1]
+    return np.array([v[0], 0.0, v[1]])
+
+
+def clip_headings(motion: Motion, stride: int, axis: np.ndarray) -> np.ndarray:
+    """(F,) per coarse frame, the angle about +Y of the root's left-right axis."""
+    root = int(np.flatnonzero(motion.parents < 0)[0])
+    q = motion.local_rotations()[::stride, root]
+    v = rot.quat_rotate(q, np.broadcast_to(axis, q.shape[:-1] + (3,)))
+    return np.arctan2(-v[:, 2], v[:, 0])
+
+
+def window_features(track: np.ndarray, headings: np.ndarray, k: int) -> np.ndarray:
+    """(W, 3 * len(FEATURE_FRAMES) * P) float32 features of the W = F - k + 1 windows of
+    one clip's coarse track (F, P, 3), given the per-frame headings (F,)."""
+    f, p, _ = track.shape
+    w = f - k + 1
+    if w <= 0:
+        return np.zeros((0, 3 * len(FEATURE_FRAMES) * p), dtype=np.float32)
+    c = np.concatenate([np.zeros((1, 2)), np.cumsum(track[:, :, [0, 2]].mean(axis=1), axis=0)])
+    centre = (c[k:] - c[:-k]) / k  # (W, 2) floor centroid of each window
+    unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)
+    u = np.concatenate([np.zeros((1, 2)), np.cumsum(unit, axis=0)])
+    mean = u[k:] - u[:-k]
+    theta = np.arctan2(mean[:, 1], mean[:, 0])  # (W,) circular mean heading
+    cos, sin = np.cos(theta), np.sin(theta)
+    parts = []
+    for frac in FEATURE_FRAMES:
+        t = np.arange(w) + int(round(frac * (k - 1)))
+        x = track[t, :, 0] - centre[:, :1]
+        z = track[t, :, 2] - centre[:, 1:]
+        # Turn by -theta about +Y: the window's heading onto the x axis.
+        xr = cos[:, None] * x - sin[:, None] * z
+        zr = sin[:, None] * x + cos[:, None] * z
+        parts += [xr, track[t, :, 1], zr]
+    scale = 1.0 / np.sqrt(len(FEATURE_FRAMES) * p)
+    return (np.concatenate(parts, axis=1) * scale).astype(np.float32)
+
+
+def concat_features(per_clip: Sequence[np.ndarray], lengths: Sequence[int], k: int) -> np.ndarray:
+    """The features of the windows of the clips' concatenated coarse frames (as the
+    SearchSpace numbers them): a window that crosses into the next clip gets zeros (it is
+    never allowed anyway)."""
+    dim = next((f.shape[1] for f in per_clip if f.ndim == 2), 0)
+    rows = []
+    for f, n in zip(per_clip, lengths, strict=True):
+        pad = np.zeros((n - len(f), dim), dtype=np.float32)
+        rows += [f.reshape(-1, dim), pad]
+    out = np.concatenate(rows) if rows else np.zeros((0, dim), dtype=np.float32)
+    return out[: max(int(sum(lengths)) - k + 1, 0)]
+
+
+# ------------------------------------------------------------------ exact distances
+
+
+@dataclass
+class SearchSpace:
+    """All windows of a set of clips (concatenated coarse frames) with what the exact
+    metric needs; built once, shared by every query block."""
+
+    xz: np.ndarray  # (N, 2P) x then z of every coarse frame
+    sz: np.ndarray  # (N, 2P) z then -x
+    y: np.ndarray  # (N, P)
+    mean_x: np.ndarray  # (M,) window floor centroid
+    mean_z: np.ndarray
+    energy: np.ndarray  # (M,)
+    count: int  # points per window
+    k: int
+    clip: np.ndarray  # (M,) clip of each window start
+    local: np.ndarray  # (M,) window start within its clip
+    valid: np.ndarray  # (M,) window inside its clip and away from its ends
+    min_gap: int
+
+    @classmethod
+    def of(cls, tracks: Sequence[np.ndarray], k: int, *, min_gap: int, margin: int) -> SearchSpace:
+        from .transitions import _clip_index, _windows
+
+        lengths = np.array([len(t) for t in tracks], dtype=np.int64)
+        clip, local, valid = _clip_index(lengths.tolist(), k)
+        valid &= (local >= margin) & (local + margin <= lengths[clip] - k + 1)
+        points = (
+            np.concatenate(list(tracks)).astype(np.float64) if len(tracks) else np.zeros((0, 1, 3))
+        )
+        w = _windows(points, k)
+        return cls(
+            w.xz, w.sz, w.y, w.mean_x, w.mean_z, w.energy, w.count, k, clip, local, valid, min_gap
+        )
+
+    def allowed(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Which window pairs the search may consider (the exhaustive search's mask)."""
+        m = len(self.clip)
+        inside = (i >= 0) & (i < m) & (j >= 0) & (j < m)
+        ii, jj = np.where(inside, i, 0), np.where(inside, j, 0)
+        ok = inside & self.valid[ii] & self.valid[jj]
+        near = (self.clip[ii] == self.clip[jj]) & (
+            np.abs(self.local[ii] - self.local[jj]) < self.min_gap
+        )
+        return ok & ~near
+
+
+def exact_pairs(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """The point-cloud distances of window pairs (i[n], j[n]), exactly as the exhaustive
+    search computes them; inf where the pair is not allowed."""
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    ok = space.allowed(i, j)
+    out = np.full(len(i), np.inf)
+    a, b = i[ok], j[ok]
+    if len(a) == 0:
+        return out
+    c = np.zeros(len(a))
+    s = np.zeros(len(a))
+    yy = np.zeros(len(a))
+    for d in range(space.k):
+        xa = space.xz[a + d]
+        c += np.einsum("ij,ij->i", xa, space.xz[b + d])
+        s += np.einsum("ij,ij->i", xa, space.sz[b + d])
+        yy += np.einsum("ij,ij->i", space.y[a + d], space.y[b + d])
+    n = space.count
+    c = c / n - (space.mean_x[a] * space.mean_x[b] + space.mean_z[a] * space.mean_z[b])
+    s = s / n - (space.mean_x[a] * space.mean_z[b] - space.mean_z[a] * space.mean_x[b])
+    d2 = space.energy[a] + space.energy[b] - 2.0 * yy / n - 2.0 * np.hypot(c, s)
+    out[ok] = np.maximum(d2, 0.0)
+    return out
+
+
+_OFFSETS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
+
+
+#: Window pairs re-scored at once (bounds the memory of a query block: ~16 KB each).
+CHUNK = 4096
+
+
+def neighbourhoods(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """(S, 3, 3) exact distances of the window pairs (i + di, j + dj), di, dj in -1..1,
+    around each pair (i, j); inf where a pair is not allowed. One product of the k + 2
+    frames around each side gives all nine windows' sums."""
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    out = np.empty((len(i), 3, 3))
+    for c0 in range(0, len(i), CHUNK):
+        out[c0 : c0 + CHUNK] = _neighbourhoods(space, i[c0 : c0 + CHUNK], j[c0 : c0 + CHUNK])
+    return out
+
+
+def _neighbourhoods(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    k = space.k
+    p = space.y.shape[1]
+    last = len(space.y) - 1
+    fr = np.arange(-1, k + 1)
+    fa = np.clip(i[:, None] + fr, 0, last)
+    fb = np.clip(j[:, None] + fr, 0, last)
+    xa, za, ya = space.xz[fa, :p], space.xz[fa, p:], space.y[fa]
+    xb, zb, yb = space.xz[fb, :p], space.xz[fb, p:], space.y[fb]
+    tb = (0, 2, 1)
+    gc = xa @ xb.transpose(tb) + za @ zb.transpose(tb)
+    gs = xa @ zb.transpose(tb) - za @ xb.transpose(tb)
+    gy = ya @ yb.transpose(tb)
+    out = np.empty((len(i), 3, 3))
+    n = space.count
+    m = len(space.clip)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            a, b = i + di, j + dj
+            ok = space.allowed(a, b)
+            a, b = np.clip(a, 0, m - 1), np.clip(b, 0, m - 1)
+            rows = np.arange(1 + di, 1 + di + k)
+            cols = np.arange(1 + dj, 1 + dj + k)
+            c = gc[:, rows, cols].sum(axis=1) / n
+            s = gs[:, rows, cols].sum(axis=1) / n
+            yy = gy[:, rows, cols].sum(axis=1) / n
+            c -= space.mean_x[a] * space.mean_x[b] + space.mean_z[a] * space.mean_z[b]
+            s -= space.mean_x[a] * space.mean_z[b] - space.mean_z[a] * space.mean_x[b]
+            d = space.energy[a] + space.energy[b] - 2.0 * yy - 2.0 * np.hypot(c, s)
+            out[:, di + 1, dj + 1] = np.where(ok, np.maximum(d, 0.0), np.inf)
+    return out
+
+
+def descend(
+    space: SearchSpace, i: np.ndarray, j: np.ndarray, seen: set[int] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From each window pair, steps to the lowest of its 8 neighbours in the exact
+    distance while that is strictly lower: each walk ends on a local minimum of its 3x3
+    neighbourhood (ties count as minima, as in the exhaustive search). Pairs in `seen`
+    (walked before; updated) are not walked again. Returns the minima reached
+    (i, j, distance), each once."""
+    m = len(space.clip)
+    seen = set() if seen is None else seen
+    key = np.unique(np.asarray(i, dtype=np.int64) * m + np.asarray(j, dtype=np.int64))
+    done_k, done_d = [], []
+    # The distance falls strictly along every walk, so each ends.
+    while len(key):
+        fresh = [x for x in key.tolist() if x not in seen]
+        if not fresh:
+            break
+        seen.update(fresh)
+        key = np.array(fresh, dtype=np.int64)
+        i, j = key // m, key % m
+        nb = neighbourhoods(space, i, j).reshape(len(key), 9)
+        centre = nb[:, 4]
+        low = nb.min(axis=1)
+        stay = np.isfinite(centre) & (centre <= low)
+        done_k.append(key[stay])
+        done_d.append(centre[stay])
+        move = ~stay & np.isfinite(low)
+        best = nb[move].argmin(axis=1)
+        key = np.unique((i[move] + best // 3 - 1) * m + (j[move] + best % 3 - 1))
+    if not done_k:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0)
+    keys = np.concatenate(done_k)
+    return keys // m, keys % m, np.concatenate(done_d)
+
+
+def follow_valleys(
+    space: SearchSpace,
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    below: float,
+    seen: set[int],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """More minima along the valleys of minima found: from each minimum below `below`,
+    walks start VALLEY_STEPS windows further along both clips (a valley of similar
+    windows runs about diagonally), until no new minimum turns up. A row's nearest
+    windows may all lie in a few valleys of a dense library; this finds the others'
+    minima from the ones found. Returns the new minima."""
+    out_i, out_j, out_d = [], [], []
+    frontier = d < below
+    fi, fj = i[frontier], j[frontier]
+    while len(fi):
+        steps = np.array([s * t for t in VALLEY_STEPS for s in (-1, 1)])
+        si = (fi[:, None] + steps).reshape(-1)
+        sj = (fj[:, None] + steps).reshape(-1)
+        ni, nj, nd = descend(space, si, sj, seen)
+        out_i.append(ni)
+        out_j.append(nj)
+        out_d.append(nd)
+        keep = nd < below
+        fi, fj = ni[keep], nj[keep]
+    if not out_i:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0)
+    return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_d)
+
+
+# ------------------------------------------------------------------ the index
+
+
+@dataclass
+class Index:
+    """The principal axes and the kd-tree over the allowed windows' reduced features."""
+
+    mean: np.ndarray  # (D,)
+    axes: np.ndarray  # (D, FEATURE_DIMS)
+    tree: cKDTree
+    rows: np.ndarray  # (n,) window index (into the SearchSpace) of each tree point
+
+    def reduce(self, feats: np.ndarray) -> np.ndarray:
+        return (np.asarray(feats, dtype=np.float64) - self.mean) @ self.axes
+
+
+def build_index(feats: np.ndarray, valid: np.ndarray, dims: int = FEATURE_DIMS) -> Index:
+    """The index over the valid windows of the concatenated features (M, D)."""
+    rows = np.flatnonzero(valid)
+    x = np.asarray(feats[rows], dtype=np.float64)
+    if len(x) == 0:
+        d = feats.shape[1]
+        return Index(np.zeros(d), np.zeros((d, 0)), cKDTree(np.zeros((0, 0))), rows)
+    step = max(1, len(x) // PCA_SAMPLE)
+    sample = x[::step]
+    mean = sample.mean(axis=0)
+    # Principal axes of the (deterministic) sample; signs fixed so that the same
+    # features always give the same axes.
+    centred = sample - mean
+    vals, vecs = np.linalg.eigh(centred.T @ centred)
+    axes = vecs[:, ::-1][:, : min(dims, vecs.shape[1])].copy()
+    axes *= np.where(axes[np.abs(axes).argmax(axis=0), np.arange(axes.shape[1])] < 0, -1, 1)
+    reduced = (x - mean) @ axes
+    return Index(mean, axes, cKDTree(reduced, balanced_tree=False, compact_nodes=False), rows)
+
+
+def _valleys(nn: np.ndarray, dist: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Of each row's neighbours, those nearer than the row's neighbours one window
+    before and after: a run of adjacent windows (one valley of the distance) counts
+    once."""
+    rows = np.repeat(np.arange(nn.shape[0]), nn.shape[1])
+    key = rows * (int(nn.max(initial=0)) + 3) + nn.reshape(-1) + 1
+    flat_d = np.where(ok, dist, np.inf).reshape(-1)
+    order = np.argsort(key, kind="stable")
+    k_sorted, d_sorted = key[order], flat_d[order]
+    lower = np.zeros(len(key), dtype=bool)
+    adj = k_sorted[1:] == k_sorted[:-1] + 1
+    lower[1:] |= adj & (d_sorted[:-1] < d_sorted[1:])
+    lower[:-1] |= adj & (d_sorted[1:] <= d_sorted[:-1])
+    keep = np.zeros(len(key), dtype=bool)
+    keep[order] = ~lower
+    return keep.reshape(nn.shape) & ok
+
+
+def _spread(clip_of: np.ndarray, ok: np.ndarray, per_clip: int) -> np.ndarray:
+    """Of each row's neighbours (nearest first), at most `per_clip` in any one clip: in
+    a library of many similar clips a row's few seeds then reach many of them."""
+    rows = np.repeat(np.arange(clip_of.shape[0]), clip_of.shape[1]).reshape(clip_of.shape)
+    key = np.where(ok, rows * (int(clip_of.max(initial=0)) + 1) + clip_of, -1).reshape(-1)
+    order = np.argsort(key, kind="stable")  # stable: nearest first within a key
+    k_sorted = key[order]
+    start = np.ones(len(key), dtype=bool)
+    start[1:] = k_sorted[1:] != k_sorted[:-1]
+    group_start = np.maximum.accumulate(np.where(start, np.arange(len(key)), 0))
+    rank = np.empty(len(key), dtype=np.int64)
+    rank[order] = np.arange(len(key)) - group_start
+    return (rank.reshape(clip_of.shape) < per_clip) & ok
+
+
+def query_block(
+    space: SearchSpace,
+    index: Index,
+    feats: np.ndarray,
+    r0: int,
+    r1: int,
+    *,
+    neighbours: int = NEIGHBOURS,
+    ask: int = ASK,
+    keep_below: float = np.inf,
+    follow_below: float = 0.0,
+    per_clip: int | None = None,
+    row_step: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate minima seeded by windows r0..r1-1: each asks the index for its `ask`
+    nearest windows, keeps the nearest of each valley (`_valleys`), at most PER_CLIP
+    in one clip (`_spread`), up to `neighbours` of them; every seed (i, j) walks down
+    the exact distance to a local minimum
+    (`descend`); from minima below follow_below, `follow_valleys` finds more. Returns
+    (i, j, distance) window indices into the space, the minima below keep_below and
+    their mirrors (j, i). The result of a set of rows is the union of its rows'
+    results, so any split into blocks gives the same union."""
+    # Every ROW_STEP-th window seeds: a valley of similar windows spans several rows.
+    step = ROW_STEP if row_step is None else row_step
+    per_clip = PER_CLIP if per_clip is None else per_clip
+    rows = np.arange(r0 + (-r0) % step, r1, step)
+    rows = rows[space.valid[rows]]
+    if len(rows) == 0 or index.tree.n == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0)
+    ask = min(ask, index.tree.n)
+    dist, nn = index.tree.query(index.reduce(feats[rows]), k=ask)
+    nn = np.asarray(nn).reshape(len(rows), -1)
+    dist = np.asarray(dist).reshape(len(rows), -1)
+    j = index.rows[nn]
+    i = np.broadcast_to(rows[:, None], j.shape)
+    ok = _valleys(j, dist, space.allowed(i, j))
+    ok = _spread(space.clip[j], ok, per_clip)
+    ok &= np.cumsum(ok, axis=1) <= neighbours
+    i, j = i[ok], j[ok]
+    m = len(space.clip)
+    seen: set[int] = set()
+    i, j, d = descend(space, i, j, seen)
+    if follow_below > 0:
+        vi, vj, vd = follow_valleys(space, i, j, d, follow_below, seen)
+        i, j, d = np.concatenate([i, vi]), np.concatenate([j, vj]), np.concatenate([d, vd])
+    # The metric and the search's mask are symmetric: (j, i) is a minimum as (i, j) is.
+    keys, first = np.unique(np.concatenate([i * m + j, j * m + i]), return_index=True)
+    d = np.concatenate([d, d])[first]
+    keep = d < keep_below
+    return keys[keep] // m, keys[keep] % m, d[keep]
+
+
+def sample_quantiles(space: SearchSpace, levels: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Distance quantiles over random allowed window pairs (the automatic threshold)."""
+    rows = np.flatnonzero(space.valid)
+    if len(rows) == 0:
+        return np.zeros(len(levels))
+    rng = np.random.default_rng(seed)
+    i = rows[rng.integers(0, len(rows), QUANTILE_SAMPLE)]
+    j = rows[rng.integers(0, len(rows), QUANTILE_SAMPLE)]
+    d = exact_pairs(space, i, j)
+    d = d[np.isfinite(d)]
+    return np.quantile(d, levels) if len(d) else np.zeros(len(levels))
+
+
+# ------------------------------------------------------------------ the whole search
+
+#: Windows per query block: the unit of work for worker processes and Dask.
+BLOCK_WINDOWS = 4096
+
+
+@dataclass
+class Prepared:
+    """What every query block needs: the search space, the features and the index."""
+
+    space: SearchSpace
+    feats: np.ndarray
+    index: Index
+    quantiles: np.ndarray  # distance quantiles of random window pairs
+    follow_below: float  # minima below this seed walks along their valleys
+
+    def blocks(self, size: int = BLOCK_WINDOWS) -> list[tuple[int, int]]:
+        m = len(self.space.clip)
+        return [(r0, min(r0 + size, m)) for r0 in range(0, m, size)]
+
+
+def prepare(
+    tracks: Sequence[np.ndarray],
+    features: Sequence[np.ndarray],
+    *,
+    window: int,
+    min_gap: int,
+    margin: int,
+    levels: np.ndarray,
+    follow: Callable[[np.ndarray], float] = lambda q: 0.0,
+) -> Prepared:
+    """The search space and the index of clips' coarse tracks and window features, the
+    distance quantiles at `levels`, and follow(quantiles): where minima are followed
+    along their valleys."""
+    space = SearchSpace.of(tracks, window, min_gap=min_gap, margin=margin)
+    feats = concat_features(features, [len(t) for t in tracks], window)
+    quantiles = sample_quantiles(space, levels)
+    return Prepared(
+        space, feats, build_index(feats, space.valid), quantiles, float(follow(quantiles))
+    )
+
+
+def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """One query block (a pure function of its inputs: any worker gives the same)."""
+    return query_block(
+        prep.space, prep.index, prep.feats, block[0], block[1], follow_below=prep.follow_below
+    )
+
+
+def merge_blocks(prep: Prepared, parts: Sequence[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+    """The distinct minima of all blocks as (clip_a, frame_a, clip_b, frame_b, distance)
+    in a canonical order, and the distance quantiles: the same whatever the split."""
+    space = prep.space
+    m = len(space.clip)
+    keys = np.unique(np.concatenate([p[0] * m + p[1] for p in parts] + [np.zeros(0, np.int64)]))
+    i, j = keys // m, keys % m
+    # Re-scored once per pair (one formula, one order of sums): the blocks' own values
+    # can differ in the last bits with how a block batched its products.
+    dist = np.concatenate(
+        [exact_pairs(space, i[c : c + CHUNK], j[c : c + CHUNK]) for c in range(0, len(i), CHUNK)]
+        + [np.zeros(0)]
+    )
+    return space.clip[i], space.local[i], space.clip[j], space.local[j], dist, prep.quantiles

@@ -1,0 +1,319 @@
+"""Preparing a library's transition tables: work units, caches, worker pools.
+
+A generate table is built from three kinds of work (docs/generate.md):
+
+1. per clip: the clip on the group's reference skeleton, its coarse joint track and its
+   window features, cached on disk per (clip content, reference content, sampling);
+   an upload only adds its own;
+2. per query block of windows (engines/transition_index.py): pure functions of the
+   prepared search, run here, in worker processes (`process_map`) or on a Dask cluster
+   (`dask_map`), with the same result;
+3. per table: cutting the clips and judging the seams, then the table itself is cached
+   per (clip contents, options), so that a server on a prepared folder only loads it.
+
+`generate_table` is the one entry point: the engine calls it (in the request path
+only when the table is cached), `iec-motion index` and the server's background builder
+(service/preparation.py) call it in worker processes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import cache
+from .engines import transition_index as ti
+from .engines import transitions as tr
+from .engines.blend import SeamScreen
+from .motion import Motion
+from .progress import Progress
+
+__all__ = [
+    "FEATURES_VERSION",
+    "dask_map",
+    "generate_table",
+    "load_table",
+    "process_map",
+    "table_key",
+    "table_path",
+]
+
+#: Bump when the per-clip features or the cached table's layout change.
+FEATURES_VERSION = 1
+TABLE_FORMAT = 1
+TABLE_OPTIONS = (
+    "metric",
+    "blend_frames",
+    "threshold",
+    "seam_limit",
+    "alignment",
+    "pair_transitions",
+    "pair_threshold",
+)
+
+Map = Callable[[ti.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]]
+
+
+# ------------------------------------------------------------------ keys and paths
+
+
+def table_key(library: Any, o: Mapping[str, Any], search: str = "auto") -> str:
+    """The cache key of a generate table: clip ids and contents, the table options."""
+    h = hashlib.sha256(f"table-v{TABLE_FORMAT}-{tr.TABLE_VERSION}-{search}".encode())
+    h.update(json.dumps({k: o[k] for k in TABLE_OPTIONS}, sort_keys=True).encode())
+    for cid in o["motion_ids"]:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return h.hexdigest()[:32]
+
+
+def table_path(library: Any, key: str) -> Path:
+    return Path(library.cache_dir) / "tables" / f"{key}.npz"
+
+
+# ------------------------------------------------------------------ per clip
+
+
+def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
+    h = hashlib.sha256(
+        f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}".encode()
+        + library.get(cid).content_hash.encode()
+        + b"\0"
+        + library.get(ref_id).content_hash.encode()
+    )
+    return Path(library.cache_dir) / "features" / f"{h.hexdigest()[:32]}.npz"
+
+
+def clip_unit(
+    library: Any, cid: str, ref_id: str, motion: Motion, params: tr.Params
+) -> tuple[np.ndarray, np.ndarray]:
+    """(coarse track, window features) of one clip on the reference, cached."""
+    path = _clip_path(library, cid, ref_id, params)
+    use = bool(getattr(library, "use_cache", True))
+    got = cache.load_npz(path) if use else None
+    if got is not None and "track" in got[1] and "features" in got[1]:
+        return got[1]["track"], got[1]["features"]
+    reference = library.get(ref_id).motion
+    track = tr.tracks_for([motion], "point_cloud", params.stride)[0]
+    feats = tr.clip_features(motion, track, reference, params)
+    if use:
+        cache.save_npz(path, track=track, features=feats)
+    return track, feats
+
+
+# ------------------------------------------------------------------ the table file
+
+
+def save_table(path: Path, table: tr.TransitionTable) -> None:
+    edges = np.array(list(table.edge_distance), dtype=np.int64).reshape(-1, 2)
+    header = {
+        "clip_ids": table.clip_ids,
+        "threshold": table.threshold,
+        "metric": table.metric,
+        "window": table.window,
+        "stride": table.stride,
+        "blend_frames": table.blend_frames,
+        "frame_time": table.frame_time,
+        "meta": table.meta,
+    }
+    cache.save_npz(
+        path,
+        header,
+        clip_frames=table.clip_frames,
+        seg_clip=table.seg_clip,
+        seg_start=table.seg_start,
+        seg_stop=table.seg_stop,
+        edges=edges,
+        edge_distance=np.array(list(table.edge_distance.values()), dtype=np.float64),
+    )
+
+
+def load_table(path: Path) -> tr.TransitionTable | None:
+    """A cached table, or None (missing or damaged: a miss)."""
+    got = cache.load_npz(path)
+    if got is None:
+        return None
+    head, z = got
+    try:
+        seg_clip, seg_start, seg_stop = z["seg_clip"], z["seg_start"], z["seg_stop"]
+        n = len(seg_clip)
+        follows = np.zeros((n, n), dtype=bool)
+        cont = (seg_clip[:-1] == seg_clip[1:]) & (seg_stop[:-1] == seg_start[1:])
+        idx = np.flatnonzero(cont)
+        follows[idx, idx + 1] = True
+        edges = {
+            (int(a), int(b)): float(d)
+            for (a, b), d in zip(z["edges"].tolist(), z["edge_distance"].tolist(), strict=True)
+        }
+        for a, b in edges:
+            follows[a, b] = True
+        return tr.TransitionTable(
+            clip_ids=list(head["clip_ids"]),
+            clip_frames=z["clip_frames"],
+            seg_clip=seg_clip,
+            seg_start=seg_start,
+            seg_stop=seg_stop,
+            follows=follows,
+            edge_distance=edges,
+            threshold=float(head["threshold"]),
+            metric=str(head["metric"]),
+            window=int(head["window"]),
+            stride=int(head["stride"]),
+            blend_frames=int(head["blend_frames"]),
+            frame_time=float(head["frame_time"]),
+            meta=dict(head["meta"]),
+        )
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+
+
+# ------------------------------------------------------------------ the build
+
+
+def generate_table(
+    library: Any,
+    o: Mapping[str, Any],
+    *,
+    progress: Progress | None = None,
+    map_blocks: Map | None = None,
+    search: str = "auto",
+    cached_only: bool = False,
+) -> tuple[tr.TransitionTable, list[Motion]] | None:
+    """The generate table for resolved options `o` (engines/generate.py) and the clips
+    on the reference skeleton. Cached per clip contents and options; with
+    cached_only=True, None unless the table is on disk."""
+    key = table_key(library, o, search)
+    path = table_path(library, key)
+    use = bool(getattr(library, "use_cache", True))
+    table = load_table(path) if use else None
+    if table is None and cached_only:
+        return None
+    ids = list(o["motion_ids"])
+    clips = tr.reference_clips(library, ids)
+    if table is not None and table.clip_ids == ids:
+        return table, clips
+    progress = progress or Progress()
+    params = tr.Params.of(clips[0].frame_time, o["blend_frames"])
+    screen = None
+    if o["seam_limit"] > 0:
+        screen = SeamScreen(
+            clips,
+            o["blend_frames"],
+            tr.coarse_stride(clips[0].frame_time),
+            limit=o["seam_limit"],
+            alignment=o["alignment"],
+        )
+    windows = sum(-(-c.num_frames // params.stride) for c in clips)
+    cand = None
+    if tr.resolve_search(search, o["metric"], windows) == "index":
+        cand = index_candidates(library, ids, clips, params, progress, map_blocks)
+    table, clips = tr.table_for_library(
+        library,
+        ids,
+        metric=o["metric"],
+        blend_frames=o["blend_frames"],
+        threshold=o["threshold"],
+        motions=clips,
+        accept=screen,
+        pair_transitions=o["pair_transitions"],
+        pair_threshold=o["pair_threshold"],
+        search=search,
+        candidates=cand,
+    )
+    if use:
+        save_table(path, table)
+    return table, clips
+
+
+def index_candidates(
+    library: Any,
+    ids: Sequence[str],
+    clips: Sequence[Motion],
+    params: tr.Params,
+    progress: Progress,
+    map_blocks: Map | None,
+) -> tr.Candidates:
+    """The index search, per-clip units cached, query blocks through map_blocks."""
+    with progress.task("features", len(ids)):
+        units = []
+        for cid, motion in zip(ids, clips, strict=True):
+            units.append(clip_unit(library, cid, ids[0], motion, params))
+            progress.advance("features")
+    tracks = [u[0] for u in units]
+    feats = [u[1] for u in units]
+
+    def counted(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        progress.start("transitions", len(blocks), "query blocks")
+        results = (map_blocks or local_map)(prep, blocks)
+        for r in results:
+            progress.advance("transitions")
+            yield r
+
+    with progress.task("candidates"):
+        return tr.index_candidates(tracks, feats, params, clips[0], counted)
+
+
+# ------------------------------------------------------------------ where blocks run
+
+
+def local_map(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+    for b in blocks:
+        yield ti.run_block(prep, b)
+
+
+_WORKER_PREP: ti.Prepared | None = None
+
+
+def _init_worker(prep: ti.Prepared, nice: int) -> None:
+    global _WORKER_PREP
+    _WORKER_PREP = prep
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def _worker_block(block: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    assert _WORKER_PREP is not None
+    return ti.run_block(_WORKER_PREP, block)
+
+
+def process_map(workers: int, nice: int = 0) -> Map:
+    """Query blocks on `workers` worker processes (spawned: safe beside threads); the
+    prepared search is sent to each worker once."""
+
+    def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        if workers <= 1:
+            yield from local_map(prep, blocks)
+            return
+        with ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(prep, nice),
+        ) as pool:
+            yield from pool.map(_worker_block, blocks)
+
+    return run
+
+
+def dask_map(client: Any) -> Map:
+    """Query blocks as Dask tasks on a distributed.Client's cluster: the prepared
+    search is scattered to the workers once, each block is one task."""
+
+    def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        [shared] = client.scatter([prep], broadcast=True)
+        futures = client.map(ti.run_block, [shared] * len(blocks), blocks, pure=True)
+        # In block order, whatever order they finish in.
+        for fut in futures:
+            yield fut.result()
+
+    return run
