@@ -14,6 +14,17 @@ with the growth ratio), seam quality, and the time to breed and build a generati
    also for the paper's Euler lerp on the same genes.
 3. A generation: rate 8 candidates, breed the next 8 (L = 6) and build their motions
    (best and median of --repeat); target <= 50 ms.
+4. Archives (benchmarks/archive.py: mirrored, time-warped, cut variants of the default
+   group's clips at 30 fps), --archive:
+   - table time of the default library (auto search: exhaustive there) and of a 10x
+     archive (index search), the growth ratio (target <= x15), and the recall of the
+     index against the exhaustive search for minima below the automatic threshold, on
+     both (target >= 95%);
+   - other sessions' Rate p99 while a server builds the 10x archive's table in the
+     background, against the same server idle (target: within 20%);
+   - with --big: an archive of --big-frames frames (165,000: 1.5 h) prepared as
+     `iec-motion index --workers 2` does, wall time and peak memory (targets <= 5 min,
+     <= 2 GB).
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -78,11 +90,185 @@ def mixing(table: tr.TransitionTable, genes: list) -> str:
     return f"{mixed}/{len(genes)} random genes (L = 6) use more than one clip"
 
 
+def recall(ex: tr.Candidates, found: tr.Candidates, limit: float) -> tuple[float, int]:
+    """Of the exhaustive minima within limit, the fraction the index found."""
+
+    def keys(c: tr.Candidates) -> set[tuple[int, int, int, int]]:
+        return set(
+            zip(
+                c.clip_a.tolist(),
+                c.frame_a.tolist(),
+                c.clip_b.tolist(),
+                c.frame_b.tolist(),
+                strict=True,
+            )
+        )
+
+    below = ex.distance <= limit
+    want = set(
+        zip(
+            ex.clip_a[below].tolist(),
+            ex.frame_a[below].tolist(),
+            ex.clip_b[below].tolist(),
+            ex.frame_b[below].tolist(),
+            strict=True,
+        )
+    )
+    return len(want & keys(found)) / max(len(want), 1), len(want)
+
+
+def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], frames1x: int) -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import archive
+
+    from iec_motion import ops
+
+    work = Path(tempfile.mkdtemp(prefix="iec-archive-"))
+    # 1x: the default group as served (auto search), the table best of 3.
+    clips = tr.reference_clips(lib, ids)
+    params = tr.Params.of(clips[0].frame_time)
+    times = [table_time(ids, clips)[1] for _ in range(3)]
+    t1 = min(times)
+    print(f"default library table (auto search = exhaustive): {t1:.2f} s (target <= 1 s)")
+    ex1 = tr.compute_candidates(clips, "point_cloud", params, "exhaustive")
+    ix1 = tr.compute_candidates(clips, "point_cloud", params, "index")
+    lim1 = tr.auto_threshold(ex1, "point_cloud", ops.height(clips[0]))
+    r1, n1 = recall(ex1, ix1, lim1)
+    print(
+        f"recall of the index, default library: {r1 * 100:.1f}% of {n1} minima below the threshold"
+    )
+
+    # 10x: an archive of 10x the coarse frames (30 fps) from the same clips.
+    coarse = sum(-(-c.num_frames // params.stride) for c in clips)
+    folder = work / "x10"
+    labels = archive.build(folder, clips=200, frames=10 * coarse, seed=0, sources=ids, library=lib)
+    big = Library(folder, cache_dir=work / "cache")
+    big_ids = [x.id for x in labels]
+    big_clips = tr.reference_clips(big, sorted(big_ids))
+    big_params = tr.Params.of(big_clips[0].frame_time)
+    frames10 = sum(c.num_frames for c in big_clips)
+    t0 = time.perf_counter()
+    dist10, total10, table10 = table_time(sorted(big_ids), big_clips)
+    print(
+        f"10x archive ({len(big_clips)} clips, {frames10} frames at 30 fps = "
+        f"{frames10 / coarse:.1f}x the coarse frames): table {total10:.1f} s "
+        f"(candidates {dist10:.1f} s), {len(table10)} sub-motions, "
+        f"{len(table10.edge_distance)} transitions; growth x{total10 / t1:.1f} (target <= x15)"
+    )
+    t0 = time.perf_counter()
+    ex10 = tr.compute_candidates(big_clips, "point_cloud", big_params, "exhaustive")
+    tex = time.perf_counter() - t0
+    ix10 = tr.compute_candidates(big_clips, "point_cloud", big_params, "index")
+    lim10 = tr.auto_threshold(ex10, "point_cloud", ops.height(big_clips[0]))
+    r10, n10 = recall(ex10, ix10, lim10)
+    print(
+        f"recall of the index, 10x archive: {r10 * 100:.1f}% of {n10} minima below the "
+        f"threshold (the exhaustive search took {tex:.1f} s, x{tex / dist10:.1f} the index)"
+    )
+    if not args.skip_rate:
+        rate_during_build(folder, work)
+    if args.big:
+        big_build(work, ids, lib, args.big_frames)
+
+
+def _rate_latencies(c: Any, session: Any, n: int) -> list[float]:
+    from iec_motion.proto import iec_motion_pb2 as pb
+
+    out = []
+    gen = session.session.generations[0]
+    gid, count = gen.generation_id, gen.candidate_count
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        t0 = time.perf_counter()
+        info = c.sessions.Rate(
+            pb.RateRequest(
+                session_id=session.session.session_id,
+                secret=session.secret,
+                generation_id=gid,
+                scores=[int(x) for x in rng.integers(1, 6, count)],
+            )
+        )
+        out.append(time.perf_counter() - t0)
+        gid, count = info.generation_id, info.candidate_count
+    return out
+
+
+def rate_during_build(folder: Path, work: Path) -> None:
+    """Rate p99 of an edit session, idle vs while the 10x table builds in the background."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import grpc
+    from service_harness import Client, Server
+
+    from iec_motion.proto import iec_motion_pb2 as pb
+
+    env = {"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}
+    with Server(work / "serve", "--library", str(folder), env=env).start() as server:
+        c = Client(server.address)
+        # The server starts building the default table at once: wait for it, then time
+        # an idle server.
+        while not c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready:
+            time.sleep(0.5)
+        edit = pb.EditOptions(motion_id=sorted(x.name for x in folder.glob("*.bvh"))[0][:-4])
+        s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
+        idle = _rate_latencies(c, s, 60)
+    # A fresh cache: the next server builds again, while we rate.
+    with Server(work / "serve2", "--library", str(folder), env=env).start() as server:
+        c = Client(server.address)
+        s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
+        busy: list[float] = []
+        building = True
+        while building and len(busy) < 2000:
+            busy += _rate_latencies(c, s, 10)
+            building = not c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready
+        try:
+            c.create(pb.ENGINE_GENERATE, seed=1)
+        except grpc.RpcError as exc:
+            print("generate after the build:", exc.code())
+    p_idle = float(np.percentile(idle, 99)) * 1e3
+    p_busy = float(np.percentile(busy, 99)) * 1e3
+    print(
+        f"other sessions' Rate p99: idle {p_idle:.1f} ms, during the table build "
+        f"{p_busy:.1f} ms ({len(busy)} rates; x{p_busy / p_idle:.2f}, target <= x1.2)"
+    )
+
+
+def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> None:
+    """An archive of `frames` frames at 30 fps, prepared on 2 worker processes."""
+    import resource
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import archive
+
+    from iec_motion import prepare
+
+    folder = work / "big"
+    clips = max(1, frames // 82)
+    labels = archive.build(folder, clips=clips, frames=frames, seed=0, sources=ids, library=lib)
+    total = sum(x.frames for x in labels)
+    t0 = time.perf_counter()
+    big = Library(folder, cache_dir=work / "big-cache")
+    t_load = time.perf_counter() - t0
+    table = prepare.prepare_library(big, workers=2)
+    wall = time.perf_counter() - t0
+    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(
+        f"{total} frames at 30 fps ({len(labels)} clips), 2 workers: {wall:.0f} s "
+        f"(parsing {t_load:.0f} s), {len(table)} sub-motions, "
+        f"{len(table.edge_distance)} transitions; peak memory {me:.0f} MB here, "
+        f"{kids:.0f} MB the largest worker (targets <= 300 s, <= 2048 MB)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--genes", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--skip-10x", action="store_true")
+    ap.add_argument("--archive", action="store_true", help="only the archive figures (4.)")
+    ap.add_argument("--skip-rate", action="store_true")
+    ap.add_argument("--big", action="store_true")
+    ap.add_argument("--big-frames", type=int, default=165_000)
     args = ap.parse_args()
 
     lib = Library.default(cache_dir=tempfile.mkdtemp(prefix="iec-bench-"))
@@ -90,6 +276,9 @@ def main() -> None:
     clips = tr.reference_clips(lib, ids)
     frames = sum(c.num_frames for c in clips)
     print(f"default group: {len(ids)} clips, {frames} frames at {1 / clips[0].frame_time:.0f} fps")
+    if args.archive:
+        archive_figures(args, lib, ids, frames)
+        return
 
     _, _, single = table_time(ids, clips, pair_transitions=0)
     print(f"table, global threshold only (pair_transitions=0): {describe(single)}")

@@ -4,6 +4,8 @@ iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir D
                  [--token T ...] [--admin-token T] [--tls-cert F --tls-key F] [limits]
 iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
 iec-motion run      # local server + the viewer; the server stops when the viewer exits
+iec-motion index DIR [--workers N | --scheduler tcp://HOST:PORT] [--data-dir D]
+                    # prepare a library folder for `serve --library DIR` (resumable)
 """
 
 from __future__ import annotations
@@ -206,6 +208,52 @@ def cmd_run(args: argparse.Namespace) -> int:
             server.kill()
 
 
+# ------------------------------------------------------------------ index
+
+
+def cmd_index(args: argparse.Namespace) -> int:
+    """Prepare a library folder ahead of serving: parsed motions and Generate's default
+    transition table cached where `serve` with the same --data-dir/--cache-dir looks."""
+    import time
+
+    from .library import Library
+    from .prepare import prepare_library
+    from .progress import Progress
+
+    data = args.data_dir or user_data_dir()
+    cache = args.cache_dir or data / "cache"
+    t0 = time.perf_counter()
+    try:
+        library = Library(args.folder, uploads_dir=data / "uploads", cache_dir=cache)
+    except (OSError, ValueError) as exc:
+        print(f"iec-motion index: cannot load {args.folder}: {exc}", file=sys.stderr)
+        return 2
+    for err in library.errors:
+        print(f"skipped {err}", file=sys.stderr)
+    if args.workers < 1:
+        print("iec-motion index: --workers must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        table = prepare_library(
+            library,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=Progress(bars=not args.quiet),
+        )
+    except KeyboardInterrupt:
+        print("interrupted: run the same command again to resume", file=sys.stderr)
+        return 130
+    except (OSError, ValueError) as exc:
+        print(f"iec-motion index: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"prepared {len(library)} motions in {time.perf_counter() - t0:.1f} s: "
+        f"{len(table.clip_ids)} clips in Generate's default table, {len(table)} "
+        f"sub-motions, {len(table.edge_distance)} transitions; cache {cache}"
+    )
+    return 0
+
+
 # ------------------------------------------------------------------ main
 
 
@@ -221,6 +269,21 @@ def build_parser() -> argparse.ArgumentParser:
     rater = sub.add_parser("rate", help="a simulated user rating towards a hidden target")
     rate.add_args(rater)
     rater.set_defaults(func=rate.cmd_rate)
+
+    index = sub.add_parser("index", help="prepare a library folder ahead of serving")
+    index.add_argument("folder", type=Path, help="folder of BVH files (as for --library)")
+    index.add_argument(
+        "--workers", type=int, default=max(1, os.cpu_count() or 1), help="worker processes"
+    )
+    index.add_argument(
+        "--scheduler",
+        default=None,
+        help="a Dask scheduler (tcp://HOST:PORT): the work units run on its cluster",
+    )
+    index.add_argument("--data-dir", type=Path, default=None, help="as for serve")
+    index.add_argument("--cache-dir", type=Path, default=None, help="as for serve")
+    index.add_argument("--quiet", action="store_true", help="no progress bars")
+    index.set_defaults(func=cmd_index)
 
     run = sub.add_parser("run", help="start a local server and the viewer")
     run.add_argument("--port", type=int, default=0)

@@ -38,9 +38,11 @@ from .progress import Progress
 
 __all__ = [
     "FEATURES_VERSION",
+    "LibraryView",
     "dask_map",
     "generate_table",
     "load_table",
+    "prepare_library",
     "process_map",
     "table_key",
     "table_path",
@@ -60,6 +62,28 @@ TABLE_OPTIONS = (
 )
 
 Map = Callable[[ti.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]]
+
+
+# ------------------------------------------------------------------ a picklable library
+
+
+class LibraryView:
+    """What table building reads of a Library (ids, contents, motions, cache folder),
+    small enough to send to a worker process: only the clips a table uses."""
+
+    def __init__(self, library: Any, ids: Sequence[str]) -> None:
+        self.cache_dir = Path(library.cache_dir)
+        self.use_cache = bool(getattr(library, "use_cache", True))
+        self._entries = {cid: library.get(cid) for cid in ids}
+
+    def get(self, cid: str) -> Any:
+        try:
+            return self._entries[cid]
+        except KeyError:
+            raise KeyError(f"no motion {cid!r} in the library") from None
+
+    def __contains__(self, cid: object) -> bool:
+        return cid in self._entries
 
 
 # ------------------------------------------------------------------ keys and paths
@@ -101,11 +125,22 @@ def clip_unit(
     if got is not None and "track" in got[1] and "features" in got[1]:
         return got[1]["track"], got[1]["features"]
     reference = library.get(ref_id).motion
-    track = tr.tracks_for([motion], "point_cloud", params.stride)[0]
+    track = np.ascontiguousarray(tr.tracks_for([motion], "point_cloud", params.stride)[0])
     feats = tr.clip_features(motion, track, reference, params)
     if use:
         cache.save_npz(path, track=track, features=feats)
     return track, feats
+
+
+def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params) -> Path:
+    """Where one search's block results are kept (keyed by every clip it searches)."""
+    h = hashlib.sha256(
+        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}".encode()
+    )
+    for cid in ids:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return Path(library.cache_dir) / "blocks" / h.hexdigest()[:32]
 
 
 # ------------------------------------------------------------------ the table file
@@ -249,15 +284,64 @@ def index_candidates(
     tracks = [u[0] for u in units]
     feats = [u[1] for u in units]
 
+    folder = _blocks_dir(library, ids, params)
+    use = bool(getattr(library, "use_cache", True))
+
     def counted(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        # Each block's result is kept on disk as it comes: an interrupted build resumes
+        # with the blocks it lacks.
         progress.start("transitions", len(blocks), "query blocks")
-        results = (map_blocks or local_map)(prep, blocks)
-        for r in results:
+        done: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+        for b in blocks:
+            got = cache.load_npz(folder / f"{b[0]}-{b[1]}.npz") if use else None
+            if got is not None and {"i", "j", "d"} <= set(got[1]):
+                done[b] = (got[1]["i"], got[1]["j"], got[1]["d"])
+                progress.advance("transitions")
+        todo = [b for b in blocks if b not in done]
+        for b, r in zip(todo, (map_blocks or local_map)(prep, todo), strict=True):
+            if use:
+                cache.save_npz(folder / f"{b[0]}-{b[1]}.npz", i=r[0], j=r[1], d=r[2])
+            done[b] = r
             progress.advance("transitions")
-            yield r
+        for b in blocks:
+            yield done[b]
 
     with progress.task("candidates"):
         return tr.index_candidates(tracks, feats, params, clips[0], counted)
+
+
+# ------------------------------------------------------------------ a whole library
+
+
+def prepare_library(
+    library: Any,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: Progress | None = None,
+) -> tr.TransitionTable:
+    """Everything a server needs of a library for Generate with default options (the
+    motions are parsed and cached by Library itself): the default table, its per-clip
+    units and query blocks cached, so that `serve` on the folder starts at once."""
+    from .engines.generate import resolve_generate_options
+
+    progress = progress or Progress()
+    o = resolve_generate_options(library, {})
+    client = None
+    if scheduler is not None:
+        from distributed import Client
+
+        client = Client(scheduler)
+        map_blocks = dask_map(client)
+    else:
+        map_blocks = process_map(workers)
+    try:
+        built = generate_table(library, o, progress=progress, map_blocks=map_blocks)
+    finally:
+        if client is not None:
+            client.close()
+    assert built is not None
+    return built[0]
 
 
 # ------------------------------------------------------------------ where blocks run

@@ -162,8 +162,12 @@ class SearchSpace:
         lengths = np.array([len(t) for t in tracks], dtype=np.int64)
         clip, local, valid = _clip_index(lengths.tolist(), k)
         valid &= (local >= margin) & (local + margin <= lengths[clip] - k + 1)
+        # C order whatever the tracks' layout: the window sums then add in one order,
+        # and a track read back from the cache gives bit-identical distances.
         points = (
-            np.concatenate(list(tracks)).astype(np.float64) if len(tracks) else np.zeros((0, 1, 3))
+            np.ascontiguousarray(np.concatenate(list(tracks)), dtype=np.float64)
+            if len(tracks)
+            else np.zeros((0, 1, 3))
         )
         w = _windows(points, k)
         return cls(
@@ -479,7 +483,8 @@ class Prepared:
     quantiles: np.ndarray  # distance quantiles of random window pairs
     follow_below: float  # minima below this seed walks along their valleys
 
-    def blocks(self, size: int = BLOCK_WINDOWS) -> list[tuple[int, int]]:
+    def blocks(self, size: int | None = None) -> list[tuple[int, int]]:
+        size = BLOCK_WINDOWS if size is None else size
         m = len(self.space.clip)
         return [(r0, min(r0 + size, m)) for r0 in range(0, m, size)]
 

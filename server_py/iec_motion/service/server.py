@@ -33,7 +33,8 @@ from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
-from .errors import unary
+from .errors import ClientError, unary
+from .preparation import Preparer, Unavailable
 from .sessions import (
     Loaded,
     NotFoundError,
@@ -237,6 +238,25 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         text = await self.sessions.run(bvh.dumps, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
+    # Set by start(): the background table builder (service/preparation.py).
+    preparer: Preparer | None = None
+
+    @unary
+    async def GetLibraryStatus(
+        self, request: pb.GetLibraryStatusRequest, context: grpc.aio.ServicerContext
+    ) -> pb.LibraryStatus:
+        tasks, ready = self.preparer.status() if self.preparer is not None else ([], True)
+        return pb.LibraryStatus(
+            motion_count=len(self.library),
+            tasks=[
+                pb.PreparationTask(
+                    name=t.name, done=t.done, total=t.total, ready=t.ready, message=t.message
+                )
+                for t in tasks
+            ],
+            ready=ready,
+        )
+
 
 async def collect_uploads(sessions: Sessions, library: Library) -> None:
     """Delete removed uploads no stored session refers to (their bytes, their cache)."""
@@ -309,6 +329,8 @@ def _check_ref(session_id: str, secret: str) -> None:
 
 
 class SessionServicer(rpc.SessionServiceServicer):
+    preparer: Preparer | None = None  # set by start()
+
     def __init__(
         self, sessions: Sessions, library: Library, tokens: Tokens, gate: StreamGate
     ) -> None:
@@ -344,6 +366,14 @@ class SessionServicer(rpc.SessionServiceServicer):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
+        if kind == "generate" and self.preparer is not None:
+            # Only a table already built: building runs in the preparer's process.
+            try:
+                options, pending = await self.sessions.run(self.preparer.ready_options, options)
+            except Unavailable as exc:
+                raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
+            if pending is not None:
+                await asyncio.wrap_future(pending)
         seed = request.seed if request.HasField("seed") else None
         caller = self.tokens.caller(context)
         loaded, secret = await self.sessions.create(
@@ -483,6 +513,7 @@ class Running:
     store: Store
     pool: WorkerPool
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    preparer: Preparer | None = None
 
     async def stop(self, grace: float | None = 1.0) -> None:
         for task in self.tasks:
@@ -490,6 +521,8 @@ class Running:
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace)
         self.pool.close()
+        if self.preparer is not None:
+            self.preparer.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
         self.store.close()
 
@@ -613,12 +646,12 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         ("grpc.http2.max_pings_without_data", 0),
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
-    rpc.add_LibraryServiceServicer_to_server(
-        LibraryServicer(library, sessions, config, tokens, pool, gate), server
-    )
-    rpc.add_SessionServiceServicer_to_server(
-        SessionServicer(sessions, library, tokens, gate), server
-    )
+    preparer = Preparer(library)
+    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate)
+    session_servicer = SessionServicer(sessions, library, tokens, gate)
+    library_servicer.preparer = session_servicer.preparer = preparer
+    rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
+    rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     names = [
@@ -651,6 +684,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     await server.start()
     await pool.warm()
     running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    running.preparer = preparer
+    # The default generate table: loaded if prepared (iec-motion index), else built in
+    # the background while the server already answers.
+    await loop.run_in_executor(executor, preparer.start_default)
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)
