@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from service_harness import SERVER_PY, Client, Server
 
-from iec_motion import prepare
+from iec_motion import ops, prepare
 from iec_motion.engines import transition_index as ti
 from iec_motion.engines import transitions as tr
 from iec_motion.library import Library
@@ -31,6 +31,12 @@ def group(tmp_path_factory: pytest.TempPathFactory) -> tuple:
 def _same(a: tr.Candidates, b: tr.Candidates) -> None:
     for name in ("clip_a", "frame_a", "clip_b", "frame_b", "distance", "quantiles"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def _keyset(c: tr.Candidates, sel: np.ndarray | None = None) -> set:
+    sel = np.ones(len(c), dtype=bool) if sel is None else sel
+    cols = (c.clip_a[sel], c.frame_a[sel], c.clip_b[sel], c.frame_b[sel])
+    return set(zip(*(x.tolist() for x in cols), strict=True))
 
 
 def _fresh(library: Library, tmp: Path) -> Library:
@@ -177,3 +183,40 @@ def test_index_command_then_serve_starts_prepared(tmp_path: Path) -> None:
         made = c.create(pb.ENGINE_GENERATE, seed=4)
         assert made.session.engine == pb.ENGINE_GENERATE
         c.close()
+
+
+def test_adding_a_clip_searches_only_its_pairs_removing_searches_nothing(
+    group: tuple, tmp_path: Path
+) -> None:
+    library, ids, clips, params = group
+    view = _fresh(library, tmp_path / "inc")
+    seen: list[list[bool] | None] = []
+
+    def watching(prep: ti.Prepared, blocks: list) -> Iterable:
+        f = prep.space.focus
+        seen.append(None if f is None else f.tolist())
+        return [ti.run_block(prep, b) for b in blocks]
+
+    first = prepare.index_candidates(view, ids[:3], clips[:3], params, Progress(), watching)
+    assert seen == [None]  # nothing cached: everything searched
+    grown = prepare.index_candidates(view, ids, clips, params, Progress(), watching)
+    assert seen[-1] == [False, False, False, True]  # only the new clip's pairs
+    # The pairs among the first three are kept as they were ...
+    old = _keyset(first)
+    assert {k for k in _keyset(grown) if k[0] < 3 and k[2] < 3} == old
+    # ... and the new clip's pairs are about what a search of all four finds.
+    full = prepare.index_candidates(
+        _fresh(library, tmp_path / "full"), ids, clips, params, Progress(), None
+    )
+    limit = tr.auto_threshold(full, "point_cloud", ops.height(clips[0]))
+
+    def new_pairs(c: tr.Candidates) -> set:
+        return _keyset(c, ((c.clip_a == 3) | (c.clip_b == 3)) & (c.distance <= limit))
+
+    want = new_pairs(full)
+    assert want and len(new_pairs(grown) & want) >= 0.9 * len(want)
+    # Removing a clip: no search at all, the remaining pairs as they were.
+    n_calls = len(seen)
+    shrunk = prepare.index_candidates(view, ids[:2], clips[:2], params, Progress(), watching)
+    assert len(seen) == n_calls
+    assert _keyset(shrunk) == {k for k in old if k[0] < 2 and k[2] < 2}

@@ -132,11 +132,12 @@ def clip_unit(
     return track, feats
 
 
-def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params) -> Path:
+def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
     """Where one search's block results are kept (keyed by every clip it searches)."""
     h = hashlib.sha256(
         f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
-        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}".encode()
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}-"
+        f"{''.join('1' if f else '0' for f in focus)}".encode()
     )
     for cid in ids:
         h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
@@ -275,7 +276,10 @@ def index_candidates(
     progress: Progress,
     map_blocks: Map | None,
 ) -> tr.Candidates:
-    """The index search, per-clip units cached, query blocks through map_blocks."""
+    """The index search, incremental: per-clip units cached; the minima kept per clip
+    pair in layers (`_Store`), so that only pairs with a clip not searched before are
+    searched (an upload: its own pairs; a removal: none); query blocks run through
+    map_blocks and are kept on disk as they finish (resumable)."""
     with progress.task("features", len(ids)):
         units = []
         for cid, motion in zip(ids, clips, strict=True):
@@ -283,9 +287,14 @@ def index_candidates(
             progress.advance("features")
     tracks = [u[0] for u in units]
     feats = [u[1] for u in units]
-
-    folder = _blocks_dir(library, ids, params)
+    hashes = [library.get(c).content_hash for c in ids]
     use = bool(getattr(library, "use_cache", True))
+    store = _Store(_store_dir(library, ids[0], params)) if use else None
+    covered = store.covered(hashes) if store is not None else set()
+    if len(set(hashes)) != len(hashes):
+        covered = set()  # the same content twice: search everything
+    focus = [h not in covered for h in hashes]
+    folder = _blocks_dir(library, ids, params, focus)
 
     def counted(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
         # Each block's result is kept on disk as it comes: an interrupted build resumes
@@ -307,7 +316,103 @@ def index_candidates(
             yield done[b]
 
     with progress.task("candidates"):
-        return tr.index_candidates(tracks, feats, params, clips[0], counted)
+        if covered and not any(focus):
+            # Every pair searched before: no search at all (the quantiles are sampled).
+            space = ti.SearchSpace.of(
+                tracks, params.window, min_gap=params.margin, margin=params.margin
+            )
+            e = np.zeros(0, dtype=np.int64)
+            new = tr.Candidates(
+                e, e, e, e, np.zeros(0), ti.sample_quantiles(space, tr.QUANTILE_LEVELS)
+            )
+        else:
+            new = tr.index_candidates(
+                tracks, feats, params, clips[0], counted, focus if covered else None
+            )
+    if store is None:
+        return new
+    store.add(hashes, focus, new)
+    return store.candidates(hashes, new.quantiles)
+
+
+class _Store:
+    """Minima by clip content, in layers: each layer holds the minima of the pairs with a
+    clip it added, among the clips then present. state.json names the clips whose every
+    pair among themselves some layer holds."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        try:
+            self.state = json.loads((folder / "state.json").read_text())
+        except (OSError, ValueError):
+            self.state = {"covered": [], "layers": []}
+
+    def covered(self, hashes: Sequence[str]) -> set[str]:
+        have = set(self.state["covered"])
+        return {h for h in hashes if h in have}
+
+    def add(self, hashes: Sequence[str], focus: Sequence[bool], cand: tr.Candidates) -> None:
+        if len(cand) or any(focus):
+            name = hashlib.sha256("".join(sorted(hashes)).encode()).hexdigest()[:24]
+            h = np.array(hashes)
+            cache.save_npz(
+                self.folder / f"{name}.npz",
+                hash_a=h[cand.clip_a] if len(cand) else np.zeros(0, dtype="<U64"),
+                frame_a=cand.frame_a,
+                hash_b=h[cand.clip_b] if len(cand) else np.zeros(0, dtype="<U64"),
+                frame_b=cand.frame_b,
+                distance=cand.distance,
+            )
+            if name not in self.state["layers"]:
+                self.state["layers"].append(name)
+        if any(focus):
+            # Pairs between the new clips and clips covered before but not in this
+            # search were not searched: only this search's clips are covered now.
+            self.state["covered"] = sorted(set(hashes))
+        try:
+            cache.atomic_write(self.folder / "state.json", json.dumps(self.state).encode())
+        except OSError:
+            pass
+
+    def candidates(self, hashes: Sequence[str], quantiles: np.ndarray) -> tr.Candidates:
+        """Every layer's minima between the given clips, as clip indices."""
+        where = {h: n for n, h in enumerate(hashes)}
+        parts: list[tuple[np.ndarray, ...]] = []
+        for name in self.state["layers"]:
+            got = cache.load_npz(self.folder / f"{name}.npz")
+            if got is None:
+                continue
+            z = got[1]
+            a = np.array([where.get(x, -1) for x in z["hash_a"].tolist()], dtype=np.int64)
+            b = np.array([where.get(x, -1) for x in z["hash_b"].tolist()], dtype=np.int64)
+            keep = (a >= 0) & (b >= 0)
+            parts.append(
+                (a[keep], z["frame_a"][keep], b[keep], z["frame_b"][keep], z["distance"][keep])
+            )
+        if not parts:
+            e = np.zeros(0, dtype=np.int64)
+            return tr.Candidates(e, e, e, e, np.zeros(0), quantiles)
+        cat = [np.concatenate([p[k] for p in parts]) for k in range(5)]
+        key = np.stack(cat[:4], axis=1)
+        _, first = np.unique(key, axis=0, return_index=True)
+        first = np.sort(first)
+        return tr.Candidates(
+            cat[0][first].astype(np.int64),
+            cat[1][first].astype(np.int64),
+            cat[2][first].astype(np.int64),
+            cat[3][first].astype(np.int64),
+            cat[4][first].astype(np.float64),
+            quantiles,
+        )
+
+
+def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
+    h = hashlib.sha256(
+        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
+        + library.get(ref_id).content_hash.encode()
+    )
+    return Path(library.cache_dir) / "candidates" / h.hexdigest()[:32]
 
 
 # ------------------------------------------------------------------ a whole library

@@ -154,6 +154,9 @@ class SearchSpace:
     local: np.ndarray  # (M,) window start within its clip
     valid: np.ndarray  # (M,) window inside its clip and away from its ends
     min_gap: int
+    # (C,) per clip, or None: only pairs with a clip in focus are searched (the clips
+    # added since the last search; prepare.py keeps the others' minima).
+    focus: np.ndarray | None = None
 
     @classmethod
     def of(cls, tracks: Sequence[np.ndarray], k: int, *, min_gap: int, margin: int) -> SearchSpace:
@@ -183,6 +186,8 @@ class SearchSpace:
         near = (self.clip[ii] == self.clip[jj]) & (
             np.abs(self.local[ii] - self.local[jj]) < self.min_gap
         )
+        if self.focus is not None:
+            ok &= self.focus[self.clip[ii]] | self.focus[self.clip[jj]]
         return ok & ~near
 
 
@@ -401,6 +406,31 @@ def _spread(clip_of: np.ndarray, ok: np.ndarray, per_clip: int) -> np.ndarray:
     return (rank.reshape(clip_of.shape) < per_clip) & ok
 
 
+def _seeds(
+    space: SearchSpace,
+    index: Index,
+    feats: np.ndarray,
+    rows: np.ndarray,
+    ask: int,
+    neighbours: int,
+    per_clip: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The seeds (i, j) of some rows from an index (see query_block)."""
+    e = np.zeros(0, dtype=np.int64)
+    if len(rows) == 0 or index.tree.n == 0:
+        return e, e
+    ask = min(ask, index.tree.n)
+    dist, nn = index.tree.query(index.reduce(feats[rows]), k=ask)
+    nn = np.asarray(nn).reshape(len(rows), -1)
+    dist = np.asarray(dist).reshape(len(rows), -1)
+    j = index.rows[nn]
+    i = np.broadcast_to(rows[:, None], j.shape)
+    ok = _valleys(j, dist, space.allowed(i, j))
+    ok = _spread(space.clip[j], ok, per_clip)
+    ok &= np.cumsum(ok, axis=1) <= neighbours
+    return i[ok], j[ok]
+
+
 def query_block(
     space: SearchSpace,
     index: Index,
@@ -414,6 +444,7 @@ def query_block(
     follow_below: float = 0.0,
     per_clip: int | None = None,
     row_step: int | None = None,
+    focus_index: Index | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Candidate minima seeded by windows r0..r1-1: each asks the index for its `ask`
     nearest windows, keeps the nearest of each valley (`_valleys`), at most PER_CLIP
@@ -428,19 +459,21 @@ def query_block(
     per_clip = PER_CLIP if per_clip is None else per_clip
     rows = np.arange(r0 + (-r0) % step, r1, step)
     rows = rows[space.valid[rows]]
-    if len(rows) == 0 or index.tree.n == 0:
-        e = np.zeros(0, dtype=np.int64)
+    e = np.zeros(0, dtype=np.int64)
+    if space.focus is not None and focus_index is not None:
+        # Rows of the clips in focus ask the whole index; the others only the index of
+        # the clips in focus (their pairs among themselves were searched before).
+        inside = space.focus[space.clip[rows]]
+        parts = [
+            _seeds(space, index, feats, rows[inside], ask, neighbours, per_clip),
+            _seeds(space, focus_index, feats, rows[~inside], ask, neighbours, per_clip),
+        ]
+        i = np.concatenate([p[0] for p in parts])
+        j = np.concatenate([p[1] for p in parts])
+    else:
+        i, j = _seeds(space, index, feats, rows, ask, neighbours, per_clip)
+    if len(i) == 0:
         return e, e, np.zeros(0)
-    ask = min(ask, index.tree.n)
-    dist, nn = index.tree.query(index.reduce(feats[rows]), k=ask)
-    nn = np.asarray(nn).reshape(len(rows), -1)
-    dist = np.asarray(dist).reshape(len(rows), -1)
-    j = index.rows[nn]
-    i = np.broadcast_to(rows[:, None], j.shape)
-    ok = _valleys(j, dist, space.allowed(i, j))
-    ok = _spread(space.clip[j], ok, per_clip)
-    ok &= np.cumsum(ok, axis=1) <= neighbours
-    i, j = i[ok], j[ok]
     m = len(space.clip)
     seen: set[int] = set()
     i, j, d = descend(space, i, j, seen)
@@ -482,6 +515,7 @@ class Prepared:
     index: Index
     quantiles: np.ndarray  # distance quantiles of random window pairs
     follow_below: float  # minima below this seed walks along their valleys
+    focus_index: Index | None = None  # over the clips in focus (space.focus)
 
     def blocks(self, size: int | None = None) -> list[tuple[int, int]]:
         size = BLOCK_WINDOWS if size is None else size
@@ -498,22 +532,32 @@ def prepare(
     margin: int,
     levels: np.ndarray,
     follow: Callable[[np.ndarray], float] = lambda q: 0.0,
+    focus: Sequence[bool] | None = None,
 ) -> Prepared:
     """The search space and the index of clips' coarse tracks and window features, the
     distance quantiles at `levels`, and follow(quantiles): where minima are followed
-    along their valleys."""
+    along their valleys. With `focus` (per clip), only pairs with a clip in focus."""
     space = SearchSpace.of(tracks, window, min_gap=min_gap, margin=margin)
     feats = concat_features(features, [len(t) for t in tracks], window)
-    quantiles = sample_quantiles(space, levels)
-    return Prepared(
-        space, feats, build_index(feats, space.valid), quantiles, float(follow(quantiles))
-    )
+    quantiles = sample_quantiles(space, levels)  # over all pairs, before any focus
+    index = build_index(feats, space.valid)
+    focus_index = None
+    if focus is not None:
+        space.focus = np.asarray(focus, dtype=bool)
+        focus_index = build_index(feats, space.valid & space.focus[space.clip])
+    return Prepared(space, feats, index, quantiles, float(follow(quantiles)), focus_index)
 
 
 def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
     """One query block (a pure function of its inputs: any worker gives the same)."""
     return query_block(
-        prep.space, prep.index, prep.feats, block[0], block[1], follow_below=prep.follow_below
+        prep.space,
+        prep.index,
+        prep.feats,
+        block[0],
+        block[1],
+        follow_below=prep.follow_below,
+        focus_index=prep.focus_index,
     )
 
 

@@ -789,6 +789,7 @@ def index_candidates(
     params: Params,
     reference: Motion,
     map_blocks: MapBlocks | None = None,
+    focus: Sequence[bool] | None = None,
 ) -> Candidates:
     """Candidates by the index from per-clip tracks and features (see compute_candidates)."""
     height = ops.height(reference)
@@ -807,6 +808,7 @@ def index_candidates(
         margin=params.margin,
         levels=QUANTILE_LEVELS,
         follow=follow,
+        focus=focus,
     )
     blocks = prep.blocks()
     if map_blocks is None:
