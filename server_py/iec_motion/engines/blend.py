@@ -173,6 +173,7 @@ class Joiner:
         self._root_q = [q[:, self.root] for q in self._q]
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
         self._blocks: dict[tuple[int, int], _Block] = {}
+        self._clouds: dict[int, np.ndarray] = {}
 
     # ---------------------------------------------------------- transitions
 
@@ -196,6 +197,14 @@ class Joiner:
         for a, b in self._table.edge_distance:
             self.block(a, b)
 
+    def _cloud(self, c: int) -> np.ndarray:
+        """The point-cloud joints' positions of clip c (computed once: the seam screen
+        aligns thousands of blends in a large library)."""
+        got = self._clouds.get(c)
+        if got is None:
+            got = self._clouds[c] = self.clips[c].positions()[:, self.joints]
+        return got
+
     def block_at(self, ca: int, i: int, cb: int, j: int) -> _Block:
         """The blend leaving clip ca at frame i into clip cb at frame j."""
         f = self.blend_frames
@@ -211,9 +220,7 @@ class Joiner:
         ta, tb = wa.local_translations(), wb.local_translations()
         if self.alignment == "point_cloud":
             step = FloorTransform(
-                *optimal_floor_transform(
-                    wa.positions()[:, self.joints], wb.positions()[:, self.joints]
-                )
+                *optimal_floor_transform(self._cloud(ca)[i : i + f], self._cloud(cb)[j : j + f])
             )
         else:
             ha = heading(qa[0, self.root])
