@@ -27,7 +27,7 @@ from ..progress import Progress
 
 log = logging.getLogger("iec_motion.service")
 
-__all__ = ["Preparer", "Unavailable"]
+__all__ = ["TablePreparer", "Unavailable"]
 
 #: The build process runs at this niceness, so that serving keeps the CPU it needs.
 BUILD_NICE = 10
@@ -90,7 +90,7 @@ def _family(o: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
 
 
-class Preparer:
+class TablePreparer:
     """Builds generate tables in a worker process and tracks their progress."""
 
     def __init__(self, library: Any, progress: Progress | None = None) -> None:

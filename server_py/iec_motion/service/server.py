@@ -34,7 +34,8 @@ from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .errors import ClientError, unary
-from .preparation import Preparer, Unavailable
+from .preparation import TablePreparer, Unavailable
+from .prepare import Preparer
 from .sessions import (
     Loaded,
     NotFoundError,
@@ -74,7 +75,7 @@ class ServerConfig:
     tls_key: Path | None = None
     motion_limits: limits.MotionLimits = field(default_factory=limits.MotionLimits)
     max_sessions: int = 1000
-    max_sessions_per_client: int = 100
+    max_sessions_per_client: int = 250
     session_idle_days: float = 30.0
     cache_sessions: int = 128
     max_streams: int = 256
@@ -126,6 +127,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         tokens: Tokens,
         pool: WorkerPool,
         gate: StreamGate,
+        preparer: Preparer,
     ) -> None:
         self.library = library
         self.sessions = sessions
@@ -133,6 +135,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self.tokens = tokens
         self.pool = pool
         self.gate = gate
+        self.preparer = preparer
         self._lock = asyncio.Lock()
 
     def _info(self, entry: Entry, caller: Caller) -> pb.MotionInfo:
@@ -205,9 +208,16 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             await self.pool.run(uploads.parse_upload, data, name, self.config.motion_limits)
         )
         async with self._lock:
+            known = set(self.library.ids)
             entry = await self.sessions.run(
                 self.library.add_parsed, name, data, motion, flags, caller.identity
             )
+        if entry.id not in known:
+            self.preparer.library_changed()
+            if self.tables is not None:
+                # A large default table is rebuilt in the background (its unchanged
+                # clips' minima are kept); sessions use the last one meanwhile.
+                await self.sessions.run(self.tables.start_default)
         return self._info(entry, caller)
 
     @unary
@@ -235,17 +245,18 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
         entry = self._visible(request.motion_id)
-        text = await self.sessions.run(bvh.dumps, entry.motion)
+        text = await self.sessions.run(bvh.export_text, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
     # Set by start(): the background table builder (service/preparation.py).
-    preparer: Preparer | None = None
+    # Set by start(): the background table builder (service/preparation.py).
+    tables: TablePreparer | None = None
 
     @unary
     async def GetLibraryStatus(
         self, request: pb.GetLibraryStatusRequest, context: grpc.aio.ServicerContext
     ) -> pb.LibraryStatus:
-        tasks, ready = self.preparer.status() if self.preparer is not None else ([], True)
+        tasks, ready = self.tables.status() if self.tables is not None else ([], True)
         return pb.LibraryStatus(
             motion_count=len(self.library),
             tasks=[
@@ -260,6 +271,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
 
 async def collect_uploads(sessions: Sessions, library: Library) -> None:
     """Delete removed uploads no stored session refers to (their bytes, their cache)."""
+    if not library.removed:
+        return  # the common case: no store scan
     referenced = await sessions.run(sessions.referenced_motions)
     gone = await sessions.run(library.collect, referenced)
     if gone:
@@ -329,15 +342,21 @@ def _check_ref(session_id: str, secret: str) -> None:
 
 
 class SessionServicer(rpc.SessionServiceServicer):
-    preparer: Preparer | None = None  # set by start()
+    tables: TablePreparer | None = None  # set by start()
 
     def __init__(
-        self, sessions: Sessions, library: Library, tokens: Tokens, gate: StreamGate
+        self,
+        sessions: Sessions,
+        library: Library,
+        tokens: Tokens,
+        gate: StreamGate,
+        preparer: Preparer,
     ) -> None:
         self.sessions = sessions
         self.library = library
         self.tokens = tokens
         self.gate = gate
+        self.preparer = preparer
 
     async def _state(self, loaded: Loaded) -> pb.SessionState:
         labels = await self.sessions.labels(loaded, loaded.engine.evolution.current)
@@ -366,15 +385,17 @@ class SessionServicer(rpc.SessionServiceServicer):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
-        if kind == "generate" and self.preparer is not None:
-            # Only a table already built: building runs in the preparer's process.
+        if kind == "generate" and self.tables is not None:
+            # Only a table already built: building runs in the table preparer's process.
             try:
-                options, pending = await self.sessions.run(self.preparer.ready_options, options)
+                options, pending = await self.sessions.run(self.tables.ready_options, options)
             except Unavailable as exc:
                 raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
             if pending is not None:
                 await asyncio.wrap_future(pending)
         seed = request.seed if request.HasField("seed") else None
+        if kind == "retrieve":
+            await self.preparer.ready()  # its index is being built in a worker
         caller = self.tokens.caller(context)
         loaded, secret = await self.sessions.create(
             kind, options, overrides, seed, owner=caller.identity
@@ -513,7 +534,7 @@ class Running:
     store: Store
     pool: WorkerPool
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
-    preparer: Preparer | None = None
+    tables: TablePreparer | None = None
 
     async def stop(self, grace: float | None = 1.0) -> None:
         for task in self.tasks:
@@ -521,8 +542,8 @@ class Running:
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace)
         self.pool.close()
-        if self.preparer is not None:
-            self.preparer.close()
+        if self.tables is not None:
+            self.tables.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
         self.store.close()
 
@@ -632,6 +653,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     pool = WorkerPool(workers=config.upload_workers)
     tokens = Tokens(config.tokens, config.admin_tokens)
     gate = StreamGate(config.max_streams, config.max_streams_per_client, config.stream_idle_s)
+    preparer = Preparer(library, pool)
     limit = config.max_upload_bytes + MiB  # room for the other fields of the request
     options = [
         ("grpc.max_receive_message_length", limit),
@@ -646,10 +668,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         ("grpc.http2.max_pings_without_data", 0),
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
-    preparer = Preparer(library)
-    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate)
-    session_servicer = SessionServicer(sessions, library, tokens, gate)
-    library_servicer.preparer = session_servicer.preparer = preparer
+    tables = TablePreparer(library)
+    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, preparer)
+    session_servicer = SessionServicer(sessions, library, tokens, gate, preparer)
+    library_servicer.tables = session_servicer.tables = tables
     rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
     rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()
@@ -684,10 +706,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     await server.start()
     await pool.warm()
     running = Running(server, port, sessions, health_servicer, executor, store, pool)
-    running.preparer = preparer
+    running.tables = tables
     # The default generate table: loaded if prepared (iec-motion index), else built in
     # the background while the server already answers.
-    await loop.run_in_executor(executor, preparer.start_default)
+    await loop.run_in_executor(executor, tables.start_default)
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)
