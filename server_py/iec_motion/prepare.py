@@ -315,20 +315,17 @@ def index_candidates(
         for b in blocks:
             yield done[b]
 
-    with progress.task("candidates"):
-        if covered and not any(focus):
-            # Every pair searched before: no search at all (the quantiles are sampled).
-            space = ti.SearchSpace.of(
-                tracks, params.window, min_gap=params.margin, margin=params.margin
-            )
-            e = np.zeros(0, dtype=np.int64)
-            new = tr.Candidates(
-                e, e, e, e, np.zeros(0), ti.sample_quantiles(space, tr.QUANTILE_LEVELS)
-            )
-        else:
-            new = tr.index_candidates(
-                tracks, feats, params, clips[0], counted, focus if covered else None
-            )
+    if covered and not any(focus):
+        # Every pair searched before: no search at all (the quantiles are sampled).
+        space = ti.SearchSpace.of(
+            tracks, params.window, min_gap=params.margin, margin=params.margin
+        )
+        e = np.zeros(0, dtype=np.int64)
+        new = tr.Candidates(e, e, e, e, np.zeros(0), ti.sample_quantiles(space, tr.QUANTILE_LEVELS))
+    else:
+        new = tr.index_candidates(
+            tracks, feats, params, clips[0], counted, focus if covered else None
+        )
     if store is None:
         return new
     store.add(hashes, focus, new)
