@@ -8,6 +8,7 @@ import uuid
 from pathlib import Path
 
 import grpc
+import numpy as np
 import pytest
 from service_harness import MOCAP, Client, Server, pb, status_of
 
@@ -247,3 +248,36 @@ def test_a_rate_past_its_deadline_is_safe_to_retry(tmp_path: Path) -> None:
         assert state.current_generation_id == reply.generation_id
         assert len(state.generations) == 2
         c.close()
+
+
+def test_an_upload_does_not_change_others_default_sessions(tmp_path: Path) -> None:
+    """Generate's default clips are the server's library: a compatible upload (here a
+    copy of a library walk, 4x longer) no longer joins everyone's new sessions, which
+    rebuilt the transition tables for all (184 s for a 16 MB upload)."""
+    walk = bvh.load(WALK)
+    longer = bvh.dumps(walk.with_values(np.tile(walk.values, (4, 1)))).encode()
+    with Server(tmp_path) as s:
+        c = Client(s.address)
+        before = c.create(pb.ENGINE_GENERATE, seed=1).session.generate.motion_ids
+        info = upload(c, "long_walk", longer)
+        after = c.create(pb.ENGINE_GENERATE, seed=1).session.generate.motion_ids
+        assert list(after) == list(before) and info.id not in after
+        c.close()
+
+
+def test_uploads_per_client_are_bounded(tmp_path: Path) -> None:
+    walk = bvh.load(WALK)
+    with Server(tmp_path, *tokens("--max-uploads-per-client", "2")) as s:
+        alice, bob = Client(s.address, ALICE), Client(s.address, BOB)
+        clips = [bvh.dumps(walk.slice_frames(0, 50 + i)).encode() for i in range(3)]
+        first = upload(alice, "a", clips[0])
+        upload(alice, "b", clips[1])
+        code = status_of(lambda: upload(alice, "c", clips[2]))
+        assert code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        upload(bob, "c", clips[2])  # another client is not affected
+        alice.library.RemoveMotion(
+            pb.RemoveMotionRequest(motion_id=first.id), metadata=alice.metadata
+        )
+        upload(alice, "c", clips[2])
+        alice.close()
+        bob.close()

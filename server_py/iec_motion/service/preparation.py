@@ -23,6 +23,7 @@ from typing import Any
 from .. import prepare
 from ..engines import transitions as tr
 from ..engines.generate import resolve_generate_options
+from ..engines.transitions import default_motion_ids
 from ..progress import Progress
 
 log = logging.getLogger("iec_motion.service")
@@ -112,14 +113,15 @@ class TablePreparer:
     # -------------------------------------------------------------- asking
 
     def ready_options(
-        self, options: Mapping[str, Any]
+        self, options: Mapping[str, Any], named: bool | None = None
     ) -> tuple[dict[str, Any], Future[str] | None]:
         """The options to create a generate session with, and a build to await first
         (None: the table is on disk), or Unavailable. Cheap (hashes, a file check):
         call it on the executor; the build itself runs in the worker process. A small
         table (a few minutes of motion: a second or two) is worth awaiting; a large one
         is not: the session then takes the last complete table of the same options
-        (default clips only), or the caller is told to come back."""
+        if the request named no clips (`named`; default: options has no motion_ids),
+        or the caller is told to come back."""
         o = resolve_generate_options(self.library, options)
         key = prepare.table_key(self.library, o)
         family = _family(o)
@@ -130,7 +132,9 @@ class TablePreparer:
         if _windows(self.library, o) <= self.small:
             return dict(options), fut
         last = self._last.get(family)
-        if options.get("motion_ids") is None and last and all(i in self.library for i in last):
+        if named is None:
+            named = options.get("motion_ids") is not None
+        if not named and last and all(i in self.library for i in last):
             stand_in = prepare.table_key(self.library, dict(o, motion_ids=last))
             if prepare.table_path(self.library, stand_in).is_file():
                 return {**dict(options), "motion_ids": last}, None
@@ -165,11 +169,13 @@ class TablePreparer:
             fut.add_done_callback(lambda f: self._done(key, family, ids, f))
             return fut
 
-    def start_default(self) -> None:
-        """Start preparing the default generate table (all defaults) in the background
-        if it is large and not on disk (a small one is built when first asked for)."""
+    def start_default(self, clips: Any = None) -> None:
+        """Start preparing the default generate table (all defaults; the largest group of
+        `clips`, a library-like view, default: the library) in the background if it is
+        large and not on disk (a small one is built when first asked for)."""
         try:
-            o = resolve_generate_options(self.library, {})
+            ids = default_motion_ids(clips if clips is not None else self.library)
+            o = resolve_generate_options(self.library, {"motion_ids": ids})
         except ValueError as exc:  # e.g. an empty library: nothing to prepare
             self.progress.fail(TASK, str(exc))
             return
