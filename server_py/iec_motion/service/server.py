@@ -35,7 +35,8 @@ from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
-from .errors import unary
+from .errors import ClientError, unary
+from .preparation import TablePreparer, Unavailable
 from .prepare import Preparer
 from .sessions import (
     Loaded,
@@ -261,6 +262,26 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         text = await self.sessions.run(bvh.export_text, entry.motion)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
+    # Set by start(): the background table builder (service/preparation.py).
+    # Set by start(): the background table builder (service/preparation.py).
+    tables: TablePreparer | None = None
+
+    @unary
+    async def GetLibraryStatus(
+        self, request: pb.GetLibraryStatusRequest, context: grpc.aio.ServicerContext
+    ) -> pb.LibraryStatus:
+        tasks, ready = self.tables.status() if self.tables is not None else ([], True)
+        return pb.LibraryStatus(
+            motion_count=len(self.library),
+            tasks=[
+                pb.PreparationTask(
+                    name=t.name, done=t.done, total=t.total, ready=t.ready, message=t.message
+                )
+                for t in tasks
+            ],
+            ready=ready,
+        )
+
 
 async def collect_uploads(sessions: Sessions, library: Library) -> None:
     """Delete removed uploads no stored session refers to (their bytes, their cache)."""
@@ -345,6 +366,8 @@ def _check_ref(session_id: str, secret: str) -> None:
 
 
 class SessionServicer(rpc.SessionServiceServicer):
+    tables: TablePreparer | None = None  # set by start()
+
     def __init__(
         self,
         sessions: Sessions,
@@ -386,10 +409,21 @@ class SessionServicer(rpc.SessionServiceServicer):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
+        named = bool(options.get("motion_ids"))
         if kind == "generate" and not options.get("motion_ids"):
             own = _LibraryOnly(self.library)
             if own.entries:
                 options["motion_ids"] = await self.sessions.run(default_motion_ids, own)
+        if kind == "generate" and self.tables is not None:
+            # Only a table already built: building runs in the table preparer's process.
+            try:
+                options, pending = await self.sessions.run(
+                    self.tables.ready_options, options, named
+                )
+            except Unavailable as exc:
+                raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
+            if pending is not None:
+                await asyncio.wrap_future(pending)
         seed = request.seed if request.HasField("seed") else None
         if kind == "retrieve":
             await self.preparer.ready()  # its index is being built in a worker
@@ -531,6 +565,7 @@ class Running:
     store: Store
     pool: WorkerPool
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    tables: TablePreparer | None = None
 
     async def stop(self, grace: float | None = 1.0) -> None:
         for task in self.tasks:
@@ -538,6 +573,8 @@ class Running:
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace)
         self.pool.close()
+        if self.tables is not None:
+            self.tables.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
         self.store.close()
 
@@ -670,12 +707,12 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         ("grpc.http2.max_pings_without_data", 0),
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
-    rpc.add_LibraryServiceServicer_to_server(
-        LibraryServicer(library, sessions, config, tokens, pool, gate, preparer), server
-    )
-    rpc.add_SessionServiceServicer_to_server(
-        SessionServicer(sessions, library, tokens, gate, preparer), server
-    )
+    tables = TablePreparer(library)
+    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, preparer)
+    session_servicer = SessionServicer(sessions, library, tokens, gate, preparer)
+    library_servicer.tables = session_servicer.tables = tables
+    rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
+    rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     names = [
@@ -707,9 +744,14 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         )
     await server.start()
     running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    running.tables = tables
     # Warm the worker in the background: serving starts now, the first upload finds
     # numpy imported.
     running.tasks.append(asyncio.create_task(pool.warm()))
+    # The default generate table (the server's own clips): loaded if prepared
+    # (iec-motion index), else a large one is built in the background while the server
+    # already answers.
+    await loop.run_in_executor(executor, tables.start_default, _LibraryOnly(library))
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)

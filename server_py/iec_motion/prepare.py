@@ -1,0 +1,505 @@
+"""Preparing a library's transition tables: work units, caches, worker pools.
+
+A generate table is built from three kinds of work (docs/generate.md):
+
+1. per clip: the clip on the group's reference skeleton, its coarse joint track and its
+   window features, cached on disk per (clip content, reference content, sampling);
+   an upload only adds its own;
+2. per query block of windows (engines/transition_index.py): pure functions of the
+   prepared search, run here, in worker processes (`process_map`) or on a Dask cluster
+   (`dask_map`), with the same result;
+3. per table: cutting the clips and judging the seams, then the table itself is cached
+   per (clip contents, options), so that a server on a prepared folder only loads it.
+
+`generate_table` is the one entry point: the engine calls it (in the request path
+only when the table is cached), `iec-motion index` and the server's background builder
+(service/preparation.py) call it in worker processes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import cache
+from .engines import transition_index as ti
+from .engines import transitions as tr
+from .engines.blend import SeamScreen
+from .motion import Motion
+from .progress import Progress
+
+__all__ = [
+    "FEATURES_VERSION",
+    "LibraryView",
+    "dask_map",
+    "generate_table",
+    "load_table",
+    "prepare_library",
+    "process_map",
+    "table_key",
+    "table_path",
+]
+
+#: Bump when the per-clip features or the cached table's layout change.
+FEATURES_VERSION = 1
+TABLE_FORMAT = 1
+TABLE_OPTIONS = (
+    "metric",
+    "blend_frames",
+    "threshold",
+    "seam_limit",
+    "alignment",
+    "pair_transitions",
+    "pair_threshold",
+)
+
+Map = Callable[[ti.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]]
+
+
+# ------------------------------------------------------------------ a picklable library
+
+
+class LibraryView:
+    """What table building reads of a Library (ids, contents, motions, cache folder),
+    small enough to send to a worker process: only the clips a table uses."""
+
+    def __init__(self, library: Any, ids: Sequence[str]) -> None:
+        self.cache_dir = Path(library.cache_dir)
+        self.use_cache = bool(getattr(library, "use_cache", True))
+        self._entries = {cid: library.get(cid) for cid in ids}
+
+    def get(self, cid: str) -> Any:
+        try:
+            return self._entries[cid]
+        except KeyError:
+            raise KeyError(f"no motion {cid!r} in the library") from None
+
+    def __contains__(self, cid: object) -> bool:
+        return cid in self._entries
+
+
+# ------------------------------------------------------------------ keys and paths
+
+
+def table_key(library: Any, o: Mapping[str, Any], search: str = "auto") -> str:
+    """The cache key of a generate table: clip ids and contents, the table options."""
+    h = hashlib.sha256(f"table-v{TABLE_FORMAT}-{tr.TABLE_VERSION}-{search}".encode())
+    h.update(json.dumps({k: o[k] for k in TABLE_OPTIONS}, sort_keys=True).encode())
+    for cid in o["motion_ids"]:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return h.hexdigest()[:32]
+
+
+def table_path(library: Any, key: str) -> Path:
+    return Path(library.cache_dir) / "tables" / f"{key}.npz"
+
+
+# ------------------------------------------------------------------ per clip
+
+
+def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
+    h = hashlib.sha256(
+        f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}".encode()
+        + library.get(cid).content_hash.encode()
+        + b"\0"
+        + library.get(ref_id).content_hash.encode()
+    )
+    return Path(library.cache_dir) / "features" / f"{h.hexdigest()[:32]}.npz"
+
+
+def clip_unit(
+    library: Any, cid: str, ref_id: str, motion: Motion, params: tr.Params
+) -> tuple[np.ndarray, np.ndarray]:
+    """(coarse track, window features) of one clip on the reference, cached."""
+    path = _clip_path(library, cid, ref_id, params)
+    use = bool(getattr(library, "use_cache", True))
+    got = cache.load_npz(path) if use else None
+    if got is not None and "track" in got[1] and "features" in got[1]:
+        return got[1]["track"], got[1]["features"]
+    reference = library.get(ref_id).motion
+    track = np.ascontiguousarray(tr.tracks_for([motion], "point_cloud", params.stride)[0])
+    feats = tr.clip_features(motion, track, reference, params)
+    if use:
+        cache.save_npz(path, track=track, features=feats)
+    return track, feats
+
+
+def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
+    """Where one search's block results are kept (keyed by every clip it searches)."""
+    h = hashlib.sha256(
+        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}-"
+        f"{''.join('1' if f else '0' for f in focus)}".encode()
+    )
+    for cid in ids:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return Path(library.cache_dir) / "blocks" / h.hexdigest()[:32]
+
+
+# ------------------------------------------------------------------ the table file
+
+
+def save_table(path: Path, table: tr.TransitionTable) -> None:
+    edges = np.array(list(table.edge_distance), dtype=np.int64).reshape(-1, 2)
+    header = {
+        "clip_ids": table.clip_ids,
+        "threshold": table.threshold,
+        "metric": table.metric,
+        "window": table.window,
+        "stride": table.stride,
+        "blend_frames": table.blend_frames,
+        "frame_time": table.frame_time,
+        "meta": table.meta,
+    }
+    cache.save_npz(
+        path,
+        header,
+        clip_frames=table.clip_frames,
+        seg_clip=table.seg_clip,
+        seg_start=table.seg_start,
+        seg_stop=table.seg_stop,
+        edges=edges,
+        edge_distance=np.array(list(table.edge_distance.values()), dtype=np.float64),
+    )
+
+
+def load_table(path: Path) -> tr.TransitionTable | None:
+    """A cached table, or None (missing or damaged: a miss)."""
+    got = cache.load_npz(path)
+    if got is None:
+        return None
+    head, z = got
+    try:
+        seg_clip, seg_start, seg_stop = z["seg_clip"], z["seg_start"], z["seg_stop"]
+        n = len(seg_clip)
+        follows = np.zeros((n, n), dtype=bool)
+        cont = (seg_clip[:-1] == seg_clip[1:]) & (seg_stop[:-1] == seg_start[1:])
+        idx = np.flatnonzero(cont)
+        follows[idx, idx + 1] = True
+        edges = {
+            (int(a), int(b)): float(d)
+            for (a, b), d in zip(z["edges"].tolist(), z["edge_distance"].tolist(), strict=True)
+        }
+        for a, b in edges:
+            follows[a, b] = True
+        return tr.TransitionTable(
+            clip_ids=list(head["clip_ids"]),
+            clip_frames=z["clip_frames"],
+            seg_clip=seg_clip,
+            seg_start=seg_start,
+            seg_stop=seg_stop,
+            follows=follows,
+            edge_distance=edges,
+            threshold=float(head["threshold"]),
+            metric=str(head["metric"]),
+            window=int(head["window"]),
+            stride=int(head["stride"]),
+            blend_frames=int(head["blend_frames"]),
+            frame_time=float(head["frame_time"]),
+            meta=dict(head["meta"]),
+        )
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+
+
+# ------------------------------------------------------------------ the build
+
+
+def generate_table(
+    library: Any,
+    o: Mapping[str, Any],
+    *,
+    progress: Progress | None = None,
+    map_blocks: Map | None = None,
+    search: str = "auto",
+    cached_only: bool = False,
+) -> tuple[tr.TransitionTable, list[Motion]] | None:
+    """The generate table for resolved options `o` (engines/generate.py) and the clips
+    on the reference skeleton. Cached per clip contents and options; with
+    cached_only=True, None unless the table is on disk."""
+    key = table_key(library, o, search)
+    path = table_path(library, key)
+    use = bool(getattr(library, "use_cache", True))
+    table = load_table(path) if use else None
+    if table is None and cached_only:
+        return None
+    ids = list(o["motion_ids"])
+    clips = tr.reference_clips(library, ids)
+    if table is not None and table.clip_ids == ids:
+        return table, clips
+    progress = progress or Progress()
+    params = tr.Params.of(clips[0].frame_time, o["blend_frames"])
+    screen = None
+    if o["seam_limit"] > 0:
+        screen = SeamScreen(
+            clips,
+            o["blend_frames"],
+            tr.coarse_stride(clips[0].frame_time),
+            limit=o["seam_limit"],
+            alignment=o["alignment"],
+        )
+    windows = sum(-(-c.num_frames // params.stride) for c in clips)
+    cand = None
+    if tr.resolve_search(search, o["metric"], windows) == "index":
+        cand = index_candidates(library, ids, clips, params, progress, map_blocks)
+    table, clips = tr.table_for_library(
+        library,
+        ids,
+        metric=o["metric"],
+        blend_frames=o["blend_frames"],
+        threshold=o["threshold"],
+        motions=clips,
+        accept=screen,
+        pair_transitions=o["pair_transitions"],
+        pair_threshold=o["pair_threshold"],
+        search=search,
+        candidates=cand,
+    )
+    if use:
+        save_table(path, table)
+    return table, clips
+
+
+def index_candidates(
+    library: Any,
+    ids: Sequence[str],
+    clips: Sequence[Motion],
+    params: tr.Params,
+    progress: Progress,
+    map_blocks: Map | None,
+) -> tr.Candidates:
+    """The index search, incremental: per-clip units cached; the minima kept per clip
+    pair in layers (`_Store`), so that only pairs with a clip not searched before are
+    searched (an upload: its own pairs; a removal: none); query blocks run through
+    map_blocks and are kept on disk as they finish (resumable)."""
+    with progress.task("features", len(ids)):
+        units = []
+        for cid, motion in zip(ids, clips, strict=True):
+            units.append(clip_unit(library, cid, ids[0], motion, params))
+            progress.advance("features")
+    tracks = [u[0] for u in units]
+    feats = [u[1] for u in units]
+    hashes = [library.get(c).content_hash for c in ids]
+    use = bool(getattr(library, "use_cache", True))
+    store = _Store(_store_dir(library, ids[0], params)) if use else None
+    covered = store.covered(hashes) if store is not None else set()
+    if len(set(hashes)) != len(hashes):
+        covered = set()  # the same content twice: search everything
+    focus = [h not in covered for h in hashes]
+    folder = _blocks_dir(library, ids, params, focus)
+
+    def counted(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        # Each block's result is kept on disk as it comes: an interrupted build resumes
+        # with the blocks it lacks.
+        progress.start("transitions", len(blocks), "query blocks")
+        done: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+        for b in blocks:
+            got = cache.load_npz(folder / f"{b[0]}-{b[1]}.npz") if use else None
+            if got is not None and {"i", "j", "d"} <= set(got[1]):
+                done[b] = (got[1]["i"], got[1]["j"], got[1]["d"])
+                progress.advance("transitions")
+        todo = [b for b in blocks if b not in done]
+        for b, r in zip(todo, (map_blocks or local_map)(prep, todo), strict=True):
+            if use:
+                cache.save_npz(folder / f"{b[0]}-{b[1]}.npz", i=r[0], j=r[1], d=r[2])
+            done[b] = r
+            progress.advance("transitions")
+        for b in blocks:
+            yield done[b]
+
+    if covered and not any(focus):
+        # Every pair searched before: no search at all (the quantiles are sampled).
+        space = ti.SearchSpace.of(
+            tracks, params.window, min_gap=params.margin, margin=params.margin
+        )
+        e = np.zeros(0, dtype=np.int64)
+        new = tr.Candidates(e, e, e, e, np.zeros(0), ti.sample_quantiles(space, tr.QUANTILE_LEVELS))
+    else:
+        new = tr.index_candidates(
+            tracks, feats, params, clips[0], counted, focus if covered else None
+        )
+    if store is None:
+        return new
+    store.add(hashes, focus, new)
+    return store.candidates(hashes, new.quantiles)
+
+
+class _Store:
+    """Minima by clip content, in layers: each layer holds the minima of the pairs with a
+    clip it added, among the clips then present. state.json names the clips whose every
+    pair among themselves some layer holds."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        try:
+            self.state = json.loads((folder / "state.json").read_text())
+        except (OSError, ValueError):
+            self.state = {"covered": [], "layers": []}
+
+    def covered(self, hashes: Sequence[str]) -> set[str]:
+        have = set(self.state["covered"])
+        return {h for h in hashes if h in have}
+
+    def add(self, hashes: Sequence[str], focus: Sequence[bool], cand: tr.Candidates) -> None:
+        if len(cand) or any(focus):
+            name = hashlib.sha256("".join(sorted(hashes)).encode()).hexdigest()[:24]
+            h = np.array(hashes)
+            cache.save_npz(
+                self.folder / f"{name}.npz",
+                hash_a=h[cand.clip_a] if len(cand) else np.zeros(0, dtype="<U64"),
+                frame_a=cand.frame_a,
+                hash_b=h[cand.clip_b] if len(cand) else np.zeros(0, dtype="<U64"),
+                frame_b=cand.frame_b,
+                distance=cand.distance,
+            )
+            if name not in self.state["layers"]:
+                self.state["layers"].append(name)
+        if any(focus):
+            # Pairs between the new clips and clips covered before but not in this
+            # search were not searched: only this search's clips are covered now.
+            self.state["covered"] = sorted(set(hashes))
+        try:
+            cache.atomic_write(self.folder / "state.json", json.dumps(self.state).encode())
+        except OSError:
+            pass
+
+    def candidates(self, hashes: Sequence[str], quantiles: np.ndarray) -> tr.Candidates:
+        """Every layer's minima between the given clips, as clip indices."""
+        where = {h: n for n, h in enumerate(hashes)}
+        parts: list[tuple[np.ndarray, ...]] = []
+        for name in self.state["layers"]:
+            got = cache.load_npz(self.folder / f"{name}.npz")
+            if got is None:
+                continue
+            z = got[1]
+            a = np.array([where.get(x, -1) for x in z["hash_a"].tolist()], dtype=np.int64)
+            b = np.array([where.get(x, -1) for x in z["hash_b"].tolist()], dtype=np.int64)
+            keep = (a >= 0) & (b >= 0)
+            parts.append(
+                (a[keep], z["frame_a"][keep], b[keep], z["frame_b"][keep], z["distance"][keep])
+            )
+        if not parts:
+            e = np.zeros(0, dtype=np.int64)
+            return tr.Candidates(e, e, e, e, np.zeros(0), quantiles)
+        cat = [np.concatenate([p[k] for p in parts]) for k in range(5)]
+        key = np.stack(cat[:4], axis=1)
+        _, first = np.unique(key, axis=0, return_index=True)
+        first = np.sort(first)
+        return tr.Candidates(
+            cat[0][first].astype(np.int64),
+            cat[1][first].astype(np.int64),
+            cat[2][first].astype(np.int64),
+            cat[3][first].astype(np.int64),
+            cat[4][first].astype(np.float64),
+            quantiles,
+        )
+
+
+def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
+    h = hashlib.sha256(
+        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
+        + library.get(ref_id).content_hash.encode()
+    )
+    return Path(library.cache_dir) / "candidates" / h.hexdigest()[:32]
+
+
+# ------------------------------------------------------------------ a whole library
+
+
+def prepare_library(
+    library: Any,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: Progress | None = None,
+) -> tr.TransitionTable:
+    """Everything a server needs of a library for Generate with default options (the
+    motions are parsed and cached by Library itself): the default table, its per-clip
+    units and query blocks cached, so that `serve` on the folder starts at once."""
+    from .engines.generate import resolve_generate_options
+
+    progress = progress or Progress()
+    o = resolve_generate_options(library, {})
+    client = None
+    if scheduler is not None:
+        from distributed import Client
+
+        client = Client(scheduler)
+        map_blocks = dask_map(client)
+    else:
+        map_blocks = process_map(workers)
+    try:
+        built = generate_table(library, o, progress=progress, map_blocks=map_blocks)
+    finally:
+        if client is not None:
+            client.close()
+    assert built is not None
+    return built[0]
+
+
+# ------------------------------------------------------------------ where blocks run
+
+
+def local_map(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+    for b in blocks:
+        yield ti.run_block(prep, b)
+
+
+_WORKER_PREP: ti.Prepared | None = None
+
+
+def _init_worker(prep: ti.Prepared, nice: int) -> None:
+    global _WORKER_PREP
+    _WORKER_PREP = prep
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def _worker_block(block: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    assert _WORKER_PREP is not None
+    return ti.run_block(_WORKER_PREP, block)
+
+
+def process_map(workers: int, nice: int = 0) -> Map:
+    """Query blocks on `workers` worker processes (spawned: safe beside threads); the
+    prepared search is sent to each worker once."""
+
+    def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        if workers <= 1:
+            yield from local_map(prep, blocks)
+            return
+        with ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(prep, nice),
+        ) as pool:
+            yield from pool.map(_worker_block, blocks)
+
+    return run
+
+
+def dask_map(client: Any) -> Map:
+    """Query blocks as Dask tasks on a distributed.Client's cluster: the prepared
+    search is scattered to the workers once, each block is one task."""
+
+    def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
+        [shared] = client.scatter([prep], broadcast=True)
+        futures = client.map(ti.run_block, [shared] * len(blocks), blocks, pure=True)
+        # In block order, whatever order they finish in.
+        for fut in futures:
+            yield fut.result()
+
+    return run
