@@ -202,7 +202,7 @@ def rate_during_build(folder: Path, work: Path) -> None:
     from iec_motion.proto import iec_motion_pb2 as pb
 
     env = {"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}
-    with Server(work / "serve", "--library", str(folder), env=env).start() as server:
+    with Server(work / "serve", "--library", str(folder), env=env) as server:
         c = Client(server.address)
         # The server starts building the default table at once: wait for it, then time
         # an idle server.
@@ -212,7 +212,7 @@ def rate_during_build(folder: Path, work: Path) -> None:
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
         idle = _rate_latencies(c, s, 60)
     # A fresh cache: the next server builds again, while we rate.
-    with Server(work / "serve2", "--library", str(folder), env=env).start() as server:
+    with Server(work / "serve2", "--library", str(folder), env=env) as server:
         c = Client(server.address)
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
         busy: list[float] = []
