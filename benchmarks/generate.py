@@ -171,26 +171,32 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
         big_build(work, ids, lib, args.big_frames)
 
 
-def _rate_latencies(c: Any, session: Any, n: int) -> list[float]:
-    from iec_motion.proto import iec_motion_pb2 as pb
+class _Rater:
+    """Rates one session's generations in turn, timing each Rate."""
 
-    out = []
-    gen = session.session.generations[0]
-    gid, count = gen.generation_id, gen.candidate_count
-    rng = np.random.default_rng(0)
-    for _ in range(n):
-        t0 = time.perf_counter()
-        info = c.sessions.Rate(
-            pb.RateRequest(
-                session_id=session.session.session_id,
-                secret=session.secret,
-                generation_id=gid,
-                scores=[int(x) for x in rng.integers(1, 6, count)],
+    def __init__(self, c: Any, session: Any) -> None:
+        gen = session.session.generations[0]
+        self.c, self.session = c, session
+        self.gid, self.count = gen.generation_id, gen.candidate_count
+        self.rng = np.random.default_rng(0)
+
+    def times(self, n: int) -> list[float]:
+        from iec_motion.proto import iec_motion_pb2 as pb
+
+        out = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            info = self.c.sessions.Rate(
+                pb.RateRequest(
+                    session_id=self.session.session.session_id,
+                    secret=self.session.secret,
+                    generation_id=self.gid,
+                    scores=[int(x) for x in self.rng.integers(1, 6, self.count)],
+                )
             )
-        )
-        out.append(time.perf_counter() - t0)
-        gid, count = info.generation_id, info.candidate_count
-    return out
+            out.append(time.perf_counter() - t0)
+            self.gid, self.count = info.generation_id, info.candidate_count
+        return out
 
 
 def rate_during_build(folder: Path, work: Path) -> None:
@@ -210,15 +216,16 @@ def rate_during_build(folder: Path, work: Path) -> None:
             time.sleep(0.5)
         edit = pb.EditOptions(motion_id=sorted(x.name for x in folder.glob("*.bvh"))[0][:-4])
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
-        idle = _rate_latencies(c, s, 60)
+        idle = _Rater(c, s).times(60)
     # A fresh cache: the next server builds again, while we rate.
     with Server(work / "serve2", "--library", str(folder), env=env) as server:
         c = Client(server.address)
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
         busy: list[float] = []
+        rater = _Rater(c, s)
         building = True
         while building and len(busy) < 2000:
-            busy += _rate_latencies(c, s, 10)
+            busy += rater.times(10)
             building = not c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready
         try:
             c.create(pb.ENGINE_GENERATE, seed=1)
