@@ -263,7 +263,6 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
     # Set by start(): the background table builder (service/preparation.py).
-    # Set by start(): the background table builder (service/preparation.py).
     tables: TablePreparer | None = None
 
     @unary
