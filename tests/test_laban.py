@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mocap import FILES, ISSUE_10, MANIFEST, MOCAP, rel
+from mocap import FILES, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh, ops
 from iec_motion.engines import laban
@@ -303,15 +303,7 @@ def test_every_file_is_checked() -> None:
     assert len(ALL_FILES) == len(MANIFEST) == 22
 
 
-@pytest.mark.parametrize(
-    "rel",
-    [
-        pytest.param(r, marks=pytest.mark.xfail(strict=True, reason=ISSUE_10))
-        if r.startswith(("quirks/lying/", "quirks/zero-offsets/"))
-        else r
-        for r in ALL_FILES
-    ],
-)
+@pytest.mark.parametrize("rel", ALL_FILES)
 def test_end_nodes_on_real_skeletons(rel: str, raw_motions: dict[str, Motion]) -> None:
     m = raw_motions[rel]  # as the file has it: the FAIR rig is still Z-up here
     nodes = laban.end_nodes(m)
@@ -358,7 +350,6 @@ def shared_index(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], n
     return ids, sims
 
 
-@pytest.mark.xfail(strict=True, reason=ISSUE_10)
 def test_retrieve_skips_no_file(tmp_path: Path) -> None:
     ids, _, skipped = _index(MOCAP, tmp_path)
     assert skipped == [] and len(ids) == len(ALL_FILES)

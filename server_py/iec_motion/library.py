@@ -14,8 +14,17 @@ sessions made from it keep working, after a restart too; `collect` deletes remov
 that no session refers to (blob and parsed cache).
 
 Each entry's motion is preprocessed the way the engines want it: the synthetic T-pose
-frame 0 of the CMU MotionBuilder conversions dropped, and Z-up skeletons turned Y-up.
-Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert).
+frame 0 of the CMU MotionBuilder conversions dropped, and turned Y-up. Its skeleton facts
+(up axis, standing height, unit: skeleton.analyse, from the animation) are read first;
+a folder may state its unit and up axis in a small TOML file (`iec-motion.toml` or
+`library.toml`, the nearest one above a file within the library wins):
+
+    unit = "cm"        # m, cm, mm, inch, cmu; or metres_per_unit = 0.01
+    up_axis = "+Z"     # +X -X +Y -Y +Z -Z
+
+Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert). Motions
+of one skeleton form a group (skeleton.compatible); every entry says which engines can
+use it and, where one cannot, why (Entry.engines).
 
 Parsed, preprocessed motions are cached on disk as .npz keyed by the SHA-256 of the file
 bytes (plus the preprocessing version), so a restart reads no BVH text at all.
@@ -27,20 +36,24 @@ import hashlib
 import json
 import os
 import re
+import tomllib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from . import bvh, cache, ops
+from . import bvh, cache, ops, skeleton
 from .motion import Motion
 
 __all__ = [
     "DEFAULT_DATA_DIR",
+    "ENGINES",
+    "SETTINGS_NAMES",
     "Entry",
     "Library",
     "LoadError",
     "default_cache_dir",
+    "read_settings",
     "preprocess",
 ]
 
@@ -49,7 +62,10 @@ MANIFEST_NAME = "manifest.json"
 INDEX_NAME = "index.json"
 UPLOAD_PREFIX = "uploads/"
 #: Bump when preprocessing changes, so old cache files are not reused.
-PREPROCESS_VERSION = 1
+PREPROCESS_VERSION = 3
+#: A folder's statement of its unit and up axis (the first name found wins).
+SETTINGS_NAMES = ("iec-motion.toml", "library.toml")
+ENGINES = ("generate", "edit", "retrieve")
 
 
 def default_cache_dir() -> Path:
@@ -90,7 +106,10 @@ class Entry:
     licence: str = ""
     provenance: str = ""
     tpose_dropped: bool = False
-    original_up_axis: str = "y"
+    original_up_axis: str = "+Y"
+    facts: skeleton.Facts | None = None  # as read from the file (its own up axis)
+    skeleton_group: str = ""  # the id of the group's first entry
+    engines: dict[str, str] = field(default_factory=dict)  # engine -> "" or why not
     owner: str = ""  # uploads: the identity of the client that uploaded it
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -128,6 +147,11 @@ class Entry:
             "provenance": self.provenance,
             "tpose_dropped": self.tpose_dropped,
             "original_up_axis": self.original_up_axis,
+            "standing_height": self.facts.standing_height_m if self.facts else 0.0,
+            "unit": self.facts.unit if self.facts else "",
+            "units_reason": self.facts.reason if self.facts else "",
+            "skeleton_group": self.skeleton_group,
+            "engines": dict(self.engines),
         }
 
 
@@ -153,12 +177,14 @@ class Library:
         if not self.folder.is_dir():
             raise ValueError(f"motion library folder {str(self.folder)!r} does not exist")
         manifest = _read_manifest(self.folder)
+        self._settings: dict[Path, skeleton.Stated] = {}
         for path in _bvh_files(self.folder):
             entry_id = _relative_id(path, self.folder)
             self._load(entry_id, path, "library", manifest.get(entry_id, {}))
         self._uploads = self._read_index()
         if self.uploads_dir is not None and self.uploads_dir.is_dir():
             self._load_uploads()
+        self._group()
 
     @classmethod
     def default(
@@ -239,12 +265,13 @@ class Library:
             record = {"hash": digest, "name": slug, "owner": owner, "removed": False}
             self._uploads[entry_id] = record
             self._write_index()
-        key = f"{digest}-p{PREPROCESS_VERSION}-tNone"
+        key = _cache_key(digest, None, skeleton.Stated())
         self._write_cache(key, motion.with_values(motion.values, name=slug), flags)
         entry = self._make_entry(entry_id, blob, motion, digest, "upload", {}, flags, slug)
         entry.owner = str(record.get("owner", ""))
         self._entries[entry_id] = entry
         self._hidden.discard(entry_id)
+        self._group_one(entry)
         return entry
 
     def remove(self, entry_id: str) -> None:
@@ -255,6 +282,7 @@ class Library:
             raise KeyError(f"no motion {entry_id!r} in the library (already removed)")
         if entry.source != "upload":
             del self._entries[entry_id]
+            self._group()
             return
         record = self._uploads.get(entry_id)
         if record is None:  # an upload stored by an older server: its own file
@@ -291,6 +319,7 @@ class Library:
                         path.unlink(missing_ok=True)
         if gone:
             self._write_index()
+            self._group()
         return gone
 
     @property
@@ -352,6 +381,44 @@ class Library:
                 self._hidden.add(entry_id)
             self._load(entry_id, path, "upload", {})
 
+    # ---------------------------------------------------------------- skeletons
+
+    def skeleton_groups(self) -> list[list[str]]:
+        """Entry ids by skeleton (skeleton.compatible), each group in library order,
+        groups in the order of their first entry."""
+        out: dict[str, list[str]] = {}
+        for entry in self.entries:
+            out.setdefault(entry.skeleton_group, []).append(entry.id)
+        return list(out.values())
+
+    def _group(self) -> None:
+        """Every entry's skeleton group and engine support (removed uploads in use too)."""
+        entries = list(self._entries.values())
+        for members in skeleton.groups([e.motion for e in entries]):
+            head = entries[members[0]].id
+            for i in members:
+                entries[i].skeleton_group = head
+        for entry in entries:
+            entry.engines = engine_support(entry)
+
+    def _group_one(self, entry: Entry) -> None:
+        """A new entry's group: the first group whose head it fits, else its own."""
+        heads: dict[str, Entry] = {}
+        for other in self._entries.values():
+            if other is not entry and other.skeleton_group:
+                heads.setdefault(
+                    other.skeleton_group, self._entries.get(other.skeleton_group, other)
+                )
+        entry.skeleton_group = next(
+            (
+                g
+                for g, head in heads.items()
+                if skeleton.compatible(head.motion, entry.motion) is None
+            ),
+            entry.id,
+        )
+        entry.engines = engine_support(entry)
+
     # ---------------------------------------------------------------- loading
 
     def _load(
@@ -371,7 +438,14 @@ class Library:
             return None
         digest = hashlib.sha256(data).hexdigest()
         force_tpose = info.get("tpose_frame0")
-        key = f"{digest}-p{PREPROCESS_VERSION}-t{force_tpose}"
+        try:
+            stated = self._stated(path)
+        except ValueError as exc:
+            if raise_errors:
+                raise
+            self.errors.append(LoadError(str(path), None, None, str(exc)))
+            return None
+        key = _cache_key(digest, force_tpose, stated)
         cached = self._read_cache(key)
         if cached is not None:
             motion, flags = cached
@@ -383,7 +457,7 @@ class Library:
                     raise
                 self.errors.append(LoadError(str(path), exc.line, exc.column, exc.reason))
                 return None
-            motion, flags = preprocess(raw, force_tpose)
+            motion, flags = preprocess(raw, force_tpose, stated)
             self._write_cache(key, motion, flags)
         entry = self._make_entry(entry_id, path, motion, digest, source, info, flags, name)
         self._entries[entry_id] = entry
@@ -402,6 +476,9 @@ class Library:
     ) -> Entry:
         if name and motion.name != name:
             motion = motion.with_values(motion.values, name=name)
+        facts = skeleton.Facts.from_json(flags["facts"])
+        # The motion is Y-up now; the entry keeps the file's own up axis.
+        skeleton.stamp(motion, replace(facts, up_axis="+Y"))
         return Entry(
             id=entry_id,
             path=path,
@@ -412,8 +489,25 @@ class Library:
             licence=str(info.get("licence", "")),
             provenance=str(info.get("source", "")),
             tpose_dropped=bool(flags["tpose_dropped"]),
-            original_up_axis=str(flags["original_up_axis"]),
+            original_up_axis=facts.up_axis,
+            facts=facts,
         )
+
+    def _stated(self, path: Path) -> skeleton.Stated:
+        """What the nearest settings file above `path` (within the library) states."""
+        top = (
+            self.uploads_dir
+            if self.uploads_dir and _within(path, self.uploads_dir)
+            else self.folder
+        )
+        folder = path.parent
+        while True:
+            if folder not in self._settings:
+                self._settings[folder] = read_settings(folder)
+            found = self._settings[folder]
+            if found.source or folder == top or folder == folder.parent or not _within(folder, top):
+                return found
+            folder = folder.parent
 
     def _cache_path(self, key: str) -> Path:
         return self.cache_dir / "motions" / f"{key}.npz"
@@ -460,16 +554,98 @@ class Library:
         )
 
 
-def preprocess(raw: Motion, force_tpose: object = None) -> tuple[Motion, dict[str, Any]]:
-    """T-pose dropped (as the manifest says, else as detected), then Y-up."""
+def preprocess(
+    raw: Motion, force_tpose: object = None, stated: skeleton.Stated | None = None
+) -> tuple[Motion, dict[str, Any]]:
+    """T-pose dropped (as the manifest says, else as detected), skeleton facts read
+    (skeleton.analyse; a folder's stated unit / up axis wins), then Y-up."""
     if force_tpose is None:
         drop = ops.has_tpose(raw)
     else:
         drop = bool(force_tpose) and raw.num_frames >= 2
     motion = raw.slice_frames(1) if drop else raw
-    original_up = ops.up_axis(motion)
+    facts = skeleton.analyse(motion, stated)
+    skeleton.stamp(motion, facts)
     motion = ops.to_y_up(motion)
-    return motion, {"tpose_dropped": drop, "original_up_axis": original_up}
+    return motion, {"tpose_dropped": drop, "facts": facts.to_json()}
+
+
+def read_settings(folder: Path) -> skeleton.Stated:
+    """The unit and up axis a folder's settings file states (SETTINGS_NAMES); nothing
+    stated if there is none. A file that says something unreadable is an error (a
+    ValueError naming the file), never silently ignored."""
+    for name in SETTINGS_NAMES:
+        path = folder / name
+        if not path.is_file():
+            continue
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable TOML file ({exc})") from None
+        unit = data.get("unit")
+        mpu = data.get("metres_per_unit")
+        up = data.get("up_axis")
+        if unit is not None and unit not in skeleton.UNITS:
+            raise ValueError(f"{path}: unit must be one of {list(skeleton.UNITS)}, got {unit!r}")
+        if mpu is not None and not (isinstance(mpu, (int, float)) and 0 < float(mpu) < 1e6):
+            raise ValueError(f"{path}: metres_per_unit must be a positive number, got {mpu!r}")
+        if up is not None:
+            try:
+                k, sign = skeleton.parse_axis(str(up))
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from None
+            up = ("+" if sign > 0 else "-") + "XYZ"[k]
+        return skeleton.Stated(
+            unit=unit,
+            metres_per_unit=float(mpu) if mpu is not None else None,
+            up_axis=up,
+            source=str(path),
+        )
+    return skeleton.Stated()
+
+
+def engine_support(entry: Entry) -> dict[str, str]:
+    """Per engine, "" if it can use the entry's motion, else why not in plain words."""
+    from .engines.retrieve import MIN_FRAMES
+    from .engines.transitions import Params
+
+    motion = entry.motion
+    out: dict[str, str] = {}
+    need = Params.of(motion.frame_time).min_segment
+    out["generate"] = (
+        ""
+        if motion.num_frames >= need
+        else f"{motion.num_frames} frames: Generate cuts and joins pieces of at least {need}"
+    )
+    has_rotations = any(motion.rotation_order(j) for j in range(motion.num_joints))
+    out["edit"] = (
+        ""
+        if has_rotations and motion.num_frames >= 2
+        else "Edit needs rotation channels and at least two frames"
+    )
+    try:
+        skeleton.end_nodes(motion)
+        out["retrieve"] = (
+            ""
+            if motion.num_frames >= MIN_FRAMES
+            else f"{motion.num_frames} frames: Retrieve measures motion over at least {MIN_FRAMES}"
+        )
+    except skeleton.EndNodeError as exc:
+        out["retrieve"] = f"Retrieve needs a humanoid's head, hands and feet: {exc}"
+    return out
+
+
+def _within(path: Path, folder: Path) -> bool:
+    try:
+        path.relative_to(folder)
+    except ValueError:
+        return False
+    return True
+
+
+def _cache_key(digest: str, force_tpose: object, stated: skeleton.Stated) -> str:
+    said = hashlib.sha256(repr(stated).encode()).hexdigest()[:12]
+    return f"{digest}-p{PREPROCESS_VERSION}-t{force_tpose}-s{said}"
 
 
 def _bvh_files(folder: Path) -> list[Path]:

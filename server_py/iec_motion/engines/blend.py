@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import rotations as rot
+from .. import skeleton
 from ..motion import Motion
 from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
 
@@ -166,11 +167,14 @@ class Joiner:
         self.blend_frames = int(blend_frames)
         self.weights = blend_weights(self.blend_frames)
         self.joints = cloud_joints(self.template)
-        # Per clip: root rotation and translation tracks (the only per-frame data that
-        # the floor transforms change).
-        self._root_q = [m.local_rotations()[:, self.root] for m in self.clips]
+        # Per clip: every joint's rotations (each blend reads a slice: converting the
+        # Euler angles of each slice again cost the seam screen most of its time), and
+        # the root's translation track (the floor transforms change only the root).
+        self._q = [m.local_rotations() for m in self.clips]
+        self._root_q = [q[:, self.root] for q in self._q]
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
         self._blocks: dict[tuple[int, int], _Block] = {}
+        self._clouds: dict[int, np.ndarray] = {}
 
     # ---------------------------------------------------------- transitions
 
@@ -194,6 +198,14 @@ class Joiner:
         for a, b in self._table.edge_distance:
             self.block(a, b)
 
+    def _cloud(self, c: int) -> np.ndarray:
+        """The point-cloud joints' positions of clip c (computed once: the seam screen
+        aligns thousands of blends in a large library)."""
+        got = self._clouds.get(c)
+        if got is None:
+            got = self._clouds[c] = self.clips[c].positions()[:, self.joints]
+        return got
+
     def block_at(self, ca: int, i: int, cb: int, j: int) -> _Block:
         """The blend leaving clip ca at frame i into clip cb at frame j."""
         f = self.blend_frames
@@ -205,13 +217,11 @@ class Joiner:
             raise ValueError(
                 f"a transition at frames {i} -> {j} has fewer than {f} frames to blend"
             )
-        qa, qb = wa.local_rotations(), wb.local_rotations()
+        qa, qb = self._q[ca][i : i + f], self._q[cb][j : j + f]
         ta, tb = wa.local_translations(), wb.local_translations()
         if self.alignment == "point_cloud":
             step = FloorTransform(
-                *optimal_floor_transform(
-                    wa.positions()[:, self.joints], wb.positions()[:, self.joints]
-                )
+                *optimal_floor_transform(self._cloud(ca)[i : i + f], self._cloud(cb)[j : j + f])
             )
         else:
             ha = heading(qa[0, self.root])
@@ -302,7 +312,7 @@ class Joiner:
         # Blends and the root are written within +-180 degrees, the clips as captured:
         # unwrapping keeps every channel continuous (the same rotations).
         out[:, self.rot_cols] = rot.unwrap_degrees(out[:, self.rot_cols], axis=0)
-        motion = self.template.with_values(out, name=name, meta={})
+        motion = self.template.with_values(out, name=name, meta=skeleton.facts_meta(self.template))
         return Joined(motion, seams, pieces)
 
     def splice(self, ca: int, i: int, cb: int, j: int, context: int) -> Motion:
@@ -322,7 +332,9 @@ class Joiner:
         values[:, self.root_rot_cols] = rot.quat_to_euler(q, self.order)
         for col, axis in self.root_pos_cols:
             values[:, col] = p[:, axis]
-        return self.template.with_values(values, name="splice", meta={})
+        return self.template.with_values(
+            values, name="splice", meta=skeleton.facts_meta(self.template)
+        )
 
 
 class SeamScreen:

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import hashlib
 from bisect import bisect_left
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,8 +39,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from .. import cache, ops
+from .. import cache, ops, skeleton
 from ..motion import Motion
+from . import transition_index
 
 if TYPE_CHECKING:
     from ..library import Library
@@ -65,12 +66,18 @@ __all__ = [
 ]
 
 METRICS = ("point_cloud", "paper")
+#: How transition candidates are found (see compute_candidates).
+SEARCHES = ("auto", "index", "exhaustive")
+#: "auto" searches exhaustively up to this many coarse frames (about 4 minutes of
+#: motion): exact, and there no slower than building the index.
+EXHAUSTIVE_MAX_WINDOWS = 8000
+#: The index follows minima along their valleys below this multiple of the automatic
+#: threshold (engines/transition_index.py).
+FOLLOW_OF_THRESHOLD = 1.5
 #: Bump when anything that changes the cached candidates changes.
-TABLE_VERSION = 1
+TABLE_VERSION = 2
 #: Coarse sampling rate of the distance computation (Kovar et al. sample at 30 Hz too).
 DISTANCE_RATE_HZ = 30.0
-#: Bone directions of two skeletons in one group may differ by at most this much.
-MAX_BONE_ANGLE_DEG = 30.0
 #: Automatic threshold: the quantile of the distances between windows (excluding a
 #: clip's nearly identical neighbourhood) ...
 AUTO_QUANTILE = 0.02
@@ -97,6 +104,11 @@ _BLOCK_ROWS = 256
 Accept = Callable[[int, int, int, int], bool]
 #: measure(clip_a, frame_a, clip_b, frame_b): the distance of the windows there.
 Measure = Callable[[int, int, int, int], float]
+#: map_blocks(prepared, blocks): the index's query blocks' results, in block order
+#: (a process pool's or a Dask client's map).
+MapBlocks = Callable[
+    [transition_index.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]
+]
 
 
 class SkeletonMismatch(ValueError):
@@ -108,66 +120,25 @@ class TableError(ValueError):
 
 
 # -------------------------------------------------------------- skeleton groups
-
-
-def _bone_units(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    h = max(ops.height(motion), 1e-9)
-    lengths = np.linalg.norm(motion.offsets, axis=1)
-    nonzero = lengths > 1e-6 * h
-    units = np.zeros_like(motion.offsets)
-    units[nonzero] = motion.offsets[nonzero] / lengths[nonzero, None]
-    return units, nonzero
-
-
-def _layout(motion: Motion) -> tuple[Any, ...]:
-    rot_counts = tuple(len(motion.rotation_order(j)) for j in range(motion.num_joints))
-    pos_axes = tuple(
-        tuple(axis for _, axis in motion.position_columns(j)) for j in range(motion.num_joints)
-    )
-    return (
-        tuple(motion.parents.tolist()),
-        tuple(motion.is_end_site.tolist()),
-        rot_counts,
-        pos_axes,
-    )
+#
+# Compatibility, groups and the frame changes between skeletons live in skeleton.py (one
+# home for skeleton analysis, from the animation); these are the engine's views of them.
 
 
 def compatible(a: Motion, b: Motion) -> str | None:
-    """None if b can be put onto a's skeleton, else the reason it cannot.
-
-    Same joint tree, End Sites, channel kinds (Euler orders may differ) and rest-pose bone
-    directions within MAX_BONE_ANGLE_DEG; bone lengths may differ (other CMU subjects).
-    Joint names are not compared: one CMU conversion renamed the finger joints between
-    releases.
-    """
-    if a.num_joints != b.num_joints:
-        return f"{a.num_joints} joints vs {b.num_joints}"
-    if _layout(a) != _layout(b):
-        return "a different joint tree or channel layout"
-    ua, na = _bone_units(a)
-    ub, nb = _bone_units(b)
-    if not np.array_equal(na, nb):
-        return "zero-length bones in different places"
-    cos = np.sum(ua[na] * ub[na], axis=1)
-    if len(cos) and cos.min() < np.cos(np.deg2rad(MAX_BONE_ANGLE_DEG)):
-        worst = int(np.flatnonzero(na)[np.argmin(cos)])
-        return f"rest-pose bone {a.joint_names[worst]!r} points another way"
-    return None
+    """None if b can be put onto a's skeleton, else the reason it cannot
+    (skeleton.compatible: joint tree, names, bone lengths after scaling)."""
+    return skeleton.compatible(a, b)
 
 
 def skeleton_groups(library: Library) -> list[list[str]]:
-    """Library ids grouped by skeleton compatibility, in library order."""
-    groups: list[list[str]] = []
-    heads: list[Motion] = []
+    """Library ids grouped by skeleton compatibility (the groups the library found,
+    Entry.skeleton_group), in library order. Anything with `entries` will do (the
+    service passes its library without uploads)."""
+    groups: dict[str, list[str]] = {}
     for entry in library.entries:
-        for group, head in zip(groups, heads, strict=True):
-            if compatible(head, entry.motion) is None:
-                group.append(entry.id)
-                break
-        else:
-            groups.append([entry.id])
-            heads.append(entry.motion)
-    return groups
+        groups.setdefault(entry.skeleton_group or entry.id, []).append(entry.id)
+    return list(groups.values())
 
 
 def default_motion_ids(library: Library) -> list[str]:
@@ -183,9 +154,11 @@ def default_motion_ids(library: Library) -> list[str]:
 
 
 def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -> Motion:
-    """The motion on the reference skeleton: its joint rotations, the reference's names,
-    offsets and channel layout, position channels scaled by the height ratio, frames
-    resampled to the reference frame time."""
+    """The motion on the reference skeleton: the reference's names, bones and channel
+    layout turned frame by frame so that every bone points where the motion's does
+    (skeleton.retarget: whatever frame convention either file uses), the root's path
+    scaled by the ratio of standing heights, frames resampled to the reference frame
+    time. The result carries the reference's facts (unit, height)."""
     why = compatible(reference, motion)
     if why is not None:
         raise SkeletonMismatch(
@@ -194,17 +167,8 @@ def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -
     if abs(motion.frame_time - reference.frame_time) > 1e-6 * reference.frame_time:
         motion = ops.resample(motion, reference.frame_time)
     scale = ops.height(reference) / max(ops.height(motion), 1e-12)
-    if motion.channels == reference.channels:
-        values = motion.values.copy()
-        for j in range(motion.num_joints):
-            for col, _axis in motion.position_columns(j):
-                values[:, col] *= scale
-    else:
-        template = reference.with_values(np.zeros((motion.num_frames, reference.num_channels)))
-        values = template.with_pose(
-            motion.local_rotations(), motion.local_translations() * scale
-        ).values
-    return Motion(
+    values = skeleton.retarget(motion, reference, scale)
+    out = Motion(
         name=name or motion.name,
         joint_names=list(reference.joint_names),
         parents=reference.parents.copy(),
@@ -215,16 +179,20 @@ def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -
         values=values,
         meta=dict(motion.meta),
     )
+    return skeleton.stamp(out, skeleton.facts(reference))
 
 
 # -------------------------------------------------------------- distances
 
 
 def cloud_joints(motion: Motion) -> np.ndarray:
-    """Joints whose positions form the point cloud: the root and every joint that is not
-    co-located with its parent (zero-length bones would count a point twice)."""
-    _, nonzero = _bone_units(motion)
-    return np.flatnonzero(nonzero | (motion.parents < 0))
+    """Joints whose positions form the point cloud: the effective root and every joint
+    that is not co-located with its parent (zero-length bones would count a point twice;
+    a constant reference root above the hips is not part of the body)."""
+    b = skeleton.bones(motion)
+    nonzero = b.lengths > 1e-6 * max(ops.height(motion), 1e-9)
+    nonzero[b.root] = True
+    return np.flatnonzero(nonzero)
 
 
 @dataclass
@@ -722,14 +690,93 @@ class Params:
         return cls(stride, window, bf, min_segment, -(-min_segment // stride))
 
 
-def compute_candidates(motions: Sequence[Motion], metric: str, params: Params) -> Candidates:
-    """The local minima of the chosen distance over all clip pairs (the costly part)."""
-    return find_minima(
-        tracks_for(motions, metric, params.stride),
-        metric=metric,
+def clip_features(
+    motion: Motion, track: np.ndarray, reference: Motion, params: Params
+) -> np.ndarray:
+    """The index's window features of one clip on the reference skeleton."""
+    axis = transition_index.lateral_axis(reference)
+    headings = transition_index.clip_headings(motion, params.stride, axis)
+    return transition_index.window_features(track, headings, params.window)
+
+
+def resolve_search(search: str, metric: str, windows: int) -> str:
+    """ "index" or "exhaustive" for a search option ("auto": the exhaustive search for
+    the paper's metric and for small libraries, where it is exact and no slower)."""
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    if metric != "point_cloud":
+        return "exhaustive"
+    if search == "auto":
+        return "exhaustive" if windows <= EXHAUSTIVE_MAX_WINDOWS else "index"
+    return search
+
+
+def compute_candidates(
+    motions: Sequence[Motion],
+    metric: str,
+    params: Params,
+    search: str = "auto",
+    map_blocks: MapBlocks | None = None,
+) -> Candidates:
+    """The local minima of the chosen distance over all clip pairs (the costly part):
+    by the exhaustive search or by the index (engines/transition_index.py); map_blocks
+    runs the index's query blocks (default: here, one after another)."""
+    tracks = tracks_for(motions, metric, params.stride)
+    windows = sum(len(t) for t in tracks)
+    if resolve_search(search, metric, windows) == "exhaustive":
+        return find_minima(
+            tracks,
+            metric=metric,
+            window=params.window,
+            min_gap=params.margin,
+            margin=params.margin,
+        )
+    features = [
+        clip_features(m, t, motions[0], params) for m, t in zip(motions, tracks, strict=True)
+    ]
+    return index_candidates(tracks, features, params, motions[0], map_blocks)
+
+
+def index_candidates(
+    tracks: Sequence[np.ndarray],
+    features: Sequence[np.ndarray],
+    params: Params,
+    reference: Motion,
+    map_blocks: MapBlocks | None = None,
+    focus: Sequence[bool] | None = None,
+) -> Candidates:
+    """Candidates by the index from per-clip tracks and features (see compute_candidates)."""
+    height = ops.height(reference)
+
+    def follow(quantiles: np.ndarray) -> float:
+        # Valleys are followed below (a margin over) the automatic threshold.
+        e = np.zeros(0)
+        auto = auto_threshold(Candidates(e, e, e, e, e, quantiles), "point_cloud", height)
+        return FOLLOW_OF_THRESHOLD * auto
+
+    prep = transition_index.prepare(
+        tracks,
+        features,
         window=params.window,
         min_gap=params.margin,
         margin=params.margin,
+        levels=QUANTILE_LEVELS,
+        follow=follow,
+        focus=focus,
+    )
+    blocks = prep.blocks()
+    if map_blocks is None:
+        parts = [transition_index.run_block(prep, b) for b in blocks]
+    else:
+        parts = list(map_blocks(prep, blocks))
+    ca, fa, cb, fb, dist, quantiles = transition_index.merge_blocks(prep, parts)
+    return Candidates(
+        ca.astype(np.int64),
+        fa.astype(np.int64),
+        cb.astype(np.int64),
+        fb.astype(np.int64),
+        dist.astype(np.float64),
+        quantiles,
     )
 
 
@@ -763,6 +810,7 @@ def build_table(
     accept: Accept | None = None,
     pair_transitions: int = PAIR_TRANSITIONS,
     pair_threshold: float | None = None,
+    search: str = "auto",
 ) -> TransitionTable:
     """The transition table of clips already on one skeleton (see onto_reference).
 
@@ -781,7 +829,7 @@ def build_table(
     frame_time = motions[0].frame_time
     params = Params.of(frame_time, blend_frames)
     if candidates is None:
-        candidates = compute_candidates(motions, metric, params)
+        candidates = compute_candidates(motions, metric, params, search)
     height = ops.height(motions[0])
     if threshold is None:
         limit = auto_threshold(candidates, metric, height)
@@ -855,8 +903,10 @@ def build_table(
 # ---------------------------------------------------------------- library + cache
 
 
-def _cache_key(library: Library, clip_ids: Sequence[str], metric: str, params: Params) -> str:
-    h = hashlib.sha256(f"transitions-v{TABLE_VERSION}-{metric}-{params}".encode())
+def _cache_key(
+    library: Library, clip_ids: Sequence[str], metric: str, params: Params, search: str
+) -> str:
+    h = hashlib.sha256(f"transitions-v{TABLE_VERSION}-{metric}-{params}-{search}".encode())
     for cid in clip_ids:
         h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
     return h.hexdigest()[:32]
@@ -909,17 +959,22 @@ def table_for_library(
     accept: Accept | None = None,
     pair_transitions: int = PAIR_TRANSITIONS,
     pair_threshold: float | None = None,
+    search: str = "auto",
+    candidates: Candidates | None = None,
 ) -> tuple[TransitionTable, list[Motion]]:
     """The table for library clips; the distance minima are cached on disk under
-    library.cache_dir, keyed by the clips' content, the metric and the window."""
+    library.cache_dir, keyed by the clips' content, the metric, the window and the
+    search (unless given: candidates)."""
     motions = list(motions) if motions is not None else reference_clips(library, clip_ids)
     params = Params.of(motions[0].frame_time, blend_frames)
-    key = _cache_key(library, clip_ids, metric, params)
+    key = _cache_key(library, clip_ids, metric, params, search)
     path = Path(library.cache_dir) / "transitions" / f"{key}.npz"
     use_cache = bool(getattr(library, "use_cache", True))
-    cand = _load_candidates(path) if use_cache else None
+    cand = candidates
+    if cand is None and use_cache:
+        cand = _load_candidates(path)
     if cand is None:
-        cand = compute_candidates(motions, metric, params)
+        cand = compute_candidates(motions, metric, params, search)
         if use_cache:
             _save_candidates(path, cand)
     table = build_table(
