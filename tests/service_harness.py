@@ -5,6 +5,7 @@ Shared by tests/test_service*.py, tests/test_rate.py and the benchmarks.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import grpc
 
@@ -127,6 +129,13 @@ class Client:
     def close(self) -> None:
         self.channel.close()
 
+    # A context manager like Server, so a fixture reads `with Client(...) as c: yield c`.
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def create(self, engine: int, seed: int = 1, **kw: object) -> pb.CreateSessionResponse:
         req = pb.CreateSessionRequest(engine=engine, seed=seed, **kw)  # type: ignore[arg-type]
         return self.sessions.CreateSession(req, metadata=self.metadata)
@@ -151,3 +160,24 @@ def status_of(call: object) -> grpc.StatusCode:
     except grpc.RpcError as exc:
         return exc.code()  # type: ignore[no-any-return]
     raise AssertionError("the call succeeded")
+
+
+def run_rate(
+    args: Sequence[str], cache_dir: Path, timeout: float = 300
+) -> subprocess.CompletedProcess[str]:
+    """`python -m iec_motion rate ARGS` in a subprocess, on this checkout's code and with a
+    cache folder of its own (so a test never reads another run's prepared files)."""
+    env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(cache_dir))
+    return subprocess.run(
+        [sys.executable, "-m", "iec_motion", "rate", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def json_lines(proc: subprocess.CompletedProcess[str]) -> list[dict[str, Any]]:
+    """The `rate --json` lines of a run that must have succeeded (its stderr shown if not)."""
+    assert proc.returncode == 0, proc.stderr
+    return [json.loads(x) for x in proc.stdout.splitlines()]

@@ -3,16 +3,12 @@ against a running one (the target itself scores 1, ranks are where it was shown)
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from service_harness import SERVER_PY, Server
+from service_harness import Server, json_lines, run_rate
 
 from iec_motion import rate
 
@@ -31,28 +27,10 @@ def api(server: Server) -> Iterator[rate.Api]:
 
 
 def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
-    env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "iec_motion",
-            "rate",
-            "--engine",
-            "edit",
-            "--generations",
-            "3",
-            "--seed",
-            "4",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
+    proc = run_rate(
+        ["--engine", "edit", "--generations", "3", "--seed", "4", "--json"], tmp_path / "c"
     )
-    assert proc.returncode == 0, proc.stderr
-    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    lines = json_lines(proc)
     assert [x["generation"] for x in lines] == [0, 1, 2]
     assert [x["ratings"] for x in lines] == [0, 4, 8]
     assert all(0.0 <= x["best_similarity"] <= 1.0 for x in lines)
@@ -133,9 +111,8 @@ def test_cli_noise_on_another_library(tmp_path: Path) -> None:
         dest = lib / f"{name.replace('/', '_')}.bvh"
         dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_bytes((mocap / f"{name}.bvh").read_bytes())
-    env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
-    base = [sys.executable, "-m", "iec_motion", "rate", "--engine", "retrieve", "--json"]
-    proc = subprocess.run(
+    base = ["--engine", "retrieve", "--json"]
+    proc = run_rate(
         [
             *base,
             "--library",
@@ -149,17 +126,11 @@ def test_cli_noise_on_another_library(tmp_path: Path) -> None:
             "--seed",
             "2",
         ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
+        tmp_path / "c",
     )
-    assert proc.returncode == 0, proc.stderr
-    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    lines = json_lines(proc)
     assert [x["generation"] for x in lines] == [0, 1, 2]
-    bad = subprocess.run(
-        [*base, "--noise", "0.9"], capture_output=True, text=True, timeout=60, env=env
-    )
+    bad = run_rate([*base, "--noise", "0.9"], tmp_path / "c", timeout=60)
     assert bad.returncode == 2 and "--noise" in bad.stderr
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import grpc
 import pytest
+from certs import needs_openssl, self_signed
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service_harness import SERVER_PY, Client, Server, pb, status_of
 
@@ -92,36 +93,11 @@ def test_binding_beyond_loopback_needs_a_token(tmp_path: Path) -> None:
 
 def _self_signed(folder: Path) -> tuple[Path, Path]:
     cert, key = folder / "cert.pem", folder / "key.pem"
-    subprocess.run(
-        [
-            "openssl",
-            "req",
-            "-x509",
-            "-newkey",
-            "rsa:2048",
-            "-nodes",
-            "-days",
-            "2",
-            "-subj",
-            "/CN=localhost",
-            "-addext",
-            "subjectAltName=DNS:localhost,IP:127.0.0.1",
-            "-keyout",
-            str(key),
-            "-out",
-            str(cert),
-        ],
-        check=True,
-        capture_output=True,
-        timeout=60,
-    )
+    self_signed(cert, key, "/CN=localhost", "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1")
     return cert, key
 
 
-@pytest.mark.skipif(
-    not any((Path(p) / "openssl").is_file() for p in os.environ.get("PATH", "").split(os.pathsep)),
-    reason="openssl is needed to make a test certificate",
-)
+@needs_openssl
 def test_tls(tmp_path: Path, cache: Path) -> None:
     cert, key = _self_signed(tmp_path)
     with Server(
@@ -142,10 +118,7 @@ def test_tls(tmp_path: Path, cache: Path) -> None:
         plain.close()
 
 
-@pytest.mark.skipif(
-    not any((Path(p) / "openssl").is_file() for p in os.environ.get("PATH", "").split(os.pathsep)),
-    reason="openssl is needed to make a test certificate",
-)
+@needs_openssl
 def test_the_rater_verifies_a_tls_server(tmp_path: Path, cache: Path) -> None:
     """`iec-motion rate --tls-ca` talks TLS and sends its token only inside it; without
     the CA it cannot connect (the certificate is not trusted)."""

@@ -27,9 +27,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture()
 def client(server: Server) -> Iterator[Client]:
-    c = Client(server.address)
-    yield c
-    c.close()
+    with Client(server.address) as c:
+        yield c
 
 
 def test_list_has_default_library_with_metadata(client: Client) -> None:

@@ -29,9 +29,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture()
 def client(server: Server) -> Iterator[Client]:
-    c = Client(server.address)
-    yield c
-    c.close()
+    with Client(server.address) as c:
+        yield c
 
 
 def one_joint(frames: int, frame_time: str = "0.0083333", value: str = "0") -> bytes:

@@ -48,9 +48,8 @@ def server(tmp_path_factory: pytest.TempPathFactory, cache: Path) -> Iterator[Se
 
 @pytest.fixture(scope="module")
 def client(server: Server) -> Iterator[Client]:
-    c = Client(server.address)
-    yield c
-    c.close()
+    with Client(server.address) as c:
+        yield c
 
 
 def create(client: Client, kind: str, seed: int = 3) -> pb.CreateSessionResponse:

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mocap import FILES, MOCAP, needs_mocap, rel
-from service_harness import Client, Server, pb
+from service_harness import Client, Server, json_lines, pb, run_rate
 
 from iec_motion import bvh, ops, skeleton
 from iec_motion import rotations as rot
@@ -94,9 +94,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def client(server: Server) -> Iterator[Client]:
-    c = Client(server.address)
-    yield c
-    c.close()
+    with Client(server.address) as c:
+        yield c
 
 
 @pytest.fixture(scope="module")
@@ -329,24 +328,13 @@ def test_invariant_under_frames_root_offset_and_units(
 
 @pytest.mark.parametrize("engine", ["generate", "edit", "retrieve"])
 def test_rate_runs_on_a_library_of_only_the_quirk_files(engine: str, tmp_path: Path) -> None:
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from service_harness import SERVER_PY
-
     with Server(tmp_path / "data", "--library", str(MOCAP / "quirks")) as s:
-        env = dict(os.environ, PYTHONPATH=str(SERVER_PY), IEC_MOTION_CACHE=str(tmp_path / "c"))
-        proc = subprocess.run(
-            [sys.executable, "-m", "iec_motion", "rate", "--engine", engine]
-            + ["--server", s.address, "--generations", "2", "--seed", "2", "--json"],
-            capture_output=True,
-            text=True,
+        proc = run_rate(
+            ["--engine", engine, "--server", s.address]
+            + ["--generations", "2", "--seed", "2", "--json"],
+            tmp_path / "c",
             timeout=600,
-            env=env,
         )
-    assert proc.returncode == 0, proc.stderr
-    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    lines = json_lines(proc)
     assert [x["generation"] for x in lines] == [0, 1]
     assert all(0.0 <= x["best_similarity"] <= 1.0 for x in lines)

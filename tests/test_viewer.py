@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from certs import needs_openssl, openssl, self_signed
 from service_harness import Client, Server, pb
 
 DEFAULT_BINARY = Path("/var/cache/iec-motion/target/release/iec-motion-viewer")
@@ -247,27 +248,10 @@ def _ca_and_server_cert(tmp: Path) -> tuple[Path, Path, Path]:
     """A CA and a server certificate it signed for 127.0.0.1 (rustls, like browsers,
     refuses a CA certificate as the server's own)."""
 
-    def ssl(*args: str) -> None:
-        subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
-
     ca, ca_key = tmp / "ca.pem", tmp / "ca.key"
     cert, key, csr, ext = tmp / "srv.pem", tmp / "srv.key", tmp / "srv.csr", tmp / "ext.cnf"
-    ssl(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=test-ca",
-        "-keyout",
-        str(ca_key),
-        "-out",
-        str(ca),
-    )
-    ssl(
+    self_signed(ca, ca_key, "/CN=test-ca")
+    openssl(
         "req",
         "-newkey",
         "rsa:2048",
@@ -283,7 +267,7 @@ def _ca_and_server_cert(tmp: Path) -> tuple[Path, Path, Path]:
         "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
         "extendedKeyUsage=serverAuth\n"
     )
-    ssl(
+    openssl(
         "x509",
         "-req",
         "-in",
@@ -303,7 +287,7 @@ def _ca_and_server_cert(tmp: Path) -> tuple[Path, Path, Path]:
     return ca, cert, key
 
 
-@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
+@needs_openssl
 def test_tls_with_the_servers_ca(
     tmp_path: Path, cache_dir: Path, viewer_env: dict[str, str]
 ) -> None:

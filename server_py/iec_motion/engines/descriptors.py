@@ -162,16 +162,7 @@ def frame_terms(
     v_rel = v - v_hips[:, None]
     a = _smooth_derivative(v, frame_time, smoothing)
     # The body frame as laban's Shape uses it: up, sideways along the hip line, forward.
-    others = [k for k in range(3) if k != up_i]
-    side = p[:, 5] - p[:, 6]
-    side[:, up_i] = 0.0
-    norm = np.linalg.norm(side, axis=1, keepdims=True)
-    fallback = np.zeros(3)
-    fallback[others[0]] = 1.0
-    s = np.where(norm > 1e-9, side / np.maximum(norm, 1e-12), fallback)
-    u = np.zeros(3)
-    u[up_i] = 1.0
-    d = np.cross(s, u)
+    s, d = laban.hip_frame(p[:, 5], p[:, 6], up_i)
     body = np.stack(
         [
             np.einsum("fnk,fk->fn", rel, s),

@@ -152,6 +152,26 @@ def _gaussian_derivatives(
     return out[0], out[1], out[2], out[3]
 
 
+def hip_frame(
+    left_hip: np.ndarray, right_hip: np.ndarray, up_i: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, the body's horizontal unit axes: sideways along the hip line (left hip -
+    right hip, flattened) and the facing axis across it. Shared by Shape here and by the
+    descriptors so both measure in the same body frame. Where the hips stand on top of each
+    other the hip line has no direction; the first horizontal world axis stands in."""
+    others = [k for k in range(3) if k != up_i]
+    hips = left_hip - right_hip
+    hips[:, up_i] = 0.0
+    norm = np.linalg.norm(hips, axis=1, keepdims=True)
+    fallback = np.zeros(3)
+    fallback[others[0]] = 1.0
+    s = np.where(norm > 1e-9, hips / np.maximum(norm, 1e-12), fallback)
+    u = np.zeros(3)
+    u[up_i] = 1.0
+    d = np.cross(s, u)  # horizontal, across the hip line: the facing axis
+    return s, d
+
+
 def frame_quantities(
     positions: np.ndarray,
     frame_time: float,
@@ -202,15 +222,7 @@ def frame_quantities(
     if shape_frame == "world":
         side, depth = rel[..., others[0]], rel[..., others[1]]
     else:
-        hips = p[:, 6] - p[:, 7]  # left hip - right hip
-        hips[:, up_i] = 0.0
-        norm = np.linalg.norm(hips, axis=1, keepdims=True)
-        fallback = np.zeros(3)
-        fallback[others[0]] = 1.0
-        s = np.where(norm > 1e-9, hips / np.maximum(norm, 1e-12), fallback)
-        u = np.zeros(3)
-        u[up_i] = 1.0
-        d = np.cross(s, u)  # horizontal, across the hip line: the facing axis
+        s, d = hip_frame(p[:, 6], p[:, 7], up_i)
         side = np.einsum("fnk,fk->fn", rel, s)
         depth = np.einsum("fnk,fk->fn", rel, d)
     shape = np.sqrt((np.stack([side, vertical, depth], axis=-1) ** 2).mean(axis=1))
