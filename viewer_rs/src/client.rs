@@ -826,15 +826,11 @@ impl Worker {
     }
 }
 
-/// The name an upload goes by: the file's stem in the letters the server accepts.
-pub fn upload_name(file: &str) -> String {
-    let stem = file
-        .rsplit_once('.')
-        .filter(|(s, ext)| !s.is_empty() && ext.eq_ignore_ascii_case("bvh"))
-        .map(|(s, _)| s)
-        .unwrap_or(file);
-    let name: String = stem
-        .chars()
+/// `s` with every character outside ASCII letters, digits, `-`, `_` and `.` replaced by
+/// `_`: the letters both an upload's name and a saved file's name may use, so neither can
+/// carry a path separator, a control character or a shell-hostile byte.
+fn filename_chars(s: &str) -> String {
+    s.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
                 c
@@ -842,7 +838,17 @@ pub fn upload_name(file: &str) -> String {
                 '_'
             }
         })
-        .collect();
+        .collect()
+}
+
+/// The name an upload goes by: the file's stem in the letters the server accepts.
+pub fn upload_name(file: &str) -> String {
+    let stem = file
+        .rsplit_once('.')
+        .filter(|(s, ext)| !s.is_empty() && ext.eq_ignore_ascii_case("bvh"))
+        .map(|(s, _)| s)
+        .unwrap_or(file);
+    let name = filename_chars(stem);
     let name = name.trim_matches('.').to_string();
     if name.is_empty() {
         "upload".into()
@@ -854,16 +860,7 @@ pub fn upload_name(file: &str) -> String {
 /// The server's suggested name, reduced to one harmless path component.
 pub fn safe_filename(suggested: &str, generation_id: u32, candidate_index: u32) -> String {
     let base = suggested.rsplit(['/', '\\']).next().unwrap_or("");
-    let cleaned: String = base
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
+    let cleaned = filename_chars(base);
     let cleaned = cleaned.trim_start_matches('.').to_string();
     if cleaned.is_empty() {
         format!("generation{generation_id}_candidate{candidate_index}.bvh")

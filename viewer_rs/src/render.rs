@@ -210,6 +210,12 @@ impl Renderer3d {
             stencil: wgpu::StencilState::default(),
             bias: wgpu::DepthBiasState::default(),
         };
+        // Every pipeline, trails included, writes the one colour target opaque.
+        let color_targets = [Some(wgpu::ColorTargetState {
+            format: color,
+            blend: None,
+            write_mask: wgpu::ColorWrites::ALL,
+        })];
         // Meshes (bones, joints) read vertex and instance buffers and write depth; the
         // backgrounds (cell, floor) are generated in the shader and write no depth, so
         // they hide no feet that dip below the floor.
@@ -235,11 +241,7 @@ impl Renderer3d {
                     module: &module,
                     entry_point: Some(fs),
                     compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: color,
-                        blend: None,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
+                    targets: &color_targets,
                 }),
                 multiview_mask: None,
                 cache: None,
@@ -277,11 +279,7 @@ impl Renderer3d {
                 module: &module,
                 entry_point: Some("fs_trail"),
                 compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: color,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
+                targets: &color_targets,
             }),
             multiview_mask: None,
             cache: None,
