@@ -301,6 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Every command's parallelism is its own (the server's request threads and worker
+    # processes, index workers); a multi-threaded BLAS inside each oversubscribes the
+    # cores: under load one generation's preference model ran ~10x slower. Set before
+    # numpy is first imported (the parser imports it); the environment's own setting wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 
