@@ -216,13 +216,16 @@ def rate_during_build(folder: Path, work: Path) -> None:
             time.sleep(0.5)
         edit = pb.EditOptions(motion_id=sorted(x.name for x in folder.glob("*.bvh"))[0][:-4])
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
-        idle = _Rater(c, s).times(60)
+        rater = _Rater(c, s)
+        rater.times(20)
+        idle = rater.times(100)
     # A fresh cache: the next server builds again, while we rate.
     with Server(work / "serve2", "--library", str(folder), env=env) as server:
         c = Client(server.address)
         s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
         busy: list[float] = []
         rater = _Rater(c, s)
+        rater.times(20)  # as for idle: the session's first generations warm its caches
         building = True
         while building and len(busy) < 2000:
             busy += rater.times(10)
@@ -235,7 +238,8 @@ def rate_during_build(folder: Path, work: Path) -> None:
     p_busy = float(np.percentile(busy, 99)) * 1e3
     print(
         f"other sessions' Rate p99: idle {p_idle:.1f} ms, during the table build "
-        f"{p_busy:.1f} ms ({len(busy)} rates; x{p_busy / p_idle:.2f}, target <= x1.2)"
+        f"{p_busy:.1f} ms ({len(busy)} rates; x{p_busy / p_idle:.2f}, target <= x1.2); "
+        f"p50 {np.median(idle) * 1e3:.1f} / {np.median(busy) * 1e3:.1f} ms"
     )
 
 
