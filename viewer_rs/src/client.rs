@@ -73,6 +73,21 @@ pub enum Command {
     },
 }
 
+impl Command {
+    /// Calls about the library alone: they run on their own queue beside the session's,
+    /// so a preview or an upload never waits behind a session call (a CreateSession may
+    /// wait for a transition table for a long while).
+    fn is_library(&self) -> bool {
+        matches!(
+            self,
+            Command::ListMotions
+                | Command::Preview(_)
+                | Command::Upload(_)
+                | Command::RemoveMotion(_)
+        )
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub enum Connection {
     Connecting,
@@ -248,9 +263,20 @@ pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
                     library_status: LibraryPoll::Wanted,
                 };
                 w.emit(Event::Connection(Connection::Connecting));
+                // The library's queue: in order among themselves, beside the session's.
+                let (ltx, mut lrx) = tmpsc::unbounded_channel::<Command>();
+                let mut library = w.clone();
+                tokio::spawn(async move {
+                    while let Some(cmd) = lrx.recv().await {
+                        library.handle(cmd).await;
+                    }
+                });
                 loop {
                     let cmd = tokio::time::timeout(Duration::from_millis(1500), crx.recv()).await;
                     match cmd {
+                        Ok(Some(cmd)) if cmd.is_library() => {
+                            let _ = ltx.send(cmd);
+                        }
                         Ok(Some(cmd)) => w.handle(cmd).await,
                         Ok(None) => break,
                         Err(_) => w.heartbeat().await,
@@ -270,6 +296,7 @@ enum LibraryPoll {
     Unimplemented,
 }
 
+#[derive(Clone)]
 struct Worker {
     clients: Clients,
     events: mpsc::Sender<Event>,
