@@ -212,15 +212,14 @@ class TablePreparer:
                 return
             kind, name, *rest = item
             # The worker's sub-steps are shown under the one task.
-            label = f"{name}"
             if kind == "start":
-                self.progress.start(TASK, rest[0], f"{label} {rest[1]}".strip())
+                self.progress.start(TASK, rest[0], f"{name} {rest[1]}".strip())
             elif kind == "advance":
                 task = self.progress.get(TASK)
                 if task is not None and task.total:
                     self.progress.advance(TASK, rest[0], rest[1] or task.message)
             elif kind == "fail":
-                self.progress.fail(TASK, f"{label}: {rest[0]}")
+                self.progress.fail(TASK, f"{name}: {rest[0]}")
 
     def close(self) -> None:
         with self._lock:

@@ -37,7 +37,7 @@ from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .errors import ClientError, unary
 from .preparation import TablePreparer, Unavailable
-from .prepare import Preparer
+from .retrieve_warmup import RetrieveWarmer
 from .sessions import (
     Loaded,
     NotFoundError,
@@ -132,7 +132,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         tokens: Tokens,
         pool: WorkerPool,
         gate: StreamGate,
-        preparer: Preparer,
+        warmer: RetrieveWarmer,
     ) -> None:
         self.library = library
         self.sessions = sessions
@@ -140,7 +140,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self.tokens = tokens
         self.pool = pool
         self.gate = gate
-        self.preparer = preparer
+        self.warmer = warmer
         self._lock = asyncio.Lock()
 
     def _info(self, entry: Entry, caller: Caller) -> pb.MotionInfo:
@@ -231,7 +231,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
                 self.library.add_parsed, name, data, motion, flags, caller.identity
             )
         if entry.id not in known:
-            self.preparer.library_changed()
+            self.warmer.library_changed()
         return self._info(entry, caller)
 
     @unary
@@ -373,13 +373,13 @@ class SessionServicer(rpc.SessionServiceServicer):
         library: Library,
         tokens: Tokens,
         gate: StreamGate,
-        preparer: Preparer,
+        warmer: RetrieveWarmer,
     ) -> None:
         self.sessions = sessions
         self.library = library
         self.tokens = tokens
         self.gate = gate
-        self.preparer = preparer
+        self.warmer = warmer
 
     async def _state(self, loaded: Loaded) -> pb.SessionState:
         labels = await self.sessions.labels(loaded, loaded.engine.evolution.current)
@@ -425,7 +425,7 @@ class SessionServicer(rpc.SessionServiceServicer):
                 await asyncio.wrap_future(pending)
         seed = request.seed if request.HasField("seed") else None
         if kind == "retrieve":
-            await self.preparer.ready()  # its index is being built in a worker
+            await self.warmer.ready()  # its index is being built in a worker
         caller = self.tokens.caller(context)
         loaded, secret = await self.sessions.create(
             kind, options, overrides, seed, owner=caller.identity
@@ -687,7 +687,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     pool = WorkerPool(workers=config.upload_workers)
     tokens = Tokens(config.tokens, config.admin_tokens)
     gate = StreamGate(config.max_streams, config.max_streams_per_client, config.stream_idle_s)
-    preparer = Preparer(library, pool)
+    warmer = RetrieveWarmer(library, pool)
     limit = config.max_upload_bytes + MiB  # room for the other fields of the request
     options = [
         ("grpc.max_receive_message_length", limit),
@@ -707,8 +707,8 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
     tables = TablePreparer(library)
-    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, preparer)
-    session_servicer = SessionServicer(sessions, library, tokens, gate, preparer)
+    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, warmer)
+    session_servicer = SessionServicer(sessions, library, tokens, gate, warmer)
     library_servicer.tables = session_servicer.tables = tables
     rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
     rpc.add_SessionServiceServicer_to_server(session_servicer, server)

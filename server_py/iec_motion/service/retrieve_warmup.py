@@ -1,11 +1,11 @@
-"""Library-wide work after the library changes, done in a worker process.
+"""The retrieve index warmed after the library changes, in a worker process.
 
 An upload changes the library's content key, so the next retrieve session would compute
 the feature index of every entry again: seconds of numpy holding this process's GIL,
 felt by every session's Rate. Instead the server asks a worker process (workers.py) to
 load the library from its caches and build the default index into the disk cache; a
 retrieve session created meanwhile waits for that job, then reads the file.
-(Transition tables for generate are issue 11's worker jobs, not done here.)
+(Generate's transition tables are built by preparation.py's TablePreparer.)
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 from ..library import Library
 from .workers import WorkerPool
 
-log = logging.getLogger("iec_motion.service.prepare")
+log = logging.getLogger("iec_motion.service.retrieve_warmup")
 
 
 def warm_retrieve_index(folder: str, uploads_dir: str | None, cache_dir: str) -> str:
@@ -30,7 +30,7 @@ def warm_retrieve_index(folder: str, uploads_dir: str | None, cache_dir: str) ->
     return library.content_key
 
 
-class Preparer:
+class RetrieveWarmer:
     def __init__(self, library: Library, pool: WorkerPool) -> None:
         self.library = library
         self.pool = pool
