@@ -156,7 +156,7 @@ class RemoveMotionResponse(_message.Message):
     def __init__(self) -> None: ...
 
 class GaOptions(_message.Message):
-    __slots__ = ("preset", "population", "selection", "crossover_rate", "mutation_rate", "elitism", "tournament_size", "unique_children", "immigrants", "mutation_steps")
+    __slots__ = ("preset", "population", "selection", "crossover_rate", "mutation_rate", "elitism", "tournament_size", "unique_children", "immigrants", "mutation_steps", "preference", "offspring", "exploration")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     POPULATION_FIELD_NUMBER: _ClassVar[int]
     SELECTION_FIELD_NUMBER: _ClassVar[int]
@@ -167,6 +167,9 @@ class GaOptions(_message.Message):
     UNIQUE_CHILDREN_FIELD_NUMBER: _ClassVar[int]
     IMMIGRANTS_FIELD_NUMBER: _ClassVar[int]
     MUTATION_STEPS_FIELD_NUMBER: _ClassVar[int]
+    PREFERENCE_FIELD_NUMBER: _ClassVar[int]
+    OFFSPRING_FIELD_NUMBER: _ClassVar[int]
+    EXPLORATION_FIELD_NUMBER: _ClassVar[int]
     preset: str
     population: int
     selection: str
@@ -177,10 +180,13 @@ class GaOptions(_message.Message):
     unique_children: bool
     immigrants: int
     mutation_steps: int
-    def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ..., immigrants: _Optional[int] = ..., mutation_steps: _Optional[int] = ...) -> None: ...
+    preference: bool
+    offspring: int
+    exploration: float
+    def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ..., immigrants: _Optional[int] = ..., mutation_steps: _Optional[int] = ..., preference: _Optional[bool] = ..., offspring: _Optional[int] = ..., exploration: _Optional[float] = ...) -> None: ...
 
 class GenerateOptions(_message.Message):
-    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold", "seam_limit", "pair_transitions", "pair_threshold", "mutation")
+    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold", "seam_limit", "pair_transitions", "pair_threshold", "mutation", "search")
     GENE_LENGTH_FIELD_NUMBER: _ClassVar[int]
     BLEND_FRAMES_FIELD_NUMBER: _ClassVar[int]
     METRIC_FIELD_NUMBER: _ClassVar[int]
@@ -192,6 +198,7 @@ class GenerateOptions(_message.Message):
     PAIR_TRANSITIONS_FIELD_NUMBER: _ClassVar[int]
     PAIR_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     MUTATION_FIELD_NUMBER: _ClassVar[int]
+    SEARCH_FIELD_NUMBER: _ClassVar[int]
     gene_length: int
     blend_frames: int
     metric: str
@@ -203,7 +210,8 @@ class GenerateOptions(_message.Message):
     pair_transitions: int
     pair_threshold: float
     mutation: str
-    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ..., seam_limit: _Optional[float] = ..., pair_transitions: _Optional[int] = ..., pair_threshold: _Optional[float] = ..., mutation: _Optional[str] = ...) -> None: ...
+    search: str
+    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ..., seam_limit: _Optional[float] = ..., pair_transitions: _Optional[int] = ..., pair_threshold: _Optional[float] = ..., mutation: _Optional[str] = ..., search: _Optional[str] = ...) -> None: ...
 
 class EditOptions(_message.Message):
     __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover", "transform", "blend_alpha", "mutation_scale")

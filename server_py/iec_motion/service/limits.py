@@ -201,6 +201,8 @@ OPTION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("GaOptions", "tournament_size"): (0, 512),
     ("GaOptions", "immigrants"): (0, 512),
     ("GaOptions", "mutation_steps"): (0, 64),
+    ("GaOptions", "offspring"): (0, 1000),
+    ("GaOptions", "exploration"): (0.0, 10.0),
     ("GenerateOptions", "gene_length"): (0, 64),
     ("GenerateOptions", "blend_frames"): (0, 600),
     ("GenerateOptions", "threshold"): (0.0, 1e4),
