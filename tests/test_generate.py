@@ -335,6 +335,7 @@ def test_ratings_steer_the_population() -> None:
         ({"pair_transitions": 2.5}, "pair_transitions"),
         ({"pair_transitions": True}, "pair_transitions"),
         ({"mutation": "flip"}, "mutation"),
+        ({"search": "fast"}, r"search must be one of \['auto', 'index', 'exhaustive'\]"),
         ({"blend_frames": 1}, "blend_frames"),
         ({"motion_ids": ["cmu/mb/01_01", "cmu/max/131_01"]}, "cannot share"),
         ({"motion_ids": ["nope"]}, "lacks"),

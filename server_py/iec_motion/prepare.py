@@ -89,8 +89,12 @@ class LibraryView:
 # ------------------------------------------------------------------ keys and paths
 
 
-def table_key(library: Any, o: Mapping[str, Any], search: str = "auto") -> str:
-    """The cache key of a generate table: clip ids and contents, the table options."""
+def table_key(library: Any, o: Mapping[str, Any], search: str | None = None) -> str:
+    """The cache key of a generate table: clip ids and contents, the table options and
+    the search (default: the options' own, "auto" if they name none). The search is
+    keyed apart from TABLE_OPTIONS, so that "auto" keys the tables cached before the
+    option existed."""
+    search = str(o.get("search", "auto")) if search is None else search
     h = hashlib.sha256(f"table-v{TABLE_FORMAT}-{tr.TABLE_VERSION}-{search}".encode())
     h.update(json.dumps({k: o[k] for k in TABLE_OPTIONS}, sort_keys=True).encode())
     for cid in o["motion_ids"]:
@@ -219,12 +223,13 @@ def generate_table(
     *,
     progress: Progress | None = None,
     map_blocks: Map | None = None,
-    search: str = "auto",
+    search: str | None = None,
     cached_only: bool = False,
 ) -> tuple[tr.TransitionTable, list[Motion]] | None:
     """The generate table for resolved options `o` (engines/generate.py) and the clips
     on the reference skeleton. Cached per clip contents and options; with
-    cached_only=True, None unless the table is on disk."""
+    cached_only=True, None unless the table is on disk. search: default o["search"]."""
+    search = str(o.get("search", "auto")) if search is None else search
     key = table_key(library, o, search)
     path = table_path(library, key)
     use = bool(getattr(library, "use_cache", True))

@@ -31,6 +31,8 @@ Options (all optional; docs/generate.md explains the defaults):
   pair_threshold    automatic (15 % of the rest height RMS); the limit for those, in
                            the units of `threshold`
   mutation      "segment" | "point"   what a mutation changes (above)
+  search        "auto" | "index" | "exhaustive"   how transition candidates are found
+                (auto: exhaustive up to about 4 minutes of motion, the index above)
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from .blend import ALIGNMENTS, BLENDS, Joiner
 from .transitions import (
     METRICS,
     PAIR_TRANSITIONS,
+    SEARCHES,
     TableError,
     TransitionTable,
     default_blend_frames,
@@ -68,6 +71,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "pair_transitions": PAIR_TRANSITIONS,
     "pair_threshold": None,
     "mutation": "segment",
+    "search": "auto",
 }
 MUTATIONS = ("segment", "point")
 #: Options a session saved before they existed replays with (how it was bred).
@@ -250,6 +254,7 @@ def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[s
         ("blend", BLENDS),
         ("alignment", ALIGNMENTS),
         ("mutation", MUTATIONS),
+        ("search", SEARCHES),
     ):
         if out[name] not in allowed:
             raise ValueError(f"{name} must be one of {list(allowed)}, got {out[name]!r}")
@@ -315,6 +320,7 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
         o["blend"],
         o["pair_transitions"],
         o["pair_threshold"],
+        o["search"],
     )
     if key in _PREPARED:
         return _PREPARED[key]

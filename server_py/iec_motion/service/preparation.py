@@ -86,8 +86,10 @@ def _windows(library: Any, o: Mapping[str, Any]) -> int:
 
 
 def _family(o: Mapping[str, Any]) -> str:
-    """The options but the clips: tables of one family can stand in for each other."""
+    """The options but the clips: tables of one family can stand in for each other
+    (the same search too: a stand-in found another way would differ)."""
     rest = {k: o[k] for k in prepare.TABLE_OPTIONS}
+    rest["search"] = o.get("search", "auto")
     return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
 
 
