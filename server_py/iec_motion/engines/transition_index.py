@@ -142,9 +142,7 @@ class SearchSpace:
     """All windows of a set of clips (concatenated coarse frames) with what the exact
     metric needs; built once, shared by every query block."""
 
-    xz: np.ndarray  # (N, 2P) x then z of every coarse frame
-    sz: np.ndarray  # (N, 2P) z then -x
-    y: np.ndarray  # (N, P)
+    xzy: np.ndarray  # (N, 3P) x, z then y of every coarse frame (one row per frame)
     mean_x: np.ndarray  # (M,) window floor centroid
     mean_z: np.ndarray
     energy: np.ndarray  # (M,)
@@ -154,9 +152,17 @@ class SearchSpace:
     local: np.ndarray  # (M,) window start within its clip
     valid: np.ndarray  # (M,) window inside its clip and away from its ends
     min_gap: int
+    # xzy in float32: the walks' screening copy (half the bytes to gather, twice the
+    # speed; see descend).
+    xzy32: np.ndarray
     # (C,) per clip, or None: only pairs with a clip in focus are searched (the clips
     # added since the last search; prepare.py keeps the others' minima).
     focus: np.ndarray | None = None
+
+    @property
+    def points(self) -> int:
+        """P, the points of a frame."""
+        return self.xzy.shape[1] // 3
 
     @classmethod
     def of(cls, tracks: Sequence[np.ndarray], k: int, *, min_gap: int, margin: int) -> SearchSpace:
@@ -173,8 +179,19 @@ class SearchSpace:
             else np.zeros((0, 1, 3))
         )
         w = _windows(points, k)
+        xzy = np.ascontiguousarray(np.concatenate([w.xz, w.y], axis=1))
         return cls(
-            w.xz, w.sz, w.y, w.mean_x, w.mean_z, w.energy, w.count, k, clip, local, valid, min_gap
+            xzy,
+            w.mean_x,
+            w.mean_z,
+            w.energy,
+            w.count,
+            k,
+            clip,
+            local,
+            valid,
+            min_gap,
+            xzy.astype(np.float32),
         )
 
     def allowed(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -201,14 +218,16 @@ def exact_pairs(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     a, b = i[ok], j[ok]
     if len(a) == 0:
         return out
+    p = space.points
     c = np.zeros(len(a))
     s = np.zeros(len(a))
     yy = np.zeros(len(a))
     for d in range(space.k):
-        xa = space.xz[a + d]
-        c += np.einsum("ij,ij->i", xa, space.xz[b + d])
-        s += np.einsum("ij,ij->i", xa, space.sz[b + d])
-        yy += np.einsum("ij,ij->i", space.y[a + d], space.y[b + d])
+        fa, fb = space.xzy[a + d], space.xzy[b + d]
+        c += np.einsum("ij,ij->i", fa[:, : 2 * p], fb[:, : 2 * p])
+        s += np.einsum("ij,ij->i", fa[:, :p], fb[:, p : 2 * p])
+        s -= np.einsum("ij,ij->i", fa[:, p : 2 * p], fb[:, :p])
+        yy += np.einsum("ij,ij->i", fa[:, 2 * p :], fb[:, 2 * p :])
     n = space.count
     c = c / n - (space.mean_x[a] * space.mean_x[b] + space.mean_z[a] * space.mean_z[b])
     s = s / n - (space.mean_x[a] * space.mean_z[b] - space.mean_z[a] * space.mean_x[b])
@@ -217,56 +236,114 @@ def exact_pairs(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     return out
 
 
-_OFFSETS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
+#: Window pairs re-scored at once: small enough that a chunk's frames stay in the CPU's
+#: cache (measured: 512 pairs a chunk re-score at twice the speed of 4096).
+CHUNK = 512
+#: The nine window pairs around (i, j), in row-major order (di, dj in -1..1).
+_DI = np.repeat(np.arange(-1, 2), 3)
+_DJ = np.tile(np.arange(-1, 2), 3)
 
 
-#: Window pairs re-scored at once (bounds the memory of a query block: ~16 KB each).
-CHUNK = 4096
+def _cell_index(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(9, k) flat indices of each of the nine windows' frame products (the k diagonal
+    entries from (1 + di, 1 + dj)) in the (S, 2 (k + 2), k + 2) products of the
+    horizontal parts (rows c, s interleaved per frame) and the (S, k + 2, k + 2) of y."""
+    n = k + 2
+    t = np.arange(k)
+    r = 1 + _DI[:, None] + t
+    c = 1 + _DJ[:, None] + t
+    return (2 * r) * n + c, (2 * r + 1) * n + c, r * n + c
 
 
-def neighbourhoods(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """(S, 3, 3) exact distances of the window pairs (i + di, j + dj), di, dj in -1..1,
-    around each pair (i, j); inf where a pair is not allowed. One product of the k + 2
-    frames around each side gives all nine windows' sums."""
+def neighbourhoods(
+    space: SearchSpace, i: np.ndarray, j: np.ndarray, exact: bool = True
+) -> np.ndarray:
+    """(S, 3, 3) distances of the window pairs (i + di, j + dj), di, dj in -1..1, around
+    each pair (i, j); inf where a pair is not allowed. One product of the k + 2 frames
+    around each side gives all nine windows' sums. exact=False: from float32 frames
+    (errors near 1e-4 cm² where distances are ~10 cm²: good enough to choose a step,
+    never to decide a minimum)."""
     i = np.asarray(i, dtype=np.int64)
     j = np.asarray(j, dtype=np.int64)
     out = np.empty((len(i), 3, 3))
+    cells = _cell_index(space.k)
     for c0 in range(0, len(i), CHUNK):
-        out[c0 : c0 + CHUNK] = _neighbourhoods(space, i[c0 : c0 + CHUNK], j[c0 : c0 + CHUNK])
+        out[c0 : c0 + CHUNK] = _neighbourhoods(
+            space, i[c0 : c0 + CHUNK], j[c0 : c0 + CHUNK], exact, cells
+        )
     return out
 
 
-def _neighbourhoods(space: SearchSpace, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    k = space.k
-    p = space.y.shape[1]
-    last = len(space.y) - 1
+def _neighbourhoods(
+    space: SearchSpace,
+    i: np.ndarray,
+    j: np.ndarray,
+    exact: bool,
+    cells: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> np.ndarray:
+    k, p = space.k, space.points
+    n_fr = k + 2
+    frames = space.xzy if exact else space.xzy32
+    last = len(frames) - 1
     fr = np.arange(-1, k + 1)
-    fa = np.clip(i[:, None] + fr, 0, last)
-    fb = np.clip(j[:, None] + fr, 0, last)
-    xa, za, ya = space.xz[fa, :p], space.xz[fa, p:], space.y[fa]
-    xb, zb, yb = space.xz[fb, :p], space.xz[fb, p:], space.y[fb]
-    tb = (0, 2, 1)
-    gc = xa @ xb.transpose(tb) + za @ zb.transpose(tb)
-    gs = xa @ zb.transpose(tb) - za @ xb.transpose(tb)
-    gy = ya @ yb.transpose(tb)
-    out = np.empty((len(i), 3, 3))
+    # np.take of whole rows of one contiguous array: gathering the frames is most of
+    # the cost (fancy indexing with a column slice copies at a third of the speed).
+    fa = np.take(frames, np.clip(i[:, None] + fr, 0, last), axis=0)  # (S, k + 2, 3P)
+    fb = np.take(frames, np.clip(j[:, None] + fr, 0, last), axis=0)
+    s_n = len(i)
+    # Per frame of a two rows, (x, z) and (-z, x): against b's (x, z) they give
+    # c = x.x' + z.z' and s = x.z' - z.x' in one product (two products cost twice one
+    # of twice the rows: these matrices are small).
+    a2 = np.empty((s_n, n_fr, 2, 2 * p), dtype=frames.dtype)
+    a2[:, :, 0] = fa[..., : 2 * p]
+    np.negative(fa[..., p : 2 * p], out=a2[:, :, 1, :p])
+    a2[:, :, 1, p:] = fa[..., :p]
+    bt = fb.transpose(0, 2, 1)
+    g = (a2.reshape(s_n, 2 * n_fr, 2 * p) @ bt[:, : 2 * p]).reshape(s_n, -1)
+    gy = (fa[..., 2 * p :] @ bt[:, 2 * p :]).reshape(s_n, -1)
+    ic, is_, iy = cells
     n = space.count
+    c = g[:, ic].sum(axis=-1, dtype=np.float64) / n  # (S, 9)
+    s = g[:, is_].sum(axis=-1, dtype=np.float64) / n
+    yy = gy[:, iy].sum(axis=-1, dtype=np.float64) / n
     m = len(space.clip)
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            a, b = i + di, j + dj
-            ok = space.allowed(a, b)
-            a, b = np.clip(a, 0, m - 1), np.clip(b, 0, m - 1)
-            rows = np.arange(1 + di, 1 + di + k)
-            cols = np.arange(1 + dj, 1 + dj + k)
-            c = gc[:, rows, cols].sum(axis=1) / n
-            s = gs[:, rows, cols].sum(axis=1) / n
-            yy = gy[:, rows, cols].sum(axis=1) / n
-            c -= space.mean_x[a] * space.mean_x[b] + space.mean_z[a] * space.mean_z[b]
-            s -= space.mean_x[a] * space.mean_z[b] - space.mean_z[a] * space.mean_x[b]
-            d = space.energy[a] + space.energy[b] - 2.0 * yy - 2.0 * np.hypot(c, s)
-            out[:, di + 1, dj + 1] = np.where(ok, np.maximum(d, 0.0), np.inf)
-    return out
+    a = i[:, None] + _DI
+    b = j[:, None] + _DJ
+    ok = space.allowed(a, b)
+    a, b = np.clip(a, 0, m - 1), np.clip(b, 0, m - 1)
+    mxa, mza, mxb, mzb = space.mean_x[a], space.mean_z[a], space.mean_x[b], space.mean_z[b]
+    c -= mxa * mxb + mza * mzb
+    s -= mxa * mzb - mza * mxb
+    d = space.energy[a] + space.energy[b] - 2.0 * yy - 2.0 * np.hypot(c, s)
+    return np.where(ok, np.maximum(d, 0.0), np.inf).reshape(s_n, 3, 3)
+
+
+def _walk(
+    space: SearchSpace, key: np.ndarray, seen: set[int], exact: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Walks from the pairs `key` (i * M + j) down the distance (exact or float32) until
+    each stands on a minimum of its 3x3 neighbourhood; pairs in `seen` (updated) are
+    not walked again. Returns the keys where walks stopped and their centre distances."""
+    m = len(space.clip)
+    done_k, done_d = [np.zeros(0, dtype=np.int64)], [np.zeros(0)]
+    # The distance falls strictly along every walk, so each ends.
+    while len(key):
+        fresh = [x for x in key.tolist() if x not in seen]
+        if not fresh:
+            break
+        seen.update(fresh)
+        key = np.array(fresh, dtype=np.int64)
+        i, j = key // m, key % m
+        nb = neighbourhoods(space, i, j, exact).reshape(len(key), 9)
+        centre = nb[:, 4]
+        low = nb.min(axis=1)
+        stay = np.isfinite(centre) & (centre <= low)
+        done_k.append(key[stay])
+        done_d.append(centre[stay])
+        move = ~stay & np.isfinite(low)
+        best = nb[move].argmin(axis=1)
+        key = np.unique((i[move] + best // 3 - 1) * m + (j[move] + best % 3 - 1))
+    return np.concatenate(done_k), np.concatenate(done_d)
 
 
 def descend(
@@ -276,33 +353,22 @@ def descend(
     distance while that is strictly lower: each walk ends on a local minimum of its 3x3
     neighbourhood (ties count as minima, as in the exhaustive search). Pairs in `seen`
     (walked before; updated) are not walked again. Returns the minima reached
-    (i, j, distance), each once."""
+    (i, j, distance), each once.
+
+    The walks step by float32 distances (half the bytes to gather, twice the speed);
+    where one stops, the exact distances decide: a float32 minimum that is no exact
+    one walks on by the exact distances. So every pair returned is an exact minimum,
+    with its exact distance, as the exhaustive search finds it."""
     m = len(space.clip)
     seen = set() if seen is None else seen
     key = np.unique(np.asarray(i, dtype=np.int64) * m + np.asarray(j, dtype=np.int64))
-    done_k, done_d = [], []
-    # The distance falls strictly along every walk, so each ends.
-    while len(key):
-        fresh = [x for x in key.tolist() if x not in seen]
-        if not fresh:
-            break
-        seen.update(fresh)
-        key = np.array(fresh, dtype=np.int64)
-        i, j = key // m, key % m
-        nb = neighbourhoods(space, i, j).reshape(len(key), 9)
-        centre = nb[:, 4]
-        low = nb.min(axis=1)
-        stay = np.isfinite(centre) & (centre <= low)
-        done_k.append(key[stay])
-        done_d.append(centre[stay])
-        move = ~stay & np.isfinite(low)
-        best = nb[move].argmin(axis=1)
-        key = np.unique((i[move] + best // 3 - 1) * m + (j[move] + best % 3 - 1))
-    if not done_k:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e, np.zeros(0)
-    keys = np.concatenate(done_k)
-    return keys // m, keys % m, np.concatenate(done_d)
+    stops, _ = _walk(space, key, seen, exact=False)
+    stops = np.unique(stops)
+    # The exact walks keep their own record: a pair a float32 walk passed through can
+    # still need an exact step from it.
+    found, dist = _walk(space, stops, set(), exact=True)
+    found, first = np.unique(found, return_index=True)
+    return found // m, found % m, dist[first]
 
 
 def follow_valleys(
@@ -475,6 +541,11 @@ def query_block(
     if len(i) == 0:
         return e, e, np.zeros(0)
     m = len(space.clip)
+    # The metric and the mask are symmetric, so the walk from (j, i) is the mirror of
+    # the walk from (i, j): each seed walks as (min, max) once (a near neighbour is
+    # mostly mutual: this halves the walks), and the mirrors are added at the end. A
+    # walk never crosses i = j: pairs of one clip closer than min_gap are masked.
+    i, j = np.minimum(i, j), np.maximum(i, j)
     seen: set[int] = set()
     i, j, d = descend(space, i, j, seen)
     if follow_below > 0:
