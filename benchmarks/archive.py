@@ -8,7 +8,7 @@ clip i depends only on (seed, i) and the sources, so a larger archive extends a 
 one. The clips are written as BVH files into a folder (with a manifest.json the library
 reads, and labels.json), so the folder can be served as a library:
 
-    python benchmarks/archive.py OUT_DIR [--clips 2000] [--frames 165000] [--seed 0]
+    python benchmarks/archive.py OUT_DIR [--clips 2000] [--frames 165000] [--seed 0] [--at-least]
 
     from archive import build          # with benchmarks/ on sys.path
     labels = build(out_dir, clips=2000, frames=165_000)
@@ -184,12 +184,15 @@ def build(
     seed: int = 0,
     sources: Sequence[str] | None = None,
     library: Library | None = None,
+    at_least: bool = False,
 ) -> list[ClipLabel]:
     """Write `clips` variants into `folder` (BVH files, manifest.json, labels.json) and
     return their labels. frames: the archive's total frames at 30 fps (about; each clip
     gets 0.5x to 1.5x the mean, clamped to what its source can give); None: clips of
-    about MEAN_CLIP_S seconds. sources: library ids to draw from (default: every clip
-    of the bundled library), taken in turn."""
+    about MEAN_CLIP_S seconds. at_least: more clips (numbered on, the same mean) until
+    the total reaches `frames` (short sources give less than the mean asks). sources:
+    library ids to draw from (default: every clip of the bundled library), taken in
+    turn."""
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     lib = library or Library(DEFAULT_DATA_DIR)
@@ -200,7 +203,9 @@ def build(
     mean = frames / clips if frames is not None else MEAN_CLIP_S * FPS
     labels: list[ClipLabel] = []
     manifest: dict[str, dict[str, object]] = {}
-    for i in range(int(clips)):
+    total = 0
+    i = 0
+    while i < int(clips) or (at_least and frames is not None and total < frames):
         rng = np.random.default_rng([seed, i])
         src_id = ids[i % len(ids)]
         entry = lib.get(src_id)
@@ -233,6 +238,8 @@ def build(
             # Already preprocessed: no T-pose frame to drop, already Y-up.
             "tpose_frame0": False,
         }
+        total += clip.num_frames
+        i += 1
     (out / "manifest.json").write_text(json.dumps({"version": 1, "clips": manifest}, indent=1))
     (out / "labels.json").write_text(json.dumps([asdict(x) for x in labels], indent=1))
     return labels
@@ -250,8 +257,11 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=2000)
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--at-least", action="store_true", help="add clips until --frames")
     args = ap.parse_args()
-    labels = build(args.folder, clips=args.clips, frames=args.frames, seed=args.seed)
+    labels = build(
+        args.folder, clips=args.clips, frames=args.frames, seed=args.seed, at_least=args.at_least
+    )
     total = sum(x.frames for x in labels)
     print(f"{len(labels)} clips, {total} frames at {FPS:.0f} fps in {args.folder}")
 

@@ -30,6 +30,7 @@ with the growth ratio), seam quality, and the time to breed and build a generati
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -117,6 +118,11 @@ def recall(ex: tr.Candidates, found: tr.Candidates, limit: float) -> tuple[float
     return len(want & keys(found)) / max(len(want), 1), len(want)
 
 
+def load() -> str:
+    """The 1, 5 and 15 minute load averages: timings on a shared machine need them."""
+    return "load " + " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], frames1x: int) -> None:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import archive
@@ -124,12 +130,14 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
     from iec_motion import ops
 
     work = Path(tempfile.mkdtemp(prefix="iec-archive-"))
+    summary: list[str] = []
     # 1x: the default group as served (auto search), the table best of 3.
     clips = tr.reference_clips(lib, ids)
     params = tr.Params.of(clips[0].frame_time)
     times = [table_time(ids, clips)[1] for _ in range(3)]
     t1 = min(times)
     print(f"default library table (auto search = exhaustive): {t1:.2f} s (target <= 1 s)")
+    summary.append(f"default library table: {t1:.2f} s (target <= 1 s; {load()})")
     ex1 = tr.compute_candidates(clips, "point_cloud", params, "exhaustive")
     ix1 = tr.compute_candidates(clips, "point_cloud", params, "index")
     lim1 = tr.auto_threshold(ex1, "point_cloud", ops.height(clips[0]))
@@ -137,6 +145,7 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
     print(
         f"recall of the index, default library: {r1 * 100:.1f}% of {n1} minima below the threshold"
     )
+    summary.append(f"recall, default library: {r1 * 100:.1f}% of {n1} (target >= 95%)")
 
     # 10x: an archive of 10x the coarse frames (30 fps) from the same clips.
     coarse = sum(-(-c.num_frames // params.stride) for c in clips)
@@ -155,6 +164,10 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
         f"(candidates {dist10:.1f} s), {len(table10)} sub-motions, "
         f"{len(table10.edge_distance)} transitions; growth x{total10 / t1:.1f} (target <= x15)"
     )
+    summary.append(
+        f"table time growth at {frames10 / coarse:.1f}x the frames: x{total10 / t1:.1f} "
+        f"({total10:.1f} s / {t1:.2f} s; target <= x15; {load()})"
+    )
     t0 = time.perf_counter()
     ex10 = tr.compute_candidates(big_clips, "point_cloud", big_params, "exhaustive")
     tex = time.perf_counter() - t0
@@ -165,10 +178,14 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
         f"recall of the index, 10x archive: {r10 * 100:.1f}% of {n10} minima below the "
         f"threshold (the exhaustive search took {tex:.1f} s, x{tex / dist10:.1f} the index)"
     )
+    summary.append(f"recall, 10x archive: {r10 * 100:.1f}% of {n10} (target >= 95%)")
     if not args.skip_rate:
-        rate_during_build(folder, work)
+        summary.append(rate_during_build(folder, work))
     if args.big:
-        big_build(work, ids, lib, args.big_frames)
+        summary.append(big_build(work, ids, lib, args.big_frames))
+    print("\nissue figures:")
+    for line in summary:
+        print("  " + line)
 
 
 class _Rater:
@@ -199,7 +216,7 @@ class _Rater:
         return out
 
 
-def rate_during_build(folder: Path, work: Path) -> None:
+def rate_during_build(folder: Path, work: Path) -> str:
     """Rate p99 of an edit session, idle vs while the 10x table builds in the background."""
     sys.path.insert(0, str(ROOT / "tests"))
     import grpc
@@ -236,39 +253,72 @@ def rate_during_build(folder: Path, work: Path) -> None:
             print("generate after the build:", exc.code())
     p_idle = float(np.percentile(idle, 99)) * 1e3
     p_busy = float(np.percentile(busy, 99)) * 1e3
-    print(
+    line = (
         f"other sessions' Rate p99: idle {p_idle:.1f} ms, during the table build "
         f"{p_busy:.1f} ms ({len(busy)} rates; x{p_busy / p_idle:.2f}, target <= x1.2); "
-        f"p50 {np.median(idle) * 1e3:.1f} / {np.median(busy) * 1e3:.1f} ms"
+        f"p50 {np.median(idle) * 1e3:.1f} / {np.median(busy) * 1e3:.1f} ms ({load()})"
     )
+    print(line)
+    return line
 
 
-def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> None:
-    """An archive of `frames` frames at 30 fps, prepared on 2 worker processes."""
+def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> str:
+    """An archive of at least `frames` frames at 30 fps, prepared on 2 worker processes
+    as `iec-motion index --workers 2` does (the motions parsed first, as the server's
+    library does before any table)."""
     import resource
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import archive
 
     from iec_motion import prepare
+    from iec_motion.progress import Progress
 
     folder = work / "big"
-    clips = max(1, frames // 82)
-    labels = archive.build(folder, clips=clips, frames=frames, seed=0, sources=ids, library=lib)
+    # Short sources give less than the mean asks: more clips until the total is reached.
+    labels = archive.build(
+        folder, clips=frames // 82, frames=frames, seed=0, sources=ids, library=lib, at_least=True
+    )
     total = sum(x.frames for x in labels)
     t0 = time.perf_counter()
     big = Library(folder, cache_dir=work / "big-cache")
+    for entry in big.entries:
+        entry.motion  # noqa: B018 - parsed (and cached) as a library serving it would
     t_load = time.perf_counter() - t0
-    table = prepare.prepare_library(big, workers=2)
-    wall = time.perf_counter() - t0
+    steps: dict[str, float] = {}
+    last: dict[str, float] = {}
+
+    class Timed(Progress):
+        def start(self, name: str, total: int = 0, message: str = "") -> None:
+            steps[name] = time.perf_counter()
+            super().start(name, total, message)
+
+        def advance(self, name: str, n: int = 1, message: str | None = None) -> None:
+            last[name] = time.perf_counter()
+            super().advance(name, n, message)
+
+    t1 = time.perf_counter()
+    table = prepare.prepare_library(big, workers=2, progress=Timed())
+    t2 = time.perf_counter()
+    wall = t2 - t1
+    feats, blocks = steps.get("features", t1), steps.get("transitions", t1)
+    done = last.get("transitions", blocks)
+    phases = (
+        f"clips onto the reference and the seam screen {feats - t1:.0f} s, features and "
+        f"index {blocks - feats:.0f} s, query blocks {done - blocks:.0f} s, merging and "
+        f"cutting {t2 - done:.0f} s"
+    )
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(
+    line = (
         f"{total} frames at 30 fps ({len(labels)} clips), 2 workers: {wall:.0f} s "
-        f"(parsing {t_load:.0f} s), {len(table)} sub-motions, "
-        f"{len(table.edge_distance)} transitions; peak memory {me:.0f} MB here, "
-        f"{kids:.0f} MB the largest worker (targets <= 300 s, <= 2048 MB)"
+        f"({phases}; parsing before {t_load:.0f} s), {len(table)} sub-motions, "
+        f"{len(table.edge_distance)} "
+        f"transitions; peak memory {me:.0f} MB here, {kids:.0f} MB the largest worker "
+        f"(targets <= 300 s, <= 2048 MB; {load()})"
     )
+    print(line)
+    return line
 
 
 def main() -> None:

@@ -139,7 +139,8 @@ def clip_unit(
 def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
     """Where one search's block results are kept (keyed by every clip it searches)."""
     h = hashlib.sha256(
-        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
+        f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}-"
         f"{''.join('1' if f else '0' for f in focus)}".encode()
     )
@@ -410,7 +411,8 @@ class _Store:
 
 def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
     h = hashlib.sha256(
-        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
+        f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
         + library.get(ref_id).content_hash.encode()
     )

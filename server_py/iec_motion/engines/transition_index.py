@@ -36,6 +36,7 @@ from .. import rotations as rot
 from ..motion import Motion
 
 __all__ = [
+    "SEARCH_VERSION",
     "FEATURE_DIMS",
     "NEIGHBOURS",
     "Index",
@@ -51,6 +52,9 @@ __all__ = [
     "window_features",
 ]
 
+#: Bump when the minima a query block finds can change (prepare.py keys its cached
+#: block results and candidate layers with it). 2: seeds walk as (min, max).
+SEARCH_VERSION = 2
 #: Frames of a window that make its feature, as fractions of the window (first, middle,
 #: last): the metric sums over every frame, but poses change smoothly within 1/3 s.
 FEATURE_FRAMES = (0.0, 0.5, 1.0)

@@ -780,9 +780,27 @@ def index_candidates(
     )
 
 
+def window_distance(pa: np.ndarray, pb: np.ndarray) -> float:
+    """The point-cloud distance of two windows (k, P, 3) of equal shape: the closed form
+    find_minima uses (mean squared point distance after the best vertical rotation and
+    floor translation), for one pair, with no window sums to build."""
+    a = np.asarray(pa, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(pb, dtype=np.float64).reshape(-1, 3)
+    n = len(a)
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    ea = float(np.einsum("ij,ij->", a, a)) / n - ma[0] ** 2 - ma[2] ** 2
+    eb = float(np.einsum("ij,ij->", b, b)) / n - mb[0] ** 2 - mb[2] ** 2
+    g = a.T @ b / n  # (3, 3) mean products of the coordinates
+    c = g[0, 0] + g[2, 2] - (ma[0] * mb[0] + ma[2] * mb[2])
+    s = g[0, 2] - g[2, 0] - (ma[0] * mb[2] - ma[2] * mb[0])
+    return max(float(ea + eb - 2.0 * g[1, 1] - 2.0 * np.hypot(c, s)), 0.0)
+
+
 def _window_measure(motions: Sequence[Motion], metric: str, params: Params) -> Measure:
     """The distance of the windows at two full-rate frames (multiples of the stride),
-    exactly as find_minima computes it; tracks made on first use."""
+    as find_minima computes it; tracks made on first use. Called once per transition
+    point that snaps onto a cut: thousands of times in an archive, so one pair's closed
+    form (window_distance), not a distance matrix of two windows."""
     tracks: list[np.ndarray] = []
 
     def measure(a: int, i: int, b: int, j: int) -> float:
@@ -792,9 +810,7 @@ def _window_measure(motions: Sequence[Motion], metric: str, params: Params) -> M
         if metric == "paper":
             return float(abs(float(tracks[a][i]) - float(tracks[b][j])))
         k = params.window
-        pa = tracks[a][i : i + k].astype(np.float64)
-        pb = tracks[b][j : j + k].astype(np.float64)
-        return float(point_cloud_distance_matrix(pa, pb, k)[0, 0])
+        return window_distance(tracks[a][i : i + k], tracks[b][j : j + k])
 
     return measure
 
