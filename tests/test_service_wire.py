@@ -14,8 +14,7 @@ from iec_motion.engines import base
 from iec_motion.kinematics import positions_from_channels
 from iec_motion.library import Library
 from iec_motion.service import convert
-from iec_motion.service.sessions import Loaded
-from iec_motion.service.store import SessionRow
+from iec_motion.service.engine_host import Loaded
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +38,7 @@ def _ratings(engine: base.EngineSession, n: int, rng: np.random.Generator) -> li
 @pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
 def test_reused_candidates_are_what_the_engine_builds(library: Library, kind: str) -> None:
     engine = base.create(kind, library, OPTIONS[kind], {}, 7)
-    loaded = Loaded(SessionRow("s", kind, b"", 0.0, 7), engine)
+    loaded = Loaded(engine)
     fresh = base.create(kind, library, OPTIONS[kind], {}, 7)  # same seed: same genes
     rng = np.random.default_rng(0)
     gen, reused = 0, 0

@@ -109,6 +109,12 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         default=120.0,
         help="a stream whose client reads nothing for this long is ended",
     )
+    p.add_argument(
+        "--engine-processes",
+        type=int,
+        default=0,
+        help="processes running the sessions' engines (default 0: one per core)",
+    )
     p.add_argument("--log-level", default="WARNING")
 
 
@@ -139,6 +145,7 @@ def _config(args: argparse.Namespace) -> ServerConfig:
         session_idle_days=args.session_idle_days,
         max_streams=args.max_streams,
         stream_idle_s=args.stream_idle_seconds,
+        engine_processes=args.engine_processes,
     )
 
 

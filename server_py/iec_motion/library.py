@@ -155,6 +155,11 @@ class Entry:
         }
 
 
+#: One change to a library: ("add", upload id, its index record), ("hide", id) for a
+#: removed upload sessions may still use, ("drop", id) for an entry gone for good.
+Change = tuple[str, str, dict[str, Any]]
+
+
 class Library:
     """An ordered, indexed set of motions loaded from a folder (and an uploads folder)."""
 
@@ -174,6 +179,9 @@ class Library:
         self._entries: dict[str, Entry] = {}
         self._hidden: set[str] = set()  # removed uploads sessions may still use
         self._uploads: dict[str, dict[str, Any]] = {}
+        # Every change since loading, in order: a copy of this library in another
+        # process (an engine host, service/engine_host.py) replays it (`apply`).
+        self._journal: list[Change] = []
         if not self.folder.is_dir():
             raise ValueError(f"motion library folder {str(self.folder)!r} does not exist")
         manifest = _read_manifest(self.folder)
@@ -272,6 +280,7 @@ class Library:
         self._entries[entry_id] = entry
         self._hidden.discard(entry_id)
         self._group_one(entry)
+        self._journal.append(("add", entry_id, dict(record)))
         return entry
 
     def remove(self, entry_id: str) -> None:
@@ -283,6 +292,7 @@ class Library:
         if entry.source != "upload":
             del self._entries[entry_id]
             self._group()
+            self._journal.append(("drop", entry_id, {}))
             return
         record = self._uploads.get(entry_id)
         if record is None:  # an upload stored by an older server: its own file
@@ -290,6 +300,7 @@ class Library:
         record["removed"] = True
         self._write_index()
         self._hidden.add(entry_id)
+        self._journal.append(("hide", entry_id, {}))
 
     def is_removed(self, entry_id: str) -> bool:
         return entry_id in self._hidden
@@ -320,7 +331,57 @@ class Library:
         if gone:
             self._write_index()
             self._group()
+        self._journal.extend(("drop", entry_id, {}) for entry_id in gone)
         return gone
+
+    # ---------------------------------------------------------------- copies
+
+    @property
+    def version(self) -> int:
+        """How many changes this library has seen since it was loaded."""
+        return len(self._journal)
+
+    def changes_since(self, version: int) -> list[tuple[int, Change]]:
+        """The changes after `version`, numbered from 1."""
+        return list(enumerate(self._journal[version:], start=version + 1))
+
+    def recipe(self) -> dict[str, Any]:
+        """What loads this library again in another process: Library(**recipe)."""
+        return {
+            "folder": str(self.folder),
+            "uploads_dir": None if self.uploads_dir is None else str(self.uploads_dir),
+            "cache_dir": str(self.cache_dir),
+            "use_cache": self.use_cache,
+        }
+
+    def apply(self, change: Change) -> None:
+        """Replay one change made to the original, in a copy loaded from the same folders
+        (it reads an added upload from the disk cache the original wrote). Idempotent: a
+        copy loaded after a change replays it harmlessly; a copy never writes files."""
+        op, entry_id, record = change
+        if op == "add":
+            digest = str(record.get("hash", ""))
+            entry = self._entries.get(entry_id)
+            if entry is None or entry.content_hash != digest:
+                path = self._blob_path(digest)
+                entry = self._load(entry_id, path, "upload", {}, name=str(record.get("name", "")))
+            if entry is None:
+                return  # collected since: a later "drop" follows
+            self._uploads[entry_id] = dict(record)
+            entry.owner = str(record.get("owner", ""))
+            self._hidden.discard(entry_id)
+            self._group_one(entry)
+        elif op == "hide":
+            if entry_id in self._entries:
+                self._hidden.add(entry_id)
+                self._uploads.setdefault(entry_id, {})["removed"] = True
+        elif op == "drop":
+            if self._entries.pop(entry_id, None) is not None:
+                self._hidden.discard(entry_id)
+                self._uploads.pop(entry_id, None)
+                self._group()
+        else:
+            raise ValueError(f"unknown library change {op!r}")
 
     @property
     def all_entries(self) -> list[Entry]:

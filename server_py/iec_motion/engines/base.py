@@ -243,6 +243,11 @@ def create(
     return _engine_class(kind)(library, options, ga, seed)
 
 
+def rating_kind(kind: str) -> str:
+    """ "scores" (1..5) or "levels" (bad / normal / good): what the engine's ratings are."""
+    return _engine_class(kind).rating_kind
+
+
 def restore(kind: str, library: Library, state: Mapping[str, Any]) -> EngineSession:
     return _engine_class(kind)(
         library, state["engine_options"], None, int(state["seed"]), state=state

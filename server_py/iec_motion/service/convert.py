@@ -48,6 +48,21 @@ class WireMotion:
     positions: bytes  # float32 LE [frame][joint][xyz]
     frame_step: int = 1  # source frames per streamed frame (max_frame_rate)
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Engine hosts send these across processes; protobuf messages do not pickle.
+        return _wire_from, (
+            self.skeleton.SerializeToString(),
+            self.frame_time,
+            self.num_frames,
+            self.num_joints,
+            self.positions,
+            self.frame_step,
+        )
+
+
+def _wire_from(skeleton: bytes, *rest: Any) -> WireMotion:
+    return WireMotion(pb.Skeleton.FromString(skeleton), *rest)
+
 
 def _le32(array: np.ndarray) -> bytes:
     return np.ascontiguousarray(array, dtype="<f4").tobytes()

@@ -9,7 +9,6 @@ under that id), never the exception's own text, which can be a numpy internal.
 from __future__ import annotations
 
 import functools
-import linecache
 import logging
 import secrets
 import sqlite3
@@ -21,6 +20,8 @@ import grpc
 from .. import bvh
 from ..engines import ga
 from . import limits
+from .blame import from_a_library
+from .engine_host import HostInternalError
 from .sessions import (
     DeadlineError,
     NotFoundError,
@@ -50,6 +51,8 @@ def status_of(exc: BaseException) -> tuple[grpc.StatusCode, str]:
 def _classify(exc: BaseException) -> tuple[grpc.StatusCode, str]:
     if isinstance(exc, ClientError):
         return exc.code, str(exc)
+    if isinstance(exc, HostInternalError):
+        return grpc.StatusCode.INTERNAL, str(exc)  # logged in the host, with its id
     if isinstance(exc, ClientGoneError):
         return grpc.StatusCode.CANCELLED, str(exc)
     if isinstance(exc, (DeadlineError, StalledError)):
@@ -69,31 +72,9 @@ def _classify(exc: BaseException) -> tuple[grpc.StatusCode, str]:
         return grpc.StatusCode.NOT_FOUND, str(exc.args[0] if exc.args else exc)
     if isinstance(exc, sqlite3.Error):
         return _internal(exc, "the session store failed")
-    if isinstance(exc, ValueError) and not _from_a_library(exc):
+    if isinstance(exc, ValueError) and not from_a_library(exc):
         return grpc.StatusCode.INVALID_ARGUMENT, str(exc)
     return _internal(exc, "internal error")
-
-
-_LIBRARIES = ("numpy", "scipy", "pywt", "pandas", "google", "grpc")
-
-
-def _from_a_library(exc: BaseException) -> bool:
-    """A ValueError numpy (or another library) raised is a bug of ours, not the client's
-    mistake ("cannot reshape array of size 0"). Ours are explicit `raise` statements in
-    iec_motion's code; a library's come from its files, or from a C function called on a
-    line that raises nothing itself."""
-    tb = exc.__traceback__
-    last = None
-    while tb is not None:
-        last = tb
-        tb = tb.tb_next
-    if last is None:
-        return False
-    filename = last.tb_frame.f_code.co_filename
-    parts = filename.replace("\\", "/").split("/")
-    if any(name in parts for name in _LIBRARIES):
-        return True
-    return "raise" not in linecache.getline(filename, last.tb_lineno)
 
 
 def _internal(exc: BaseException, what: str) -> tuple[grpc.StatusCode, str]:

@@ -1,10 +1,10 @@
 """The grpc.aio server: LibraryService and SessionService over the engines.
 
 This layer validates requests, checks tokens and secrets, maps errors to statuses and
-moves bytes; engine work and conversion run on a thread pool, off the event loop, and
-uploads are parsed in worker processes (workers.py). What a request may cost is checked
-at the door (limits.py), streams are bounded (streams.py), errors mapped in errors.py,
-callers identified in auth.py.
+moves bytes; engine work and conversion run in the engine hosts (hosts.py), store calls
+on a thread pool, and uploads are parsed in worker processes (workers.py). What a
+request may cost is checked at the door (limits.py), streams are bounded (streams.py),
+errors mapped in errors.py, callers identified in auth.py.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import socket
 import ssl
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,19 +27,20 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from .. import bvh
-from ..engines import ga
+from ..engines import base, ga
 from ..engines.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
+from .engine_host import SessionView
 from .errors import ClientError, unary
+from .hosts import EngineHosts
 from .preparation import TablePreparer, Unavailable
 from .retrieve_warmup import RetrieveWarmer
 from .sessions import (
-    Loaded,
+    Held,
     NotFoundError,
     PermissionDeniedError,
     ResourceExhaustedError,
@@ -86,6 +87,7 @@ class ServerConfig:
     max_connections: int = 1024
     stream_idle_s: float = 120.0
     upload_workers: int = 1
+    engine_processes: int = 0  # 0 = one per core (hosts.py)
     switch_interval_s: float = float(os.environ.get("IEC_MOTION_SWITCH_INTERVAL", "0.001"))
     workers: int = max(2, min(8, os.cpu_count() or 2))
 
@@ -182,7 +184,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         entry = self._pinned(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
-            wire = await self.sessions.run(convert.wire_motion, entry.motion, step)
+            hosts = self.sessions.hosts
+            wire = await hosts.call(hosts.any(), "stream_motion", entry.id, step)
             header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
             await self.gate.send(
                 context,
@@ -259,7 +262,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
         entry = self._pinned(request.motion_id)
-        text = await self.sessions.run(bvh.export_text, entry.motion)
+        hosts = self.sessions.hosts
+        text = await hosts.call(hosts.any(), "export_motion", entry.id)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
     # Set by start(): the background table builder (service/preparation.py).
@@ -295,47 +299,44 @@ async def collect_uploads(sessions: Sessions, library: Library) -> None:
 # ------------------------------------------------------------------ sessions
 
 
-def generation_info(loaded: Loaded, gen_id: int, labels: list[str] | None) -> pb.GenerationInfo:
-    engine = loaded.engine
-    gen = engine.evolution.get(gen_id)
+def generation_info(view: SessionView, gen_id: int, labels: list[str] | None) -> pb.GenerationInfo:
+    gen = view.generation(gen_id)
     info = pb.GenerationInfo(
         generation_id=gen.id,
         depth=gen.depth,
-        candidate_count=len(gen.genes),
+        candidate_count=gen.candidate_count,
         rated=gen.rated,
         labels=labels or [],
     )
     if gen.parent is not None:
         info.parent_id = gen.parent
     if gen.ratings is not None:
-        if engine.rating_kind == "levels":
+        if view.rating_kind == "levels":
             info.levels.extend(convert.LEVEL_ENUMS[str(r)] for r in gen.ratings)
         else:
             info.scores.extend(int(r) for r in gen.ratings)
     return info
 
 
-def session_state(loaded: Loaded, current_labels: list[str]) -> pb.SessionState:
-    engine = loaded.engine
-    current = engine.evolution.current
+def session_state(held: Held, current_labels: list[str]) -> pb.SessionState:
+    view = held.view
     state = pb.SessionState(
-        session_id=loaded.row.id,
-        engine=convert.ENGINE_ENUMS[engine.kind],
-        seed=int(engine.seed),
-        current_generation_id=current,
-        created_at=loaded.row.created_at,
+        session_id=held.row.id,
+        engine=convert.ENGINE_ENUMS[view.kind],
+        seed=view.seed,
+        current_generation_id=view.current,
+        created_at=held.row.created_at,
     )
-    convert.fill_message(state.ga, engine.ga_options.to_dict())
-    convert.fill_message(getattr(state, engine.kind), engine.options)
-    for gen in engine.evolution.generations:
-        labels = current_labels if gen.id == current else None
-        state.generations.append(generation_info(loaded, gen.id, labels))
-    info = engine.info()
-    if "band_count" in info:
-        state.band_count = int(info["band_count"])
-    for key, value in info.items():
+    convert.fill_message(state.ga, view.ga_options)
+    convert.fill_message(getattr(state, view.kind), view.options)
+    for gen in view.generations:
+        labels = current_labels if gen.id == view.current else None
+        state.generations.append(generation_info(view, gen.id, labels))
+    if "band_count" in view.info:
+        state.band_count = int(view.info["band_count"])
+    for key, value in view.info.items():
         state.engine_info[str(key)] = json.dumps(value, default=str)
-    if engine.rating_kind == "scores":
+    if view.rating_kind == "scores":
         state.min_score, state.max_score = 1, 5
     return state
 
@@ -381,10 +382,6 @@ class SessionServicer(rpc.SessionServiceServicer):
         self.gate = gate
         self.warmer = warmer
 
-    async def _state(self, loaded: Loaded) -> pb.SessionState:
-        labels = await self.sessions.labels(loaded, loaded.engine.evolution.current)
-        return session_state(loaded, labels)
-
     def _owner_key(self, caller: Caller) -> str | None:
         """Who may reach a session without its secret: an admin any, a token client its
         own; a peer identity is shared (all of loopback), so it always needs the secret."""
@@ -427,17 +424,17 @@ class SessionServicer(rpc.SessionServiceServicer):
         if kind == "retrieve":
             await self.warmer.ready()  # its index is being built in a worker
         caller = self.tokens.caller(context)
-        loaded, secret = await self.sessions.create(
+        held, secret, labels = await self.sessions.create(
             kind, options, overrides, seed, owner=caller.identity
         )
-        return pb.CreateSessionResponse(session=await self._state(loaded), secret=secret)
+        return pb.CreateSessionResponse(session=session_state(held, labels), secret=secret)
 
     @unary
     async def GetSession(
         self, request: pb.SessionRef, context: grpc.aio.ServicerContext
     ) -> pb.SessionState:
-        loaded = await self.sessions.get(request.session_id, request.secret)
-        return await self._state(loaded)
+        held, labels = await self.sessions.get(request.session_id, request.secret)
+        return session_state(held, labels)
 
     @unary
     async def ListSessions(
@@ -466,10 +463,10 @@ class SessionServicer(rpc.SessionServiceServicer):
         for ref in request.sessions:
             try:
                 _check_ref(ref.session_id, ref.secret)
-                loaded = await self.sessions.get(ref.session_id, ref.secret)
+                held, labels = await self.sessions.get(ref.session_id, ref.secret)
             except (NotFoundError, PermissionDeniedError, ValueError):
                 continue  # a client sees only sessions it holds the secret of
-            out.sessions.append(await self._state(loaded))
+            out.sessions.append(session_state(held, labels))
         return out
 
     @unary
@@ -490,17 +487,17 @@ class SessionServicer(rpc.SessionServiceServicer):
         gen = request.generation_id if request.HasField("generation_id") else None
         rate = _max_frame_rate(request.max_frame_rate)
         async with self.gate.slot(self.tokens.caller(context)):
-            _, gen_id, cands, wires = await self.sessions.candidates(
+            gen_id, headers, wires = await self.sessions.candidates(
                 request.session_id, request.secret, gen, rate
             )
 
             def chunks() -> Any:
-                for index, (cand, wire) in enumerate(zip(cands, wires, strict=True)):
+                for index, (header, wire) in enumerate(zip(headers, wires, strict=True)):
                     yield from convert.motion_chunks(
                         wire,
-                        convert.candidate_header(cand),
+                        header,
                         index=index,
-                        count=len(cands),
+                        count=len(headers),
                         generation_id=gen_id,
                         max_frames=request.max_frames_per_chunk,
                     )
@@ -516,11 +513,10 @@ class SessionServicer(rpc.SessionServiceServicer):
         if len(request.scores) + len(request.levels) > limits.MAX_LIST:
             raise limits.CostError(f"more than {limits.MAX_LIST} ratings")
         row = await self.sessions.authorise(request.session_id, request.secret)
-        loaded = await self.sessions.get(row.id, request.secret)
-        ratings = convert.ratings(row.kind, loaded.engine.rating_kind, request)
+        ratings = convert.ratings(row.kind, base.rating_kind(row.kind), request)
         remaining = context.time_remaining()
         deadline = None if remaining is None else time.monotonic() + remaining
-        loaded, new_id, labels = await self.sessions.rate(
+        held, new_id, labels = await self.sessions.rate(
             request.session_id,
             request.secret,
             request.generation_id,
@@ -528,17 +524,17 @@ class SessionServicer(rpc.SessionServiceServicer):
             request_id=request.request_id,
             deadline=deadline,
         )
-        return generation_info(loaded, new_id, labels)
+        return generation_info(held.view, new_id, labels)
 
     @unary
     async def Branch(
         self, request: pb.BranchRequest, context: grpc.aio.ServicerContext
     ) -> pb.GenerationInfo:
         _check_ref(request.session_id, request.secret)
-        loaded, new_id, labels = await self.sessions.branch(
+        held, new_id, labels = await self.sessions.branch(
             request.session_id, request.secret, request.generation_id
         )
-        return generation_info(loaded, new_id, labels)
+        return generation_info(held.view, new_id, labels)
 
     @unary
     async def ExportCandidate(
@@ -563,6 +559,7 @@ class Running:
     executor: ThreadPoolExecutor
     store: Store
     pool: WorkerPool
+    hosts: EngineHosts
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     tables: TablePreparer | None = None
 
@@ -572,6 +569,7 @@ class Running:
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace)
         self.pool.close()
+        self.hosts.close()
         if self.tables is not None:
             self.tables.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
@@ -676,13 +674,14 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         raise StartError(f"cannot load the motion library: {exc}") from None
     for err in library.errors:
         log.warning("library: skipped %s", err)
+    hosts = EngineHosts(library, config.engine_processes, config.cache_sessions)
     sessions = Sessions(
         library,
         store,
         executor,
+        hosts,
         max_sessions=config.max_sessions,
         max_sessions_per_client=config.max_sessions_per_client,
-        cache_size=config.cache_sessions,
     )
     pool = WorkerPool(workers=config.upload_workers)
     tokens = Tokens(config.tokens, config.admin_tokens)
@@ -710,6 +709,19 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, warmer)
     session_servicer = SessionServicer(sessions, library, tokens, gate, warmer)
     library_servicer.tables = session_servicer.tables = tables
+
+    async def table_ready(options: Mapping[str, Any]) -> None:
+        # A restored generate session's table: built by the preparer, not in its host.
+        try:
+            _, pending = await sessions.run(tables.ready_options, options, True)
+        except Unavailable as exc:
+            raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
+        except ValueError:
+            return  # options this library cannot resolve now: restore says why
+        if pending is not None:
+            await asyncio.wrap_future(pending)
+
+    sessions.table_ready = table_ready
     rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
     rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()
@@ -737,16 +749,18 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         store.close()
         executor.shutdown()
         pool.close()
+        hosts.close()
         raise StartError(
             f"cannot listen on {address}: the port is in use, or the address is not one of "
             "this machine's"
         )
     await server.start()
-    running = Running(server, port, sessions, health_servicer, executor, store, pool)
+    running = Running(server, port, sessions, health_servicer, executor, store, pool, hosts)
     running.tables = tables
     # Warm the worker in the background: serving starts now, the first upload finds
     # numpy imported.
     running.tasks.append(asyncio.create_task(pool.warm()))
+    running.tasks.append(asyncio.create_task(hosts.warm()))
     # The default generate table (the server's own clips): loaded if prepared
     # (iec-motion index), else a large one is built in the background while the server
     # already answers.

@@ -1,10 +1,11 @@
-"""The session registry: who may touch a session, the in-memory cache of engine sessions,
-and the order of work (engine, then store) that makes Rate durable before it answers.
+"""The session registry: who may touch a session, where its engine runs, and the order
+of work (engine, then store) that makes Rate durable before it answers.
 
-Engine sessions are not thread-safe, so each session has an asyncio lock: calls about one
-session run one at a time, calls about different sessions run in parallel on the
-executor. A session not in the cache is restored lazily from the store by replaying its
-ratings (base.restore), e.g. after a restart.
+Engines run in the engine hosts (hosts.py, engine_host.py), never in this process; here
+are the secrets, the store and a view of each session. Each session has an asyncio lock:
+calls about one session run one at a time. A session its host does not hold (after a
+restart of the server or of the host, or an eviction) is restored there from the store
+by replaying its ratings (base.restore).
 """
 
 from __future__ import annotations
@@ -15,16 +16,16 @@ import hmac
 import secrets
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Mapping
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from .. import bvh
-from ..engines import base, ga
-from ..engines.base import Candidate, EngineSession
 from ..library import Library
+from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
+from .engine_host import NotHosted, SessionView
+from .hosts import EngineHosts
 from .store import SessionRow, Store
 
 T = TypeVar("T")
@@ -46,57 +47,22 @@ class DeadlineError(Exception):
     """The client's deadline passed before the work was stored (DEADLINE_EXCEEDED)."""
 
 
-class _Tainted(Exception):
-    """The engine changed but the store write failed (carries the store's error)."""
-
-    def __init__(self, error: BaseException) -> None:
-        super().__init__(str(error))
-        self.error = error
-
-
 def secret_hash(secret: str) -> bytes:
     return hashlib.sha256(secret.encode("utf-8")).digest()
 
 
-KEEP_WIRES = 2
 MAX_CREATE_WAITING = 256
+#: Session views kept in this process (small: a view is the session's options and its
+#: generations' ratings).
+KEEP_VIEWS = 4096
 
 
 @dataclass
-class Loaded:
+class Held:
+    """A session as this process knows it: its stored row and its host's last view."""
+
     row: SessionRow
-    engine: EngineSession
-    # Wire-ready candidates by (generation, max frame rate): what a viewer streams.
-    wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
-        default_factory=OrderedDict
-    )
-    # The max_frame_rate of the session's last stream: Rate and Branch convert the next
-    # generation at it, so the stream that follows finds it ready.
-    stream_rate: float = 0.0
-
-    def build(self, gen_id: int) -> list[Candidate]:
-        """The generation's candidates. Blocking: call on the executor, under the
-        session's lock."""
-        return self.engine.candidates(gen_id)
-
-    def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
-        """Blocking, like build(). The frame step is each candidate's own (retrieve
-        mixes 120 and 30 fps clips)."""
-        key = (gen_id, float(max_frame_rate))
-        found = self.wire.get(key)
-        if found is None:
-            found = [
-                convert.wire_motion(
-                    c.motion, convert.frame_step(c.motion.frame_time, max_frame_rate)
-                )
-                for c in self.build(gen_id)
-            ]
-            self.wire[key] = found
-            while len(self.wire) > KEEP_WIRES:
-                self.wire.popitem(last=False)
-        else:
-            self.wire.move_to_end(key)
-        return found
+    view: SessionView
 
 
 class Sessions:
@@ -105,27 +71,37 @@ class Sessions:
         library: Library,
         store: Store,
         executor: Executor,
+        hosts: EngineHosts,
         *,
         max_sessions: int = 1000,
         max_sessions_per_client: int = 250,
-        cache_size: int = 128,
     ) -> None:
         self.library = library
         self.store = store
         self.executor = executor
+        self.hosts = hosts
         self.max_sessions = max_sessions
         self.max_sessions_per_client = max_sessions_per_client
-        self.cache_size = cache_size
         self._touched: dict[str, float] = {}
         self._create_waiting = 0
         self._reserved: Counter[str] = Counter()  # creations under way, by owner
-        self._kind_locks: dict[str, asyncio.Lock] = {}
-        self._cache: OrderedDict[str, Loaded] = OrderedDict()
+        self._kind_locks: dict[tuple[str, int], asyncio.Lock] = {}
+        self._views: OrderedDict[str, Held] = OrderedDict()
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
+        # Awaited before a generate session is restored in its host: its table must be
+        # on disk, built by the table preparer, not inline in the host (server.py sets it).
+        self.table_ready: Callable[[Mapping[str, Any]], Awaitable[None]] | None = None
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
         return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
+
+    @staticmethod
+    async def _to_the_end(work: Awaitable[T]) -> T:
+        """Run `work` to its end even if the caller is cancelled (a client gone, a
+        deadline): what the host changed must reach the store, or the host must forget
+        it, before anyone else touches the session."""
+        return await asyncio.shield(asyncio.ensure_future(work))
 
     def lock(self, session_id: str) -> asyncio.Lock:
         return self._locks.setdefault(session_id, asyncio.Lock())
@@ -141,8 +117,8 @@ class Sessions:
         # lookup, and is never quoted back whole.
         if len(session_id) > limits.MAX_TEXT_CHARS or len(secret) > limits.MAX_TEXT_CHARS:
             raise NotFoundError(f"no session {limits.excerpt(session_id)}")
-        loaded = self._cache.get(session_id)
-        row = loaded.row if loaded is not None else await self.run(self.store.row, session_id)
+        held = self._views.get(session_id)
+        row = held.row if held is not None else await self.run(self.store.row, session_id)
         if row is None:
             raise NotFoundError(
                 f"no session {limits.excerpt(session_id)} (deleted, expired, or never created here)"
@@ -172,7 +148,7 @@ class Sessions:
         """Delete sessions idle longer than `idle_seconds` (not those in use now)."""
         gone = await self.run(self.store.expire, time.time() - idle_seconds)
         for session_id in gone:
-            self.forget(session_id)
+            await self.forget(session_id)
             self._locks.pop(session_id, None)
         return gone
 
@@ -192,32 +168,31 @@ class Sessions:
                 out.add(options["motion_id"])
         return out
 
-    async def _loaded(self, row: SessionRow) -> Loaded:
-        """The session's engine, restored from the store if needed. Call under its lock."""
-        loaded = self._cache.get(row.id)
-        if loaded is not None:
-            self._cache.move_to_end(row.id)
-            return loaded
-        state = await self.run(self.store.state, row.id)
+    def _remember(self, row: SessionRow, view: SessionView) -> Held:
+        held = Held(row, view)
+        self._views[row.id] = held
+        self._views.move_to_end(row.id)
+        while len(self._views) > KEEP_VIEWS:
+            self._views.popitem(last=False)
+        return held
+
+    async def forget(self, session_id: str) -> None:
+        """Drop the session from this process and its host (the store keeps it)."""
+        self._views.pop(session_id, None)
+        await self.hosts.forget(session_id)
+
+    async def _hosted(self, row: SessionRow, method: str, *args: Any) -> Any:
+        """`Host.<method>` for a session, restoring it in its host first if need be.
+        Call under the session's lock."""
         try:
-            engine = await self.run(base.restore, row.kind, self.library, state)
-        except (ValueError, KeyError) as exc:
-            raise ga.PreconditionError(f"session {row.id!r} cannot be restored: {exc}") from exc
-        loaded = Loaded(row, engine)
-        self._remember(loaded)
-        return loaded
-
-    def _remember(self, loaded: Loaded) -> None:
-        self._cache[loaded.row.id] = loaded
-        self._cache.move_to_end(loaded.row.id)
-        while len(self._cache) > self.cache_size:
-            victim = next((k for k in self._cache if not self.lock(k).locked()), None)
-            if victim is None:
-                break
-            del self._cache[victim]
-
-    def forget(self, session_id: str) -> None:
-        self._cache.pop(session_id, None)
+            return await self.hosts.session(row.id, method, *args)
+        except NotHosted:
+            pass
+        state = await self.run(self.store.state, row.id)
+        if row.kind == "generate" and self.table_ready is not None:
+            await self.table_ready(state.get("engine_options", {}))
+        await self.hosts.session(row.id, "restore", row.kind, state)
+        return await self.hosts.session(row.id, method, *args)
 
     # ------------------------------------------------------------ operations
 
@@ -228,17 +203,18 @@ class Sessions:
         ga_overrides: dict[str, Any],
         seed: int | None,
         owner: str = "",
-    ) -> tuple[Loaded, str]:
+    ) -> tuple[Held, str, list[str]]:
+        """A new session: (it, its secret, the labels of generation 0)."""
         if seed is None:
             seed = secrets.randbits(63)
-        # Creations run one at a time; a bounded queue of them, not an unbounded one.
+        # A bounded queue of creations, not an unbounded one.
         if self._create_waiting >= MAX_CREATE_WAITING:
             raise ResourceExhaustedError(
                 f"{MAX_CREATE_WAITING} sessions are being created already; retry in a moment"
             )
         self._create_waiting += 1
         try:
-            return await self._create(kind, options, ga_overrides, seed, owner)
+            return await self._to_the_end(self._create(kind, options, ga_overrides, seed, owner))
         finally:
             self._create_waiting -= 1
 
@@ -249,7 +225,7 @@ class Sessions:
         ga_overrides: dict[str, Any],
         seed: int,
         owner: str,
-    ) -> tuple[Loaded, str]:
+    ) -> tuple[Held, str, list[str]]:
         async with self._create_lock:  # the quota check and a reservation, nothing slow
             held = await self.run(self.store.count_owned, owner) + self._reserved[owner]
             if held >= self.max_sessions_per_client:
@@ -267,55 +243,53 @@ class Sessions:
                     "larger --max-sessions"
                 )
             self._reserved[owner] += 1
+        session_id = secrets.token_urlsafe(16)
+        secret = secrets.token_urlsafe(32)
+        host = self.hosts.of(session_id)
         try:
-            # One creation at a time per engine: a cold cache (tables, indexes) is then
-            # built once, not by every waiting session; other engines go on meanwhile.
-            async with self._kind_locks.setdefault(kind, asyncio.Lock()):
-                engine = await self.run(
-                    base.create, kind, self.library, options, ga_overrides, seed
+            # One creation at a time per engine and host: a cold cache (tables,
+            # indexes) is then built once there, not by every waiting session.
+            async with self._kind_locks.setdefault((kind, host), asyncio.Lock()):
+                state, view, labels = await self.hosts.session(
+                    session_id, "create", kind, options, ga_overrides, seed
                 )
-            session_id = secrets.token_urlsafe(16)
-            secret = secrets.token_urlsafe(32)
-            state = engine.state()
-            created = await self.run(
-                self.store.create, session_id, kind, secret_hash(secret), state, owner
-            )
+            try:
+                created = await self.run(
+                    self.store.create, session_id, kind, secret_hash(secret), state, owner
+                )
+            except BaseException:
+                await self.hosts.forget(session_id)
+                raise
         finally:
             self._reserved[owner] -= 1
             if self._reserved[owner] <= 0:
                 del self._reserved[owner]
-        row = SessionRow(session_id, kind, secret_hash(secret), created, int(engine.seed), owner)
-        loaded = Loaded(row, engine)
-        self._remember(loaded)
-        return loaded, secret
+        row = SessionRow(session_id, kind, secret_hash(secret), created, int(view.seed), owner)
+        return self._remember(row, view), secret, labels
 
-    async def get(self, session_id: str, secret: str) -> Loaded:
+    async def get(self, session_id: str, secret: str) -> tuple[Held, list[str]]:
+        """The session and the labels of its current generation."""
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
-            return await self._loaded(row)
+            view, labels = await self._hosted(row, "view")
+            return self._remember(row, view), labels
 
     async def delete(self, session_id: str, secret: str, owner: str | None = None) -> None:
         await self.authorise(session_id, secret, owner)
         async with self.lock(session_id):
             await self.run(self.store.delete, session_id)
-            self.forget(session_id)
+            await self.forget(session_id)
         self._locks.pop(session_id, None)
 
     async def candidates(
         self, session_id: str, secret: str, generation_id: int | None, max_frame_rate: float = 0
-    ) -> tuple[Loaded, int, list[Candidate], list[convert.WireMotion]]:
+    ) -> tuple[int, list[pb.CandidateHeader], list[convert.WireMotion]]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
-            loaded = await self._loaded(row)
-            gen_id = loaded.engine.evolution.current if generation_id is None else generation_id
-
-            def prepare() -> tuple[list[Candidate], list[convert.WireMotion]]:
-                return loaded.build(gen_id), loaded.wires(gen_id, max_frame_rate)
-
-            loaded.stream_rate = max_frame_rate
-
-            cands, wires = await self.run(prepare)
-            return loaded, gen_id, cands, wires
+            gen_id, headers, wires = await self._hosted(
+                row, "candidates", generation_id, max_frame_rate
+            )
+        return gen_id, [pb.CandidateHeader.FromString(h) for h in headers], wires
 
     async def rate(
         self,
@@ -325,19 +299,27 @@ class Sessions:
         ratings: list[Any],
         request_id: str = "",
         deadline: float | None = None,
-    ) -> tuple[Loaded, int, list[str]]:
-        """Rate, store (committed), then build and convert the next generation, which the
-        client streams right after: one job on the executor, so a Rate waits in the
-        executor's queue once, not once per step behind every other session's steps.
+    ) -> tuple[Held, int, list[str]]:
+        """Rate in the session's host (which also builds and converts the next
+        generation, streamed right after), then store (committed) here.
 
         `request_id`: a Rate already stored under it answers with what it produced (a
         retry after a lost reply). `deadline` (time.monotonic()): past it, the Rate is
         not stored and the caller gets DeadlineError, so a client told DEADLINE_EXCEEDED
         by this server knows nothing changed."""
         row = await self.authorise(session_id, secret)
+        return await self._to_the_end(self._rate(row, generation_id, ratings, request_id, deadline))
+
+    async def _rate(
+        self,
+        row: SessionRow,
+        generation_id: int,
+        ratings: list[Any],
+        request_id: str,
+        deadline: float | None,
+    ) -> tuple[Held, int, list[str]]:
+        session_id = row.id
         async with self.lock(session_id):
-            loaded = await self._loaded(row)
-            engine = loaded.engine
             if request_id:
                 done = await self.run(self.store.rate_request, session_id, request_id)
                 if done is not None:
@@ -347,71 +329,46 @@ class Sessions:
                             f"request_id {limits.excerpt(request_id)} was used to rate "
                             f"generation {rated}, not {generation_id}; use a new id per Rate"
                         )
-                    labels = await self.run(self._prepared, loaded, produced)
-                    return loaded, produced, labels
-            request = None
-
-            def work() -> tuple[int, list[str]]:
-                nonlocal request
-                new_id = engine.rate(generation_id, ratings)
-                if deadline is not None and time.monotonic() > deadline:
-                    raise DeadlineError(
-                        "the call's deadline passed before the rating was stored; nothing "
-                        "was stored: rate again"
-                    )
-                if request_id:
-                    request = (request_id, generation_id, new_id)
-                self._store_or_taint(session_id, engine, [generation_id, new_id], request)
-                return new_id, self._prepared(loaded, new_id)
-
-            new_id, labels = await self._engine_job(session_id, work)
-            return loaded, new_id, labels
+                    view, _ = await self._hosted(row, "view")
+                    labels = await self._hosted(row, "labels", produced)
+                    return self._remember(row, view), produced, labels
+            new_id, state, view, labels = await self._hosted(row, "rate", generation_id, ratings)
+            request = (request_id, generation_id, new_id) if request_id else None
+            await self._store(row, state, [generation_id, new_id], request, deadline)
+            return self._remember(row, view), new_id, labels
 
     async def branch(
         self, session_id: str, secret: str, generation_id: int
-    ) -> tuple[Loaded, int, list[str]]:
+    ) -> tuple[Held, int, list[str]]:
         row = await self.authorise(session_id, secret)
-        async with self.lock(session_id):
-            loaded = await self._loaded(row)
-            engine = loaded.engine
+        return await self._to_the_end(self._branch(row, generation_id))
 
-            def work() -> tuple[int, list[str]]:
-                new_id = engine.branch(generation_id)
-                self._store_or_taint(session_id, engine, [new_id])
-                return new_id, self._prepared(loaded, new_id)
+    async def _branch(self, row: SessionRow, generation_id: int) -> tuple[Held, int, list[str]]:
+        async with self.lock(row.id):
+            new_id, state, view, labels = await self._hosted(row, "branch", generation_id)
+            await self._store(row, state, [new_id])
+            return self._remember(row, view), new_id, labels
 
-            new_id, labels = await self._engine_job(session_id, work)
-            return loaded, new_id, labels
-
-    def _store_or_taint(
+    async def _store(
         self,
-        session_id: str,
-        engine: EngineSession,
+        row: SessionRow,
+        state: dict[str, Any],
         gens: list[int],
         request: tuple[str, int, int] | None = None,
+        deadline: float | None = None,
     ) -> None:
+        """Store what the host changed; if it cannot be stored (the deadline passed, the
+        disk is full), the host forgets the session, so the next call replays what was
+        stored."""
         try:
-            self.store.update(session_id, engine.state(), gens, request)
-        except BaseException as exc:
-            raise _Tainted(exc) from exc
-
-    @staticmethod
-    def _prepared(loaded: Loaded, gen_id: int) -> list[str]:
-        loaded.wires(gen_id, loaded.stream_rate)
-        return [c.label for c in loaded.build(gen_id)]
-
-    async def _engine_job(self, session_id: str, work: Callable[[], T]) -> T:
-        try:
-            return await self.run(work)
-        except _Tainted as exc:
-            # The engine changed in memory but the store did not: forget it, so the
-            # next call replays what was stored.
-            self.forget(session_id)
-            raise exc.error from None
-        except (ValueError, LookupError, ga.PreconditionError):
-            raise  # refused before anything changed
+            if deadline is not None and time.monotonic() > deadline:
+                raise DeadlineError(
+                    "the call's deadline passed before the rating was stored; nothing was "
+                    "stored: rate again"
+                )
+            await self.run(self.store.update, row.id, state, gens, request)
         except BaseException:
-            self.forget(session_id)
+            await self.forget(row.id)
             raise
 
     async def export(
@@ -419,16 +376,5 @@ class Sessions:
     ) -> tuple[str, str]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
-            loaded = await self._loaded(row)
-            cands = await self.run(loaded.build, generation_id)
-        if not 0 <= index < len(cands):
-            raise NotFoundError(
-                f"generation {generation_id} has candidates 0..{len(cands) - 1}, not {index}"
-            )
-        text = await self.run(bvh.export_text, cands[index].motion)
+            text = await self._hosted(row, "export", generation_id, index)
         return f"{row.kind}-{session_id[:8]}-g{generation_id}-c{index}.bvh", text
-
-    async def labels(self, loaded: Loaded, gen_id: int) -> list[str]:
-        async with self.lock(loaded.row.id):
-            cands = await self.run(loaded.build, gen_id)
-        return [c.label for c in cands]

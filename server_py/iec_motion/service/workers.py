@@ -38,9 +38,12 @@ class BusyError(Exception):
     """The pool is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
 
 
-def _init_worker(memory_bytes: int) -> None:
+def _init_worker(
+    memory_bytes: int, nice: int, setup: Callable[..., None] | None, setup_args: tuple[Any, ...]
+) -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    _die_with_parent()
     try:
         import resource
 
@@ -49,8 +52,26 @@ def _init_worker(memory_bytes: int) -> None:
     except (ImportError, ValueError, OSError):  # pragma: no cover - not POSIX
         pass
     try:
-        os.nice(5)  # below the server's own threads: interactive work comes first
+        if nice:
+            os.nice(nice)  # e.g. uploads below interactive work
     except OSError:  # pragma: no cover
+        pass
+    if setup is not None:
+        setup(*setup_args)
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this worker when the server dies, even by SIGKILL, so no
+    orphan keeps its memory or an old copy of the library."""
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the server died before the call above
+            os._exit(1)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
         pass
 
 
@@ -67,10 +88,22 @@ class WorkerPool:
         queue: int = 4,
         memory_bytes: int = 4 * GiB,
         timeout_s: float = 120.0,
+        *,
+        nice: int = 5,
+        setup: Callable[..., None] | None = None,
+        setup_args: tuple[Any, ...] = (),
+        busy_message: str = "the server is busy with other heavy requests (uploads); retry "
+        "in a few seconds",
     ) -> None:
         self.workers = max(1, workers)
         self.memory_bytes = memory_bytes
         self.timeout_s = timeout_s
+        self.nice = nice
+        self.setup = setup
+        self.setup_args = setup_args
+        self.busy_message = busy_message
+        # Bumped whenever the processes are replaced: whatever they held is gone.
+        self.epoch = 0
         self._slots = asyncio.Semaphore(self.workers + max(0, queue))
         self._pool = self._new_pool()
 
@@ -79,7 +112,7 @@ class WorkerPool:
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(self.memory_bytes,),
+            initargs=(self.memory_bytes, self.nice, self.setup, self.setup_args),
         )
 
     async def warm(self) -> None:
@@ -93,13 +126,18 @@ class WorkerPool:
 
     async def run(self, fn: Callable[..., T], *args: Any, timeout_s: float | None = None) -> T:
         if self._slots.locked():
-            raise BusyError(
-                "the server is busy with other heavy requests (uploads); retry in a few seconds"
-            )
+            raise BusyError(self.busy_message)
         async with self._slots:
-            pool = self._pool
             loop = asyncio.get_running_loop()
-            future = loop.run_in_executor(pool, fn, *args)
+            pool = self._pool
+            try:
+                future = loop.run_in_executor(pool, fn, *args)
+            except BrokenProcessPool:
+                # A worker died while idle (killed, out of memory): nothing of this job
+                # ran, so it goes to a fresh pool.
+                self._restart(pool, "a worker had died")
+                pool = self._pool
+                future = loop.run_in_executor(pool, fn, *args)
             try:
                 return await asyncio.wait_for(future, timeout_s or self.timeout_s)
             except TimeoutError:
@@ -121,6 +159,7 @@ class WorkerPool:
         if pool is not self._pool:
             return  # another job already replaced it
         log.warning("worker pool restarted: %s", why)
+        self.epoch += 1
         self._pool = self._new_pool()
         _kill(pool)
 

@@ -1,0 +1,337 @@
+"""An engine host: one worker process holding a shard of the engine sessions.
+
+Engine work (breeding, the preference model, building candidates, forward kinematics
+for the wire) is pure Python and numpy that holds the GIL. Run in the server's own
+process, fifty users' generations queue on one core and the event loop (health checks,
+streams, token checks) waits behind them. So every session lives in one host process,
+chosen by its id (hosts.py); the server's process keeps only the gRPC side: checking
+secrets, the session store, streaming bytes.
+
+A host keeps a copy of the library, loaded from the same folders, and replays the
+original's changes (uploads, removals) that each call carries (Library.apply). It keeps
+the engines of its sessions in an LRU cache; a session it does not hold is `NotHosted`,
+and the server restores it from the store. What it returns is plain data (views of the
+session, wire-ready candidates), never an engine. Its errors cross back as the client
+errors they are, or, for anything unexpected, as `HostInternalError` with a log id (the
+traceback is logged here, where it still exists).
+
+Every function here runs in the host process; the module's one global is the host.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from .. import bvh
+from ..engines import base, ga
+from ..engines.base import Candidate, EngineSession
+from ..library import Change, Library
+from . import convert, limits
+from .blame import from_a_library
+
+log = logging.getLogger("iec_motion.service.engine_host")
+
+#: Wire-ready generations kept per session (what a viewer streams, and the next one).
+KEEP_WIRES = 2
+#: Library motions kept wire-ready per host (StreamMotion of the same clip again).
+KEEP_MOTION_WIRES = 8
+
+
+class NotHosted(Exception):
+    """This host does not hold the session (never did, evicted, or restarted)."""
+
+
+class HostInternalError(Exception):
+    """Something failed that is not the client's doing (INTERNAL; the message has the
+    log id the host logged the traceback under)."""
+
+
+@dataclass(frozen=True)
+class GenerationView:
+    id: int
+    depth: int
+    candidate_count: int
+    rated: bool
+    parent: int | None
+    ratings: tuple[Any, ...] | None
+
+
+@dataclass(frozen=True)
+class SessionView:
+    """What the server needs to answer about a session, without its engine."""
+
+    kind: str
+    rating_kind: str
+    seed: int
+    current: int
+    ga_options: dict[str, Any]
+    options: dict[str, Any]
+    info: dict[str, Any]
+    generations: tuple[GenerationView, ...]
+
+    def generation(self, gen_id: int) -> GenerationView:
+        for gen in self.generations:
+            if gen.id == gen_id:
+                return gen
+        raise ga.UnknownGenerationError(f"no generation {gen_id} in this session")
+
+
+@dataclass
+class Loaded:
+    """A hosted engine session and its wire-ready candidates."""
+
+    engine: EngineSession
+    # Wire-ready candidates by (generation, max frame rate): what a viewer streams.
+    wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
+        default_factory=OrderedDict
+    )
+    # The max_frame_rate of the session's last stream: Rate and Branch convert the next
+    # generation at it, so the stream that follows finds it ready.
+    stream_rate: float = 0.0
+
+    def build(self, gen_id: int) -> list[Candidate]:
+        return self.engine.candidates(gen_id)
+
+    def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
+        """The frame step is each candidate's own (retrieve mixes 120 and 30 fps clips)."""
+        key = (gen_id, float(max_frame_rate))
+        found = self.wire.get(key)
+        if found is None:
+            found = [
+                convert.wire_motion(
+                    c.motion, convert.frame_step(c.motion.frame_time, max_frame_rate)
+                )
+                for c in self.build(gen_id)
+            ]
+            self.wire[key] = found
+            while len(self.wire) > KEEP_WIRES:
+                self.wire.popitem(last=False)
+        else:
+            self.wire.move_to_end(key)
+        return found
+
+    def view(self) -> SessionView:
+        engine = self.engine
+        gens = tuple(
+            GenerationView(
+                id=g.id,
+                depth=g.depth,
+                candidate_count=len(g.genes),
+                rated=g.rated,
+                parent=g.parent,
+                ratings=None if g.ratings is None else tuple(g.ratings),
+            )
+            for g in engine.evolution.generations
+        )
+        return SessionView(
+            kind=engine.kind,
+            rating_kind=engine.rating_kind,
+            seed=int(engine.seed),
+            current=engine.evolution.current,
+            ga_options=engine.ga_options.to_dict(),
+            options=dict(engine.options),
+            info=dict(engine.info()),
+            generations=gens,
+        )
+
+    def labels(self, gen_id: int) -> list[str]:
+        return [c.label for c in self.build(gen_id)]
+
+    def prepared(self, gen_id: int) -> list[str]:
+        """Build and convert `gen_id` now (the stream that follows finds it ready)."""
+        self.wires(gen_id, self.stream_rate)
+        return self.labels(gen_id)
+
+
+def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
+    """The state's head and only the named generations: what the store writes (the
+    others are stored already), so that a Rate does not send the whole history back."""
+    wanted = set(gen_ids)
+    gens = [g for g in state.get("generations", []) if int(g["id"]) in wanted]
+    return {**state, "generations": gens}
+
+
+class Host:
+    def __init__(self, recipe: dict[str, Any], cache_size: int) -> None:
+        self.library = Library(**recipe)
+        self.applied = 0  # the original library's changes replayed so far
+        self.cache_size = max(1, cache_size)
+        self.sessions: OrderedDict[str, Loaded] = OrderedDict()
+        self.motion_wires: OrderedDict[tuple[str, int], convert.WireMotion] = OrderedDict()
+
+    def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
+        for number, change in changes:
+            if number > self.applied:
+                self.library.apply(change)
+                self.applied = number
+                self.motion_wires.clear()  # cheap to rebuild; ids may now mean other bytes
+
+    # ------------------------------------------------------------ sessions
+
+    def _get(self, session_id: str) -> Loaded:
+        loaded = self.sessions.get(session_id)
+        if loaded is None:
+            raise NotHosted(session_id)
+        self.sessions.move_to_end(session_id)
+        return loaded
+
+    def _keep(self, session_id: str, engine: EngineSession) -> Loaded:
+        loaded = Loaded(engine)
+        self.sessions[session_id] = loaded
+        self.sessions.move_to_end(session_id)
+        while len(self.sessions) > self.cache_size:
+            self.sessions.popitem(last=False)
+        return loaded
+
+    def create(
+        self,
+        session_id: str,
+        kind: str,
+        options: dict[str, Any],
+        ga_overrides: dict[str, Any],
+        seed: int,
+    ) -> tuple[dict[str, Any], SessionView, list[str]]:
+        engine = base.create(kind, self.library, options, ga_overrides, seed)
+        loaded = self._keep(session_id, engine)
+        return engine.state(), loaded.view(), loaded.labels(engine.evolution.current)
+
+    def restore(self, session_id: str, kind: str, state: dict[str, Any]) -> None:
+        try:
+            engine = base.restore(kind, self.library, state)
+        except (ValueError, KeyError) as exc:
+            raise ga.PreconditionError(
+                f"session {limits.excerpt(session_id)} cannot be restored: {exc}"
+            ) from exc
+        self._keep(session_id, engine)
+
+    def forget(self, session_id: str) -> None:
+        self.sessions.pop(session_id, None)
+
+    def view(self, session_id: str) -> tuple[SessionView, list[str]]:
+        loaded = self._get(session_id)
+        return loaded.view(), loaded.labels(loaded.engine.evolution.current)
+
+    def labels(self, session_id: str, gen_id: int) -> list[str]:
+        return self._get(session_id).labels(gen_id)
+
+    def rate(
+        self, session_id: str, gen_id: int, ratings: list[Any]
+    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+        """Rate, then build and convert the next generation. The engine has changed when
+        this returns: the server forgets the session here if it cannot store the state."""
+        loaded = self._get(session_id)
+        try:
+            new_id = loaded.engine.rate(gen_id, ratings)
+        except (ValueError, LookupError, ga.PreconditionError):
+            raise  # refused before anything changed
+        except BaseException:
+            self.forget(session_id)
+            raise
+        return self._after_change(session_id, loaded, [gen_id, new_id], new_id)
+
+    def branch(
+        self, session_id: str, gen_id: int
+    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+        loaded = self._get(session_id)
+        try:
+            new_id = loaded.engine.branch(gen_id)
+        except (ValueError, LookupError, ga.PreconditionError):
+            raise
+        except BaseException:
+            self.forget(session_id)
+            raise
+        return self._after_change(session_id, loaded, [new_id], new_id)
+
+    def _after_change(
+        self, session_id: str, loaded: Loaded, gen_ids: list[int], new_id: int
+    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+        try:
+            state = stored_part(loaded.engine.state(), gen_ids)
+            labels = loaded.prepared(new_id)
+            return new_id, state, loaded.view(), labels
+        except BaseException:
+            self.forget(session_id)  # changed but not stored: replay what was
+            raise
+
+    def candidates(
+        self, session_id: str, gen_id: int | None, max_frame_rate: float
+    ) -> tuple[int, list[bytes], list[convert.WireMotion]]:
+        """The generation's candidate headers (serialized: protobuf messages do not
+        pickle) and wire-ready motions."""
+        loaded = self._get(session_id)
+        gen = loaded.engine.evolution.current if gen_id is None else gen_id
+        cands = loaded.build(gen)
+        wires = loaded.wires(gen, max_frame_rate)
+        loaded.stream_rate = max_frame_rate
+        return gen, [convert.candidate_header(c).SerializeToString() for c in cands], wires
+
+    def export(self, session_id: str, gen_id: int, index: int) -> str:
+        cands = self._get(session_id).build(gen_id)
+        if not 0 <= index < len(cands):
+            raise KeyError(f"generation {gen_id} has candidates 0..{len(cands) - 1}, not {index}")
+        return bvh.export_text(cands[index].motion)
+
+    # ------------------------------------------------------------ library motions
+
+    def stream_motion(self, motion_id: str, step: int) -> convert.WireMotion:
+        key = (motion_id, step)
+        found = self.motion_wires.get(key)
+        if found is None:
+            found = convert.wire_motion(self.library.get(motion_id).motion, step)
+            self.motion_wires[key] = found
+            while len(self.motion_wires) > KEEP_MOTION_WIRES:
+                self.motion_wires.popitem(last=False)
+        return found
+
+    def export_motion(self, motion_id: str) -> str:
+        return bvh.export_text(self.library.get(motion_id).motion)
+
+
+# ---------------------------------------------------------------- the process
+
+_HOST: Host | None = None
+
+#: Errors that are the client's doing (or a limit), sent back as they are.
+_CLIENT_ERRORS: tuple[type[BaseException], ...] = (
+    NotHosted,
+    ValueError,
+    LookupError,
+    ga.PreconditionError,
+    MemoryError,
+    limits.CostError,
+)
+
+
+def start(recipe: dict[str, Any], cache_size: int) -> None:
+    """The host process's initializer: load the library copy."""
+    global _HOST
+    logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
+    _HOST = Host(recipe, cache_size)
+
+
+def call(changes: Sequence[tuple[int, Change]], method: str, args: tuple[Any, ...]) -> Any:
+    """Run `Host.<method>(*args)` after replaying the library's new changes."""
+    if _HOST is None:  # pragma: no cover - the initializer always runs first
+        raise HostInternalError("the engine host did not start")
+    try:
+        _HOST.sync(changes)
+        fn: Callable[..., Any] = getattr(_HOST, method)
+        return fn(*args)
+    except _CLIENT_ERRORS as exc:
+        if isinstance(exc, ValueError) and from_a_library(exc):
+            raise _internal(exc) from None
+        raise exc.with_traceback(None) from None
+    except Exception as exc:  # noqa: BLE001 - logged here, where the traceback is
+        raise _internal(exc) from None
+
+
+def _internal(exc: BaseException) -> HostInternalError:
+    log_id = secrets.token_hex(4)
+    log.error("engine work failed [log id %s]", log_id, exc_info=exc)
+    return HostInternalError(f"internal error (log id {log_id}: the server's log has the details)")

@@ -1,0 +1,151 @@
+"""Engine hosts (service/hosts.py, engine_host.py) over a real server: engines run in
+worker processes, a session survives its host's death, and uploads reach every host."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from service_harness import MOCAP, Client, Server, pb
+
+WALKS = ["cmu/mb/02_01", "cmu/mb/unidentified_walk"]
+HOSTS = 2
+
+REQUESTS = {
+    "generate": lambda seed: pb.CreateSessionRequest(
+        engine=pb.ENGINE_GENERATE,
+        seed=seed,
+        generate=pb.GenerateOptions(gene_length=3, motion_ids=WALKS),
+    ),
+    "edit": lambda seed: pb.CreateSessionRequest(
+        engine=pb.ENGINE_EDIT, seed=seed, edit=pb.EditOptions(motion_id="cmu/mb/02_01")
+    ),
+    "retrieve": lambda seed: pb.CreateSessionRequest(
+        engine=pb.ENGINE_RETRIEVE, seed=seed, retrieve=pb.RetrieveOptions(results=6)
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    with Server(
+        tmp_path_factory.mktemp("data"),
+        "--engine-processes",
+        str(HOSTS),
+        cache_dir=tmp_path_factory.mktemp("cache"),
+    ) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def client(server: Server) -> Iterator[Client]:
+    with Client(server.address) as c:
+        yield c
+
+
+def children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out.extend(int(x) for x in text)
+    return out
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def ratings(kind: str, step: int) -> dict[str, list[int]]:
+    if kind == "retrieve":
+        return {"levels": [(step + i) % 3 for i in range(9)]}
+    return {"scores": [1 + (step * 3 + i) % 5 for i in range(8)]}
+
+
+def rate(client: Client, made: pb.CreateSessionResponse, step: int) -> pb.GenerationInfo:
+    state = client.sessions.GetSession(
+        pb.SessionRef(session_id=made.session.session_id, secret=made.secret)
+    )
+    current = state.current_generation_id
+    count = next(g.candidate_count for g in state.generations if g.generation_id == current)
+    given = ratings(pb.Engine.Name(state.engine).removeprefix("ENGINE_").lower(), step)
+    given = {k: v[:count] for k, v in given.items()}
+    return client.sessions.Rate(
+        pb.RateRequest(
+            session_id=made.session.session_id,
+            secret=made.secret,
+            generation_id=current,
+            **given,
+        )
+    )
+
+
+def digest(client: Client, made: pb.CreateSessionResponse) -> str:
+    """A hash of everything the current generation streams."""
+    h = hashlib.sha256()
+    for chunk in client.stream(made.session.session_id, made.secret):
+        h.update(chunk.SerializeToString(deterministic=True))
+    return h.hexdigest()
+
+
+def test_engine_work_runs_in_the_hosts_not_the_server(server: Server, client: Client) -> None:
+    assert server.proc is not None
+    pid = server.proc.pid
+    assert len(children(pid)) >= HOSTS
+    made = client.sessions.CreateSession(REQUESTS["generate"](5))
+    before = cpu_seconds(pid)
+    for step in range(6):
+        rate(client, made, step)
+        digest(client, made)
+    used = cpu_seconds(pid) - before
+    # Breeding, building, FK of 6 generations of 8 blended candidates: hundreds of ms of
+    # engine work in the hosts; the server's own process only relays.
+    hosts = sum(cpu_seconds(c) for c in children(pid))
+    assert hosts > 0
+    assert used < 0.5 * hosts, (used, hosts)
+
+
+@pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
+def test_a_session_survives_its_host_dying(server: Server, client: Client, kind: str) -> None:
+    assert server.proc is not None
+    seed = 11
+    first = client.sessions.CreateSession(REQUESTS[kind](seed))
+    for step in range(2):
+        rate(client, first, step)
+    for child in children(server.proc.pid):
+        os.kill(child, signal.SIGKILL)  # every worker: hosts, upload parser, tracker
+    time.sleep(0.5)
+    rate(client, first, 2)  # restored from the store in a fresh host
+    after_kill = digest(client, first)
+
+    second = client.sessions.CreateSession(REQUESTS[kind](seed))
+    for step in range(3):
+        rate(client, second, step)
+    assert digest(client, second) == after_kill  # replay is exact
+    assert server.alive()
+
+
+def test_an_upload_reaches_every_host(server: Server, client: Client) -> None:
+    data = (MOCAP / "cmu" / "mb" / "02_01.bvh").read_bytes()
+    info = client.library.UploadMotion(pb.UploadMotionRequest(name="hosted-walk", bvh=data))
+    # Sessions land on hosts by their id's hash: with several, some land on each.
+    made = [
+        client.sessions.CreateSession(
+            pb.CreateSessionRequest(
+                engine=pb.ENGINE_EDIT, seed=s, edit=pb.EditOptions(motion_id=info.id)
+            )
+        )
+        for s in range(8)
+    ]
+    for m in made:
+        assert digest(client, m)
+    streamed = list(
+        client.library.StreamMotion(pb.StreamMotionRequest(motion_id=info.id))
+        for _ in range(HOSTS)
+    )
+    assert all(len(list(s)) > 0 for s in streamed)
