@@ -145,7 +145,6 @@ def test_an_upload_reaches_every_host(server: Server, client: Client) -> None:
     for m in made:
         assert digest(client, m)
     streamed = list(
-        client.library.StreamMotion(pb.StreamMotionRequest(motion_id=info.id))
-        for _ in range(HOSTS)
+        client.library.StreamMotion(pb.StreamMotionRequest(motion_id=info.id)) for _ in range(HOSTS)
     )
     assert all(len(list(s)) > 0 for s in streamed)
