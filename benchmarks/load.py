@@ -243,10 +243,14 @@ async def run_phase(
             f"p99 {np.percentile(h, 99):.1f} ms, max {h.max():.1f} ms (bound 50 ms)"
         )
     if cpu0 is not None and cpu1 is not None:
+        used = {k: v - cpu0.get(k, 0.0) for k, v in cpu1.items()}
+        total = sum(used.values())
+        engine = used.get("server", 0.0) + used.get("engine hosts", 0.0)
+        parts = ", ".join(f"{k} {v:.1f} s" for k, v in used.items() if v > 0.05)
         print(
-            f"  CPU: server {cpu1 - cpu0:.1f} s ({(cpu1 - cpu0) / wall:.2f} cores, "
-            f"{(cpu1 - cpu0) / max(1, phase.generations) * 1000:.0f} ms per generation incl. "
-            f"session creation), client {client1 - client0:.1f} s"
+            f"  CPU: server and workers {total:.1f} s ({total / wall:.2f} cores: {parts}); "
+            f"{engine / max(1, phase.generations) * 1000:.0f} ms per generation (server + "
+            f"hosts, session creation included), client {client1 - client0:.1f} s"
         )
 
 
@@ -322,26 +326,35 @@ def main() -> int:
     return 0
 
 
-def _server_cpu(pid: int | None) -> float | None:
-    """CPU seconds of the server process and its worker processes, if any."""
+#: Worker processes by their niceness (service/hosts.py, workers.py, preparation.py).
+ROLES = {0: "engine hosts", 5: "upload workers", 10: "table builder"}
+
+
+def _server_cpu(pid: int | None) -> dict[str, float] | None:
+    """CPU seconds of the server process and of its worker processes by role."""
     if pid is None:
         return None
-    total = 0.0
+    out = {"server": 0.0}
     for p in [pid, *_children(pid)]:
         try:
             fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            seconds = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
         except (OSError, IndexError, ValueError):
             continue
-    return total
+        role = "server" if p == pid else ROLES.get(int(fields[16]), "other workers")
+        out[role] = out.get(role, 0.0) + seconds
+    return out
 
 
 def _children(pid: int) -> list[int]:
+    """Child processes started by any of the server's threads."""
+    out: list[int] = []
     try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            out.extend(int(x) for x in (task / "children").read_text().split())
     except OSError:
-        return []
-    return [int(x) for x in text.split()]
+        pass
+    return out
 
 
 if __name__ == "__main__":

@@ -290,6 +290,10 @@ async def collect_uploads(sessions: Sessions, library: Library) -> None:
     """Delete removed uploads no stored session refers to (their bytes, their cache)."""
     if not library.removed:
         return  # the common case: no store scan
+    if sessions.creating:
+        # A session being created may use a removed upload before its row is stored;
+        # the next deletion, removal or expiry sweep collects it instead.
+        return
     referenced = await sessions.run(sessions.referenced_motions)
     gone = await sessions.run(library.collect, referenced)
     if gone:
@@ -643,7 +647,7 @@ async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> N
             gone = await sessions.expire(idle_s)
             if gone:
                 log.info("expired %d idle sessions", len(gone))
-                await collect_uploads(sessions, library)
+            await collect_uploads(sessions, library)  # also what a creation deferred
         except Exception:  # noqa: BLE001 - a failed sweep is retried next time
             log.exception("session expiry failed")
         await asyncio.sleep(min(3600.0, max(1.0, idle_s / 10)))

@@ -84,6 +84,9 @@ class Sessions:
         self.max_sessions_per_client = max_sessions_per_client
         self._touched: dict[str, float] = {}
         self._create_waiting = 0
+        # Creations between their host's engine and their store row: the motions they
+        # use are not in the store yet, so uploads are not collected meanwhile.
+        self.creating = 0
         self._reserved: Counter[str] = Counter()  # creations under way, by owner
         self._kind_locks: dict[tuple[str, int], asyncio.Lock] = {}
         self._views: OrderedDict[str, Held] = OrderedDict()
@@ -246,6 +249,7 @@ class Sessions:
         session_id = secrets.token_urlsafe(16)
         secret = secrets.token_urlsafe(32)
         host = self.hosts.of(session_id)
+        self.creating += 1
         try:
             # One creation at a time per engine and host: a cold cache (tables,
             # indexes) is then built once there, not by every waiting session.
@@ -261,6 +265,7 @@ class Sessions:
                 await self.hosts.forget(session_id)
                 raise
         finally:
+            self.creating -= 1
             self._reserved[owner] -= 1
             if self._reserved[owner] <= 0:
                 del self._reserved[owner]
