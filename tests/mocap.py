@@ -43,17 +43,3 @@ _check()
 
 # Kept for tests that still mark themselves with it: a no-op, the data is always there.
 needs_mocap = pytest.mark.skipif(False, reason="tests/data/mocap is in the repository")
-
-
-def pending(reason: str, *names: str) -> list:
-    """FILES as parameters, the named ones (test-set names, e.g. 'quirks/lying/01_01.bvh')
-    marked strict xfail: known failures another issue is fixing, which must be unmarked
-    as soon as they pass."""
-    marks = pytest.mark.xfail(strict=True, reason=reason)
-    return [pytest.param(p, marks=marks) if rel(p) in names else p for p in FILES]
-
-
-# The quirk files are read from their rest pose today; issue 10 reads skeleton facts from
-# the animation (up axis, height, end nodes) and should drop these marks.
-ISSUE_10 = "issue 10: skeleton facts from the animation, not the rest pose"
-QUIRKS = [rel(p) for p in FILES if rel(p).startswith("quirks/")]

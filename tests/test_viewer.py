@@ -5,9 +5,10 @@ the errors of a missing server or token, and the real window under Xvfb with rea
 Rating, the library panel, uploads, best so far and reconnecting are tested in Rust with
 egui_kittest against a real server (viewer_rs/tests/ui.rs).
 
-The viewer binary comes from IEC_MOTION_VIEWER or the shared release build; these tests
-are skipped (with the reason) only when it is missing. They run serially: lavapipe is slow
-on two cores.
+The viewer binary comes from IEC_MOTION_VIEWER, else the one installed beside this Python
+(`pip install .` puts it in the environment's bin), else PATH, else the CI's shared release
+build; these tests are skipped (with the reason) only when none is there. They run
+serially: lavapipe is slow on two cores.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 import zlib
 from pathlib import Path
@@ -28,7 +30,19 @@ from certs import needs_openssl, openssl, self_signed
 from service_harness import Client, Server, pb
 
 DEFAULT_BINARY = Path("/var/cache/iec-motion/target/release/iec-motion-viewer")
-BINARY = Path(os.environ.get("IEC_MOTION_VIEWER", str(DEFAULT_BINARY)))
+
+
+def _find_viewer() -> Path:
+    if os.environ.get("IEC_MOTION_VIEWER"):
+        return Path(os.environ["IEC_MOTION_VIEWER"])
+    beside = Path(sys.executable).parent / "iec-motion-viewer"
+    if beside.is_file():
+        return beside
+    on_path = shutil.which("iec-motion-viewer")
+    return Path(on_path) if on_path else DEFAULT_BINARY
+
+
+BINARY = _find_viewer()
 
 pytestmark = pytest.mark.skipif(
     not BINARY.is_file(),
