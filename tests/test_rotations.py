@@ -25,6 +25,16 @@ def test_euler_to_matrix_is_intrinsic_in_listed_order(order: str) -> None:
     assert np.allclose(rot.quat_to_matrix(rot.euler_to_quat(angles, order)), ref, atol=1e-12)
 
 
+@pytest.mark.parametrize("order", ORDERS + ["XYX", "ZYZ"])
+def test_euler_to_quat_is_scipys_bit_for_bit(order: str) -> None:
+    # The same quaternions, signs included: cached features and tables built with
+    # scipy's from_euler stay valid.
+    angles = np.random.default_rng(5).uniform(-1500, 1500, (2000, 3))
+    ref = Rotation.from_euler(order, angles, degrees=True).as_quat()
+    assert np.array_equal(rot.euler_to_quat(angles, order), ref)
+    assert rot.euler_to_quat(angles.reshape(40, 50, 3), order).shape == (40, 50, 4)
+
+
 @pytest.mark.parametrize("order", ORDERS)
 def test_quat_to_euler_round_trips_including_gimbal_lock(order: str) -> None:
     q = random_quats(2000, 1)

@@ -18,9 +18,12 @@ only when the table is cached), `iec-motion index` and the server's background b
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -462,11 +465,66 @@ def local_map(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]
 
 
 _WORKER_PREP: ti.Prepared | None = None
+_ARRAY = "npy"  # marks a field kept in a shared .npy file
 
 
-def _init_worker(prep: ti.Prepared, nice: int) -> None:
+def share_prepared(prep: ti.Prepared, folder: Path) -> dict[str, Any]:
+    """Writes the prepared search's arrays into `folder` as .npy files; returns what
+    else rebuilds it (load_shared). Worker processes map the files instead of each
+    unpickling its own copy: on an archive of 165,000 frames that is about 250 MB a
+    worker less, and no pipe to push it through."""
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def fields(prefix: str, obj: Any, names: Sequence[str]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in names:
+            value = getattr(obj, name)
+            if isinstance(value, np.ndarray):
+                np.save(folder / f"{prefix}.{name}.npy", value, allow_pickle=False)
+                out[name] = _ARRAY
+            else:
+                out[name] = value
+        return out
+
+    index_fields = ("mean", "axes", "rows", "query")
+    space_fields = [f.name for f in dataclasses.fields(prep.space)]
+    return {
+        "space": fields("space", prep.space, space_fields),
+        "index": fields("index", prep.index, index_fields),
+        "focus_index": (
+            None
+            if prep.focus_index is None
+            else fields("focus_index", prep.focus_index, index_fields)
+        ),
+        "quantiles": prep.quantiles,
+        "follow_below": prep.follow_below,
+    }
+
+
+def load_shared(folder: Path, spec: Mapping[str, Any]) -> ti.Prepared:
+    """The prepared search share_prepared wrote, its arrays mapped read-only (the
+    kd-trees rebuilt from them: the same arrays give the same trees)."""
+
+    def fields(prefix: str, values: Mapping[str, Any]) -> dict[str, Any]:
+        return {
+            name: (
+                np.asarray(np.load(folder / f"{prefix}.{name}.npy", mmap_mode="r"))
+                if value == _ARRAY
+                else value
+            )
+            for name, value in values.items()
+        }
+
+    space = ti.SearchSpace(**fields("space", spec["space"]))
+    index = ti.Index.over(**fields("index", spec["index"]))
+    focus = spec["focus_index"]
+    focus_index = None if focus is None else ti.Index.over(**fields("focus_index", focus))
+    return ti.Prepared(space, index, spec["quantiles"], spec["follow_below"], focus_index)
+
+
+def _init_worker(folder: Path, spec: Mapping[str, Any], nice: int) -> None:
     global _WORKER_PREP
-    _WORKER_PREP = prep
+    _WORKER_PREP = load_shared(folder, spec)
     if nice:
         try:
             os.nice(nice)
@@ -481,19 +539,24 @@ def _worker_block(block: tuple[int, int]) -> tuple[np.ndarray, ...]:
 
 def process_map(workers: int, nice: int = 0) -> Map:
     """Query blocks on `workers` worker processes (spawned: safe beside threads); the
-    prepared search is sent to each worker once."""
+    prepared search is shared with them through memory-mapped files (share_prepared)."""
 
     def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
         if workers <= 1:
             yield from local_map(prep, blocks)
             return
-        with ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(prep, nice),
-        ) as pool:
-            yield from pool.map(_worker_block, blocks)
+        folder = Path(tempfile.mkdtemp(prefix="iec-motion-search-"))
+        try:
+            spec = share_prepared(prep, folder)
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(folder, spec, nice),
+            ) as pool:
+                yield from pool.map(_worker_block, blocks)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
 
     return run
 

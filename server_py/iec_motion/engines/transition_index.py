@@ -412,26 +412,43 @@ def follow_valleys(
 
 @dataclass
 class Index:
-    """The principal axes and the kd-tree over the allowed windows' reduced features."""
+    """The principal axes, every window's reduced feature and the kd-tree over the
+    allowed windows' ones."""
 
     mean: np.ndarray  # (D,)
     axes: np.ndarray  # (D, FEATURE_DIMS)
-    tree: cKDTree
     rows: np.ndarray  # (n,) window index (into the SearchSpace) of each tree point
+    # (M, FEATURE_DIMS) every window's reduced feature, what it asks the tree with:
+    # reduced once for all windows (not per query block), so that every block, worker
+    # and Dask task asks with the same bits, and the full features (10x larger) need
+    # not travel to the workers.
+    query: np.ndarray
+    tree: cKDTree
 
-    def reduce(self, feats: np.ndarray) -> np.ndarray:
-        return (np.asarray(feats, dtype=np.float64) - self.mean) @ self.axes
+    @classmethod
+    def over(cls, mean: np.ndarray, axes: np.ndarray, rows: np.ndarray, query: np.ndarray) -> Index:
+        """The index of reduced features `query` with a tree over `rows` (built the
+        same from the same arrays: a worker rebuilds it from shared arrays)."""
+        points = np.ascontiguousarray(query[rows], dtype=np.float64)
+        if points.shape[1] == 0:
+            points = np.zeros((0, 0))
+        return cls(
+            mean, axes, rows, query, cKDTree(points, balanced_tree=False, compact_nodes=False)
+        )
+
+
+#: Windows reduced at once (bounds the float64 copy of the features).
+REDUCE_ROWS = 16_384
 
 
 def build_index(feats: np.ndarray, valid: np.ndarray, dims: int = FEATURE_DIMS) -> Index:
     """The index over the valid windows of the concatenated features (M, D)."""
     rows = np.flatnonzero(valid)
-    x = np.asarray(feats[rows], dtype=np.float64)
-    if len(x) == 0:
+    if len(rows) == 0:
         d = feats.shape[1]
-        return Index(np.zeros(d), np.zeros((d, 0)), cKDTree(np.zeros((0, 0))), rows)
-    step = max(1, len(x) // PCA_SAMPLE)
-    sample = x[::step]
+        return Index.over(np.zeros(d), np.zeros((d, 0)), rows, np.zeros((len(feats), 0)))
+    step = max(1, len(rows) // PCA_SAMPLE)
+    sample = np.asarray(feats[rows[::step]], dtype=np.float64)
     mean = sample.mean(axis=0)
     # Principal axes of the (deterministic) sample; signs fixed so that the same
     # features always give the same axes.
@@ -439,8 +456,11 @@ def build_index(feats: np.ndarray, valid: np.ndarray, dims: int = FEATURE_DIMS) 
     vals, vecs = np.linalg.eigh(centred.T @ centred)
     axes = vecs[:, ::-1][:, : min(dims, vecs.shape[1])].copy()
     axes *= np.where(axes[np.abs(axes).argmax(axis=0), np.arange(axes.shape[1])] < 0, -1, 1)
-    reduced = (x - mean) @ axes
-    return Index(mean, axes, cKDTree(reduced, balanced_tree=False, compact_nodes=False), rows)
+    query = np.empty((len(feats), axes.shape[1]))
+    for r0 in range(0, len(feats), REDUCE_ROWS):
+        chunk = np.asarray(feats[r0 : r0 + REDUCE_ROWS], dtype=np.float64)
+        query[r0 : r0 + REDUCE_ROWS] = (chunk - mean) @ axes
+    return Index.over(mean, axes, rows, query)
 
 
 def _valleys(nn: np.ndarray, dist: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -479,7 +499,6 @@ def _spread(clip_of: np.ndarray, ok: np.ndarray, per_clip: int) -> np.ndarray:
 def _seeds(
     space: SearchSpace,
     index: Index,
-    feats: np.ndarray,
     rows: np.ndarray,
     ask: int,
     neighbours: int,
@@ -490,7 +509,7 @@ def _seeds(
     if len(rows) == 0 or index.tree.n == 0:
         return e, e
     ask = min(ask, index.tree.n)
-    dist, nn = index.tree.query(index.reduce(feats[rows]), k=ask)
+    dist, nn = index.tree.query(index.query[rows], k=ask)
     nn = np.asarray(nn).reshape(len(rows), -1)
     dist = np.asarray(dist).reshape(len(rows), -1)
     j = index.rows[nn]
@@ -504,7 +523,6 @@ def _seeds(
 def query_block(
     space: SearchSpace,
     index: Index,
-    feats: np.ndarray,
     r0: int,
     r1: int,
     *,
@@ -535,13 +553,13 @@ def query_block(
         # the clips in focus (their pairs among themselves were searched before).
         inside = space.focus[space.clip[rows]]
         parts = [
-            _seeds(space, index, feats, rows[inside], ask, neighbours, per_clip),
-            _seeds(space, focus_index, feats, rows[~inside], ask, neighbours, per_clip),
+            _seeds(space, index, rows[inside], ask, neighbours, per_clip),
+            _seeds(space, focus_index, rows[~inside], ask, neighbours, per_clip),
         ]
         i = np.concatenate([p[0] for p in parts])
         j = np.concatenate([p[1] for p in parts])
     else:
-        i, j = _seeds(space, index, feats, rows, ask, neighbours, per_clip)
+        i, j = _seeds(space, index, rows, ask, neighbours, per_clip)
     if len(i) == 0:
         return e, e, np.zeros(0)
     m = len(space.clip)
@@ -583,10 +601,9 @@ BLOCK_WINDOWS = 4096
 
 @dataclass
 class Prepared:
-    """What every query block needs: the search space, the features and the index."""
+    """What every query block needs: the search space and the index."""
 
     space: SearchSpace
-    feats: np.ndarray
     index: Index
     quantiles: np.ndarray  # distance quantiles of random window pairs
     follow_below: float  # minima below this seed walks along their valleys
@@ -620,7 +637,7 @@ def prepare(
     if focus is not None:
         space.focus = np.asarray(focus, dtype=bool)
         focus_index = build_index(feats, space.valid & space.focus[space.clip])
-    return Prepared(space, feats, index, quantiles, float(follow(quantiles)), focus_index)
+    return Prepared(space, index, quantiles, float(follow(quantiles)), focus_index)
 
 
 def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
@@ -628,7 +645,6 @@ def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
     return query_block(
         prep.space,
         prep.index,
-        prep.feats,
         block[0],
         block[1],
         follow_below=prep.follow_below,
