@@ -128,6 +128,13 @@ class EngineSession(ABC):
         """A gene that shows again what genes[index] showed in its generation."""
         return genes[index]
 
+    def choose_genes(
+        self, generations: Sequence[Any], population: int, exploration: float, rng: Any
+    ) -> list[Any] | None:
+        """The next generation from the engine's own model of every rating so far;
+        None (the default): the GA breeds a pool and the GP picks from it."""
+        return None
+
     def hooks(self) -> PreferenceHooks[Any] | None:
         if type(self).describe_genes is EngineSession.describe_genes:
             return None
@@ -209,6 +216,11 @@ class _Hooks:
 
     def keep(self, genes: Sequence[Any], index: int) -> Any:
         return self.engine.keep_gene(genes, index)
+
+    def choose(
+        self, generations: Sequence[Any], population: int, exploration: float, rng: Any
+    ) -> list[Any] | None:
+        return self.engine.choose_genes(generations, population, exploration, rng)
 
 
 def _gene_key(gene: Any) -> bytes:

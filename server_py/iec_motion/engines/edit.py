@@ -540,9 +540,12 @@ class EditSession(ScoredSession):
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
         """Each band's weight times the band's RMS in the motion: how much of the motion
         each band adds, so distances follow how much two edits differ on screen."""
-        d = self.decomposition
-        rms = np.sqrt((d.details**2).mean(axis=(1, 2)))
-        rms = rms / max(float(np.sqrt((rms**2).sum())), 1e-12)
+        rms = getattr(self, "_band_rms", None)
+        if rms is None:  # once a session: the bands' RMS is 16 ms of a long motion
+            d = self.decomposition
+            rms = np.sqrt((d.details**2).mean(axis=(1, 2)))
+            rms = rms / max(float(np.sqrt((rms**2).sum())), 1e-12)
+            self._band_rms = rms
         return np.asarray(genes, dtype=np.float64).reshape(len(genes), -1) * rms
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:

@@ -204,6 +204,17 @@ class PreferenceHooks(Protocol[G]):
         """A gene that shows again exactly what genes[index] showed in its generation."""
         ...
 
+    def choose(
+        self,
+        generations: Sequence[Generation[G]],
+        population: int,
+        exploration: float,
+        rng: np.random.Generator,
+    ) -> list[G] | None:
+        """The next generation's genes from an engine's own model of the whole session
+        (Retrieve: every library entry scored directly), or None: the GA's pool and GP."""
+        ...
+
 
 #: Share of the offspring pool that is fresh random genes (exploration far from the rated;
 #: the model, not the share, decides how many are shown). Measured 0.25 / 0.5 / 0.75 on
@@ -300,6 +311,58 @@ def breed(
                 children.append(child)
                 seen.add(key)
     return children
+
+
+def breed_pool(
+    genes: Sequence[G],
+    fitness: np.ndarray,
+    ops: GeneOps[G],
+    options: GaOptions,
+    count: int,
+    immigrants: int,
+    rng: np.random.Generator,
+) -> list[G]:
+    """`count` offspring for the preference model to choose from: `immigrants` fresh
+    random genes, then children of tournament (or roulette) parents with the GA's
+    crossover and mutation, duplicates allowed (the caller drops them).
+
+    `breed` draws each tournament with its own rng.choice; here every random number a
+    batch needs is drawn at once (a tenth of the time of the pool: 160 tournaments cost
+    3-8 ms one by one). The plain GA keeps `breed`, so its sessions replay unchanged."""
+    out = [ops.random(rng) for _ in range(immigrants)]
+    pairs = -(-(count - len(out)) // 2)
+    if pairs <= 0:
+        return out[:count]
+    fitness = np.asarray(fitness, dtype=np.float64)
+    n = len(fitness)
+    if options.selection == "roulette":
+        total = fitness.sum()
+        p = fitness / total if total > 0 else np.full(n, 1.0 / n)
+        parents = rng.choice(n, size=2 * pairs, p=p)
+    else:
+        size = min(options.tournament_size, n)
+        # Entrants without replacement: the first `size` of a random permutation per
+        # tournament; the fittest wins, ties broken by a random key.
+        entrants = np.argsort(rng.random((2 * pairs, n)), axis=1)[:, :size]
+        keys = np.lexsort((rng.random(entrants.shape), fitness[entrants]), axis=1)[:, -1]
+        parents = entrants[np.arange(2 * pairs), keys]
+    cross = rng.random(pairs) < options.crossover_rate
+    mutate = rng.random(2 * pairs) < options.mutation_rate
+    steps = (
+        rng.integers(1, options.mutation_steps + 1, size=2 * pairs)
+        if options.mutation_steps > 1
+        else np.ones(2 * pairs, dtype=np.int64)
+    )
+    for k in range(pairs):
+        a, b = genes[int(parents[2 * k])], genes[int(parents[2 * k + 1])]
+        if cross[k]:
+            a, b = ops.crossover(a, b, rng)
+        for j, child in ((2 * k, a), (2 * k + 1, b)):
+            if mutate[j]:
+                for _ in range(int(steps[j])):
+                    child = ops.mutate(child, rng)
+            out.append(child)
+    return out[:count]
 
 
 def _key(ops: GeneOps[Any], gene: Any) -> str:
@@ -404,6 +467,9 @@ class Evolution(Generic[G]):
         hooks = self.hooks
         assert hooks is not None
         o = self.options
+        chosen = hooks.choose(self.generations, o.population, float(o.exploration), rng)
+        if chosen is not None:
+            return chosen
         rated = [g for g in self.generations if g.rated]
         x = np.concatenate([self._shown_descriptors(g) for g in rated])
         y = np.concatenate([hooks.utility(g.ratings or []) for g in rated])
@@ -417,14 +483,16 @@ class Evolution(Generic[G]):
             need = o.offspring - len(pool)
             if need <= 0:
                 break
-            batch_options = replace(
+            batch = breed_pool(
+                gen.genes,
+                fitness,
+                self.ops,
                 o,
-                population=need,
-                elitism=0,
-                immigrants=int(round(need * POOL_RANDOM_SHARE)),
-                unique_children=False,
+                need,
+                int(round(need * POOL_RANDOM_SHARE)),
+                rng,
             )
-            for child in breed(gen.genes, fitness, self.ops, batch_options, rng):
+            for child in batch:
                 key = _key(self.ops, child)
                 if key not in keys:
                     keys.add(key)

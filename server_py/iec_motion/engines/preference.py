@@ -25,9 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "IdealPoint",
     "Posterior",
     "fit",
     "lengthscale",
+    "ordinal_loglik",
     "select",
     "utility_from_levels",
     "utility_from_scores",
@@ -164,3 +166,105 @@ def select(
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         take(int(np.argmax(np.where(free, mu + beta * sd, -np.inf))))
     return chosen
+
+
+# ------------------------------------------------------------ the ideal-point model
+
+#: Chance that a person orders two shown motions against their own taste (a slip, or
+#: the noise of a quick click); it bounds what one contradicting comparison costs a
+#: hypothesis, so a few slips never rule the right one out.
+SLIP = 0.1
+#: How soft a comparison is: the distance difference (as a share of the space's median
+#: distance) at which a person tells two motions apart with 73 % certainty.
+SOFTNESS = 0.01
+
+
+def ordinal_loglik(
+    dist: np.ndarray, utility: np.ndarray, tau: float, slip: float = SLIP
+) -> np.ndarray:
+    """(E,) log-likelihood that each of E candidate ideal points explains one generation's
+    ratings. dist (E, n): distances of every candidate to the n motions shown; utility
+    (n,): their ratings as numbers. Each pair rated u_i > u_j says the ideal lies closer
+    to i than to j: P = slip + (1 - 2 slip) * sigmoid((d_j - d_i) / tau). Only the order
+    within a generation counts, as people rate relatively."""
+    from scipy.special import log_expit
+
+    utility = np.asarray(utility, dtype=np.float64)
+    i, j = np.nonzero(utility[:, None] > utility[None, :])
+    if len(i) == 0:
+        return np.zeros(len(dist))
+    z = (dist[:, j] - dist[:, i]) / tau
+    # log(slip + (1 - 2 slip) * expit(z)), computed without underflow for large |z|
+    return np.logaddexp(np.log(slip), np.log1p(-2 * slip) + log_expit(z)).sum(axis=1)
+
+
+class IdealPoint:
+    """The person has one motion in mind; every rating says which shown motions are
+    closer to it. Over a finite set of candidates (Retrieve: every library entry) the
+    posterior of "candidate e is the one" is the sum, over the rated generations, of
+    ordinal_loglik; in which space "closer" is measured is itself unknown, so each of
+    several spaces is a hypothesis too and the posterior of e sums over them (a person
+    whose notion of similar matches one space makes that space win within a few
+    generations). Plain data: rows and per-generation arrays, no open resources."""
+
+    LIKELIHOOD = "ordinal"
+
+    def __init__(self, spaces: Sequence[np.ndarray]) -> None:
+        self.spaces = [np.ascontiguousarray(x, dtype=np.float64) for x in spaces]
+        self.norms = [(x**2).sum(axis=1) for x in self.spaces]
+        self.taus = [SOFTNESS * _median_distance(x) for x in self.spaces]
+        self._terms: dict[object, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.spaces[0])
+
+    def term(self, key: object, shown: np.ndarray, utility: np.ndarray) -> np.ndarray:
+        """(S, E) log-likelihood of one rated generation (cached by `key`): shown holds
+        the candidate numbers shown, utility their ratings."""
+        if key not in self._terms:
+            out = []
+            for x, nx, tau in zip(self.spaces, self.norms, self.taus, strict=True):
+                d2 = nx[:, None] + nx[shown][None, :] - 2.0 * x @ x[shown].T
+                out.append(ordinal_loglik(np.sqrt(np.maximum(d2, 0.0)), utility, tau))
+            self._terms[key] = np.array(out)
+        return self._terms[key]
+
+    def log_posterior(self, terms: Sequence[np.ndarray]) -> np.ndarray:
+        """(E,) log posterior (unnormalised) of each candidate from the given terms,
+        a uniform prior over candidates and spaces."""
+        from scipy.special import logsumexp
+
+        if not terms:
+            return np.zeros(len(self))
+        total = np.sum(terms, axis=0)  # (S, E)
+        return np.asarray(logsumexp(total, axis=0))
+
+    def discrimination(self, terms: Sequence[np.ndarray], logp: np.ndarray, top: int) -> np.ndarray:
+        """(E,) how well showing each candidate would tell the `top` likeliest ones apart,
+        in the space the ratings favour: the posterior-weighted mean over pairs of those
+        of |d_a - d_b| / (d_a + d_b) (1: the candidate is one of them or lies next to
+        one and far from the other; 0: equally far from both)."""
+        from scipy.special import logsumexp
+
+        total = np.sum(terms, axis=0)
+        s = int(np.argmax(logsumexp(total, axis=1)))
+        best = np.argsort(-logp, kind="stable")[:top]
+        w = np.exp(logp[best] - logp[best].max())
+        x, nx = self.spaces[s], self.norms[s]
+        d = np.sqrt(np.maximum(nx[:, None] + nx[best][None, :] - 2.0 * x @ x[best].T, 0.0))
+        out = np.zeros(len(x))
+        weight = 0.0
+        for a in range(len(best)):
+            for b in range(a + 1, len(best)):
+                wab = w[a] * w[b]
+                out += wab * np.abs(d[:, a] - d[:, b]) / (d[:, a] + d[:, b] + 1e-12)
+                weight += wab
+        return out / max(weight, 1e-300)
+
+
+def _median_distance(x: np.ndarray) -> float:
+    if len(x) > 400:  # a fixed, evenly spaced subset: deterministic and cheap
+        x = x[np.linspace(0, len(x) - 1, 400).astype(int)]
+    d = np.sqrt(_sqdist(x, x)[np.triu_indices(len(x), 1)])
+    d = d[d > 1e-12]
+    return float(np.median(d)) if len(d) else 1.0

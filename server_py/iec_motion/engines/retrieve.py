@@ -52,11 +52,16 @@ DEFAULTS: dict[str, Any] = {
     "normal_fitness": 1.0,
     "good_fitness": 4.0,
     "entries": None,  # library ids searched; None = every entry at creation
+    # With the GA's preference model on (the default preset): "ideal-point" scores every
+    # entry as the one the person has in mind (preference.IdealPoint, docs/retrieve.md);
+    # "gp": the GA breeds a pool and the generic GP picks from it (docs/iec-core.md).
+    "model": "ideal-point",
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
 DESCRIPTORS = ("motion", "lma")
+MODELS = ("ideal-point", "gp")
 # What a session saved before an option existed was searched with.
-LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma"}
+LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma", "model": "gp"}
 MIN_FRAMES = 4
 
 
@@ -428,6 +433,8 @@ class RetrieveSession(EngineSession):
             )
         if out["descriptor"] not in DESCRIPTORS:
             raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {out['descriptor']!r}")
+        if out["model"] not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {out['model']!r}")
         if out["shape_frame"] not in ("body", "world"):
             raise ValueError(f"shape_frame must be 'body' or 'world', got {out['shape_frame']!r}")
         for name, low, high in (("window_seconds", 0.0, 600.0), ("smoothing", 0.0, 1.0)):
@@ -576,6 +583,78 @@ class RetrieveSession(EngineSession):
     def keep_gene(self, genes: Sequence[Any], index: int) -> Any:
         # All 18 chromosomes from the entry shown: its own vector, so it finds itself.
         return (int(self._entries(genes, True)[index]),) * NUM_FEATURES
+
+    # ------------------------------------------------------------ the model
+
+    #: Entries shown again unchanged: the best rated so far by the model, and the next
+    #: (a noisy rating can demote the best for a generation; two keep it shown).
+    KEEP = 2
+    DISCRIMINATE = True
+    SPACES = ("search", "lma")
+    TOP = 6
+
+    def ideal_point(self) -> preference.IdealPoint:
+        """The model over every entry, built on first use: the session's search space
+        and the 18 LMA features z-scored over the entries (the paper's features, each
+        standardised), two hypotheses of what "similar" means to the person."""
+        if getattr(self, "_ideal", None) is None:
+            raw = np.asarray(self.index.raw, dtype=np.float64)
+            z = (raw - raw.mean(axis=0)) / np.maximum(raw.std(axis=0), 1e-12)
+            spaces = {"search": self.vectors, "lma": z}
+            self._ideal = preference.IdealPoint([spaces[k] for k in self.SPACES])
+            self._shown: dict[int, np.ndarray] = {}
+        return self._ideal
+
+    def choose_genes(
+        self, generations: Sequence[Any], population: int, exploration: float, rng: Any
+    ) -> list[Any] | None:
+        """The next generation by the ideal-point model: first the entry most likely the
+        one the person wants, then the best rated ones so far (KEEP of them, the model's
+        order), then entries not shown yet, drawn by their posterior sharpened by
+        1 / exploration (Gumbel top-k; exploration 0: the most likely ones)."""
+        if self.options["model"] != "ideal-point":
+            return None
+        model = self.ideal_point()
+        terms, seen = [], []
+        for g in generations:
+            if not g.rated:
+                continue
+            if g.id not in self._shown:
+                self._shown[g.id] = self._entries(g.genes, True)
+            shown = self._shown[g.id]
+            seen.append(shown)
+            terms.append(model.term(g.id, shown, self.utility(g.ratings)))
+        logp = model.log_posterior(terms)
+        shown_any = np.unique(np.concatenate(seen))
+        order: list[int] = [int(np.argmax(logp))]
+        best_shown = shown_any[np.argsort(-logp[shown_any], kind="stable")]
+        keep = self.KEEP if population >= 3 * self.KEEP else 1
+        for e in best_shown[:keep]:
+            if int(e) not in order:
+                order.append(int(e))
+        keys = logp + float(exploration) * rng.gumbel(size=len(logp))
+        keys[shown_any] = -np.inf
+        keys[order] = -np.inf
+        need = population - len(order)
+        split = need // 2 if self.DISCRIMINATE else 0
+        fresh: list[int] = []
+        if split:
+            # Entries that tell the likeliest targets apart: near one of them and far
+            # from another, so the ratings order them differently under each.
+            disc = model.discrimination(terms, logp, self.TOP)
+            disc[~np.isfinite(keys)] = -np.inf
+            fresh += [int(e) for e in np.argsort(-disc, kind="stable")[:split]]
+            keys[fresh] = -np.inf
+        if need - len(fresh) > 0:
+            more = np.argsort(-keys, kind="stable")[: need - len(fresh)]
+            fresh += [int(e) for e in more[np.isfinite(keys[more])]]
+        if fresh:
+            f = np.array(fresh)
+            order += [int(e) for e in f[np.argsort(-logp[f], kind="stable")]]
+        while len(order) < population:  # everything shown already: the most likely again
+            rest = [int(e) for e in best_shown if int(e) not in order]
+            order.append(rest[0])
+        return [(e,) * NUM_FEATURES for e in order[:population]]
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
         out = []
