@@ -1,12 +1,15 @@
 """Time of one generation with the preference model: breeding the offspring pool,
 describing it, fitting the GP on every rating so far and picking by batch UCB.
 
-    python benchmarks/preference.py [--library DIR] [--generations 20] [--population 8]
+    python benchmarks/preference.py [--library DIR | --archive N] [--generations 20]
+        [--population 8]
 
 Per engine: milliseconds of Evolution.rate (what the service runs when a person presses
-Evolve, before any candidate is built), mean and worst over the generations, for the
-default preset (preference model) and the paper's GA on the same seeds, and the time to
-build the shown candidates for comparison. The ratings are random (timing only).
+Evolve, before any candidate is built), mean and worst over the generations, wall clock
+and CPU (process time: what a loaded server pays per generation, whatever else runs), for
+the default preset (preference model) and the paper's GA on the same seeds, and the time
+to build the shown candidates for comparison. The ratings are random (timing only).
+--archive N: the synthetic archive of N clips of benchmarks/convergence.py.
 """
 
 from __future__ import annotations
@@ -40,35 +43,43 @@ def ratings_for(engine: Any, n: int, rng: np.random.Generator) -> list[Any]:
 
 def time_session(
     kind: str, library: Library, options: dict[str, Any], preset: str, args: argparse.Namespace
-) -> tuple[list[float], list[float]]:
+) -> tuple[list[float], list[float], list[float]]:
     ga: dict[str, Any] = {"preset": preset, "population": args.population}
     s = base.create(kind, library, options, ga, 1)
     rng = np.random.default_rng(2)
-    rate_ms, build_ms = [], []
+    rate_ms, cpu_ms, build_ms = [], [], []
     gen = s.evolution.current
     for _ in range(args.generations):
         t0 = time.perf_counter()
         cands = s.candidates(gen)
         build_ms.append(1e3 * (time.perf_counter() - t0))
         r = ratings_for(s, len(cands), rng)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         gen = s.rate(gen, r)
         rate_ms.append(1e3 * (time.perf_counter() - t0))
-    return rate_ms, build_ms
+        cpu_ms.append(1e3 * (time.process_time() - c0))
+    return rate_ms, cpu_ms, build_ms
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--library", type=Path, default=None)
+    p.add_argument("--archive", type=int, default=0, help="a synthetic archive of N clips")
     p.add_argument("--generations", type=int, default=20)
     p.add_argument("--population", type=int, default=8)
     p.add_argument("--engines", nargs="+", default=["retrieve", "edit", "generate"])
     args = p.parse_args()
+    if args.archive:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from convergence import archive_folder
+
+        args.library = archive_folder(args.archive)
     t0 = time.perf_counter()
     library = Library(args.library) if args.library else Library.default()
     print(f"{len(library)} clips (loaded in {time.perf_counter() - t0:.1f} s)", flush=True)
     print(
-        f"{'engine':9} {'preset':8} {'rate mean ms':>12} {'rate max ms':>11} {'build mean ms':>13}"
+        f"{'engine':9} {'preset':8} {'rate mean ms':>12} {'rate max ms':>11} "
+        f"{'cpu mean ms':>11} {'cpu max ms':>10} {'build mean ms':>13}"
     )
     for kind in args.engines:
         options: dict[str, Any] = {}
@@ -80,9 +91,10 @@ def main() -> int:
         base.create(kind, library, options, {"population": args.population}, 0)
         print(f"{kind:9} prepare {time.perf_counter() - t0:.1f} s", flush=True)
         for preset in ("paper", "default"):
-            rate_ms, build_ms = time_session(kind, library, options, preset, args)
+            rate_ms, cpu_ms, build_ms = time_session(kind, library, options, preset, args)
             print(
                 f"{kind:9} {preset:8} {statistics.mean(rate_ms):12.1f} {max(rate_ms):11.1f} "
+                f"{statistics.mean(cpu_ms):11.1f} {max(cpu_ms):10.1f} "
                 f"{statistics.mean(build_ms):13.1f}",
                 flush=True,
             )

@@ -94,6 +94,7 @@ class GenerateOps:
         # can[l, s]: a walk of l sub-motions starts at s.
         self.can = table.walk_lengths(length)
         self.starts = np.flatnonzero(self.can[length])
+        self._walk_options: dict[tuple[int, int], np.ndarray] = {}
         if len(self.starts) == 0:
             raise TableError(
                 f"the transition table ({len(table)} sub-motions) has no sequence of "
@@ -106,10 +107,21 @@ class GenerateOps:
         """`count` more elements after `prev`, each able to finish the gene."""
         out: list[int] = []
         for left in range(count, 0, -1):
-            options = np.flatnonzero(self.follows[prev] & self.can[left])
+            options = self._options(prev, left)
             prev = int(options[rng.integers(len(options))])
             out.append(prev)
         return out
+
+    def _options(self, prev: int, left: int) -> np.ndarray:
+        """The sub-motions that may follow `prev` and still finish a walk of `left`,
+        remembered: a row scan of the table per step was most of the time of breeding
+        the preference model's offspring (80 random walks a generation)."""
+        key = (prev, left)
+        found = self._walk_options.get(key)
+        if found is None:
+            found = np.flatnonzero(self.follows[prev] & self.can[left])
+            self._walk_options[key] = found
+        return found
 
     def random(self, rng: np.random.Generator) -> Gene:
         first = int(self.starts[rng.integers(len(self.starts))])
@@ -415,6 +427,9 @@ class GenerateSession(ScoredSession):
         o = self.options
         self.table, self.joiner = prepared(self.library, o)
         self.ops = GenerateOps(self.table, o["gene_length"], o["mutation"])
+        # The preference model's descriptors, once per table (shared by its sessions):
+        # here rather than in a person's first Evolve (about 0.2 s on the default library).
+        segment_features(self.table, self.joiner.clips)
 
     def gene_ops(self) -> GenerateOps:
         return self.ops
