@@ -142,3 +142,77 @@ def test_retrieve_finds_the_target_and_keeps_it_first(lib: Library) -> None:
                 assert shown[0] == target  # the best rated stays, first
             s.rate(s.evolution.current, rate_towards(s, target))  # type: ignore[arg-type]
         assert first is not None and first <= 5
+
+
+# ------------------------------------------------------------ the ideal-point model
+
+
+def test_ordinal_likelihood_prefers_the_ideal_that_explains_the_order() -> None:
+    """Five shown points on a line rated by closeness to 0.3: the candidate at 0.3 explains
+    every comparison; one slip costs a bounded amount, not the hypothesis."""
+    shown = np.array([[0.0], [0.25], [0.5], [0.75], [1.0]])
+    cands = np.linspace(0, 1, 21)[:, None]
+    dist = np.abs(cands - shown.T)
+    utility = np.array([0.0, 1.0, 0.0, -1.0, -1.0])  # 0.25 good, far ones bad
+    ll = preference.ordinal_loglik(dist, utility, tau=0.01)
+    assert 0.2 <= cands[int(np.argmax(ll))][0] <= 0.35
+    slipped = utility.copy()
+    slipped[1] = -1.0  # the best one clicked "bad" by mistake
+    ll2 = preference.ordinal_loglik(dist, slipped, tau=0.01)
+    assert np.all(np.isfinite(ll2)) and ll2.max() - ll2.min() < 20
+    assert np.all(preference.ordinal_loglik(dist, np.zeros(5), tau=0.01) == 0)
+
+
+def test_ideal_point_picks_the_space_the_ratings_follow() -> None:
+    """Two spaces over the same candidates; the ratings follow the second: its posterior
+    wins and the target becomes the most likely candidate."""
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(300, 5)), rng.normal(size=(300, 3))
+    model = preference.IdealPoint([a, b])
+    target = 17
+    terms = []
+    for g in range(6):
+        shown = rng.choice(300, size=9, replace=False)
+        d = np.linalg.norm(b[shown] - b[target], axis=1)
+        u = np.zeros(9)
+        u[np.argsort(d)[:2]], u[np.argsort(d)[-2:]] = 1.0, -1.0
+        terms.append(model.term(g, shown, u))
+    logp = model.log_posterior(terms)
+    assert int(np.argsort(-logp)[:3].tolist().count(target)) == 1
+    from scipy.special import logsumexp
+
+    per_space = logsumexp(np.sum(terms, axis=0), axis=1)
+    assert per_space[1] > per_space[0]
+
+
+def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
+    """The default Retrieve model shows entries no gene was bred towards (it scores the
+    whole index), keeps the best rated, replays exactly, and a state saved before the
+    option restores with the GA's pool and GP."""
+    from test_retrieve import rate_towards
+
+    target = "cmu/mb/unidentified_walk"
+    s = base.create("retrieve", lib, {"results": 6}, None, 2)
+    assert s.options["model"] == "ideal-point"
+    found = None
+    for gen in range(6):
+        shown = [c.motion_id for c in s.candidates(s.evolution.current)]
+        if target in shown and found is None:
+            found = gen
+        if found is not None and gen > found:
+            assert target in shown[:2]  # kept among the best rated
+        s.rate(s.evolution.current, rate_towards(s, target))  # type: ignore[arg-type]
+    assert found is not None and found <= 3
+    again = base.restore("retrieve", lib, s.state())
+    assert [g.genes for g in again.evolution.generations] == [
+        g.genes for g in s.evolution.generations
+    ]
+    old = base.create("retrieve", lib, {"results": 6, "model": "gp"}, None, 2)
+    old.rate(0, ["good", "bad", "normal", "normal", "normal", "normal"])
+    state = old.state()
+    del state["engine_options"]["model"]
+    restored = base.restore("retrieve", lib, state)
+    assert restored.options["model"] == "gp"
+    assert restored.evolution.generations[1].genes == old.evolution.generations[1].genes
+    with pytest.raises(ValueError, match="model"):
+        base.create("retrieve", lib, {"model": "bayes"}, None, 1)
