@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import grpc
 import pytest
 from service_harness import MOCAP, Client, Server, pb
 
@@ -148,3 +149,37 @@ def test_an_upload_reaches_every_host(server: Server, client: Client) -> None:
         client.library.StreamMotion(pb.StreamMotionRequest(motion_id=info.id)) for _ in range(HOSTS)
     )
     assert all(len(list(s)) > 0 for s in streamed)
+
+
+def test_a_restored_sessions_table_is_built_by_the_preparer(tmp_path: Path) -> None:
+    """After a restart with the table cache gone, a generate session's table is built in
+    the table preparer's process (GetLibraryStatus shows it), never inline in the host
+    that restores the session; with every build in the background the call answers
+    UNAVAILABLE until the table is ready, then the session goes on where it was."""
+    data = tmp_path / "data"
+    with Server(data, cache_dir=tmp_path / "cache-1") as first, Client(first.address) as c:
+        made = c.sessions.CreateSession(REQUESTS["generate"](21))
+        rate(c, made, 0)
+        before = digest(c, made)
+    env = {"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}
+    with Server(data, cache_dir=tmp_path / "cache-2", env=env) as second:
+        with Client(second.address) as c:
+            ref = pb.SessionRef(session_id=made.session.session_id, secret=made.secret)
+            codes = []
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                try:
+                    state = c.sessions.GetSession(ref)
+                    break
+                except grpc.RpcError as exc:
+                    codes.append(exc.code())
+                    assert exc.code() == grpc.StatusCode.UNAVAILABLE, exc.details()
+                    assert "prepared" in exc.details()
+                    time.sleep(0.2)
+            else:
+                raise AssertionError("the table was never ready")
+            assert codes, "the first call must not wait for (or build) the table"
+            assert state.current_generation_id == 1
+            status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
+            assert any(t.name == "transitions" and t.ready for t in status.tasks)
+            assert digest(c, made) == before
