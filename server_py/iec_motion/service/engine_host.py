@@ -82,6 +82,26 @@ class SessionView:
         raise ga.UnknownGenerationError(f"no generation {gen_id} in this session")
 
 
+@dataclass(frozen=True)
+class Shown:
+    """A generation ready to stream: serialized candidate headers (protobuf messages do
+    not pickle) and wire-ready motions, at one max frame rate."""
+
+    generation_id: int
+    max_frame_rate: float
+    headers: list[bytes]
+    wires: list[convert.WireMotion]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(len(w.positions) for w in self.wires)
+
+
+#: What Rate and Branch return: (new generation, the state to store, the session's view,
+#: the new generation's labels, the new generation ready to stream).
+Changed = tuple[int, dict[str, Any], SessionView, list[str], Shown]
+
+
 @dataclass
 class Loaded:
     """A hosted engine session and its wire-ready candidates."""
@@ -143,10 +163,9 @@ class Loaded:
     def labels(self, gen_id: int) -> list[str]:
         return [c.label for c in self.build(gen_id)]
 
-    def prepared(self, gen_id: int) -> list[str]:
-        """Build and convert `gen_id` now (the stream that follows finds it ready)."""
-        self.wires(gen_id, self.stream_rate)
-        return self.labels(gen_id)
+    def shown(self, gen_id: int, max_frame_rate: float) -> Shown:
+        headers = [convert.candidate_header(c).SerializeToString() for c in self.build(gen_id)]
+        return Shown(gen_id, max_frame_rate, headers, self.wires(gen_id, max_frame_rate))
 
 
 def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
@@ -220,11 +239,11 @@ class Host:
     def labels(self, session_id: str, gen_id: int) -> list[str]:
         return self._get(session_id).labels(gen_id)
 
-    def rate(
-        self, session_id: str, gen_id: int, ratings: list[Any]
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
-        """Rate, then build and convert the next generation. The engine has changed when
-        this returns: the server forgets the session here if it cannot store the state."""
+    def rate(self, session_id: str, gen_id: int, ratings: list[Any]) -> Changed:
+        """Rate, then build and convert the next generation at the session's last stream
+        rate: the stream that follows then needs no second call here. The engine has
+        changed when this returns: the server forgets the session here if it cannot
+        store the state."""
         loaded = self._get(session_id)
         try:
             new_id = loaded.engine.rate(gen_id, ratings)
@@ -235,9 +254,7 @@ class Host:
             raise
         return self._after_change(session_id, loaded, [gen_id, new_id], new_id)
 
-    def branch(
-        self, session_id: str, gen_id: int
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+    def branch(self, session_id: str, gen_id: int) -> Changed:
         loaded = self._get(session_id)
         try:
             new_id = loaded.engine.branch(gen_id)
@@ -250,26 +267,20 @@ class Host:
 
     def _after_change(
         self, session_id: str, loaded: Loaded, gen_ids: list[int], new_id: int
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+    ) -> Changed:
         try:
             state = stored_part(loaded.engine.state(), gen_ids)
-            labels = loaded.prepared(new_id)
-            return new_id, state, loaded.view(), labels
+            shown = loaded.shown(new_id, loaded.stream_rate)
+            return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:
             self.forget(session_id)  # changed but not stored: replay what was
             raise
 
-    def candidates(
-        self, session_id: str, gen_id: int | None, max_frame_rate: float
-    ) -> tuple[int, list[bytes], list[convert.WireMotion]]:
-        """The generation's candidate headers (serialized: protobuf messages do not
-        pickle) and wire-ready motions."""
+    def candidates(self, session_id: str, gen_id: int | None, max_frame_rate: float) -> Shown:
         loaded = self._get(session_id)
         gen = loaded.engine.evolution.current if gen_id is None else gen_id
-        cands = loaded.build(gen)
-        wires = loaded.wires(gen, max_frame_rate)
         loaded.stream_rate = max_frame_rate
-        return gen, [convert.candidate_header(c).SerializeToString() for c in cands], wires
+        return loaded.shown(gen, max_frame_rate)
 
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)

@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 from ..library import Library
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
-from .engine_host import NotHosted, SessionView
+from .engine_host import NotHosted, SessionView, Shown
 from .hosts import EngineHosts
 from .store import SessionRow, Store
 
@@ -55,6 +55,9 @@ MAX_CREATE_WAITING = 256
 #: Session views kept in this process (small: a view is the session's options and its
 #: generations' ratings).
 KEEP_VIEWS = 4096
+#: Bytes of next generations held for the streams that follow their Rate (the oldest
+#: dropped first: that stream then asks the host again).
+READY_BYTES = 256 << 20
 
 
 @dataclass
@@ -90,6 +93,8 @@ class Sessions:
         self._reserved: Counter[str] = Counter()  # creations under way, by owner
         self._kind_locks: dict[tuple[str, int], asyncio.Lock] = {}
         self._views: OrderedDict[str, Held] = OrderedDict()
+        self._ready: OrderedDict[str, Shown] = OrderedDict()
+        self._ready_bytes = 0
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
         # Awaited before a generate session is restored in its host: its table must be
@@ -182,7 +187,23 @@ class Sessions:
     async def forget(self, session_id: str) -> None:
         """Drop the session from this process and its host (the store keeps it)."""
         self._views.pop(session_id, None)
+        self._take_ready(session_id)
         await self.hosts.forget(session_id)
+
+    def _hold_ready(self, session_id: str, shown: Shown) -> None:
+        """Keep a Rate's next generation for the stream that follows it."""
+        self._take_ready(session_id)
+        self._ready[session_id] = shown
+        self._ready_bytes += shown.nbytes
+        while self._ready_bytes > READY_BYTES and self._ready:
+            _, old = self._ready.popitem(last=False)
+            self._ready_bytes -= old.nbytes
+
+    def _take_ready(self, session_id: str) -> Shown | None:
+        shown = self._ready.pop(session_id, None)
+        if shown is not None:
+            self._ready_bytes -= shown.nbytes
+        return shown
 
     async def _hosted(self, row: SessionRow, method: str, *args: Any) -> Any:
         """`Host.<method>` for a session, restoring it in its host first if need be.
@@ -291,10 +312,16 @@ class Sessions:
     ) -> tuple[int, list[pb.CandidateHeader], list[convert.WireMotion]]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
-            gen_id, headers, wires = await self._hosted(
-                row, "candidates", generation_id, max_frame_rate
-            )
-        return gen_id, [pb.CandidateHeader.FromString(h) for h in headers], wires
+            shown = self._take_ready(session_id)
+            held = self._views.get(session_id)
+            wanted = held.view.current if generation_id is None and held else generation_id
+            if shown is None or (shown.generation_id, shown.max_frame_rate) != (
+                wanted,
+                max_frame_rate,
+            ):
+                shown = await self._hosted(row, "candidates", generation_id, max_frame_rate)
+        headers = [pb.CandidateHeader.FromString(h) for h in shown.headers]
+        return shown.generation_id, headers, shown.wires
 
     async def rate(
         self,
@@ -337,9 +364,12 @@ class Sessions:
                     view, _ = await self._hosted(row, "view")
                     labels = await self._hosted(row, "labels", produced)
                     return self._remember(row, view), produced, labels
-            new_id, state, view, labels = await self._hosted(row, "rate", generation_id, ratings)
+            new_id, state, view, labels, shown = await self._hosted(
+                row, "rate", generation_id, ratings
+            )
             request = (request_id, generation_id, new_id) if request_id else None
             await self._store(row, state, [generation_id, new_id], request, deadline)
+            self._hold_ready(row.id, shown)
             return self._remember(row, view), new_id, labels
 
     async def branch(
@@ -350,8 +380,9 @@ class Sessions:
 
     async def _branch(self, row: SessionRow, generation_id: int) -> tuple[Held, int, list[str]]:
         async with self.lock(row.id):
-            new_id, state, view, labels = await self._hosted(row, "branch", generation_id)
+            new_id, state, view, labels, shown = await self._hosted(row, "branch", generation_id)
             await self._store(row, state, [new_id])
+            self._hold_ready(row.id, shown)
             return self._remember(row, view), new_id, labels
 
     async def _store(
