@@ -216,3 +216,17 @@ def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
     assert restored.evolution.generations[1].genes == old.evolution.generations[1].genes
     with pytest.raises(ValueError, match="model"):
         base.create("retrieve", lib, {"model": "bayes"}, None, 1)
+
+
+def test_retrieve_model_on_a_library_smaller_than_the_results() -> None:
+    """Seven entries, nine results: the model repeats its likeliest entries, as the GA
+    would, instead of failing."""
+    from mocap import MOCAP
+
+    small = Library(MOCAP / "quirks")
+    s = base.create("retrieve", small, {}, None, 2)
+    gen = s.evolution.current
+    for _ in range(3):
+        n = len(s.evolution.get(gen).genes)
+        gen = s.rate(gen, (["good", "bad"] + ["normal"] * n)[:n])
+    assert len(s.candidates(gen)) == len(s.evolution.get(gen).genes)

@@ -651,9 +651,11 @@ class RetrieveSession(EngineSession):
         if fresh:
             f = np.array(fresh)
             order += [int(e) for e in f[np.argsort(-logp[f], kind="stable")]]
+        by_logp = [int(e) for e in np.argsort(-logp, kind="stable")]
         while len(order) < population:  # everything shown already: the most likely again
-            rest = [int(e) for e in best_shown if int(e) not in order]
-            order.append(rest[0])
+            rest = [e for e in by_logp if e not in order]
+            # More results than entries (a tiny library): repeats, as the GA would show.
+            order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
