@@ -170,6 +170,11 @@ class EngineSession(ABC):
             self._built.popitem(last=False)
         return cands
 
+    def drop_built(self) -> None:
+        """Forget the candidates built so far (memory), keeping everything else: they
+        are built again from their genes when asked for."""
+        self._built.clear()
+
     def rate(self, generation_id: int, ratings: list[Any]) -> int:
         return self.evolution.rate(generation_id, ratings).id
 

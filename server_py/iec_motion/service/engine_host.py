@@ -41,6 +41,10 @@ log = logging.getLogger("iec_motion.service.engine_host")
 KEEP_WIRES = 2
 #: Library motions kept wire-ready per host (StreamMotion of the same clip again).
 KEEP_MOTION_WIRES = 8
+#: Sessions per host that keep their built candidates and wire forms (megabytes each);
+#: the others keep only their engine (genes, GA state, preference model: a restore would
+#: replay every rating) and build their candidates again when next asked.
+KEEP_BUILT = 64
 
 
 class NotHosted(Exception):
@@ -163,6 +167,10 @@ class Loaded:
     def labels(self, gen_id: int) -> list[str]:
         return [c.label for c in self.build(gen_id)]
 
+    def drop_built(self) -> None:
+        self.wire.clear()
+        self.engine.drop_built()
+
     def shown(self, gen_id: int, max_frame_rate: float) -> Shown:
         headers = [convert.candidate_header(c).SerializeToString() for c in self.build(gen_id)]
         return Shown(gen_id, max_frame_rate, headers, self.wires(gen_id, max_frame_rate))
@@ -197,16 +205,23 @@ class Host:
         loaded = self.sessions.get(session_id)
         if loaded is None:
             raise NotHosted(session_id)
-        self.sessions.move_to_end(session_id)
+        self._used(session_id)
         return loaded
 
     def _keep(self, session_id: str, engine: EngineSession) -> Loaded:
         loaded = Loaded(engine)
         self.sessions[session_id] = loaded
-        self.sessions.move_to_end(session_id)
+        self._used(session_id)
         while len(self.sessions) > self.cache_size:
             self.sessions.popitem(last=False)
         return loaded
+
+    def _used(self, session_id: str) -> None:
+        self.sessions.move_to_end(session_id)
+        if len(self.sessions) > KEEP_BUILT:
+            # The session that just fell out of the most recent KEEP_BUILT.
+            older = list(self.sessions)[-KEEP_BUILT - 1]
+            self.sessions[older].drop_built()
 
     def create(
         self,

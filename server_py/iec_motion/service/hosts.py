@@ -44,7 +44,7 @@ class EngineHosts:
         self,
         library: Library,
         count: int = 0,
-        cache_sessions: int = 128,
+        cache_sessions: int = 1024,
         memory_bytes: int = 8 * GiB,
     ) -> None:
         self.library = library

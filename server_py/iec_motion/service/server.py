@@ -81,7 +81,7 @@ class ServerConfig:
     max_sessions_per_client: int = 250
     max_uploads_per_client: int = 100
     session_idle_days: float = 30.0
-    cache_sessions: int = 128
+    cache_sessions: int = 1024  # engines kept in the hosts, in all (engine_host.py)
     max_streams: int = 256
     max_streams_per_client: int = 128
     max_connections: int = 1024

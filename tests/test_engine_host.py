@@ -1,0 +1,47 @@
+"""engine_host.Host in this process: the LRU of engines, built candidates dropped for
+all but the most recent sessions, and what crosses back to the server."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import pytest
+from mocap import MOCAP
+
+from iec_motion.library import Library
+from iec_motion.service import engine_host
+from iec_motion.service.engine_host import Host, NotHosted
+
+
+@pytest.fixture()
+def host(tmp_path: Path) -> Host:
+    recipe = Library(MOCAP, cache_dir=tmp_path / "cache").recipe()
+    return Host(recipe, cache_size=3)
+
+
+def test_older_sessions_drop_their_candidates_not_their_engines(
+    host: Host, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(engine_host, "KEEP_BUILT", 1)
+    options = {"motion_id": "cmu/mb/02_01"}
+    host.create("a", "edit", options, {}, 1)
+    first = host.candidates("a", None, 0.0)
+    new_id, state, view, labels, shown = host.rate("a", 0, [1 + i % 5 for i in range(len(first.headers))])
+    assert view.current == new_id and shown.generation_id == new_id
+    assert [g["id"] for g in state["generations"]] == [0, new_id]  # only what changed
+    host.create("b", "edit", options, {}, 2)
+    # "a" is no longer among the most recent: its candidates went, its engine stayed.
+    assert not host.sessions["a"].wire and not host.sessions["a"].engine._built
+    again = host.candidates("a", 0, 0.0)
+    assert [w.positions for w in again.wires] == [w.positions for w in first.wires]
+    # Everything that goes back to the server pickles (wire motions' skeletons too).
+    assert pickle.loads(pickle.dumps(again)).headers == again.headers
+
+
+def test_engines_beyond_the_cache_are_not_hosted(host: Host) -> None:
+    for name in "abcd":
+        host.create(name, "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    with pytest.raises(NotHosted):
+        host.view("a")
+    assert host.view("d")[0].kind == "edit"
