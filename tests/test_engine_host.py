@@ -27,7 +27,8 @@ def test_older_sessions_drop_their_candidates_not_their_engines(
     options = {"motion_id": "cmu/mb/02_01"}
     host.create("a", "edit", options, {}, 1)
     first = host.candidates("a", None, 0.0)
-    new_id, state, view, labels, shown = host.rate("a", 0, [1 + i % 5 for i in range(len(first.headers))])
+    scores = [1 + i % 5 for i in range(len(first.headers))]
+    new_id, state, view, labels, shown = host.rate("a", 0, scores)
     assert view.current == new_id and shown.generation_id == new_id
     assert [g["id"] for g in state["generations"]] == [0, new_id]  # only what changed
     host.create("b", "edit", options, {}, 2)
