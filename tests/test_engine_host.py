@@ -46,3 +46,20 @@ def test_engines_beyond_the_cache_are_not_hosted(host: Host) -> None:
     with pytest.raises(NotHosted):
         host.view("a")
     assert host.view("d")[0].kind == "edit"
+
+
+def test_library_clips_cross_as_references(host: Host) -> None:
+    """Retrieve shows library clips unchanged: only references cross to the server,
+    which keeps their wire forms itself (library_wires.py); edited motions cross whole."""
+    host.create("r", "retrieve", {"results": 4}, {}, 1)
+    shown = host.candidates("r", None, 0.0)
+    assert shown.wires and all(isinstance(w, engine_host.LibraryWire) for w in shown.wires)
+    assert shown.nbytes == 0
+    ref = shown.wires[0]
+    assert isinstance(ref, engine_host.LibraryWire)
+    wire = host.stream_motion(ref.motion_id, ref.step)
+    assert wire.num_frames == host.library.get(ref.motion_id).motion.num_frames
+    host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    edited = host.candidates("e", None, 0.0)
+    assert not any(isinstance(w, engine_host.LibraryWire) for w in edited.wires)
+    assert edited.nbytes > 0

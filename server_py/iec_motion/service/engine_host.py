@@ -87,18 +87,29 @@ class SessionView:
 
 
 @dataclass(frozen=True)
+class LibraryWire:
+    """A candidate that is a library motion, unchanged (retrieve's): the server keeps
+    those wire forms itself (library_wires.py), so only this reference crosses."""
+
+    motion_id: str
+    content_hash: str
+    step: int
+
+
+@dataclass(frozen=True)
 class Shown:
     """A generation ready to stream: serialized candidate headers (protobuf messages do
-    not pickle) and wire-ready motions, at one max frame rate."""
+    not pickle) and wire-ready motions (or references to library ones), at one max frame
+    rate."""
 
     generation_id: int
     max_frame_rate: float
     headers: list[bytes]
-    wires: list[convert.WireMotion]
+    wires: list[convert.WireMotion | LibraryWire]
 
     @property
     def nbytes(self) -> int:
-        return sum(len(w.positions) for w in self.wires)
+        return sum(len(w.positions) for w in self.wires if isinstance(w, convert.WireMotion))
 
 
 #: What Rate and Branch return: (new generation, the state to store, the session's view,
@@ -171,9 +182,17 @@ class Loaded:
         self.wire.clear()
         self.engine.drop_built()
 
-    def shown(self, gen_id: int, max_frame_rate: float) -> Shown:
-        headers = [convert.candidate_header(c).SerializeToString() for c in self.build(gen_id)]
-        return Shown(gen_id, max_frame_rate, headers, self.wires(gen_id, max_frame_rate))
+    def shown(self, gen_id: int, max_frame_rate: float, library: Library) -> Shown:
+        cands = self.build(gen_id)
+        headers = [convert.candidate_header(c).SerializeToString() for c in cands]
+        wires: list[convert.WireMotion | LibraryWire] = []
+        for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
+            entry = library.get(cand.motion_id) if cand.motion_id in library else None
+            if entry is not None and entry.motion is cand.motion:
+                wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
+            else:
+                wires.append(wire)
+        return Shown(gen_id, max_frame_rate, headers, wires)
 
 
 def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
@@ -285,7 +304,7 @@ class Host:
     ) -> Changed:
         try:
             state = stored_part(loaded.engine.state(), gen_ids)
-            shown = loaded.shown(new_id, loaded.stream_rate)
+            shown = loaded.shown(new_id, loaded.stream_rate, self.library)
             return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:
             self.forget(session_id)  # changed but not stored: replay what was
@@ -295,7 +314,7 @@ class Host:
         loaded = self._get(session_id)
         gen = loaded.engine.evolution.current if gen_id is None else gen_id
         loaded.stream_rate = max_frame_rate
-        return loaded.shown(gen, max_frame_rate)
+        return loaded.shown(gen, max_frame_rate, self.library)
 
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)

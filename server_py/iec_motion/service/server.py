@@ -185,7 +185,9 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
             hosts = self.sessions.hosts
-            wire = await hosts.call(hosts.any(), "stream_motion", entry.id, step)
+            wire = await self.sessions.library_wires.get(
+                entry.id, entry.content_hash, step, hosts.any()
+            )
             header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
             await self.gate.send(
                 context,

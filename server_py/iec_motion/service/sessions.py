@@ -24,8 +24,9 @@ from typing import Any, TypeVar
 from ..library import Library
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
-from .engine_host import NotHosted, SessionView, Shown
+from .engine_host import LibraryWire, NotHosted, SessionView, Shown
 from .hosts import EngineHosts
+from .library_wires import LibraryWires
 from .store import SessionRow, Store
 
 T = TypeVar("T")
@@ -83,6 +84,7 @@ class Sessions:
         self.store = store
         self.executor = executor
         self.hosts = hosts
+        self.library_wires = LibraryWires(hosts)
         self.max_sessions = max_sessions
         self.max_sessions_per_client = max_sessions_per_client
         self._touched: dict[str, float] = {}
@@ -321,7 +323,14 @@ class Sessions:
             ):
                 shown = await self._hosted(row, "candidates", generation_id, max_frame_rate)
         headers = [pb.CandidateHeader.FromString(h) for h in shown.headers]
-        return shown.generation_id, headers, shown.wires
+        host = self.hosts.of(session_id)
+        wires = [
+            await self.library_wires.get(w.motion_id, w.content_hash, w.step, host)
+            if isinstance(w, LibraryWire)
+            else w
+            for w in shown.wires
+        ]
+        return shown.generation_id, headers, wires
 
     async def rate(
         self,
