@@ -80,6 +80,7 @@ class Phase:
     by_engine: dict[str, list[float]] = field(default_factory=dict)
     volume: int = 0
     generations: int = 0
+    by_round: dict[int, list[float]] = field(default_factory=dict)
 
 
 async def stream_bytes(
@@ -102,7 +103,7 @@ async def user(
     sid, secret = created.session.session_id, created.secret
     gen = created.session.generations[0]
     await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
-    for _ in range(phase.rounds):
+    for round_ in range(phase.rounds):
         if phase.think > 0:
             await asyncio.sleep(phase.think * rng.uniform(0.5, 1.5))
         req = pb.RateRequest(session_id=sid, secret=secret, generation_id=gen.generation_id)
@@ -119,6 +120,7 @@ async def user(
         phase.volume += streamed
         phase.latencies.append(seconds)
         phase.by_engine.setdefault(engine, []).append(seconds)
+        phase.by_round.setdefault(round_, []).append(seconds)
         phase.generations += 1
     await stub.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
 
@@ -225,6 +227,11 @@ async def run_phase(
         for e, v in sorted(phase.by_engine.items())
     )
     print(f"  per engine p50/p99 ms: {per}")
+    rounds = ", ".join(
+        f"{r + 1} {np.percentile(np.array(v) * 1000, 99):.0f}"
+        for r, v in sorted(phase.by_round.items())
+    )
+    print(f"  p99 ms by round (the first follows the burst of creations): {rounds}")
     print(
         f"  {phase.generations / wall:.1f} generations/s, candidates streamed "
         f"{phase.volume / wall / 1e6:.1f} MB/s ({phase.volume / 1e6:.0f} MB, mean generation "
