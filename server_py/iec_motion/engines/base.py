@@ -128,6 +128,13 @@ class EngineSession(ABC):
         """A gene that shows again what genes[index] showed in its generation."""
         return genes[index]
 
+    def choose_genes(
+        self, generations: Sequence[Any], population: int, exploration: float, rng: Any
+    ) -> list[Any] | None:
+        """The next generation from the engine's own model of every rating so far;
+        None (the default): the GA breeds a pool and the GP picks from it."""
+        return None
+
     def hooks(self) -> PreferenceHooks[Any] | None:
         if type(self).describe_genes is EngineSession.describe_genes:
             return None
@@ -170,6 +177,11 @@ class EngineSession(ABC):
             self._built.popitem(last=False)
         return cands
 
+    def drop_built(self) -> None:
+        """Forget the candidates built so far (memory), keeping everything else: they
+        are built again from their genes when asked for."""
+        self._built.clear()
+
     def rate(self, generation_id: int, ratings: list[Any]) -> int:
         return self.evolution.rate(generation_id, ratings).id
 
@@ -209,6 +221,11 @@ class _Hooks:
 
     def keep(self, genes: Sequence[Any], index: int) -> Any:
         return self.engine.keep_gene(genes, index)
+
+    def choose(
+        self, generations: Sequence[Any], population: int, exploration: float, rng: Any
+    ) -> list[Any] | None:
+        return self.engine.choose_genes(generations, population, exploration, rng)
 
 
 def _gene_key(gene: Any) -> bytes:

@@ -41,6 +41,10 @@ log = logging.getLogger("iec_motion.service.engine_host")
 KEEP_WIRES = 2
 #: Library motions kept wire-ready per host (StreamMotion of the same clip again).
 KEEP_MOTION_WIRES = 8
+#: Sessions per host that keep their built candidates and wire forms (megabytes each);
+#: the others keep only their engine (genes, GA state, preference model: a restore would
+#: replay every rating) and build their candidates again when next asked.
+KEEP_BUILT = 64
 
 
 class NotHosted(Exception):
@@ -80,6 +84,37 @@ class SessionView:
             if gen.id == gen_id:
                 return gen
         raise ga.UnknownGenerationError(f"no generation {gen_id} in this session")
+
+
+@dataclass(frozen=True)
+class LibraryWire:
+    """A candidate that is a library motion, unchanged (retrieve's): the server keeps
+    those wire forms itself (library_wires.py), so only this reference crosses."""
+
+    motion_id: str
+    content_hash: str
+    step: int
+
+
+@dataclass(frozen=True)
+class Shown:
+    """A generation ready to stream: serialized candidate headers (protobuf messages do
+    not pickle) and wire-ready motions (or references to library ones), at one max frame
+    rate."""
+
+    generation_id: int
+    max_frame_rate: float
+    headers: list[bytes]
+    wires: list[convert.WireMotion | LibraryWire]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(len(w.positions) for w in self.wires if isinstance(w, convert.WireMotion))
+
+
+#: What Rate and Branch return: (new generation, the state to store, the session's view,
+#: the new generation's labels, the new generation ready to stream).
+Changed = tuple[int, dict[str, Any], SessionView, list[str], Shown]
 
 
 @dataclass
@@ -143,10 +178,21 @@ class Loaded:
     def labels(self, gen_id: int) -> list[str]:
         return [c.label for c in self.build(gen_id)]
 
-    def prepared(self, gen_id: int) -> list[str]:
-        """Build and convert `gen_id` now (the stream that follows finds it ready)."""
-        self.wires(gen_id, self.stream_rate)
-        return self.labels(gen_id)
+    def drop_built(self) -> None:
+        self.wire.clear()
+        self.engine.drop_built()
+
+    def shown(self, gen_id: int, max_frame_rate: float, library: Library) -> Shown:
+        cands = self.build(gen_id)
+        headers = [convert.candidate_header(c).SerializeToString() for c in cands]
+        wires: list[convert.WireMotion | LibraryWire] = []
+        for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
+            entry = library.get(cand.motion_id) if cand.motion_id in library else None
+            if entry is not None and entry.motion is cand.motion:
+                wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
+            else:
+                wires.append(wire)
+        return Shown(gen_id, max_frame_rate, headers, wires)
 
 
 def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
@@ -178,16 +224,23 @@ class Host:
         loaded = self.sessions.get(session_id)
         if loaded is None:
             raise NotHosted(session_id)
-        self.sessions.move_to_end(session_id)
+        self._used(session_id)
         return loaded
 
     def _keep(self, session_id: str, engine: EngineSession) -> Loaded:
         loaded = Loaded(engine)
         self.sessions[session_id] = loaded
-        self.sessions.move_to_end(session_id)
+        self._used(session_id)
         while len(self.sessions) > self.cache_size:
             self.sessions.popitem(last=False)
         return loaded
+
+    def _used(self, session_id: str) -> None:
+        self.sessions.move_to_end(session_id)
+        if len(self.sessions) > KEEP_BUILT:
+            # The session that just fell out of the most recent KEEP_BUILT.
+            older = list(self.sessions)[-KEEP_BUILT - 1]
+            self.sessions[older].drop_built()
 
     def create(
         self,
@@ -220,11 +273,11 @@ class Host:
     def labels(self, session_id: str, gen_id: int) -> list[str]:
         return self._get(session_id).labels(gen_id)
 
-    def rate(
-        self, session_id: str, gen_id: int, ratings: list[Any]
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
-        """Rate, then build and convert the next generation. The engine has changed when
-        this returns: the server forgets the session here if it cannot store the state."""
+    def rate(self, session_id: str, gen_id: int, ratings: list[Any]) -> Changed:
+        """Rate, then build and convert the next generation at the session's last stream
+        rate: the stream that follows then needs no second call here. The engine has
+        changed when this returns: the server forgets the session here if it cannot
+        store the state."""
         loaded = self._get(session_id)
         try:
             new_id = loaded.engine.rate(gen_id, ratings)
@@ -235,9 +288,7 @@ class Host:
             raise
         return self._after_change(session_id, loaded, [gen_id, new_id], new_id)
 
-    def branch(
-        self, session_id: str, gen_id: int
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+    def branch(self, session_id: str, gen_id: int) -> Changed:
         loaded = self._get(session_id)
         try:
             new_id = loaded.engine.branch(gen_id)
@@ -250,26 +301,20 @@ class Host:
 
     def _after_change(
         self, session_id: str, loaded: Loaded, gen_ids: list[int], new_id: int
-    ) -> tuple[int, dict[str, Any], SessionView, list[str]]:
+    ) -> Changed:
         try:
             state = stored_part(loaded.engine.state(), gen_ids)
-            labels = loaded.prepared(new_id)
-            return new_id, state, loaded.view(), labels
+            shown = loaded.shown(new_id, loaded.stream_rate, self.library)
+            return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:
             self.forget(session_id)  # changed but not stored: replay what was
             raise
 
-    def candidates(
-        self, session_id: str, gen_id: int | None, max_frame_rate: float
-    ) -> tuple[int, list[bytes], list[convert.WireMotion]]:
-        """The generation's candidate headers (serialized: protobuf messages do not
-        pickle) and wire-ready motions."""
+    def candidates(self, session_id: str, gen_id: int | None, max_frame_rate: float) -> Shown:
         loaded = self._get(session_id)
         gen = loaded.engine.evolution.current if gen_id is None else gen_id
-        cands = loaded.build(gen)
-        wires = loaded.wires(gen, max_frame_rate)
         loaded.stream_rate = max_frame_rate
-        return gen, [convert.candidate_header(c).SerializeToString() for c in cands], wires
+        return loaded.shown(gen, max_frame_rate, self.library)
 
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)

@@ -81,7 +81,7 @@ class ServerConfig:
     max_sessions_per_client: int = 250
     max_uploads_per_client: int = 100
     session_idle_days: float = 30.0
-    cache_sessions: int = 128
+    cache_sessions: int = 1024  # engines kept in the hosts, in all (engine_host.py)
     max_streams: int = 256
     max_streams_per_client: int = 128
     max_connections: int = 1024
@@ -185,7 +185,9 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
             hosts = self.sessions.hosts
-            wire = await hosts.call(hosts.any(), "stream_motion", entry.id, step)
+            wire = await self.sessions.library_wires.get(
+                entry.id, entry.content_hash, step, hosts.any()
+            )
             header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
             await self.gate.send(
                 context,
