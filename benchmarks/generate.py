@@ -2,6 +2,7 @@
 with the growth ratio), seam quality, and the time to breed and build a generation.
 
     python benchmarks/generate.py [--genes N] [--repeat N] [--skip-10x]
+    python benchmarks/generate.py --archive [--skip-rate] [--big] | --big-only
 
 1. Table time: the default group's clips on the reference skeleton, distance minima
    ("point_cloud", blocked numpy), cutting with the seam screen; not using the disk
@@ -22,9 +23,10 @@ with the growth ratio), seam quality, and the time to breed and build a generati
      both (target >= 95%);
    - other sessions' Rate p99 while a server builds the 10x archive's table in the
      background, against the same server idle (target: within 20%);
-   - with --big: an archive of --big-frames frames (165,000: 1.5 h) prepared as
-     `iec-motion index --workers 2` does, wall time and peak memory (targets <= 5 min,
-     <= 2 GB).
+   - with --big (or alone: --big-only): an archive of at least --big-frames frames
+     (165,000: 1.5 h) prepared as `iec-motion index --workers 2` does, wall time by
+     phase and peak memory (targets <= 5 min, <= 2 GB).
+   The figures end with a summary, each timing with the load average beside it.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import os
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -262,6 +265,61 @@ def rate_during_build(folder: Path, work: Path) -> str:
     return line
 
 
+class MemorySampler:
+    """Samples this process's and its descendants' memory every 0.2 s (Linux /proc):
+    the workers' own peaks (ru_maxrss of children counts the parent's pages they
+    shared between fork and exec) and the largest sum of private (anonymous) memory
+    of all of them at once: what the build takes of the machine."""
+
+    def __init__(self) -> None:
+        self.worker_peak = 0.0
+        self.worker_private = 0.0
+        self.total_private = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @staticmethod
+    def _status(pid: int) -> dict[str, float]:
+        out = {}
+        try:
+            for row in Path(f"/proc/{pid}/status").read_text().splitlines():
+                key, _, value = row.partition(":")
+                if key in ("VmRSS", "VmHWM", "RssAnon"):
+                    out[key] = float(value.split()[0]) / 1024
+        except OSError:
+            pass
+        return out
+
+    @staticmethod
+    def _children(pid: int) -> list[int]:
+        kids: list[int] = []
+        try:
+            for task in Path(f"/proc/{pid}/task").iterdir():
+                kids += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+        return kids + [g for k in kids for g in MemorySampler._children(k)]
+
+    def _run(self) -> None:
+        me = os.getpid()
+        while not self._stop.wait(0.2):
+            private = self._status(me).get("RssAnon", 0.0)
+            for pid in self._children(me):
+                st = self._status(pid)
+                self.worker_peak = max(self.worker_peak, st.get("VmHWM", 0.0))
+                self.worker_private = max(self.worker_private, st.get("RssAnon", 0.0))
+                private += st.get("RssAnon", 0.0)
+            self.total_private = max(self.total_private, private)
+
+    def __enter__(self) -> MemorySampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> str:
     """An archive of at least `frames` frames at 30 fps, prepared on 2 worker processes
     as `iec-motion index --workers 2` does (the motions parsed first, as the server's
@@ -298,7 +356,8 @@ def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> str:
             super().advance(name, n, message)
 
     t1 = time.perf_counter()
-    table = prepare.prepare_library(big, workers=2, progress=Timed())
+    with MemorySampler() as mem:
+        table = prepare.prepare_library(big, workers=2, progress=Timed())
     t2 = time.perf_counter()
     wall = t2 - t1
     feats, blocks = steps.get("features", t1), steps.get("transitions", t1)
@@ -309,13 +368,13 @@ def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> str:
         f"cutting {t2 - done:.0f} s"
     )
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     line = (
         f"{total} frames at 30 fps ({len(labels)} clips), 2 workers: {wall:.0f} s "
         f"({phases}; parsing before {t_load:.0f} s), {len(table)} sub-motions, "
-        f"{len(table.edge_distance)} "
-        f"transitions; peak memory {me:.0f} MB here, {kids:.0f} MB the largest worker "
-        f"(targets <= 300 s, <= 2048 MB; {load()})"
+        f"{len(table.edge_distance)} transitions; peak RSS {me:.0f} MB here, largest "
+        f"worker {mem.worker_peak:.0f} MB (private {mem.worker_private:.0f} MB, the rest "
+        f"the shared search), all processes' private memory at most {mem.total_private:.0f}"
+        f" MB (targets <= 300 s, <= 2048 MB; {load()})"
     )
     print(line)
     return line
@@ -330,6 +389,7 @@ def main() -> None:
     ap.add_argument("--skip-rate", action="store_true")
     ap.add_argument("--big", action="store_true")
     ap.add_argument("--big-frames", type=int, default=165_000)
+    ap.add_argument("--big-only", action="store_true", help="only the big archive's build")
     args = ap.parse_args()
 
     lib = Library.default(cache_dir=tempfile.mkdtemp(prefix="iec-bench-"))
@@ -337,6 +397,9 @@ def main() -> None:
     clips = tr.reference_clips(lib, ids)
     frames = sum(c.num_frames for c in clips)
     print(f"default group: {len(ids)} clips, {frames} frames at {1 / clips[0].frame_time:.0f} fps")
+    if args.big_only:
+        big_build(Path(tempfile.mkdtemp(prefix="iec-archive-")), ids, lib, args.big_frames)
+        return
     if args.archive:
         archive_figures(args, lib, ids, frames)
         return
