@@ -3,6 +3,7 @@ all but the most recent sessions, and what crosses back to the server."""
 
 from __future__ import annotations
 
+import os
 import pickle
 from pathlib import Path
 
@@ -63,3 +64,29 @@ def test_library_clips_cross_as_references(host: Host) -> None:
     edited = host.candidates("e", None, 0.0)
     assert not any(isinstance(w, engine_host.LibraryWire) for w in edited.wires)
     assert edited.nbytes > 0
+
+
+def test_large_wire_forms_come_back_through_shared_memory(
+    host: Host, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from iec_motion.service import hosts
+
+    monkeypatch.setattr(engine_host, "_SPOOL", str(tmp_path / "spool-"))
+    host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    shown = host.candidates("e", None, 0.0)
+    spooled = [w for w in shown.wires if isinstance(w, engine_host.SpooledWire)]
+    assert spooled and all(Path(w.path).is_file() for w in spooled)
+    back = hosts.unspool(pickle.loads(pickle.dumps(shown)))
+    assert not any(Path(w.path).exists() for w in spooled)  # read once, then gone
+    direct = host.sessions["e"].wires(0, 0.0)
+    assert [w.positions for w in back.wires] == [w.positions for w in direct]
+
+    # A dead server's leftovers are swept; a live one's fresh files are not.
+    monkeypatch.setattr(hosts, "SPOOL_DIR", tmp_path)
+    monkeypatch.setattr(hosts, "SPOOL_NAME", "spool-")
+    dead = tmp_path / "spool-999999999-1-x"
+    mine = tmp_path / f"spool-{os.getpid()}-1-y"
+    dead.write_bytes(b"x")
+    mine.write_bytes(b"y")
+    hosts.sweep_spool()
+    assert not dead.exists() and mine.exists()

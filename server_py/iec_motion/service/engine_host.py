@@ -26,12 +26,14 @@ import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from .. import bvh
 from ..engines import base, ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Change, Library
+from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
 from .blame import from_a_library
 
@@ -87,6 +89,67 @@ class SessionView:
 
 
 @dataclass(frozen=True)
+class SpooledWire:
+    """A wire form whose position bytes wait in a file in shared memory (/dev/shm): a
+    host's answer of megabytes through the executor's pipe kept the host blocked until
+    the server had read it all, in 64 KB turns; a file is written in one copy. The server
+    reads it back and deletes it as soon as the answer arrives (hosts.unspool)."""
+
+    skeleton: bytes
+    frame_time: float
+    num_frames: int
+    num_joints: int
+    frame_step: int
+    path: str
+
+    def load(self) -> convert.WireMotion:
+        path = Path(self.path)
+        try:
+            positions = path.read_bytes()
+        finally:
+            path.unlink(missing_ok=True)
+        return convert.WireMotion(
+            pb.Skeleton.FromString(self.skeleton),
+            self.frame_time,
+            self.num_frames,
+            self.num_joints,
+            positions,
+            self.frame_step,
+        )
+
+
+#: Wire forms at least this large are spooled: a pipe holds 64 KB; smaller ones pass in one go.
+SPOOL_MIN_BYTES = 64 << 10
+
+
+def spool(wire: convert.WireMotion) -> convert.WireMotion | SpooledWire:
+    """The wire form to send back: spooled to a file if this host has a spool folder."""
+    if _SPOOL is None or len(wire.positions) < SPOOL_MIN_BYTES:
+        return wire
+    path = f"{_SPOOL}{os.getpid()}-{secrets.token_hex(8)}"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+        try:
+            with memoryview(wire.positions) as view:
+                written = 0
+                while written < len(view):
+                    written += os.write(fd, view[written:])
+        finally:
+            os.close(fd)
+    except OSError:  # shared memory full or gone: the pipe still works
+        Path(path).unlink(missing_ok=True)
+        return wire
+    return SpooledWire(
+        wire.skeleton.SerializeToString(),
+        wire.frame_time,
+        wire.num_frames,
+        wire.num_joints,
+        wire.frame_step,
+        path,
+    )
+
+
+@dataclass(frozen=True)
 class LibraryWire:
     """A candidate that is a library motion, unchanged (retrieve's): the server keeps
     those wire forms itself (library_wires.py), so only this reference crosses."""
@@ -105,7 +168,7 @@ class Shown:
     generation_id: int
     max_frame_rate: float
     headers: list[bytes]
-    wires: list[convert.WireMotion | LibraryWire]
+    wires: list[convert.WireMotion | LibraryWire | SpooledWire]
 
     @property
     def nbytes(self) -> int:
@@ -185,13 +248,13 @@ class Loaded:
     def shown(self, gen_id: int, max_frame_rate: float, library: Library) -> Shown:
         cands = self.build(gen_id)
         headers = [convert.candidate_header(c).SerializeToString() for c in cands]
-        wires: list[convert.WireMotion | LibraryWire] = []
+        wires: list[convert.WireMotion | LibraryWire | SpooledWire] = []
         for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
             entry = library.get(cand.motion_id) if cand.motion_id in library else None
             if entry is not None and entry.motion is cand.motion:
                 wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
             else:
-                wires.append(wire)
+                wires.append(spool(wire))
         return Shown(gen_id, max_frame_rate, headers, wires)
 
 
@@ -324,7 +387,10 @@ class Host:
 
     # ------------------------------------------------------------ library motions
 
-    def stream_motion(self, motion_id: str, step: int) -> convert.WireMotion:
+    def stream_motion(self, motion_id: str, step: int) -> convert.WireMotion | SpooledWire:
+        return spool(self._motion_wire(motion_id, step))
+
+    def _motion_wire(self, motion_id: str, step: int) -> convert.WireMotion:
         key = (motion_id, step)
         found = self.motion_wires.get(key)
         if found is None:
@@ -341,6 +407,7 @@ class Host:
 # ---------------------------------------------------------------- the process
 
 _HOST: Host | None = None
+_SPOOL: str | None = None  # the prefix of this server's spool files (hosts.py)
 
 #: Errors that are the client's doing (or a limit), sent back as they are.
 _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
@@ -353,9 +420,10 @@ _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
-def start(recipe: dict[str, Any], cache_size: int) -> None:
+def start(recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None) -> None:
     """The host process's initializer: load the library copy."""
-    global _HOST
+    global _HOST, _SPOOL
+    _SPOOL = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
     _HOST = Host(recipe, cache_size)
 

@@ -8,18 +8,23 @@ capped and each call has a time limit; a host that dies or overruns is replaced,
 sessions are restored from the store on their next call.
 
 Every call carries the library changes that host has not seen (Library.changes_since),
-so an upload is in every host before any session asks for it.
+so an upload is in every host before any session asks for it. Large wire forms come back
+spooled in shared memory (engine_host.SpooledWire) and are read back here at once.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import hashlib
 import os
+import time
+from pathlib import Path
 from typing import Any
 
 from ..library import Library
 from . import engine_host
+from .engine_host import Shown, SpooledWire
 from .workers import GiB, WorkerPool
 
 #: Each call's time limit. A generation takes milliseconds; restoring a long session or
@@ -28,6 +33,11 @@ CALL_TIMEOUT_S = 300.0
 #: Calls waiting per host beyond the one running: a burst of users waits, a flood is
 #: told to retry.
 QUEUE = 256
+#: Where hosts spool large answers (a tmpfs: memory, not disk), and the name prefix.
+SPOOL_DIR = Path("/dev/shm")
+SPOOL_NAME = "iec-motion-spool-"
+#: A spool file older than this was never read (its call timed out): deleted.
+SPOOL_MAX_AGE_S = 600.0
 
 
 def default_count() -> int:
@@ -50,6 +60,8 @@ class EngineHosts:
         self.library = library
         self.count = count if count > 0 else default_count()
         per_host = -(-cache_sessions // self.count)
+        self.spool_prefix = _spool_prefix()
+        sweep_spool()
         self._pools = [
             WorkerPool(
                 workers=1,
@@ -58,7 +70,7 @@ class EngineHosts:
                 timeout_s=CALL_TIMEOUT_S,
                 nice=0,
                 setup=engine_host.start,
-                setup_args=(library.recipe(), per_host),
+                setup_args=(library.recipe(), per_host, self.spool_prefix),
                 busy_message="the server is busy (too many requests waiting for their "
                 "sessions' engine work); retry in a few seconds",
             )
@@ -88,7 +100,7 @@ class EngineHosts:
         if pool.epoch == epoch:
             synced_epoch, synced = self._synced[host]
             self._synced[host] = (epoch, max(version, synced if synced_epoch == epoch else 0))
-        return result
+        return unspool(result)
 
     async def session(self, session_id: str, method: str, *args: Any) -> Any:
         """`Host.<method>(session_id, *args)` on the session's host."""
@@ -107,3 +119,49 @@ class EngineHosts:
     def close(self) -> None:
         for pool in self._pools:
             pool.close()
+        sweep_spool(0.0)
+
+
+def unspool(result: Any) -> Any:
+    """A host's answer with every spooled wire form read back (and its file deleted)."""
+    if isinstance(result, SpooledWire):
+        return result.load()
+    if isinstance(result, Shown):
+        return dataclasses.replace(result, wires=[unspool(w) for w in result.wires])
+    if isinstance(result, tuple):
+        return tuple(unspool(x) for x in result)
+    return result
+
+
+def _spool_prefix() -> str | None:
+    """This server's spool file prefix, or None where there is no writable tmpfs (the
+    answers then come through the pipe)."""
+    if not (SPOOL_DIR.is_dir() and os.access(SPOOL_DIR, os.W_OK | os.X_OK)):
+        return None
+    return str(SPOOL_DIR / f"{SPOOL_NAME}{os.getpid()}-")
+
+
+def sweep_spool(max_age_s: float = SPOOL_MAX_AGE_S) -> None:
+    """Delete spool files nobody will read: a dead server's, and this one's older than
+    `max_age_s` (an answer whose call timed out)."""
+    if not SPOOL_DIR.is_dir():
+        return
+    now = time.time()
+    for path in SPOOL_DIR.glob(f"{SPOOL_NAME}*"):
+        try:
+            pid = int(path.name[len(SPOOL_NAME) :].split("-", 1)[0])
+            mine = pid == os.getpid()
+            if (mine and now - path.stat().st_mtime > max_age_s) or (not mine and not _alive(pid)):
+                path.unlink(missing_ok=True)
+        except (ValueError, OSError):
+            continue
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process: not ours to judge
+    return True

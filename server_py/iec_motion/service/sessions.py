@@ -324,12 +324,13 @@ class Sessions:
                 shown = await self._hosted(row, "candidates", generation_id, max_frame_rate)
         headers = [pb.CandidateHeader.FromString(h) for h in shown.headers]
         host = self.hosts.of(session_id)
-        wires = [
-            await self.library_wires.get(w.motion_id, w.content_hash, w.step, host)
-            if isinstance(w, LibraryWire)
-            else w
-            for w in shown.wires
-        ]
+        wires: list[convert.WireMotion] = []
+        for w in shown.wires:
+            if isinstance(w, LibraryWire):
+                w = await self.library_wires.get(w.motion_id, w.content_hash, w.step, host)
+            elif not isinstance(w, convert.WireMotion):
+                w = w.load()  # spooled (EngineHosts.call reads those as they arrive)
+            wires.append(w)
         return shown.generation_id, headers, wires
 
     async def rate(
