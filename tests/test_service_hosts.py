@@ -183,3 +183,19 @@ def test_a_restored_sessions_table_is_built_by_the_preparer(tmp_path: Path) -> N
             status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
             assert any(t.name == "transitions" and t.ready for t in status.tasks)
             assert digest(c, made) == before
+
+
+def test_new_sessions_spread_evenly_over_the_hosts(tmp_path: Path) -> None:
+    """A new session goes to the host with the fewest sessions in use (its id is drawn
+    to land there), so 8 sessions on 2 hosts are 4 and 4, not what a hash happens to give."""
+    from iec_motion.service.hosts import host_of
+
+    with (
+        Server(tmp_path / "data", "--engine-processes", str(HOSTS)) as s,
+        Client(s.address) as c,
+    ):
+        made = [c.sessions.CreateSession(REQUESTS["edit"](seed)) for seed in range(8)]
+    counts = [0] * HOSTS
+    for m in made:
+        counts[host_of(m.session.session_id, HOSTS)] += 1
+    assert counts == [8 // HOSTS] * HOSTS, counts

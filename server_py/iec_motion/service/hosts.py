@@ -82,8 +82,7 @@ class EngineHosts:
 
     def of(self, session_id: str) -> int:
         """The host of a session: stable across restarts of the server."""
-        digest = hashlib.blake2b(session_id.encode("utf-8"), digest_size=8).digest()
-        return int.from_bytes(digest, "big") % self.count
+        return host_of(session_id, self.count)
 
     def any(self) -> int:
         """A host for work that belongs to no session (library motions): in turn."""
@@ -120,6 +119,12 @@ class EngineHosts:
         for pool in self._pools:
             pool.close()
         sweep_spool(0.0)
+
+
+def host_of(session_id: str, count: int) -> int:
+    """Which of `count` hosts holds a session: a hash of its id."""
+    digest = hashlib.blake2b(session_id.encode("utf-8"), digest_size=8).digest()
+    return int.from_bytes(digest, "big") % count
 
 
 def unspool(result: Any) -> Any:

@@ -95,6 +95,7 @@ class Sessions:
         self._reserved: Counter[str] = Counter()  # creations under way, by owner
         self._kind_locks: dict[tuple[str, int], asyncio.Lock] = {}
         self._views: OrderedDict[str, Held] = OrderedDict()
+        self._in_use = Counter[int]()  # sessions of _views per host: how busy each is
         self._ready: OrderedDict[str, Shown] = OrderedDict()
         self._ready_bytes = 0
         self._locks: dict[str, asyncio.Lock] = {}
@@ -180,15 +181,19 @@ class Sessions:
 
     def _remember(self, row: SessionRow, view: SessionView) -> Held:
         held = Held(row, view)
+        if row.id not in self._views:
+            self._in_use[self.hosts.of(row.id)] += 1
         self._views[row.id] = held
         self._views.move_to_end(row.id)
         while len(self._views) > KEEP_VIEWS:
-            self._views.popitem(last=False)
+            old, _ = self._views.popitem(last=False)
+            self._in_use[self.hosts.of(old)] -= 1
         return held
 
     async def forget(self, session_id: str) -> None:
         """Drop the session from this process and its host (the store keeps it)."""
-        self._views.pop(session_id, None)
+        if self._views.pop(session_id, None) is not None:
+            self._in_use[self.hosts.of(session_id)] -= 1
         self._take_ready(session_id)
         await self.hosts.forget(session_id)
 
@@ -269,10 +274,15 @@ class Sessions:
                     "larger --max-sessions"
                 )
             self._reserved[owner] += 1
+        # A new session goes to the host with the fewest sessions in use: its id is
+        # drawn until it lands there (a hash alone leaves one host with 30 of 50).
+        host = min(range(self.hosts.count), key=lambda h: (self._in_use[h], h))
         session_id = secrets.token_urlsafe(16)
+        while self.hosts.of(session_id) != host:
+            session_id = secrets.token_urlsafe(16)
         secret = secrets.token_urlsafe(32)
-        host = self.hosts.of(session_id)
         self.creating += 1
+        self._in_use[host] += 1  # counted now: a burst of creations spreads out
         try:
             # One creation at a time per engine and host: a cold cache (tables,
             # indexes) is then built once there, not by every waiting session.
@@ -289,6 +299,7 @@ class Sessions:
                 raise
         finally:
             self.creating -= 1
+            self._in_use[host] -= 1  # _remember counts it from here on
             self._reserved[owner] -= 1
             if self._reserved[owner] <= 0:
                 del self._reserved[owner]
