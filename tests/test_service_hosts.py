@@ -199,3 +199,39 @@ def test_new_sessions_spread_evenly_over_the_hosts(tmp_path: Path) -> None:
     for m in made:
         counts[host_of(m.session.session_id, HOSTS)] += 1
     assert counts == [8 // HOSTS] * HOSTS, counts
+
+
+def _descendants(pid: int) -> list[int]:
+    out = []
+    for child in children(pid):
+        out += [child, *_descendants(child)]
+    return out
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state in ("Z", "X")  # a zombie holds nothing but its exit status
+
+
+def test_no_worker_outlives_a_killed_server(tmp_path: Path) -> None:
+    """SIGKILL gives the server no time to stop anything: its engine hosts, upload
+    worker, table builder and the builder's progress queue must go with it."""
+    env = {"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}  # the default table builds at start
+    server = Server(tmp_path / "data", cache_dir=tmp_path / "cache", env=env).start()
+    try:
+        with Client(server.address) as c:
+            c.sessions.CreateSession(REQUESTS["edit"](1))
+        assert server.proc is not None
+        deadline = time.monotonic() + 60
+        while len(workers := _descendants(server.proc.pid)) < 4:  # hosts, builder, queue
+            assert time.monotonic() < deadline, workers
+            time.sleep(0.2)
+    finally:
+        server.kill()
+    deadline = time.monotonic() + 20
+    while not all(_gone(p) for p in workers):
+        assert time.monotonic() < deadline, [p for p in workers if not _gone(p)]
+        time.sleep(0.2)

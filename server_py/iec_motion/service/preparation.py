@@ -18,6 +18,7 @@ import threading
 from collections.abc import Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from multiprocessing import get_context
+from multiprocessing.managers import SyncManager
 from typing import Any
 
 from .. import prepare
@@ -25,6 +26,7 @@ from ..engines import transitions as tr
 from ..engines.generate import resolve_generate_options
 from ..engines.transitions import default_motion_ids
 from ..progress import Progress
+from .workers import die_with_parent
 
 log = logging.getLogger("iec_motion.service")
 
@@ -66,6 +68,7 @@ class _QueueProgress(Progress):
 
 
 def _nice() -> None:
+    die_with_parent()
     try:
         os.nice(BUILD_NICE)
     except OSError:
@@ -158,7 +161,9 @@ class TablePreparer:
                 self._pool = ProcessPoolExecutor(
                     max_workers=1, mp_context=self._ctx, initializer=_nice
                 )
-                self._manager = self._ctx.Manager()
+                # The progress queue's own process: started to die with the server too.
+                self._manager = SyncManager(ctx=self._ctx)
+                self._manager.start(die_with_parent)
                 self._queue = self._manager.Queue()
                 self._drain = threading.Thread(target=self._drain_loop, daemon=True)
                 self._drain.start()

@@ -43,7 +43,7 @@ def _init_worker(
 ) -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    _die_with_parent()
+    die_with_parent()
     try:
         import resource
 
@@ -60,7 +60,7 @@ def _init_worker(
         setup(*setup_args)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Linux: the kernel kills this worker when the server dies, even by SIGKILL, so no
     orphan keeps its memory or an old copy of the library."""
     try:
