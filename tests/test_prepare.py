@@ -118,6 +118,33 @@ def test_worker_processes_and_a_dask_cluster_give_the_local_result(
     _same(local, on_dask)
 
 
+def test_the_shared_search_files_rebuild_the_same_search(group: tuple, tmp_path: Path) -> None:
+    # What a worker process maps (prepare.process_map): the same blocks' results, bit
+    # for bit, from read-only arrays (a focus, as an upload's search has, included).
+    library, ids, clips, params = group
+    units = [
+        prepare.clip_unit(library, c, ids[0], m, params) for c, m in zip(ids, clips, strict=True)
+    ]
+    prep = ti.prepare(
+        [u[0] for u in units],
+        [u[1] for u in units],
+        window=params.window,
+        min_gap=params.margin,
+        margin=params.margin,
+        levels=tr.QUANTILE_LEVELS,
+        focus=[False] * (len(ids) - 1) + [True],
+    )
+    spec = prepare.share_prepared(prep, tmp_path / "shared")
+    again = prepare.load_shared(tmp_path / "shared", spec)
+    assert not again.space.xzy.flags.writeable and again.focus_index is not None
+    found = 0
+    for block in prep.blocks(1500):
+        want, got = ti.run_block(prep, block), ti.run_block(again, block)
+        assert all(np.array_equal(w, g) for w, g in zip(want, got, strict=True))
+        found += len(want[0])
+    assert found > 0
+
+
 def test_a_cached_table_is_the_built_one(group: tuple, tmp_path: Path) -> None:
     library, ids, clips, params = group
     from iec_motion.engines.generate import resolve_generate_options
