@@ -42,7 +42,7 @@ def labels_after_rating(client: Client, created: pb.CreateSessionResponse) -> li
 def test_the_preference_options_reach_the_engine_and_are_echoed(client: Client) -> None:
     default = edit_session(client, pb.GaOptions())
     ga = default.session.ga
-    assert ga.preference and ga.offspring == 160 and ga.exploration == 1.0
+    assert ga.preference and ga.offspring == 160 and ga.exploration == 2.0  # Edit's own
     plain = edit_session(client, pb.GaOptions(preference=False))
     assert not plain.session.ga.preference
     tuned = edit_session(client, pb.GaOptions(offspring=20, exploration=0.0))

@@ -432,7 +432,9 @@ class EditSession(ScoredSession):
     default_population: ClassVar[int] = 4
     engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "paper": {"population": 4},
-        "default": {"population": 4},
+        # Four candidates: the model's optimism pays more than with eight (exploration 2
+        # against 1: 15.4 against 23.6 ratings on 2,000 clips, noise 0.2; docs/iec-core.md).
+        "default": {"population": 4, "exploration": 2.0},
     }
 
     # ------------------------------------------------------------- options
