@@ -218,8 +218,9 @@ class PreferenceHooks(Protocol[G]):
 
 #: Share of the offspring pool that is fresh random genes (exploration far from the rated;
 #: the model, not the share, decides how many are shown). Measured 0.25 / 0.5 / 0.75 on
-#: Retrieve over 2,000 clips: 0.5 found the target at rank 1 most often (docs/iec-core.md).
-POOL_RANDOM_SHARE = 0.5
+#: Generate over 2,000 clips, noise 0.2: 51.6 / 50.8 / 34.8 ratings (Edit: the same
+#: either way); docs/iec-core.md.
+POOL_RANDOM_SHARE = 0.75
 #: Rounds of breeding to fill the pool with distinct genes.
 POOL_ROUNDS = 3
 
