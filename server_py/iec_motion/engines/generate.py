@@ -95,6 +95,8 @@ class GenerateOps:
         self.can = table.walk_lengths(length)
         self.starts = np.flatnonzero(self.can[length])
         self._walk_options: dict[tuple[int, int], np.ndarray] = {}
+        self._reach: dict[tuple[int, int], list[np.ndarray]] = {}
+        self._sparse: Any = None
         if len(self.starts) == 0:
             raise TableError(
                 f"the transition table ({len(table)} sub-motions) has no sequence of "
@@ -167,11 +169,7 @@ class GenerateOps:
         and gene[p+count] after (None if no such walk differs from the gene)."""
         q = p + count  # the element after the segment, if any
         if q < self.length:
-            # reach[l][s]: a walk of l elements from s ends just before gene[q].
-            reach = [self.follows[:, gene[q]]]
-            adj = self.follows.astype(np.int32)
-            for _ in range(count - 1):
-                reach.append((adj @ reach[-1].astype(np.int32)) > 0)
+            reach = self._reach_to(gene[q], count)
         else:
             reach = [self.can[left] for left in range(1, count + 1)]
         first = self.follows[gene[p - 1]] if p > 0 else np.ones(len(self.table), dtype=bool)
@@ -186,6 +184,25 @@ class GenerateOps:
             allowed = self.follows[x]
         new = tuple(out) + gene[q:]
         return None if new == gene else new
+
+    def _reach_to(self, target: int, count: int) -> list[np.ndarray]:
+        """reach[l][s]: a walk of l + 1 elements from s ends just before `target`;
+        remembered, with the table as a sparse matrix (a dense int copy of a 2,000-clip
+        table per mutation was most of a generation: 40 ms)."""
+        key = (target, count)
+        found = self._reach.get(key)
+        if found is None:
+            if self._sparse is None:
+                from scipy.sparse import csr_matrix
+
+                self._sparse = csr_matrix(self.follows, dtype=np.int32)
+            found = [self.follows[:, target]]
+            for _ in range(count - 1):
+                found.append((self._sparse @ found[-1].astype(np.int32)) > 0)
+            if len(self._reach) >= 4096:  # bounded memory on a big table
+                self._reach.clear()
+            self._reach[key] = found
+        return found
 
     def mutate_segment(self, gene: Gene, rng: np.random.Generator) -> Gene:
         """A run of 1..ceil(L/2) elements walked afresh between its neighbours."""
