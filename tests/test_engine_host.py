@@ -3,6 +3,7 @@ all but the most recent sessions, and what crosses back to the server."""
 
 from __future__ import annotations
 
+import os
 import pickle
 from pathlib import Path
 
@@ -46,3 +47,46 @@ def test_engines_beyond_the_cache_are_not_hosted(host: Host) -> None:
     with pytest.raises(NotHosted):
         host.view("a")
     assert host.view("d")[0].kind == "edit"
+
+
+def test_library_clips_cross_as_references(host: Host) -> None:
+    """Retrieve shows library clips unchanged: only references cross to the server,
+    which keeps their wire forms itself (library_wires.py); edited motions cross whole."""
+    host.create("r", "retrieve", {"results": 4}, {}, 1)
+    shown = host.candidates("r", None, 0.0)
+    assert shown.wires and all(isinstance(w, engine_host.LibraryWire) for w in shown.wires)
+    assert shown.nbytes == 0
+    ref = shown.wires[0]
+    assert isinstance(ref, engine_host.LibraryWire)
+    wire = host.stream_motion(ref.motion_id, ref.step)
+    assert wire.num_frames == host.library.get(ref.motion_id).motion.num_frames
+    host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    edited = host.candidates("e", None, 0.0)
+    assert not any(isinstance(w, engine_host.LibraryWire) for w in edited.wires)
+    assert edited.nbytes > 0
+
+
+def test_large_wire_forms_come_back_through_shared_memory(
+    host: Host, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from iec_motion.service import hosts
+
+    monkeypatch.setattr(engine_host, "_SPOOL", str(tmp_path / "spool-"))
+    host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    shown = host.candidates("e", None, 0.0)
+    spooled = [w for w in shown.wires if isinstance(w, engine_host.SpooledWire)]
+    assert spooled and all(Path(w.path).is_file() for w in spooled)
+    back = hosts.unspool(pickle.loads(pickle.dumps(shown)))
+    assert not any(Path(w.path).exists() for w in spooled)  # read once, then gone
+    direct = host.sessions["e"].wires(0, 0.0)
+    assert [w.positions for w in back.wires] == [w.positions for w in direct]
+
+    # A dead server's leftovers are swept; a live one's fresh files are not.
+    monkeypatch.setattr(hosts, "SPOOL_DIR", tmp_path)
+    monkeypatch.setattr(hosts, "SPOOL_NAME", "spool-")
+    dead = tmp_path / "spool-999999999-1-x"
+    mine = tmp_path / f"spool-{os.getpid()}-1-y"
+    dead.write_bytes(b"x")
+    mine.write_bytes(b"y")
+    hosts.sweep_spool()
+    assert not dead.exists() and mine.exists()

@@ -18,9 +18,12 @@ only when the table is cached), `iec-motion index` and the server's background b
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -89,8 +92,12 @@ class LibraryView:
 # ------------------------------------------------------------------ keys and paths
 
 
-def table_key(library: Any, o: Mapping[str, Any], search: str = "auto") -> str:
-    """The cache key of a generate table: clip ids and contents, the table options."""
+def table_key(library: Any, o: Mapping[str, Any], search: str | None = None) -> str:
+    """The cache key of a generate table: clip ids and contents, the table options and
+    the search (default: the options' own, "auto" if they name none). The search is
+    keyed apart from TABLE_OPTIONS, so that "auto" keys the tables cached before the
+    option existed."""
+    search = str(o.get("search", "auto")) if search is None else search
     h = hashlib.sha256(f"table-v{TABLE_FORMAT}-{tr.TABLE_VERSION}-{search}".encode())
     h.update(json.dumps({k: o[k] for k in TABLE_OPTIONS}, sort_keys=True).encode())
     for cid in o["motion_ids"]:
@@ -135,7 +142,8 @@ def clip_unit(
 def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
     """Where one search's block results are kept (keyed by every clip it searches)."""
     h = hashlib.sha256(
-        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
+        f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}-"
         f"{''.join('1' if f else '0' for f in focus)}".encode()
     )
@@ -219,12 +227,13 @@ def generate_table(
     *,
     progress: Progress | None = None,
     map_blocks: Map | None = None,
-    search: str = "auto",
+    search: str | None = None,
     cached_only: bool = False,
 ) -> tuple[tr.TransitionTable, list[Motion]] | None:
     """The generate table for resolved options `o` (engines/generate.py) and the clips
     on the reference skeleton. Cached per clip contents and options; with
-    cached_only=True, None unless the table is on disk."""
+    cached_only=True, None unless the table is on disk. search: default o["search"]."""
+    search = str(o.get("search", "auto")) if search is None else search
     key = table_key(library, o, search)
     path = table_path(library, key)
     use = bool(getattr(library, "use_cache", True))
@@ -405,7 +414,8 @@ class _Store:
 
 def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
     h = hashlib.sha256(
-        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}-{ti.NEIGHBOURS}-{ti.ASK}-"
+        f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
+        f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
         + library.get(ref_id).content_hash.encode()
     )
@@ -455,11 +465,66 @@ def local_map(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]
 
 
 _WORKER_PREP: ti.Prepared | None = None
+_ARRAY = "npy"  # marks a field kept in a shared .npy file
 
 
-def _init_worker(prep: ti.Prepared, nice: int) -> None:
+def share_prepared(prep: ti.Prepared, folder: Path) -> dict[str, Any]:
+    """Writes the prepared search's arrays into `folder` as .npy files; returns what
+    else rebuilds it (load_shared). Worker processes map the files instead of each
+    unpickling its own copy: on an archive of 165,000 frames that is about 250 MB a
+    worker less, and no pipe to push it through."""
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def fields(prefix: str, obj: Any, names: Sequence[str]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in names:
+            value = getattr(obj, name)
+            if isinstance(value, np.ndarray):
+                np.save(folder / f"{prefix}.{name}.npy", value, allow_pickle=False)
+                out[name] = _ARRAY
+            else:
+                out[name] = value
+        return out
+
+    index_fields = ("mean", "axes", "rows", "query")
+    space_fields = [f.name for f in dataclasses.fields(prep.space)]
+    return {
+        "space": fields("space", prep.space, space_fields),
+        "index": fields("index", prep.index, index_fields),
+        "focus_index": (
+            None
+            if prep.focus_index is None
+            else fields("focus_index", prep.focus_index, index_fields)
+        ),
+        "quantiles": prep.quantiles,
+        "follow_below": prep.follow_below,
+    }
+
+
+def load_shared(folder: Path, spec: Mapping[str, Any]) -> ti.Prepared:
+    """The prepared search share_prepared wrote, its arrays mapped read-only (the
+    kd-trees rebuilt from them: the same arrays give the same trees)."""
+
+    def fields(prefix: str, values: Mapping[str, Any]) -> dict[str, Any]:
+        return {
+            name: (
+                np.asarray(np.load(folder / f"{prefix}.{name}.npy", mmap_mode="r"))
+                if value == _ARRAY
+                else value
+            )
+            for name, value in values.items()
+        }
+
+    space = ti.SearchSpace(**fields("space", spec["space"]))
+    index = ti.Index.over(**fields("index", spec["index"]))
+    focus = spec["focus_index"]
+    focus_index = None if focus is None else ti.Index.over(**fields("focus_index", focus))
+    return ti.Prepared(space, index, spec["quantiles"], spec["follow_below"], focus_index)
+
+
+def _init_worker(folder: Path, spec: Mapping[str, Any], nice: int) -> None:
     global _WORKER_PREP
-    _WORKER_PREP = prep
+    _WORKER_PREP = load_shared(folder, spec)
     if nice:
         try:
             os.nice(nice)
@@ -474,19 +539,24 @@ def _worker_block(block: tuple[int, int]) -> tuple[np.ndarray, ...]:
 
 def process_map(workers: int, nice: int = 0) -> Map:
     """Query blocks on `workers` worker processes (spawned: safe beside threads); the
-    prepared search is sent to each worker once."""
+    prepared search is shared with them through memory-mapped files (share_prepared)."""
 
     def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
         if workers <= 1:
             yield from local_map(prep, blocks)
             return
-        with ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(prep, nice),
-        ) as pool:
-            yield from pool.map(_worker_block, blocks)
+        folder = Path(tempfile.mkdtemp(prefix="iec-motion-search-"))
+        try:
+            spec = share_prepared(prep, folder)
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(folder, spec, nice),
+            ) as pool:
+                yield from pool.map(_worker_block, blocks)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
 
     return run
 

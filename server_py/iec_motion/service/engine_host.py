@@ -26,12 +26,14 @@ import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from .. import bvh
 from ..engines import base, ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Change, Library
+from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
 from .blame import from_a_library
 
@@ -87,18 +89,90 @@ class SessionView:
 
 
 @dataclass(frozen=True)
+class SpooledWire:
+    """A wire form whose position bytes wait in a file in shared memory (/dev/shm): a
+    host's answer of megabytes through the executor's pipe kept the host blocked until
+    the server had read it all, in 64 KB turns; a file is written in one copy. The server
+    reads it back and deletes it as soon as the answer arrives (hosts.unspool)."""
+
+    skeleton: bytes
+    frame_time: float
+    num_frames: int
+    num_joints: int
+    frame_step: int
+    path: str
+
+    def load(self) -> convert.WireMotion:
+        path = Path(self.path)
+        try:
+            positions = path.read_bytes()
+        finally:
+            path.unlink(missing_ok=True)
+        return convert.WireMotion(
+            pb.Skeleton.FromString(self.skeleton),
+            self.frame_time,
+            self.num_frames,
+            self.num_joints,
+            positions,
+            self.frame_step,
+        )
+
+
+#: Wire forms at least this large are spooled: a pipe holds 64 KB; smaller ones pass in one go.
+SPOOL_MIN_BYTES = 64 << 10
+
+
+def spool(wire: convert.WireMotion) -> convert.WireMotion | SpooledWire:
+    """The wire form to send back: spooled to a file if this host has a spool folder."""
+    if _SPOOL is None or len(wire.positions) < SPOOL_MIN_BYTES:
+        return wire
+    path = f"{_SPOOL}{os.getpid()}-{secrets.token_hex(8)}"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+        try:
+            with memoryview(wire.positions) as view:
+                written = 0
+                while written < len(view):
+                    written += os.write(fd, view[written:])
+        finally:
+            os.close(fd)
+    except OSError:  # shared memory full or gone: the pipe still works
+        Path(path).unlink(missing_ok=True)
+        return wire
+    return SpooledWire(
+        wire.skeleton.SerializeToString(),
+        wire.frame_time,
+        wire.num_frames,
+        wire.num_joints,
+        wire.frame_step,
+        path,
+    )
+
+
+@dataclass(frozen=True)
+class LibraryWire:
+    """A candidate that is a library motion, unchanged (retrieve's): the server keeps
+    those wire forms itself (library_wires.py), so only this reference crosses."""
+
+    motion_id: str
+    content_hash: str
+    step: int
+
+
+@dataclass(frozen=True)
 class Shown:
     """A generation ready to stream: serialized candidate headers (protobuf messages do
-    not pickle) and wire-ready motions, at one max frame rate."""
+    not pickle) and wire-ready motions (or references to library ones), at one max frame
+    rate."""
 
     generation_id: int
     max_frame_rate: float
     headers: list[bytes]
-    wires: list[convert.WireMotion]
+    wires: list[convert.WireMotion | LibraryWire | SpooledWire]
 
     @property
     def nbytes(self) -> int:
-        return sum(len(w.positions) for w in self.wires)
+        return sum(len(w.positions) for w in self.wires if isinstance(w, convert.WireMotion))
 
 
 #: What Rate and Branch return: (new generation, the state to store, the session's view,
@@ -171,9 +245,17 @@ class Loaded:
         self.wire.clear()
         self.engine.drop_built()
 
-    def shown(self, gen_id: int, max_frame_rate: float) -> Shown:
-        headers = [convert.candidate_header(c).SerializeToString() for c in self.build(gen_id)]
-        return Shown(gen_id, max_frame_rate, headers, self.wires(gen_id, max_frame_rate))
+    def shown(self, gen_id: int, max_frame_rate: float, library: Library) -> Shown:
+        cands = self.build(gen_id)
+        headers = [convert.candidate_header(c).SerializeToString() for c in cands]
+        wires: list[convert.WireMotion | LibraryWire | SpooledWire] = []
+        for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
+            entry = library.get(cand.motion_id) if cand.motion_id in library else None
+            if entry is not None and entry.motion is cand.motion:
+                wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
+            else:
+                wires.append(spool(wire))
+        return Shown(gen_id, max_frame_rate, headers, wires)
 
 
 def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
@@ -285,7 +367,7 @@ class Host:
     ) -> Changed:
         try:
             state = stored_part(loaded.engine.state(), gen_ids)
-            shown = loaded.shown(new_id, loaded.stream_rate)
+            shown = loaded.shown(new_id, loaded.stream_rate, self.library)
             return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:
             self.forget(session_id)  # changed but not stored: replay what was
@@ -295,7 +377,7 @@ class Host:
         loaded = self._get(session_id)
         gen = loaded.engine.evolution.current if gen_id is None else gen_id
         loaded.stream_rate = max_frame_rate
-        return loaded.shown(gen, max_frame_rate)
+        return loaded.shown(gen, max_frame_rate, self.library)
 
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)
@@ -305,7 +387,10 @@ class Host:
 
     # ------------------------------------------------------------ library motions
 
-    def stream_motion(self, motion_id: str, step: int) -> convert.WireMotion:
+    def stream_motion(self, motion_id: str, step: int) -> convert.WireMotion | SpooledWire:
+        return spool(self._motion_wire(motion_id, step))
+
+    def _motion_wire(self, motion_id: str, step: int) -> convert.WireMotion:
         key = (motion_id, step)
         found = self.motion_wires.get(key)
         if found is None:
@@ -322,6 +407,7 @@ class Host:
 # ---------------------------------------------------------------- the process
 
 _HOST: Host | None = None
+_SPOOL: str | None = None  # the prefix of this server's spool files (hosts.py)
 
 #: Errors that are the client's doing (or a limit), sent back as they are.
 _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
@@ -334,9 +420,10 @@ _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
-def start(recipe: dict[str, Any], cache_size: int) -> None:
+def start(recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None) -> None:
     """The host process's initializer: load the library copy."""
-    global _HOST
+    global _HOST, _SPOOL
+    _SPOOL = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
     _HOST = Host(recipe, cache_size)
 

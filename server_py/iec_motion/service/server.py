@@ -36,7 +36,7 @@ from . import convert, limits, uploads
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .engine_host import SessionView
 from .errors import ClientError, unary
-from .hosts import EngineHosts
+from .hosts import EngineHosts, sweep_spool
 from .preparation import TablePreparer, Unavailable
 from .retrieve_warmup import RetrieveWarmer
 from .sessions import (
@@ -185,7 +185,9 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         async with self.gate.slot(self.tokens.caller(context)):
             hosts = self.sessions.hosts
-            wire = await hosts.call(hosts.any(), "stream_motion", entry.id, step)
+            wire = await self.sessions.library_wires.get(
+                entry.id, entry.content_hash, step, hosts.any()
+            )
             header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
             await self.gate.send(
                 context,
@@ -648,6 +650,7 @@ async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> N
             if gone:
                 log.info("expired %d idle sessions", len(gone))
             await collect_uploads(sessions, library)  # also what a creation deferred
+            sweep_spool()
         except Exception:  # noqa: BLE001 - a failed sweep is retried next time
             log.exception("session expiry failed")
         await asyncio.sleep(min(3600.0, max(1.0, idle_s / 10)))
