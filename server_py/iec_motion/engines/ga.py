@@ -52,6 +52,10 @@ class GaOptions:
     preference: bool = False
     offspring: int = 0
     exploration: float = 1.0
+    # How the model's offspring pool is bred: 1, one tournament at a time and half of it
+    # random (sessions saved before 2026-12-16 replay with it); 2, every random number
+    # of a batch drawn at once and three quarters random (`breed_pool`, the presets').
+    pool_breeding: int = 1
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -106,6 +110,8 @@ class GaOptions:
             and 0.0 <= float(self.exploration) <= 10.0
         ):
             raise ValueError(f"exploration must be a number within 0..10, got {self.exploration!r}")
+        if self.pool_breeding not in (1, 2) or isinstance(self.pool_breeding, bool):
+            raise ValueError(f"pool_breeding must be 1 or 2, got {self.pool_breeding!r}")
         return self
 
 
@@ -140,6 +146,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         preference=True,
         offspring=160,
         exploration=1.0,
+        pool_breeding=2,
     ),
 }
 
@@ -221,6 +228,8 @@ class PreferenceHooks(Protocol[G]):
 #: Generate over 2,000 clips, noise 0.2: 51.6 / 50.8 / 34.8 ratings (Edit: the same
 #: either way); docs/iec-core.md.
 POOL_RANDOM_SHARE = 0.75
+#: The share of pool_breeding 1 (what sessions saved with it were bred with).
+POOL_RANDOM_SHARE_V1 = 0.5
 #: Rounds of breeding to fill the pool with distinct genes.
 POOL_ROUNDS = 3
 
@@ -484,15 +493,20 @@ class Evolution(Generic[G]):
             need = o.offspring - len(pool)
             if need <= 0:
                 break
-            batch = breed_pool(
-                gen.genes,
-                fitness,
-                self.ops,
-                o,
-                need,
-                int(round(need * POOL_RANDOM_SHARE)),
-                rng,
-            )
+            if o.pool_breeding == 1:
+                batch_options = replace(
+                    o,
+                    population=need,
+                    elitism=0,
+                    immigrants=int(round(need * POOL_RANDOM_SHARE_V1)),
+                    unique_children=False,
+                )
+                batch = breed(gen.genes, fitness, self.ops, batch_options, rng)
+            else:
+                share = POOL_RANDOM_SHARE
+                batch = breed_pool(
+                    gen.genes, fitness, self.ops, o, need, int(round(need * share)), rng
+                )
             for child in batch:
                 key = _key(self.ops, child)
                 if key not in keys:
