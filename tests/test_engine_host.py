@@ -69,12 +69,12 @@ def test_library_clips_cross_as_references(host: Host) -> None:
 def test_large_wire_forms_come_back_through_shared_memory(
     host: Host, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from iec_motion.service import hosts
+    from iec_motion.service import hosts, wire_spool
 
-    monkeypatch.setattr(engine_host, "_SPOOL", str(tmp_path / "spool-"))
+    monkeypatch.setattr(wire_spool, "PREFIX", str(tmp_path / "spool-"))
     host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
     shown = host.candidates("e", None, 0.0)
-    spooled = [w for w in shown.wires if isinstance(w, engine_host.SpooledWire)]
+    spooled = [w for w in shown.wires if isinstance(w, wire_spool.SpooledWire)]
     assert spooled and all(Path(w.path).is_file() for w in spooled)
     back = hosts.unspool(pickle.loads(pickle.dumps(shown)))
     assert not any(Path(w.path).exists() for w in spooled)  # read once, then gone
@@ -82,11 +82,11 @@ def test_large_wire_forms_come_back_through_shared_memory(
     assert [w.positions for w in back.wires] == [w.positions for w in direct]
 
     # A dead server's leftovers are swept; a live one's fresh files are not.
-    monkeypatch.setattr(hosts, "SPOOL_DIR", tmp_path)
-    monkeypatch.setattr(hosts, "SPOOL_NAME", "spool-")
+    monkeypatch.setattr(wire_spool, "DIR", tmp_path)
+    monkeypatch.setattr(wire_spool, "NAME", "spool-")
     dead = tmp_path / "spool-999999999-1-x"
     mine = tmp_path / f"spool-{os.getpid()}-1-y"
     dead.write_bytes(b"x")
     mine.write_bytes(b"y")
-    hosts.sweep_spool()
+    wire_spool.sweep()
     assert not dead.exists() and mine.exists()

@@ -16,6 +16,7 @@ errors they are, or, for anything unexpected, as `HostInternalError` with a log 
 traceback is logged here, where it still exists).
 
 Every function here runs in the host process; the module's one global is the host.
+Large wire forms go back through shared memory (wire_spool.py).
 """
 
 from __future__ import annotations
@@ -26,16 +27,15 @@ import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from .. import bvh
 from ..engines import base, ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Change, Library
-from ..proto import iec_motion_pb2 as pb
-from . import convert, limits
+from . import convert, limits, wire_spool
 from .blame import from_a_library
+from .wire_spool import SpooledWire, spool
 
 log = logging.getLogger("iec_motion.service.engine_host")
 
@@ -86,67 +86,6 @@ class SessionView:
             if gen.id == gen_id:
                 return gen
         raise ga.UnknownGenerationError(f"no generation {gen_id} in this session")
-
-
-@dataclass(frozen=True)
-class SpooledWire:
-    """A wire form whose position bytes wait in a file in shared memory (/dev/shm): a
-    host's answer of megabytes through the executor's pipe kept the host blocked until
-    the server had read it all, in 64 KB turns; a file is written in one copy. The server
-    reads it back and deletes it as soon as the answer arrives (hosts.unspool)."""
-
-    skeleton: bytes
-    frame_time: float
-    num_frames: int
-    num_joints: int
-    frame_step: int
-    path: str
-
-    def load(self) -> convert.WireMotion:
-        path = Path(self.path)
-        try:
-            positions = path.read_bytes()
-        finally:
-            path.unlink(missing_ok=True)
-        return convert.WireMotion(
-            pb.Skeleton.FromString(self.skeleton),
-            self.frame_time,
-            self.num_frames,
-            self.num_joints,
-            positions,
-            self.frame_step,
-        )
-
-
-#: Wire forms at least this large are spooled: a pipe holds 64 KB; smaller ones pass in one go.
-SPOOL_MIN_BYTES = 64 << 10
-
-
-def spool(wire: convert.WireMotion) -> convert.WireMotion | SpooledWire:
-    """The wire form to send back: spooled to a file if this host has a spool folder."""
-    if _SPOOL is None or len(wire.positions) < SPOOL_MIN_BYTES:
-        return wire
-    path = f"{_SPOOL}{os.getpid()}-{secrets.token_hex(8)}"
-    try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
-        try:
-            with memoryview(wire.positions) as view:
-                written = 0
-                while written < len(view):
-                    written += os.write(fd, view[written:])
-        finally:
-            os.close(fd)
-    except OSError:  # shared memory full or gone: the pipe still works
-        Path(path).unlink(missing_ok=True)
-        return wire
-    return SpooledWire(
-        wire.skeleton.SerializeToString(),
-        wire.frame_time,
-        wire.num_frames,
-        wire.num_joints,
-        wire.frame_step,
-        path,
-    )
 
 
 @dataclass(frozen=True)
@@ -407,7 +346,6 @@ class Host:
 # ---------------------------------------------------------------- the process
 
 _HOST: Host | None = None
-_SPOOL: str | None = None  # the prefix of this server's spool files (hosts.py)
 
 #: Errors that are the client's doing (or a limit), sent back as they are.
 _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
@@ -422,8 +360,8 @@ _CLIENT_ERRORS: tuple[type[BaseException], ...] = (
 
 def start(recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None) -> None:
     """The host process's initializer: load the library copy."""
-    global _HOST, _SPOOL
-    _SPOOL = spool_prefix
+    global _HOST
+    wire_spool.PREFIX = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
     _HOST = Host(recipe, cache_size)
 

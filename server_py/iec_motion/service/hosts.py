@@ -18,13 +18,12 @@ import asyncio
 import dataclasses
 import hashlib
 import os
-import time
-from pathlib import Path
 from typing import Any
 
 from ..library import Library
-from . import engine_host
-from .engine_host import Shown, SpooledWire
+from . import engine_host, wire_spool
+from .engine_host import Shown
+from .wire_spool import SpooledWire
 from .workers import GiB, WorkerPool
 
 #: Each call's time limit. A generation takes milliseconds; restoring a long session or
@@ -33,11 +32,6 @@ CALL_TIMEOUT_S = 300.0
 #: Calls waiting per host beyond the one running: a burst of users waits, a flood is
 #: told to retry.
 QUEUE = 256
-#: Where hosts spool large answers (a tmpfs: memory, not disk), and the name prefix.
-SPOOL_DIR = Path("/dev/shm")
-SPOOL_NAME = "iec-motion-spool-"
-#: A spool file older than this was never read (its call timed out): deleted.
-SPOOL_MAX_AGE_S = 600.0
 
 
 def default_count() -> int:
@@ -60,8 +54,8 @@ class EngineHosts:
         self.library = library
         self.count = count if count > 0 else default_count()
         per_host = -(-cache_sessions // self.count)
-        self.spool_prefix = _spool_prefix()
-        sweep_spool()
+        self.spool_prefix = wire_spool.prefix_for_this_server()
+        wire_spool.sweep()
         self._pools = [
             WorkerPool(
                 workers=1,
@@ -118,7 +112,7 @@ class EngineHosts:
     def close(self) -> None:
         for pool in self._pools:
             pool.close()
-        sweep_spool(0.0)
+        wire_spool.sweep(0.0)
 
 
 def host_of(session_id: str, count: int) -> int:
@@ -136,37 +130,3 @@ def unspool(result: Any) -> Any:
     if isinstance(result, tuple):
         return tuple(unspool(x) for x in result)
     return result
-
-
-def _spool_prefix() -> str | None:
-    """This server's spool file prefix, or None where there is no writable tmpfs (the
-    answers then come through the pipe)."""
-    if not (SPOOL_DIR.is_dir() and os.access(SPOOL_DIR, os.W_OK | os.X_OK)):
-        return None
-    return str(SPOOL_DIR / f"{SPOOL_NAME}{os.getpid()}-")
-
-
-def sweep_spool(max_age_s: float = SPOOL_MAX_AGE_S) -> None:
-    """Delete spool files nobody will read: a dead server's, and this one's older than
-    `max_age_s` (an answer whose call timed out)."""
-    if not SPOOL_DIR.is_dir():
-        return
-    now = time.time()
-    for path in SPOOL_DIR.glob(f"{SPOOL_NAME}*"):
-        try:
-            pid = int(path.name[len(SPOOL_NAME) :].split("-", 1)[0])
-            mine = pid == os.getpid()
-            if (mine and now - path.stat().st_mtime > max_age_s) or (not mine and not _alive(pid)):
-                path.unlink(missing_ok=True)
-        except (ValueError, OSError):
-            continue
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # another user's process: not ours to judge
-    return True

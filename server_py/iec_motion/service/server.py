@@ -32,11 +32,11 @@ from ..engines.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
-from . import convert, limits, uploads
+from . import convert, limits, uploads, wire_spool
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .engine_host import SessionView
 from .errors import ClientError, unary
-from .hosts import EngineHosts, sweep_spool
+from .hosts import EngineHosts
 from .preparation import TablePreparer, Unavailable
 from .retrieve_warmup import RetrieveWarmer
 from .sessions import (
@@ -650,7 +650,7 @@ async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> N
             if gone:
                 log.info("expired %d idle sessions", len(gone))
             await collect_uploads(sessions, library)  # also what a creation deferred
-            sweep_spool()
+            wire_spool.sweep()
         except Exception:  # noqa: BLE001 - a failed sweep is retried next time
             log.exception("session expiry failed")
         await asyncio.sleep(min(3600.0, max(1.0, idle_s / 10)))
