@@ -32,7 +32,9 @@ log = logging.getLogger("iec_motion.service")
 
 __all__ = ["TablePreparer", "Unavailable"]
 
-#: The build process runs at this niceness, so that serving keeps the CPU it needs.
+#: The build process runs at this niceness, so that serving keeps the CPU it needs; on
+#: Linux it is also SCHED_IDLE: it runs only on CPU time no session wants (at nice 10 it
+#: still took a tenth of a contended core, and other sessions' Rate p99 rose 30-160 %).
 BUILD_NICE = 10
 #: A table over at most this many coarse windows is awaited by the CreateSession that
 #: needs it (a second or two, in the worker process); a larger one answers UNAVAILABLE.
@@ -72,6 +74,10 @@ def _nice() -> None:
     try:
         os.nice(BUILD_NICE)
     except OSError:
+        pass
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux: the niceness alone
         pass
 
 
