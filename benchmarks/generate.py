@@ -191,6 +191,11 @@ def archive_figures(args: argparse.Namespace, lib: Library, ids: list[str], fram
         print("  " + line)
 
 
+#: Rates per edit session in rate_during_build, and how many of its first are not timed.
+SESSION_RATES = 60
+WARM = 10
+
+
 class _Rater:
     """Rates one session's generations in turn, timing each Rate."""
 
@@ -220,7 +225,12 @@ class _Rater:
 
 
 def rate_during_build(folder: Path, work: Path) -> str:
-    """Rate p99 of an edit session, idle vs while the 10x table builds in the background."""
+    """Rate p99 of edit sessions, idle vs while the 10x table builds in the background.
+
+    Both phases rate sessions of the same depth (a fresh one every SESSION_RATES rates,
+    the first WARM of each not timed): a session's Rate costs more as its ratings grow
+    (its preference model sees them all), so a phase that ran deeper sessions would
+    look slower for that alone."""
     sys.path.insert(0, str(ROOT / "tests"))
     import grpc
     from service_harness import Client, Server
@@ -228,28 +238,30 @@ def rate_during_build(folder: Path, work: Path) -> str:
     from iec_motion.proto import iec_motion_pb2 as pb
 
     env = {"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}
+    edit = pb.EditOptions(motion_id=sorted(x.name for x in folder.glob("*.bvh"))[0][:-4])
+
+    def rates(c: Any, seed: int) -> list[float]:
+        rater = _Rater(c, c.create(pb.ENGINE_EDIT, seed=seed, edit=edit))
+        rater.times(WARM)
+        return rater.times(SESSION_RATES - WARM)
+
     with Server(work / "serve", "--library", str(folder), env=env) as server:
         c = Client(server.address)
         # The server starts building the default table at once: wait for it, then time
         # an idle server.
         while not c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready:
             time.sleep(0.5)
-        edit = pb.EditOptions(motion_id=sorted(x.name for x in folder.glob("*.bvh"))[0][:-4])
-        s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
-        rater = _Rater(c, s)
-        rater.times(20)
-        idle = rater.times(100)
+        idle = [t for seed in range(4) for t in rates(c, seed)]
     # A fresh cache: the next server builds again, while we rate.
     with Server(work / "serve2", "--library", str(folder), env=env) as server:
         c = Client(server.address)
-        s = c.create(pb.ENGINE_EDIT, seed=1, edit=edit)
         busy: list[float] = []
-        rater = _Rater(c, s)
-        rater.times(20)  # as for idle: the session's first generations warm its caches
-        building = True
-        while building and len(busy) < 2000:
-            busy += rater.times(10)
-            building = not c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready
+        seed = 0
+        while len(busy) < 2000:
+            busy += rates(c, seed)
+            seed += 1
+            if c.library.GetLibraryStatus(pb.GetLibraryStatusRequest()).ready:
+                break
         try:
             c.create(pb.ENGINE_GENERATE, seed=1)
         except grpc.RpcError as exc:
