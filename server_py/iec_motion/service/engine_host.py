@@ -280,32 +280,31 @@ class Host:
         rate: the stream that follows then needs no second call here. The engine has
         changed when this returns: the server forgets the session here if it cannot
         store the state."""
+        return self._change(
+            session_id, lambda e: e.rate(gen_id, ratings), lambda new_id: [gen_id, new_id]
+        )
+
+    def branch(self, session_id: str, gen_id: int) -> Changed:
+        return self._change(session_id, lambda e: e.branch(gen_id), lambda new_id: [new_id])
+
+    def _change(
+        self,
+        session_id: str,
+        change: Callable[[EngineSession], int],
+        to_store: Callable[[int], list[int]],
+    ) -> Changed:
+        """Apply `change` (the new generation's id) to the session's engine; then its
+        state's generations `to_store(new id)` and the new generation, ready to stream."""
         loaded = self._get(session_id)
         try:
-            new_id = loaded.engine.rate(gen_id, ratings)
+            new_id = change(loaded.engine)
         except (ValueError, LookupError, ga.PreconditionError):
             raise  # refused before anything changed
         except BaseException:
             self.forget(session_id)
             raise
-        return self._after_change(session_id, loaded, [gen_id, new_id], new_id)
-
-    def branch(self, session_id: str, gen_id: int) -> Changed:
-        loaded = self._get(session_id)
         try:
-            new_id = loaded.engine.branch(gen_id)
-        except (ValueError, LookupError, ga.PreconditionError):
-            raise
-        except BaseException:
-            self.forget(session_id)
-            raise
-        return self._after_change(session_id, loaded, [new_id], new_id)
-
-    def _after_change(
-        self, session_id: str, loaded: Loaded, gen_ids: list[int], new_id: int
-    ) -> Changed:
-        try:
-            state = stored_part(loaded.engine.state(), gen_ids)
+            state = stored_part(loaded.engine.state(), to_store(new_id))
             shown = loaded.shown(new_id, loaded.stream_rate, self.library)
             return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:

@@ -683,7 +683,6 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         log.warning("library: skipped %s", err)
     hosts = EngineHosts(library, config.engine_processes, config.cache_sessions)
     sessions = Sessions(
-        library,
         store,
         executor,
         hosts,

@@ -21,7 +21,6 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from ..library import Library
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
 from .engine_host import LibraryWire, NotHosted, SessionView, Shown
@@ -72,7 +71,6 @@ class Held:
 class Sessions:
     def __init__(
         self,
-        library: Library,
         store: Store,
         executor: Executor,
         hosts: EngineHosts,
@@ -80,7 +78,6 @@ class Sessions:
         max_sessions: int = 1000,
         max_sessions_per_client: int = 250,
     ) -> None:
-        self.library = library
         self.store = store
         self.executor = executor
         self.hosts = hosts
@@ -339,8 +336,8 @@ class Sessions:
         for w in shown.wires:
             if isinstance(w, LibraryWire):
                 w = await self.library_wires.get(w.motion_id, w.content_hash, w.step, host)
-            elif not isinstance(w, convert.WireMotion):
-                w = w.load()  # spooled (EngineHosts.call reads those as they arrive)
+            # Spooled ones were read back as the host's answer arrived (EngineHosts.call).
+            assert isinstance(w, convert.WireMotion)
             wires.append(w)
         return shown.generation_id, headers, wires
 
