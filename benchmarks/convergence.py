@@ -145,19 +145,25 @@ class InProcess:
             rank = target.rank(shown)
             if rank is not None:
                 record["target_rank"] = rank
+            noise = rate.noise_rng(s.seed, shown_count)
+            given: list[Any]
+            if s.engine == "retrieve":
+                given = rate.noisy_levels(rate.levels_for(sims), s.noise, noise)
+                top = [i for i, x in enumerate(given) if x == "good"]
+            else:
+                given = rate.noisy_scores(rate.scores_for(sims), s.noise, noise)
+                top = [i for i, x in enumerate(given) if x == max(given)]
+            # What the rater marked best this generation (noise included): the issue's
+            # "the best rated stays shown" is about these.
+            record["rated_best_similarity"] = round(max((sims[i] for i in top), default=-1.0), 6)
             yield record
             if shown_count == s.generations - 1:
                 break
-            noise = rate.noise_rng(s.seed, shown_count)
             if s.engine == "retrieve":
-                levels = rate.noisy_levels(rate.levels_for(sims), s.noise, noise)
-                ratings += sum(x != "normal" for x in levels)
-                generation = engine.rate(generation, levels)
+                ratings += sum(x != "normal" for x in given)
             else:
                 ratings += len(sims)
-                generation = engine.rate(
-                    generation, rate.noisy_scores(rate.scores_for(sims), s.noise, noise)
-                )
+            generation = engine.rate(generation, given)
 
 
 def archive_folder(clips: int) -> Path:
@@ -194,8 +200,8 @@ def run_one(
     )
     last: dict[str, Any] = {}
     reached = False
-    fell = False
-    best_so_far = -1.0
+    fell = fell_rated = False
+    best_so_far = best_rated = -1.0
     rank1_at = None
     ratings_at = gens_at = 0
     per_gen = 0
@@ -208,6 +214,10 @@ def run_one(
     for record in records:
         fell = fell or record["best_similarity"] < best_so_far - 1e-9
         best_so_far = max(best_so_far, record["best_similarity"])
+        # Shown less than the best the rater has marked best so far ("good", the top
+        # score of a generation): a best rated dropped for something worse.
+        fell_rated = fell_rated or record["best_similarity"] < best_rated - 1e-9
+        best_rated = max(best_rated, record.get("rated_best_similarity", -1.0))
         if record.get("target_rank") == 1 and rank1_at is None:
             rank1_at = record["generation"]
         if record["generation"] == 0:
@@ -234,6 +244,7 @@ def run_one(
         "ratings": ratings,
         "best": last["best_similarity"],
         "fell": fell,
+        "fell_rated": fell_rated,
         "rank1_within_10": rank1_at is not None and rank1_at <= 10,
     }
 
@@ -294,8 +305,10 @@ def main() -> int:
     print(
         f"{'engine':9} {'preset':8} {'noise':>5} {'reached':>8} {'gens mean':>9} "
         f"{'gens med':>8} {'ratings mean':>12} {'ratings med':>11} {'best mean':>9} "
-        f"{'fell':>5} {'rank1<=10':>9} {'s/run':>6}"
+        f"{'fell':>5} {'fell*':>5} {'rank1<=10':>9} {'s/run':>6}"
     )
+    # fell*: the best rated dropped (needs the ratings given: --in-process only).
+    api_rated = isinstance(api, InProcess)
     try:
         for engine in args.engines:
             for noise in args.noise:
@@ -322,7 +335,9 @@ def main() -> int:
                         f"{statistics.mean(gens):9.2f} {statistics.median(gens):8.1f} "
                         f"{statistics.mean(rts):12.1f} {statistics.median(rts):11.1f} "
                         f"{statistics.mean(r['best'] for r in runs):9.3f} "
-                        f"{sum(r['fell'] for r in runs):>5} {rank1:>9} {dt:6.2f}",
+                        f"{sum(r['fell'] for r in runs):>5} "
+                        f"{sum(r['fell_rated'] for r in runs) if api_rated else '-':>5} "
+                        f"{rank1:>9} {dt:6.2f}",
                         flush=True,
                     )
                 if set(means) != {"paper", "default"}:

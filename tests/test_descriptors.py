@@ -49,20 +49,56 @@ def test_scaler_shrinks_small_libraries_and_whitens_large_ones() -> None:
         descriptors.Scaler(np.zeros((0, 4)))
 
 
+def _default(rich: np.ndarray) -> np.ndarray:
+    return descriptors.Scaler(rich, descriptors.DIM_POSITIVE, blocks=descriptors.DIM_BLOCK)(rich)
+
+
+def _trivial(data: object) -> np.ndarray:
+    import labelled
+
+    assert isinstance(data, labelled.LabelledSet)
+    triv = labelled.raw_matrix(data, descriptors.trivial)
+    return (triv - triv.mean(axis=0)) / np.maximum(triv.std(axis=0), 1e-9)
+
+
 @needs_mocap
 def test_default_descriptor_beats_the_trivial_one() -> None:
     import labelled
 
     data = labelled.build(MOCAP, window=2.0, hop=2.0, warps=(1.25,), mirror=True)
     assert len({a for a in data.action}) >= 7 and len(data) > 150
-    rich = labelled.raw_matrix(data, descriptors.range_descriptors)
-    ours = descriptors.Scaler(rich, descriptors.DIM_POSITIVE)(rich)
-    triv = labelled.raw_matrix(data, descriptors.trivial)
-    triv = (triv - triv.mean(axis=0)) / np.maximum(triv.std(axis=0), 1e-9)
+    ours = _default(labelled.raw_matrix(data, descriptors.range_descriptors))
+    triv = _trivial(data)
     p_ours = labelled.precision(ours, data.action, data.source)
     p_triv = labelled.precision(triv, data.action, data.source, metric="euclidean")
     assert p_ours[1] > p_triv[1] + 0.1, (p_ours, p_triv)
     assert p_ours[5] > p_triv[5] + 0.1, (p_ours, p_triv)
+
+
+@needs_mocap
+def test_default_descriptor_tells_walking_styles_apart_better_than_the_trivial_one() -> None:
+    """Styles of walking where the skeleton cannot tell (benchmarks/labelled.py
+    build_styles: every walker in every style), by style against other walkers."""
+    import labelled
+
+    data = labelled.build_styles(MOCAP, hop=2.0)
+    assert len(set(data.style)) == len(labelled.STYLES) and len(data) > 80
+    ours = _default(labelled.raw_matrix(data, descriptors.range_descriptors))
+    p_ours = labelled.precision(ours, data.style, data.source)
+    p_triv = labelled.precision(_trivial(data), data.style, data.source, metric="euclidean")
+    assert p_ours[1] > p_triv[1] + 0.1, (p_ours, p_triv)
+    assert p_ours[5] > p_triv[5] + 0.1, (p_ours, p_triv)
+
+
+def test_blocks_get_equal_shares() -> None:
+    """Whatever their number of statistics, the families weigh the same on average."""
+    rng = np.random.default_rng(4)
+    blocks = np.array([0] * 20 + [1] * 4 + [2] * 2)
+    raw = np.exp(rng.normal(size=(300, len(blocks))))
+    x = descriptors.Scaler(raw, blocks=blocks).features(raw)
+    shares = [float((x[:, blocks == b] ** 2).sum(axis=1).mean()) for b in range(3)]
+    np.testing.assert_allclose(shares, shares[0], rtol=0.05)
+    assert set(descriptors.DIM_BLOCK.tolist()) == set(range(len(descriptors.BLOCK_NAMES)))
 
 
 @needs_mocap

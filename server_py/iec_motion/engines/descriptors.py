@@ -33,6 +33,8 @@ from . import laban
 
 __all__ = [
     "DESCRIPTOR_VERSION",
+    "BLOCK_NAMES",
+    "DIM_BLOCK",
     "DIM_GROUP",
     "DIM_NAMES",
     "DIM_POSITIVE",
@@ -97,6 +99,27 @@ DIM_GROUP = np.array(_GROUPS, dtype=np.int64)
 #: (D,) True where the statistic is a non-negative magnitude (compared by its log).
 DIM_POSITIVE = np.array(_POSITIVE, dtype=bool)
 NUM_DIMS = len(DIM_NAMES)
+
+
+def _block(name: str) -> int:
+    group, stat = name.split(".")
+    if stat.startswith("lma"):
+        return 0
+    if group in _SHAPE_AXES and stat.endswith("_mean"):
+        return 2
+    return 1
+
+
+#: The families of statistics `Scaler(blocks=DIM_BLOCK)` gives an equal share each: the
+#: pooled LMA features; the movement (the end nodes' speed, acceleration and jerk, the
+#: hips' travel, and how far each end node moves about its mean place: its spread in the
+#: body frame); the posture (each end node's mean place in the body frame). Whitening all
+#: 153 together leaves the 15 posture statistics a tenth of the cosine, and spreads what is
+#: left of them over directions shared with the movement; a style (tired, proud, old) is
+#: as much how a person holds themself as how they move.
+BLOCK_NAMES = ("lma", "movement", "posture")
+#: (D,) the family (index into BLOCK_NAMES) of each dimension.
+DIM_BLOCK = np.array([_block(n) for n in DIM_NAMES], dtype=np.int64)
 
 
 @dataclass
@@ -284,6 +307,16 @@ def ledoit_wolf(z: np.ndarray, floor: float = 0.0) -> tuple[np.ndarray, float]:
     return (1.0 - a) * emp + a * mu * np.eye(p), a
 
 
+def _whitening(z: np.ndarray) -> tuple[np.ndarray, float]:
+    """(D, D) whitening projection of z-scores z (N, D) by their shrunk covariance, and
+    the shrinkage; the z-scores' overall scale is kept (cosine ignores it, distances do
+    not)."""
+    cov, shrinkage = ledoit_wolf(z, MIN_SHRINKAGE)
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.maximum(vals, 1e-12 * max(float(vals.max()), 1e-12))
+    return vecs * np.sqrt(float(vals.mean()) / vals), shrinkage
+
+
 class Scaler:
     """Scaling learned from a library's own descriptors (no labels): the log of each
     magnitude (offset by 1 % of its median, so a motionless 0 stays finite), a z-score,
@@ -297,7 +330,12 @@ class Scaler:
     """
 
     def __init__(
-        self, raw: np.ndarray, positive: np.ndarray | None = None, *, whiten: bool = True
+        self,
+        raw: np.ndarray,
+        positive: np.ndarray | None = None,
+        *,
+        whiten: bool = True,
+        blocks: np.ndarray | None = None,
     ) -> None:
         raw = np.asarray(raw, dtype=np.float64)
         if raw.ndim != 2 or len(raw) == 0:
@@ -315,12 +353,24 @@ class Scaler:
         z = (x - self.mean) / self.std
         self.projection = np.eye(dims)
         self.shrinkage = 1.0
-        if whiten and len(raw) > 2:
-            cov, self.shrinkage = ledoit_wolf(z, MIN_SHRINKAGE)
-            vals, vecs = np.linalg.eigh(cov)
-            vals = np.maximum(vals, 1e-12 * max(float(vals.max()), 1e-12))
-            # Keep the z-scores' overall scale (cosine ignores it; distances do not).
-            self.projection = vecs * np.sqrt(float(vals.mean()) / vals)
+        if blocks is None:
+            if whiten and len(raw) > 2:
+                self.projection, self.shrinkage = _whitening(z)
+            return
+        blocks = np.asarray(blocks, dtype=np.int64)
+        ids = np.unique(blocks)
+        shrink = []
+        for b in ids:
+            cols = np.flatnonzero(blocks == b)
+            sub = np.eye(len(cols))
+            if whiten and len(raw) > 2:
+                sub, a = _whitening(z[:, cols])
+                shrink.append(a)
+            # Each family's expected squared length becomes dims / families, so each
+            # has an equal share of the cosine whatever its number of statistics.
+            weight = np.sqrt(dims / (len(ids) * len(cols)))
+            self.projection[np.ix_(cols, cols)] = sub * weight
+        self.shrinkage = float(np.mean(shrink)) if shrink else 1.0
 
     def _pre(self, raw: np.ndarray) -> np.ndarray:
         return np.where(self.positive, np.log(np.maximum(raw, 0.0) + self.offset), raw)

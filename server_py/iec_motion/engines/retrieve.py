@@ -42,6 +42,10 @@ DEFAULTS: dict[str, Any] = {
     # "motion": the rich descriptor (engines/descriptors.py, whitened over the searched
     # entries); "lma": the 18 features alone, scaled by `normalisation`.
     "descriptor": "motion",
+    # How the "motion" descriptor is scaled (engines/descriptors.py, learned from the
+    # searched entries): "blocks", each family of statistics (LMA, movement, posture)
+    # whitened on its own with an equal share of the cosine; "whiten", all together.
+    "scaling": "blocks",
     "normalisation": "log-zscore",
     "window_seconds": 0.0,
     "smoothing": laban.DEFAULT_SMOOTHING,
@@ -59,9 +63,10 @@ DEFAULTS: dict[str, Any] = {
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
 DESCRIPTORS = ("motion", "lma")
+SCALINGS = ("blocks", "whiten")
 MODELS = ("ideal-point", "gp")
 # What a session saved before an option existed was searched with.
-LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma", "model": "gp"}
+LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma", "model": "gp", "scaling": "whiten"}
 MIN_FRAMES = 4
 
 
@@ -433,6 +438,8 @@ class RetrieveSession(EngineSession):
             )
         if out["descriptor"] not in DESCRIPTORS:
             raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {out['descriptor']!r}")
+        if out["scaling"] not in SCALINGS:
+            raise ValueError(f"scaling must be one of {SCALINGS}, got {out['scaling']!r}")
         if out["model"] not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {out['model']!r}")
         if out["shape_frame"] not in ("body", "world"):
@@ -489,7 +496,10 @@ class RetrieveSession(EngineSession):
             )
         self.normaliser: Normaliser | descriptors.Scaler
         if o["descriptor"] == "motion":
-            self.normaliser = descriptors.Scaler(self.index.desc, descriptors.DIM_POSITIVE)
+            blocks = descriptors.DIM_BLOCK if o["scaling"] == "blocks" else None
+            self.normaliser = descriptors.Scaler(
+                self.index.desc, descriptors.DIM_POSITIVE, blocks=blocks
+            )
             self.entry_raw, self.clip_raw = self.index.desc, self.index.clip_desc
             self._dim_group = descriptors.DIM_GROUP
         else:
