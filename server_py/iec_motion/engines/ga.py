@@ -56,13 +56,6 @@ class GaOptions:
     # random (sessions saved before 2026-12-16 replay with it); 2, every random number
     # of a batch drawn at once and three quarters random (`breed_pool`, the presets').
     pool_breeding: int = 1
-    # What stays shown with the GA's pool and GP: 0, every top-rated candidate of the
-    # generation just rated (sessions saved before 2026-12-16 replay with it; one noisy
-    # rating of the best drops it); k > 0, also up to k best rated of the whole session
-    # (preference.rated_means: a candidate shown again has all its ratings averaged),
-    # at most half the population kept in all. The presets set 3. Retrieve's own model
-    # keeps its rule (docs/retrieve.md: a rated-best place cost rank-1 runs).
-    hall_of_fame: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -117,12 +110,6 @@ class GaOptions:
             and 0.0 <= float(self.exploration) <= 10.0
         ):
             raise ValueError(f"exploration must be a number within 0..10, got {self.exploration!r}")
-        if (
-            isinstance(self.hall_of_fame, bool)
-            or not isinstance(self.hall_of_fame, (int, np.integer))
-            or not 0 <= self.hall_of_fame <= 16
-        ):
-            raise ValueError(f"hall_of_fame must be an integer 0..16, got {self.hall_of_fame!r}")
         if self.pool_breeding not in (1, 2) or isinstance(self.pool_breeding, bool):
             raise ValueError(f"pool_breeding must be 1 or 2, got {self.pool_breeding!r}")
         return self
@@ -160,7 +147,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         offspring=160,
         exploration=1.0,
         pool_breeding=2,
-        hall_of_fame=3,
     ),
 }
 
@@ -535,64 +521,24 @@ class Evolution(Generic[G]):
             if key not in seen:
                 seen.add(key)
                 fresh.append(i)
+        mine = self._shown_descriptors(gen)
         post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
         # The best of this generation stay, unchanged: every top-rated one (levels often
         # tie: two "good"), at most half the population, the model's favourite first.
-        mine = self._shown_descriptors(gen)
         ratings = hooks.utility(gen.ratings or [])
         top = np.flatnonzero(ratings == ratings.max())
         mu_mine, _ = post.predict(mine[top])
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
         kept = kept[: max(1, o.population // 2)]
-        kept_x = mine[kept]
-        genes = [hooks.keep(gen.genes, i) for i in kept]
-        if o.hall_of_fame > 0:
-            kept_x, genes = self._hall_of_fame(rated, x, kept_x, genes)
-        mu, cov = post.predict(np.vstack([kept_x, pool_x[fresh]]))
+        mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
         picks = preference.select(
-            mu, cov, o.population, beta=float(o.exploration), given=range(len(kept_x))
+            mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
         )
-        genes += [pool[fresh[i - len(kept_x)]] for i in picks[len(kept_x) :]]
+        genes = [hooks.keep(gen.genes, i) for i in kept]
+        genes += [pool[fresh[i - len(kept)]] for i in picks[len(kept) :]]
         while len(genes) < o.population:  # a pool with too few new genes: random ones
             genes.append(self.ops.random(rng))
         return genes
-
-    def _hall_of_fame(
-        self,
-        rated: Sequence[Generation[G]],
-        x: np.ndarray,
-        kept_x: np.ndarray,
-        genes: list[G],
-    ) -> tuple[np.ndarray, list[G]]:
-        """The kept candidates (kept_x, genes) plus the best rated of the whole session
-        that they leave out: preference.rated_means, each candidate's own ratings
-        averaged (a candidate is what it shows: its descriptor), every one tied at the
-        top, at most hall_of_fame of them and half the population kept in all. A
-        candidate shown again collects ratings, so one noisy rating that drops it from
-        its generation's top does not drop it from the screen (the issue: the best
-        rated stays shown)."""
-        from . import preference
-
-        hooks = self.hooks
-        assert hooks is not None
-        keys = [row.tobytes() for row in x]
-        y = np.concatenate([hooks.utility(g.ratings or []) for g in rated])
-        groups = np.concatenate([np.full(len(g.genes), g.id) for g in rated])
-        distinct, mu = preference.rated_means(keys, y, groups)
-        where = [(g, i) for g in rated for i in range(len(g.genes))]
-        first = {k: r for r, k in reversed(list(enumerate(keys)))}
-        have = {row.tobytes() for row in kept_x}
-        rows: list[int] = []
-        for key in preference.top_tied(distinct, mu):
-            if key in have:
-                continue
-            if len(rows) >= self.options.hall_of_fame:
-                break
-            if len(have) + len(rows) >= max(1, self.options.population // 2):
-                break
-            rows.append(first[key])
-        genes = genes + [hooks.keep(where[r][0].genes, where[r][1]) for r in rows]
-        return np.vstack([kept_x, x[rows]]) if rows else kept_x, genes
 
     def branch(self, generation_id: int) -> Generation[G]:
         """An unrated copy of an earlier generation becomes the current one."""

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -31,9 +30,7 @@ __all__ = [
     "fit",
     "lengthscale",
     "ordinal_loglik",
-    "rated_means",
     "select",
-    "top_tied",
     "utility_from_levels",
     "utility_from_scores",
 ]
@@ -137,52 +134,6 @@ def fit(
 
     post.alpha = cho_solve((chol, True), y - mean, check_finite=False)
     return post
-
-
-def rated_means(
-    keys: Sequence[object],
-    y: np.ndarray,
-    groups: np.ndarray,
-    *,
-    noise_var: float = NOISE_VAR,
-    offset_var: float = OFFSET_VAR,
-) -> tuple[list[object], np.ndarray]:
-    """How much the person liked each distinct candidate shown, all its ratings weighed:
-    the posterior mean of f in y = level(generation) + f(candidate) + noise, f and the
-    levels independent Gaussians (variances SIGNAL_VAR, offset_var), i.e. `fit` with a
-    kernel that relates a candidate only to itself (rows with equal keys). A candidate
-    shown in several generations has its ratings averaged, shrunk towards the mean by
-    how few they are, so one noisy rating moves it only part of the way; neighbours'
-    ratings do not count (the smooth GP of `fit` pulls the best towards what lies
-    around it). Returns the distinct keys (first-seen order) and their means."""
-    y = np.asarray(y, dtype=np.float64)
-    groups = np.asarray(groups)
-    index: dict[object, int] = {}
-    item = np.array([index.setdefault(k, len(index)) for k in keys], dtype=np.int64)
-    distinct = list(index)
-    if len(y) == 0:
-        return distinct, np.zeros(0)
-    sd = float(y.std()) if len(y) > 1 else 1.0
-    sd = sd if sd > 1e-9 else 1.0
-    z = y / sd
-    mean = float(z.mean())
-    same_item = (item[:, None] == item[None, :]).astype(np.float64)
-    same_gen = (groups[:, None] == groups[None, :]).astype(np.float64)
-    k = SIGNAL_VAR * same_item + offset_var * same_gen + noise_var * np.eye(len(z))
-    from scipy.linalg import cho_factor, cho_solve
-
-    alpha = cho_solve(cho_factor(k, lower=True), z - mean, check_finite=False)
-    # cov(f(c), y_j) = SIGNAL_VAR where row j shows c: the mean sums alpha over its rows.
-    mu = mean + SIGNAL_VAR * np.bincount(item, weights=alpha, minlength=len(distinct))
-    return distinct, mu
-
-
-def top_tied(keys: Sequence[Any], mu: np.ndarray, tol: float = 1e-6) -> list[Any]:
-    """The keys whose mean is the largest (within tol), in their given order."""
-    mu = np.asarray(mu, dtype=np.float64)
-    if not len(mu):
-        return []
-    return [k for k, m in zip(keys, mu, strict=True) if m >= float(mu.max()) - tol]
 
 
 def select(
