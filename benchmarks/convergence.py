@@ -16,7 +16,10 @@ the bundled ones (benchmarks/archive.py: mirrored, time-warped, cut) and runs on
 (rate.noisy_scores: off by one with probability P, random with P/4), one block of
 figures per value. Printed per engine, preset and noise: runs reaching the target,
 generations and ratings needed (mean, median), runs in which the best similarity shown
-ever fell, and for Retrieve the runs with the target at rank 1 within 10 generations.
+ever fell ("fell"), runs in which it fell below the best the rater had rated best so far
+("fell*": a "good" or a generation's top score, noise included; --in-process only, as it
+needs the ratings given), and for Retrieve the runs with the target at rank 1 within 10
+generations.
 
 --in-process drives the engines directly (no server, no gRPC) with the same rater code
 (rate.FeatureTarget / rate.PoseTarget on the very float32 positions the service would
