@@ -126,6 +126,31 @@ def test_euler_lerp_twists_when_one_side_carries_whole_turns(setup) -> None:
     assert np.abs(lerp - plain).max() > 1.0  # limbs swing through whole turns
 
 
+@pytest.mark.parametrize("blend", bl.BLENDS)
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_positions_without_building_match_the_built_motion(setup, blend: str, step: int) -> None:
+    """The stream's shortcut (clip positions under each piece's placement) shows the same
+    poses as forward kinematics of the built motion, for genes that cross clips."""
+    from iec_motion.engines.generate import GenerateOps
+
+    table, clips = setup
+    joiner = bl.Joiner(table, clips, blend=blend)
+    ops = GenerateOps(table, 6)
+    rng = np.random.default_rng(step)
+    crossed = 0
+    for _ in range(6):
+        gene = ops.random(rng)
+        clips_of = table.seg_clip[np.asarray(gene)]
+        crossed += int(np.count_nonzero(clips_of[1:] != clips_of[:-1]))
+        built = joiner.build(gene).motion
+        want = built.positions()[::step]
+        got = joiner.positions(gene, step)
+        assert got.shape == want.shape
+        height = np.ptp(want[..., 1])
+        assert np.abs(got - want).max() < 1e-4 * height
+    assert crossed > 0  # the genes do blend between clips
+
+
 def test_built_motion_exports_as_bvh_and_reads_back(setup) -> None:
     table, clips = setup
     a, b = _transition(table, cross=True)

@@ -10,8 +10,7 @@ from __future__ import annotations
 import pickle
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -34,15 +33,52 @@ if TYPE_CHECKING:
     from ..library import Library
 
 
-@dataclass
 class Candidate:
-    """One thing shown to the user: a motion and what it is."""
+    """One thing shown to the user: a motion and what it is.
 
-    motion: Motion  # file units; the service converts to metres, Y-up for the wire
-    label: str  # short, human readable ("walk 0.0-1.2s > jump 3.1-4.0s", "w=[1.0 0.3]")
-    motion_id: str = ""  # retrieve: the library entry shown
-    start_time: float = 0.0  # retrieve with windows: the part of the clip shown
-    end_time: float = 0.0
+    `motion` may be given as a function that builds it: Generate's candidates are mostly
+    streamed, not exported, and their `positions` come cheaper than forward kinematics
+    of the built motion (blend.Joiner.positions). Such a candidate names a `layout`, a
+    motion with the same skeleton, frame time and facts, for what the wire needs to know
+    before (or without) the motion being built."""
+
+    def __init__(
+        self,
+        motion: Motion | Callable[[], Motion],
+        label: str,  # short, human readable ("walk 0.0-1.2s > jump 3.1-4.0s", "w=[1.0 0.3]")
+        motion_id: str = "",  # retrieve: the library entry shown
+        start_time: float = 0.0,  # retrieve with windows: the part of the clip shown
+        end_time: float = 0.0,
+        *,
+        # File-space world positions (F', J, 3) of every step-th frame of the motion.
+        positions: Callable[[int], np.ndarray] | None = None,
+        layout: Motion | None = None,
+    ) -> None:
+        if isinstance(motion, Motion):
+            self._motion: Motion | None = motion
+            self._build: Callable[[], Motion] | None = None
+        else:
+            if layout is None:
+                raise ValueError("a candidate built on demand needs its layout")
+            self._motion, self._build = None, motion
+        self.layout: Motion = layout if layout is not None else motion  # type: ignore[assignment]
+        self.label = label
+        self.motion_id = motion_id
+        self.start_time = start_time
+        self.end_time = end_time
+        self.positions = positions
+
+    @property
+    def motion(self) -> Motion:
+        """The motion, in file units (the service converts to metres, Y-up for the wire)."""
+        if self._motion is None:
+            assert self._build is not None
+            self._motion = self._build()
+        return self._motion
+
+    @property
+    def frame_time(self) -> float:
+        return float(self.layout.frame_time)
 
 
 class EngineSession(ABC):

@@ -16,6 +16,7 @@ A's root is, facing A's root heading, on the first blended frame.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ import numpy as np
 
 from .. import rotations as rot
 from .. import skeleton
+from ..kinematics import positions_from_channels
 from ..motion import Motion
 from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
 
@@ -38,6 +40,9 @@ __all__ = [
 ]
 
 BLENDS = ("slerp", "euler_lerp")
+#: Forward-kinematics positions kept per Joiner (float32): a large archive's clips are
+#: read again and again by the candidates of its sessions.
+CLIP_POSITIONS_BYTES = 256 << 20
 ALIGNMENTS = ("point_cloud", "root")
 
 
@@ -84,8 +89,9 @@ class FloorTransform:
         )
 
     def points(self, p: np.ndarray) -> np.ndarray:
-        c, s = np.cos(self.theta), np.sin(self.theta)
-        out = np.array(p, dtype=np.float64, copy=True)
+        """Float32 points stay float32 (the stream's positions), all else is float64."""
+        c, s = float(np.cos(self.theta)), float(np.sin(self.theta))
+        out = np.array(p, dtype=np.float32 if p.dtype == np.float32 else np.float64, copy=True)
         x, z = p[..., 0], p[..., 2]
         out[..., 0] = c * x + s * z + self.tx
         out[..., 2] = -s * x + c * z + self.tz
@@ -113,6 +119,19 @@ class _Block:
     root_q: np.ndarray  # (F, 4)
     root_p: np.ndarray  # (F, 3)
     step: FloorTransform  # places the entered clip in the leaving clip's coordinates
+    positions: np.ndarray | None = None  # (F, J, 3) float32 file space, once asked for
+
+
+@dataclass(frozen=True)
+class _Part:
+    """A stretch of a gene's motion under its floor placement: frames start..stop of a
+    clip, or a blend."""
+
+    place: FloorTransform
+    clip: int = -1
+    start: int = 0
+    stop: int = 0
+    block: _Block | None = None
 
 
 @dataclass
@@ -175,6 +194,12 @@ class Joiner:
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
         self._blocks: dict[tuple[int, int], _Block] = {}
         self._clouds: dict[int, np.ndarray] = {}
+        self._clip_pos: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._clip_pos_bytes = 0
+        # What every built motion shares: skeleton, frame time, facts (one frame).
+        self.layout = self.template.with_values(
+            self.template.values[:1], name="layout", meta=skeleton.facts_meta(self.template)
+        )
 
     # ---------------------------------------------------------- transitions
 
@@ -259,14 +284,16 @@ class Joiner:
 
     # ---------------------------------------------------------------- genes
 
-    def build(self, gene: Sequence[int], name: str = "generated") -> Joined:
-        """The motion of a gene: each sub-motion in turn, blended into the next where it
-        is a transition (a continuation in the same clip needs no blend)."""
+    def _parts(
+        self, gene: Sequence[int]
+    ) -> tuple[list[_Part], list[tuple[int, int]], list[tuple[int, int]]]:
+        """A gene's motion as its parts in order, each under its floor placement: each
+        sub-motion in turn, blended into the next where it is a transition (a
+        continuation in the same clip needs no blend); then the output frame ranges of the
+        blends (seams) and of each gene element (pieces)."""
         t = self._table
         f = self.blend_frames
-        values: list[np.ndarray] = []
-        root_q: list[np.ndarray] = []
-        root_p: list[np.ndarray] = []
+        parts: list[_Part] = []
         seams: list[tuple[int, int]] = []
         pieces: list[tuple[int, int]] = []
         first = int(gene[0])
@@ -283,18 +310,13 @@ class Joiner:
             piece_start = length
             if pending is not None:
                 # The blend lies in the previous clip's coordinates, under `place`.
-                values.append(pending.values)
-                root_q.append(place.quats(pending.root_q))
-                root_p.append(place.points(pending.root_p))
+                parts.append(_Part(place, block=pending))
                 seams.append((length, length + f))
                 length += f
                 place = place.then(pending.step)
                 start += f
                 pending = None
-            m = self.clips[c]
-            values.append(m.values[start:stop])
-            root_q.append(place.quats(self._root_q[c][start:stop]))
-            root_p.append(place.points(self._root_p[c][start:stop]))
+            parts.append(_Part(place, clip=c, start=start, stop=stop))
             length += stop - start
             pieces.append((piece_start, length))
             if pos + 1 < len(gene):
@@ -303,6 +325,22 @@ class Joiner:
                     raise ValueError(f"sub-motion {nxt} may not follow {s}")
                 if not t.is_continuation(s, nxt):
                     pending = self.block(s, nxt)
+        return parts, seams, pieces
+
+    def build(self, gene: Sequence[int], name: str = "generated") -> Joined:
+        """The motion of a gene (its seams and pieces beside it)."""
+        parts, seams, pieces = self._parts(gene)
+        values, root_q, root_p = [], [], []
+        for part in parts:
+            if part.block is not None:
+                values.append(part.block.values)
+                q, p = part.block.root_q, part.block.root_p
+            else:
+                values.append(self.clips[part.clip].values[part.start : part.stop])
+                q = self._root_q[part.clip][part.start : part.stop]
+                p = self._root_p[part.clip][part.start : part.stop]
+            root_q.append(part.place.quats(q))
+            root_p.append(part.place.points(p))
         out = np.concatenate(values)
         q = np.concatenate(root_q)
         p = np.concatenate(root_p)
@@ -312,8 +350,52 @@ class Joiner:
         # Blends and the root are written within +-180 degrees, the clips as captured:
         # unwrapping keeps every channel continuous (the same rotations).
         out[:, self.rot_cols] = rot.unwrap_degrees(out[:, self.rot_cols], axis=0)
-        motion = self.template.with_values(out, name=name, meta=skeleton.facts_meta(self.template))
+        motion = self.template.with_values(out, name=name, meta=self.layout.meta)
         return Joined(motion, seams, pieces)
+
+    def positions(self, gene: Sequence[int], step: int = 1) -> np.ndarray:
+        """(F', J, 3) file-space world positions of every step-th frame of the gene's
+        motion, without building it: a turn about the vertical axis and a floor shift of
+        the root move the whole pose rigidly, so each piece is its clip's own positions
+        (forward kinematics once per clip) under its placement, and each blend its
+        block's. Equal to forward kinematics of `build(gene).motion` up to rounding
+        (float32 rotations, as ops.wire_positions)."""
+        parts, _, _ = self._parts(gene)
+        out = []
+        at = 0  # output frame index of the part's first frame
+        for part in parts:
+            if part.block is not None:
+                source = self._block_positions(part.block)
+            else:
+                source = self._clip_positions(part.clip)[part.start : part.stop]
+            out.append(part.place.points(source[(-at) % step :: step]))
+            at += len(source)
+        return np.concatenate(out)
+
+    def _clip_positions(self, c: int) -> np.ndarray:
+        found = self._clip_pos.get(c)
+        if found is not None:
+            self._clip_pos.move_to_end(c)
+            return found
+        found = self._fk(self.clips[c].values)
+        self._clip_pos[c] = found
+        self._clip_pos_bytes += found.nbytes
+        # Bounded: a large archive's clips would not all fit (the oldest go first).
+        while self._clip_pos_bytes > CLIP_POSITIONS_BYTES and len(self._clip_pos) > 1:
+            _, old = self._clip_pos.popitem(last=False)
+            self._clip_pos_bytes -= old.nbytes
+        return found
+
+    def _block_positions(self, block: _Block) -> np.ndarray:
+        if block.positions is None:
+            block.positions = self._fk(block.values)
+        return block.positions
+
+    def _fk(self, values: np.ndarray) -> np.ndarray:
+        m = self.template
+        return positions_from_channels(
+            m.parents, m.offsets, m.channels, values, rotation_dtype=np.float32
+        ).astype(np.float32)
 
     def splice(self, ca: int, i: int, cb: int, j: int, context: int) -> Motion:
         """`context` frames of clip ca before frame i, the blend, then `context` frames

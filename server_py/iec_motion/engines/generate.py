@@ -37,12 +37,14 @@ Options (all optional; docs/generate.md explains the defaults):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+from ..motion import Motion
 from .base import Candidate, ScoredSession, register
 from .blend import ALIGNMENTS, BLENDS, Joiner
 from .transitions import (
@@ -419,6 +421,10 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     return rows, scaled
 
 
+def _built(joiner: Joiner, gene: tuple[int, ...], name: str) -> Motion:
+    return joiner.build(gene, name=name).motion
+
+
 @register
 class GenerateSession(ScoredSession):
     """Sequences of sub-motions of library clips, rated 1..5."""
@@ -461,11 +467,18 @@ class GenerateSession(ScoredSession):
         return " > ".join(self.table.label(s) for s in gene)
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
-        out = []
-        for i, gene in enumerate(genes):
-            joined = self.joiner.build(gene, name=f"generated_{i}")
-            out.append(Candidate(motion=joined.motion, label=self.label(gene)))
-        return out
+        # Built on demand (an export): the stream takes the positions straight from the
+        # clips' (blend.Joiner.positions), a fraction of building and posing the motion.
+        joiner = self.joiner
+        return [
+            Candidate(
+                functools.partial(_built, joiner, tuple(gene), f"generated_{i}"),
+                self.label(gene),
+                positions=functools.partial(joiner.positions, tuple(gene)),
+                layout=joiner.layout,
+            )
+            for i, gene in enumerate(genes)
+        ]
 
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
         """The LMA features of a gene's sub-motions, averaged by their durations (the

@@ -78,6 +78,10 @@ WIRE_STEPS_KEPT = 3
 # Skeletons (names, parents, End Sites, rest offsets in wire space) by their layout: the
 # library has a handful, and every candidate of a session shares one.
 _SKELETONS: dict[tuple[Any, ...], pb.Skeleton] = {}
+# The same for candidates that give their positions without a motion (Generate's).
+_CANDIDATE_WIRES: weakref.WeakKeyDictionary[Candidate, dict[int, WireMotion]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def frame_step(frame_time: float, max_frame_rate: float) -> int:
@@ -103,6 +107,33 @@ def wire_motion(motion: Motion, step: int = 1) -> WireMotion:
         steps[step] = wire
         # Every distinct max_frame_rate a client asks for is another frame step: keep
         # the latest few per motion, not one copy per rate ever asked (memory bound).
+        while len(steps) > WIRE_STEPS_KEPT:
+            steps.pop(next(iter(steps)))
+    return wire
+
+
+def candidate_wire(candidate: Candidate, step: int = 1) -> WireMotion:
+    """A candidate's wire form: from the positions it gives (kept with it, for the
+    generations it is shown again), else from its motion."""
+    if candidate.positions is None:
+        return wire_motion(candidate.motion, step)
+    with _WIRE_LOCK:
+        cached = _CANDIDATE_WIRES.get(candidate, {}).get(step)
+    if cached is not None:
+        return cached
+    layout = candidate.layout
+    positions = ops.to_wire(layout, candidate.positions(step)).astype(np.float32)
+    wire = WireMotion(
+        skeleton=skeleton(layout),
+        frame_time=float(layout.frame_time) * step,
+        num_frames=int(positions.shape[0]),
+        num_joints=int(positions.shape[1]),
+        positions=_le32(positions),
+        frame_step=step,
+    )
+    with _WIRE_LOCK:
+        steps = _CANDIDATE_WIRES.setdefault(candidate, {})
+        steps[step] = wire
         while len(steps) > WIRE_STEPS_KEPT:
             steps.pop(next(iter(steps)))
     return wire

@@ -141,9 +141,7 @@ class Loaded:
         found = self.wire.get(key)
         if found is None:
             found = [
-                convert.wire_motion(
-                    c.motion, convert.frame_step(c.motion.frame_time, max_frame_rate)
-                )
+                convert.candidate_wire(c, convert.frame_step(c.frame_time, max_frame_rate))
                 for c in self.build(gen_id)
             ]
             self.wire[key] = found
