@@ -179,6 +179,23 @@ def test_candidates_keep_bone_lengths_and_export_as_bvh(library: Library, clip: 
         assert np.array_equal(m.values[:, root], original.values[:, root])
 
 
+@pytest.mark.parametrize("representation", REPRESENTATIONS)
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_streamed_positions_match_the_built_candidate(
+    library: Library, representation: str, step: int
+) -> None:
+    """A stream takes every step-th frame's positions without building the whole motion:
+    the same poses as forward kinematics of the built candidate (spins included)."""
+    for clip in (WALK, SPIN):
+        s = session(library, motion_id=clip, seed=5, representation=representation)
+        for cand in s.candidates(0):
+            assert cand.positions is not None
+            want = cand.motion.positions()[::step]
+            got = cand.positions(step)
+            assert got.shape == want.shape
+            assert np.abs(got - want).max() < 1e-4 * np.ptp(want[..., 1])
+
+
 def test_root_translation_is_edited_only_when_asked(library: Library) -> None:
     kept = session(library)
     edited = session(library, edit_root_translation=True)

@@ -30,6 +30,7 @@ never change: offsets are untouched and no other position channel is edited.
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -38,6 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import rotations as rot
+from ..kinematics import positions_from_channels
 from ..motion import Motion
 from . import wavelets as wv
 from .base import Candidate, ScoredSession, register
@@ -293,9 +295,13 @@ def build_signal(
     return signal, layout
 
 
-def signal_to_values(motion: Motion, layout: EditLayout, signal: np.ndarray) -> np.ndarray:
-    """Channel values (F, C) from a (filtered) signal: the inverse of build_signal."""
-    values = motion.values.copy()
+def signal_to_values(
+    motion: Motion, layout: EditLayout, signal: np.ndarray, step: int = 1
+) -> np.ndarray:
+    """Channel values (F, C) from a (filtered) signal: the inverse of build_signal; of
+    every step-th frame only when step > 1 (what a stream at a lower rate shows)."""
+    values = motion.values[::step].copy()
+    signal = signal[::step]
     for block in layout.blocks:
         n = len(block.value_cols)
         comp = [
@@ -525,18 +531,33 @@ class EditSession(ScoredSession):
 
     # ------------------------------------------------------------ candidates
 
-    def apply(self, weights: Sequence[float]) -> Motion:
-        """The motion with its bands weighted (eq. 5.4, 5.5); weights a_1 (finest) first."""
+    def _weights(self, weights: Sequence[float]) -> np.ndarray:
         a = np.asarray(weights, dtype=np.float64).reshape(-1)
         if a.shape != (self.band_count,):
             raise EditOptionError(f"expected {self.band_count} band weights, got {a.shape[0]}")
         if not np.all(np.isfinite(a)):
             raise EditOptionError("band weights must be finite")
+        return a
+
+    def apply(self, weights: Sequence[float]) -> Motion:
+        """The motion with its bands weighted (eq. 5.4, 5.5); weights a_1 (finest) first."""
+        a = self._weights(weights)
         signal = self.decomposition.reconstruct(a)
         values = signal_to_values(self.motion, self.prepared.layout, signal)
         label = format_weights(a)
         return self.motion.with_values(
             values, name=f"{self.motion.name} {label}", meta={**self.motion.meta, "edit": label}
+        )
+
+    def positions(self, weights: Sequence[float], step: int = 1) -> np.ndarray:
+        """File-space world positions of every step-th frame of `apply(weights)`: the
+        bands are filtered at the full rate, the channels and their forward kinematics
+        only for the frames shown (float32 rotations, as ops.wire_positions)."""
+        signal = self.decomposition.reconstruct(self._weights(weights))
+        values = signal_to_values(self.motion, self.prepared.layout, signal, step)
+        m = self.motion
+        return positions_from_channels(
+            m.parents, m.offsets, m.channels, values, rotation_dtype=np.float32
         )
 
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
@@ -551,13 +572,16 @@ class EditSession(ScoredSession):
         return np.asarray(genes, dtype=np.float64).reshape(len(genes), -1) * rms
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
+        # Built on demand (an export): the stream needs only the frames it sends.
         return [
             Candidate(
-                motion=self.apply(g),
-                label=format_weights(g),
-                motion_id=self.options["motion_id"],
-                start_time=0.0,
-                end_time=self.motion.duration,
+                functools.partial(self.apply, g),
+                format_weights(g),
+                self.options["motion_id"],
+                0.0,
+                self.motion.duration,
+                positions=functools.partial(self.positions, g),
+                layout=self.motion,
             )
             for g in genes
         ]

@@ -188,7 +188,8 @@ class Loaded:
         wires: list[convert.WireMotion | LibraryWire | SpooledWire] = []
         for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
             entry = library.get(cand.motion_id) if cand.motion_id in library else None
-            if entry is not None and entry.motion is cand.motion:
+            # (A candidate built on demand is never the library's: no build to ask.)
+            if entry is not None and cand.positions is None and entry.motion is cand.motion:
                 wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
             else:
                 wires.append(spool(wire))
