@@ -1,6 +1,6 @@
 """The engine hosts, seen from the server: which host holds a session, and calls to it.
 
-Each host is a one-process WorkerPool (workers.py) running engine_host.py: calls to one
+Each host is one worker process (host_process.py) running engine_host.py: calls to one
 host run one at a time, in order; different hosts run in parallel on different cores.
 A session always goes to the same host (its id's hash), so its engine stays warm there.
 A host's queue is bounded (a full one answers RESOURCE_EXHAUSTED "busy"), its memory is
@@ -23,8 +23,9 @@ from typing import Any
 from ..library import Library
 from . import engine_host, wire_spool
 from .engine_host import Shown
+from .host_process import HostProcess
 from .wire_spool import SpooledWire
-from .workers import GiB, WorkerPool
+from .workers import GiB
 
 #: Each call's time limit. A generation takes milliseconds; restoring a long session or
 #: building an uncached engine index takes seconds; past this the host is replaced.
@@ -57,8 +58,7 @@ class EngineHosts:
         self.spool_prefix = wire_spool.prefix_for_this_server()
         wire_spool.sweep()
         self._pools = [
-            WorkerPool(
-                workers=1,
+            HostProcess(
                 queue=QUEUE,
                 memory_bytes=memory_bytes,
                 timeout_s=CALL_TIMEOUT_S,

@@ -38,7 +38,7 @@ class BusyError(Exception):
     """The pool is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
 
 
-def _init_worker(
+def init_worker(
     memory_bytes: int, nice: int, setup: Callable[..., None] | None, setup_args: tuple[Any, ...]
 ) -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -75,7 +75,7 @@ def die_with_parent() -> None:
         pass
 
 
-def _warm() -> int:
+def warm_worker() -> int:
     from .. import bvh  # noqa: F401 - imports numpy, pandas: the slow part of a start
 
     return os.getpid()
@@ -111,7 +111,7 @@ class WorkerPool:
         return ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
+            initializer=init_worker,
             initargs=(self.memory_bytes, self.nice, self.setup, self.setup_args),
         )
 
@@ -119,7 +119,7 @@ class WorkerPool:
         loop = asyncio.get_running_loop()
         try:
             await asyncio.gather(
-                *(loop.run_in_executor(self._pool, _warm) for _ in range(self.workers))
+                *(loop.run_in_executor(self._pool, warm_worker) for _ in range(self.workers))
             )
         except Exception:  # noqa: BLE001 - only a head start; a job spawns its worker
             log.warning("warming the worker pool failed", exc_info=True)

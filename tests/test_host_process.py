@@ -1,0 +1,112 @@
+"""The engine hosts' worker process: real processes, called from a real event loop."""
+
+from __future__ import annotations
+
+import asyncio
+import operator
+import os
+import time
+
+import pytest
+
+from iec_motion.service.host_process import HostProcess, RemoteTraceback
+from iec_motion.service.workers import BusyError
+
+
+def run(coro):  # type: ignore[no-untyped-def]
+    return asyncio.run(coro)
+
+
+def test_calls_run_in_one_worker_and_errors_come_back_with_its_traceback() -> None:
+    async def go() -> None:
+        host = HostProcess()
+        try:
+            pid = await host.run(os.getpid)
+            assert pid != os.getpid() and pid == host.pid
+            assert await host.run(os.getpid) == pid
+            assert await host.run(operator.add, 2, 3) == 5
+            with pytest.raises(ZeroDivisionError) as raised:
+                await host.run(operator.truediv, 1, 0)
+            assert isinstance(raised.value.__cause__, RemoteTraceback)
+            assert "ZeroDivisionError" in str(raised.value.__cause__)
+            assert await host.run(os.getpid) == pid  # an error does not cost the worker
+        finally:
+            host.close()
+
+    run(go())
+
+
+def test_a_call_past_its_limit_replaces_the_worker() -> None:
+    async def go() -> None:
+        host = HostProcess()
+        try:
+            pid = await host.run(os.getpid)
+            started = time.monotonic()
+            with pytest.raises(BusyError, match="longer than 0.5 s"):
+                await host.run(time.sleep, 30, timeout_s=0.5)
+            assert time.monotonic() - started < 5
+            assert host.epoch == 1
+            assert await host.run(os.getpid) not in (pid, None)
+        finally:
+            host.close()
+
+    run(go())
+
+
+def test_a_worker_that_dies_is_replaced() -> None:
+    async def go() -> None:
+        host = HostProcess()
+        try:
+            pid = await host.run(os.getpid)
+            with pytest.raises(MemoryError):
+                await host.run(os._exit, 3)  # dies with the call in flight
+            again = await host.run(os.getpid)
+            assert again != pid
+            os.kill(again, 9)  # dies while idle: the next call goes to a new one
+            await asyncio.sleep(0.2)
+            assert await host.run(os.getpid) not in (pid, again)
+        finally:
+            host.close()
+
+    run(go())
+
+
+def test_a_full_queue_refuses_at_once() -> None:
+    async def go() -> None:
+        host = HostProcess(queue=1, busy_message="busy, retry")
+        try:
+            await host.run(os.getpid)
+            first = asyncio.ensure_future(host.run(time.sleep, 0.5))
+            second = asyncio.ensure_future(host.run(time.sleep, 0.1))
+            await asyncio.sleep(0.05)
+            started = time.monotonic()
+            with pytest.raises(BusyError, match="busy, retry"):
+                await host.run(os.getpid)
+            assert time.monotonic() - started < 0.1
+            await asyncio.gather(first, second)
+        finally:
+            host.close()
+
+    run(go())
+
+
+def test_the_event_loop_runs_while_the_worker_works() -> None:
+    """No thread of ours stands between the loop and the worker: a long call leaves the
+    loop free (the point of this module), measured as the lag of a 10 ms ticker."""
+
+    async def go() -> float:
+        host = HostProcess()
+        try:
+            await host.run(os.getpid)
+            job = asyncio.ensure_future(host.run(time.sleep, 1.0))
+            worst = 0.0
+            while not job.done():
+                t = time.monotonic()
+                await asyncio.sleep(0.01)
+                worst = max(worst, time.monotonic() - t - 0.01)
+            await job
+            return worst
+        finally:
+            host.close()
+
+    assert run(go()) < 0.05
