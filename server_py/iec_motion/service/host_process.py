@@ -211,7 +211,7 @@ class HostProcess:
             finally:
                 self._pending.pop(call_id, None)
             if ok:
-                return value  # type: ignore[no-any-return]
+                return value
             # The job's own error, raised again here: its traceback then ends on a
             # `raise` (errors.py reads that as a deliberate refusal); the worker's
             # traceback stays in __cause__ for the log.
@@ -220,9 +220,10 @@ class HostProcess:
     def close(self) -> None:
         if self._reading is not None:
             self._reading.cancel()
-        if self._proc is not None:
-            self._proc, proc = None, self._proc
-            if self._writer is not None:
-                self._writer.close()
+        proc, writer = self._proc, self._writer
+        self._proc = self._writer = None
+        if writer is not None:
+            writer.close()
+        if proc is not None:
             proc.kill()
             proc.join(timeout=1.0)
