@@ -63,9 +63,9 @@ def spaces(data: labelled.LabelledSet) -> dict[str, np.ndarray]:
         "lma": retrieve.Normaliser(lma, "log-zscore")(lma),
         "motion-z": descriptors.Scaler(rich, descriptors.DIM_POSITIVE, whiten=False)(rich),
         "motion-whiten": descriptors.Scaler(rich, descriptors.DIM_POSITIVE)(rich),
-        "motion": descriptors.Scaler(
-            rich, descriptors.DIM_POSITIVE, blocks=descriptors.DIM_BLOCK
-        )(rich),
+        "motion": descriptors.Scaler(rich, descriptors.DIM_POSITIVE, blocks=descriptors.DIM_BLOCK)(
+            rich
+        ),
     }
 
 
@@ -90,9 +90,7 @@ def variant_recall(vectors: np.ndarray, data: labelled.LabelledSet, metric: str)
     return hits / max(total, 1)
 
 
-def per_walker(
-    vec: np.ndarray, data: labelled.LabelledSet, metric: str
-) -> dict[int, float]:
+def per_walker(vec: np.ndarray, data: labelled.LabelledSet, metric: str) -> dict[int, float]:
     """Style precision within each base walk's takes (styles-one-walker), averaged."""
     var = np.asarray(data.variant)
     out: dict[int, list[float]] = {1: [], 5: []}
@@ -112,15 +110,11 @@ SETS = ("shared", "one-skeleton", "styles", "styles-one-walker")
 
 
 def build_set(name: str, args: argparse.Namespace) -> labelled.LabelledSet:
-    variants = dict(
-        warps=() if args.no_variants else (0.8, 1.25), mirror=not args.no_variants
-    )
+    variants = dict(warps=() if args.no_variants else (0.8, 1.25), mirror=not args.no_variants)
     if name == "shared":
         return labelled.build(args.mocap, window=args.window, hop=args.hop, **variants)
     if name == "one-skeleton":
-        return labelled.build_one_skeleton(
-            args.mocap, window=args.window, hop=args.hop, **variants
-        )
+        return labelled.build_one_skeleton(args.mocap, window=args.window, hop=args.hop, **variants)
     takes = 6 if name == "styles-one-walker" else 1
     return labelled.build_styles(args.mocap, takes=takes, window=args.window, hop=args.hop)
 
