@@ -11,7 +11,7 @@ import pytest
 from mocap import MOCAP
 
 from iec_motion.library import Library
-from iec_motion.service import engine_host
+from iec_motion.service import convert, engine_host
 from iec_motion.service.engine_host import Host, NotHosted
 
 
@@ -27,7 +27,7 @@ def test_older_sessions_drop_their_candidates_not_their_engines(
     monkeypatch.setattr(engine_host, "KEEP_BUILT", 1)
     options = {"motion_id": "cmu/mb/02_01"}
     host.create("a", "edit", options, {}, 1)
-    first = host.candidates("a", None, 0.0)
+    first = host.candidates("a", None, convert.EVERY_FRAME)
     scores = [1 + i % 5 for i in range(len(first.headers))]
     new_id, state, view, labels, shown = host.rate("a", 0, scores)
     assert view.current == new_id and shown.generation_id == new_id
@@ -35,7 +35,7 @@ def test_older_sessions_drop_their_candidates_not_their_engines(
     host.create("b", "edit", options, {}, 2)
     # "a" is no longer among the most recent: its candidates went, its engine stayed.
     assert not host.sessions["a"].wire and not host.sessions["a"].engine._built
-    again = host.candidates("a", 0, 0.0)
+    again = host.candidates("a", 0, convert.EVERY_FRAME)
     assert [w.positions for w in again.wires] == [w.positions for w in first.wires]
     # Everything that goes back to the server pickles (wire motions' skeletons too).
     assert pickle.loads(pickle.dumps(again)).headers == again.headers
@@ -53,7 +53,7 @@ def test_library_clips_cross_as_references(host: Host) -> None:
     """Retrieve shows library clips unchanged: only references cross to the server,
     which keeps their wire forms itself (library_wires.py); edited motions cross whole."""
     host.create("r", "retrieve", {"results": 4}, {}, 1)
-    shown = host.candidates("r", None, 0.0)
+    shown = host.candidates("r", None, convert.EVERY_FRAME)
     assert shown.wires and all(isinstance(w, engine_host.LibraryWire) for w in shown.wires)
     assert shown.nbytes == 0
     ref = shown.wires[0]
@@ -61,7 +61,7 @@ def test_library_clips_cross_as_references(host: Host) -> None:
     wire = host.stream_motion(ref.motion_id, ref.step)
     assert wire.num_frames == host.library.get(ref.motion_id).motion.num_frames
     host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
-    edited = host.candidates("e", None, 0.0)
+    edited = host.candidates("e", None, convert.EVERY_FRAME)
     assert not any(isinstance(w, engine_host.LibraryWire) for w in edited.wires)
     assert edited.nbytes > 0
 
@@ -73,12 +73,12 @@ def test_large_wire_forms_come_back_through_shared_memory(
 
     monkeypatch.setattr(wire_spool, "PREFIX", str(tmp_path / "spool-"))
     host.create("e", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
-    shown = host.candidates("e", None, 0.0)
+    shown = host.candidates("e", None, convert.EVERY_FRAME)
     spooled = [w for w in shown.wires if isinstance(w, wire_spool.SpooledWire)]
     assert spooled and all(Path(w.path).is_file() for w in spooled)
     back = hosts.unspool(pickle.loads(pickle.dumps(shown)))
     assert not any(Path(w.path).exists() for w in spooled)  # read once, then gone
-    direct = host.sessions["e"].wires(0, 0.0)
+    direct = host.sessions["e"].wires(0, convert.EVERY_FRAME, host.library)
     assert [w.positions for w in back.wires] == [w.positions for w in direct]
 
     # A dead server's leftovers are swept; a live one's fresh files are not.

@@ -12,6 +12,7 @@ import pytest
 from service_harness import Client, Server, pb, status_of
 
 from iec_motion import bvh
+from iec_motion.service import convert
 
 WALKS = ["cmu/mb/02_01", "cmu/mb/unidentified_walk"]
 
@@ -80,8 +81,9 @@ def candidates(chunks: list[pb.MotionChunk]) -> list[tuple[pb.CandidateHeader, n
         parts = frames[i]
         assert [p.first_frame for p in parts] == sorted(p.first_frame for p in parts)
         assert all(p.num_joints == joints for p in parts)
-        data = b"".join(p.positions for p in parts)
-        pos = np.frombuffer(data, dtype="<f4").reshape(-1, joints, 3)
+        if any(p.positions_int16 for p in parts):
+            assert not any(p.positions for p in parts), "one encoding per stream"
+        pos = np.concatenate([convert.frame_positions(p) for p in parts]).reshape(-1, joints, 3)
         assert len(pos) == h.num_frames == sum(p.num_frames for p in parts)
         out.append((h, pos))
     return out
@@ -303,6 +305,52 @@ def test_max_frame_rate_sends_every_kth_frame(client: Client, kind: str) -> None
     # The full rate again afterwards: the same bytes as the first time.
     again = candidates(client.stream(sid, secret))
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(full, again, strict=True))
+    client.sessions.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
+
+
+@pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
+def test_int16_positions_are_half_the_bytes_and_within_half_a_step(
+    client: Client, kind: str
+) -> None:
+    created = create(client, kind)
+    sid, secret = created.session.session_id, created.secret
+    exact_chunks = client.stream(sid, secret)
+    req = pb.StreamGenerationRequest(
+        session_id=sid,
+        secret=secret,
+        max_frame_rate=60,
+        position_encoding=pb.POSITION_ENCODING_INT16,
+    )
+    small_chunks = list(client.sessions.StreamGeneration(req))
+    req.position_encoding = pb.POSITION_ENCODING_FLOAT32
+    exact = candidates(list(client.sessions.StreamGeneration(req)))
+    small = candidates(small_chunks)
+    for (h, p), (hs, ps) in zip(exact, small, strict=True):
+        assert hs.num_frames == h.num_frames and hs.frame_step == h.frame_step
+        frames = [c.frames for c in small_chunks if c.HasField("frames")]
+        scale = max(f.scale for f in frames)
+        assert 0 < scale < 1e-3  # a person's motion: well under a millimetre a step
+        assert np.abs(ps - p).max() <= scale * 0.5 + 1e-6
+        assert np.abs(ps - p).max() > 0  # it is a real quantisation, not float32 again
+    size = lambda chunks: sum(  # noqa: E731
+        len(c.frames.positions) + len(c.frames.positions_int16)
+        for c in chunks
+        if c.HasField("frames")
+    )
+    full = sum(len(c.frames.positions) for c in exact_chunks if c.HasField("frames"))
+    assert size(small_chunks) * 2 <= size(list(client.sessions.StreamGeneration(req))) < full
+    # StreamMotion takes the same choice.
+    motion_id = exact[0][0].motion_id or "cmu/mb/02_01"
+    one = pb.StreamMotionRequest(motion_id=motion_id, position_encoding=pb.POSITION_ENCODING_INT16)
+    chunks = list(client.library.StreamMotion(one))
+    assert all(not c.frames.positions for c in chunks if c.HasField("frames"))
+    assert candidates(chunks)[0][1].shape[0] > 0
+    # An encoding this server does not know is refused, saying which it knows.
+    req.position_encoding = 7  # type: ignore[assignment]
+    with pytest.raises(grpc.RpcError) as err:
+        list(client.sessions.StreamGeneration(req))
+    assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "POSITION_ENCODING_INT16" in err.value.details()
     client.sessions.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
 
 

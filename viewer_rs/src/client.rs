@@ -26,6 +26,13 @@ use crate::pb::session_service_client::SessionServiceClient;
 /// Long motions come in chunks, but a whole BVH export is one message.
 const MAX_MESSAGE: usize = 256 * 1024 * 1024;
 
+/// Frames a second asked of the server. The grid draws each pose interpolated between
+/// the two frames around the playback time (model::Candidate::pose_at), so 60 frames a
+/// second look the same as a 120 fps capture at any refresh rate, for half the bytes and
+/// half the server's work. Positions come as int16 (within 0.08 mm over a 10 m motion):
+/// half the bytes again, far below a pixel.
+const STREAM_FRAME_RATE: f64 = 60.0;
+
 /// Where a stream's chunks go: the shown generation, the pinned best candidate, or the
 /// library preview.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -663,6 +670,8 @@ impl Worker {
             session_id: r.session_id,
             secret: r.secret,
             generation_id,
+            max_frame_rate: STREAM_FRAME_RATE,
+            position_encoding: pb::PositionEncoding::Int16 as i32,
             ..Default::default()
         };
         self.forward(action, target, |mut c| {
@@ -675,6 +684,8 @@ impl Worker {
     async fn preview(&mut self, motion_id: String) -> Result<(), ViewerError> {
         let req = pb::StreamMotionRequest {
             motion_id,
+            max_frame_rate: STREAM_FRAME_RATE,
+            position_encoding: pb::PositionEncoding::Int16 as i32,
             ..Default::default()
         };
         self.forward("Previewing the motion", Target::Preview, |mut c| {

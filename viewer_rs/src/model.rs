@@ -100,21 +100,25 @@ impl Candidate {
             )));
         }
         let floats = c.num_frames as usize * nj * 3;
-        if c.positions.len() != floats * 4 {
-            return Err(StreamError(format!(
-                "frame chunk of {} frames x {} joints has {} bytes, expected {}",
-                c.num_frames,
-                nj,
-                c.positions.len(),
-                floats * 4
-            )));
-        }
         let start = self.positions.len();
-        self.positions.extend(
-            c.positions
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-        );
+        if !c.positions_int16.is_empty() {
+            decode_int16(c, floats, &mut self.positions)?;
+        } else {
+            if c.positions.len() != floats * 4 {
+                return Err(StreamError(format!(
+                    "frame chunk of {} frames x {} joints has {} bytes, expected {}",
+                    c.num_frames,
+                    nj,
+                    c.positions.len(),
+                    floats * 4
+                )));
+            }
+            self.positions.extend(
+                c.positions
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            );
+        }
         for p in self.positions[start..].chunks_exact(3) {
             self.floor_y = self.floor_y.min(p[1]);
         }
@@ -176,6 +180,28 @@ pub struct Generation {
     pub candidate_count: u32,
     pub candidates: Vec<Option<Candidate>>,
     pub complete: bool,
+}
+
+/// Appends a chunk's int16 positions as metres (`origin + value * scale`, the proto's
+/// PositionEncoding.INT16).
+fn decode_int16(c: &pb::FrameChunk, floats: usize, out: &mut Vec<f32>) -> Result<(), StreamError> {
+    let scale_ok = c.scale.is_finite() && c.scale > 0.0;
+    if c.positions_int16.len() != floats * 2 || c.origin.len() != 3 || !scale_ok {
+        return Err(StreamError(format!(
+            "int16 frame chunk of {} frames x {} joints has {} bytes, origin of {} values and \
+             scale {}; expected {} bytes, 3 values and a positive scale",
+            c.num_frames,
+            c.num_joints,
+            c.positions_int16.len(),
+            c.origin.len(),
+            c.scale,
+            floats * 2
+        )));
+    }
+    out.extend(c.positions_int16.chunks_exact(2).enumerate().map(|(i, b)| {
+        (c.origin[i % 3] + f64::from(i16::from_le_bytes([b[0], b[1]])) * c.scale) as f32
+    }));
+    Ok(())
 }
 
 impl Generation {
@@ -282,7 +308,41 @@ mod tests {
                 num_frames: vals.len() as u32 / (nj * 3),
                 num_joints: nj,
                 positions: vals.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                ..Default::default()
             })),
+        }
+    }
+
+    #[test]
+    fn int16_chunks_decode_to_metres_and_bad_ones_are_refused() {
+        let mut g = Generation::new(3);
+        g.apply(&header(1, 2)).unwrap();
+        let values: [i16; 6] = [0, 32767, -32767, 100, -100, 1];
+        let chunk = |bytes: Vec<u8>, origin: Vec<f64>| pb::MotionChunk {
+            candidate_index: 0,
+            candidate_count: 2,
+            generation_id: 3,
+            part: Some(pb::motion_chunk::Part::Frames(pb::FrameChunk {
+                first_frame: 0,
+                num_frames: 2,
+                num_joints: 1,
+                positions_int16: bytes,
+                origin,
+                scale: 0.001,
+                ..Default::default()
+            })),
+        };
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert!(
+            g.apply(&chunk(bytes[..10].to_vec(), vec![1.0, 2.0, 3.0]))
+                .is_err()
+        );
+        assert!(g.apply(&chunk(bytes.clone(), vec![1.0, 2.0])).is_err());
+        g.apply(&chunk(bytes, vec![1.0, 2.0, 3.0])).unwrap();
+        let c = g.candidates[0].as_ref().unwrap();
+        let want = [1.0, 2.0 + 32.767, 3.0 - 32.767, 1.1, 1.9, 3.001];
+        for (got, want) in c.positions.iter().zip(want) {
+            assert!((f64::from(*got) - want).abs() < 1e-5, "{got} vs {want}");
         }
     }
 

@@ -14,6 +14,11 @@ class Engine(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     ENGINE_EDIT: _ClassVar[Engine]
     ENGINE_RETRIEVE: _ClassVar[Engine]
 
+class PositionEncoding(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    POSITION_ENCODING_FLOAT32: _ClassVar[PositionEncoding]
+    POSITION_ENCODING_INT16: _ClassVar[PositionEncoding]
+
 class Level(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     LEVEL_NORMAL: _ClassVar[Level]
@@ -23,6 +28,8 @@ ENGINE_UNSPECIFIED: Engine
 ENGINE_GENERATE: Engine
 ENGINE_EDIT: Engine
 ENGINE_RETRIEVE: Engine
+POSITION_ENCODING_FLOAT32: PositionEncoding
+POSITION_ENCODING_INT16: PositionEncoding
 LEVEL_NORMAL: Level
 LEVEL_BAD: Level
 LEVEL_GOOD: Level
@@ -128,14 +135,16 @@ class GetMotionRequest(_message.Message):
     def __init__(self, motion_id: _Optional[str] = ...) -> None: ...
 
 class StreamMotionRequest(_message.Message):
-    __slots__ = ("motion_id", "max_frames_per_chunk", "max_frame_rate")
+    __slots__ = ("motion_id", "max_frames_per_chunk", "max_frame_rate", "position_encoding")
     MOTION_ID_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAMES_PER_CHUNK_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
+    POSITION_ENCODING_FIELD_NUMBER: _ClassVar[int]
     motion_id: str
     max_frames_per_chunk: int
     max_frame_rate: float
-    def __init__(self, motion_id: _Optional[str] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ...) -> None: ...
+    position_encoding: PositionEncoding
+    def __init__(self, motion_id: _Optional[str] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ..., position_encoding: _Optional[_Union[PositionEncoding, str]] = ...) -> None: ...
 
 class UploadMotionRequest(_message.Message):
     __slots__ = ("name", "bvh")
@@ -369,18 +378,20 @@ class SessionState(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., engine: _Optional[_Union[Engine, str]] = ..., seed: _Optional[int] = ..., ga: _Optional[_Union[GaOptions, _Mapping]] = ..., generate: _Optional[_Union[GenerateOptions, _Mapping]] = ..., edit: _Optional[_Union[EditOptions, _Mapping]] = ..., retrieve: _Optional[_Union[RetrieveOptions, _Mapping]] = ..., current_generation_id: _Optional[int] = ..., generations: _Optional[_Iterable[_Union[GenerationInfo, _Mapping]]] = ..., created_at: _Optional[float] = ..., band_count: _Optional[int] = ..., min_score: _Optional[int] = ..., max_score: _Optional[int] = ..., engine_info: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class StreamGenerationRequest(_message.Message):
-    __slots__ = ("session_id", "secret", "generation_id", "max_frames_per_chunk", "max_frame_rate")
+    __slots__ = ("session_id", "secret", "generation_id", "max_frames_per_chunk", "max_frame_rate", "position_encoding")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SECRET_FIELD_NUMBER: _ClassVar[int]
     GENERATION_ID_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAMES_PER_CHUNK_FIELD_NUMBER: _ClassVar[int]
     MAX_FRAME_RATE_FIELD_NUMBER: _ClassVar[int]
+    POSITION_ENCODING_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     secret: str
     generation_id: int
     max_frames_per_chunk: int
     max_frame_rate: float
-    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ...) -> None: ...
+    position_encoding: PositionEncoding
+    def __init__(self, session_id: _Optional[str] = ..., secret: _Optional[str] = ..., generation_id: _Optional[int] = ..., max_frames_per_chunk: _Optional[int] = ..., max_frame_rate: _Optional[float] = ..., position_encoding: _Optional[_Union[PositionEncoding, str]] = ...) -> None: ...
 
 class RateRequest(_message.Message):
     __slots__ = ("session_id", "secret", "generation_id", "scores", "levels", "request_id")
@@ -461,16 +472,22 @@ class CandidateHeader(_message.Message):
     def __init__(self, skeleton: _Optional[_Union[Skeleton, _Mapping]] = ..., frame_time: _Optional[float] = ..., num_frames: _Optional[int] = ..., label: _Optional[str] = ..., motion_id: _Optional[str] = ..., start_time: _Optional[float] = ..., end_time: _Optional[float] = ..., frame_step: _Optional[int] = ...) -> None: ...
 
 class FrameChunk(_message.Message):
-    __slots__ = ("first_frame", "num_frames", "num_joints", "positions")
+    __slots__ = ("first_frame", "num_frames", "num_joints", "positions", "positions_int16", "origin", "scale")
     FIRST_FRAME_FIELD_NUMBER: _ClassVar[int]
     NUM_FRAMES_FIELD_NUMBER: _ClassVar[int]
     NUM_JOINTS_FIELD_NUMBER: _ClassVar[int]
     POSITIONS_FIELD_NUMBER: _ClassVar[int]
+    POSITIONS_INT16_FIELD_NUMBER: _ClassVar[int]
+    ORIGIN_FIELD_NUMBER: _ClassVar[int]
+    SCALE_FIELD_NUMBER: _ClassVar[int]
     first_frame: int
     num_frames: int
     num_joints: int
     positions: bytes
-    def __init__(self, first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., num_joints: _Optional[int] = ..., positions: _Optional[bytes] = ...) -> None: ...
+    positions_int16: bytes
+    origin: _containers.RepeatedScalarFieldContainer[float]
+    scale: float
+    def __init__(self, first_frame: _Optional[int] = ..., num_frames: _Optional[int] = ..., num_joints: _Optional[int] = ..., positions: _Optional[bytes] = ..., positions_int16: _Optional[bytes] = ..., origin: _Optional[_Iterable[float]] = ..., scale: _Optional[float] = ...) -> None: ...
 
 class MotionChunk(_message.Message):
     __slots__ = ("candidate_index", "candidate_count", "generation_id", "header", "frames")

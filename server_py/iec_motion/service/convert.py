@@ -3,6 +3,7 @@ ops.wire_positions (metres, Y-up, float32), everything else is copying fields.""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import weakref
 from collections.abc import Iterator, Mapping, Sequence
@@ -37,16 +38,38 @@ LEVEL_ENUMS = {v: k for k, v in LEVEL_NAMES.items()}
 # ------------------------------------------------------------------ motion data
 
 
+FLOAT32 = pb.POSITION_ENCODING_FLOAT32
+INT16 = pb.POSITION_ENCODING_INT16
+#: Bytes per joint per frame, by position encoding.
+POINT_BYTES: dict[int, int] = {FLOAT32: 12, INT16: 6}
+
+
+@dataclass(frozen=True)
+class StreamForm:
+    """What a stream asks for: at most this many frames a second (0 = every frame), and
+    how positions are written (a PositionEncoding)."""
+
+    max_frame_rate: float = 0.0
+    encoding: int = FLOAT32
+
+
+#: The default form: every frame, exact positions.
+EVERY_FRAME = StreamForm()
+
+
 @dataclass(frozen=True)
 class WireMotion:
-    """A motion as it goes on the wire: skeleton once, then float32 LE position bytes."""
+    """A motion as it goes on the wire: skeleton once, then position bytes."""
 
     skeleton: pb.Skeleton
     frame_time: float
     num_frames: int
     num_joints: int
-    positions: bytes  # float32 LE [frame][joint][xyz]
+    positions: bytes  # [frame][joint][xyz] LE, float32 or (encoding INT16) int16
     frame_step: int = 1  # source frames per streamed frame (max_frame_rate)
+    encoding: int = FLOAT32
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # INT16: metres = origin + v * scale
+    scale: float = 0.0
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         # Engine hosts send these across processes; protobuf messages do not pickle.
@@ -57,7 +80,35 @@ class WireMotion:
             self.num_joints,
             self.positions,
             self.frame_step,
+            self.encoding,
+            self.origin,
+            self.scale,
         )
+
+
+def encoded(wire: WireMotion, encoding: int) -> WireMotion:
+    """The wire form with its positions in `encoding` (from float32)."""
+    if encoding == wire.encoding:
+        return wire
+    if wire.encoding != FLOAT32 or encoding != INT16:
+        raise ValueError(f"cannot re-encode positions from {wire.encoding} to {encoding}")
+    points = np.frombuffer(wire.positions, dtype="<f4").reshape(-1, 3).astype(np.float64)
+    if len(points):
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        origin = (lo + hi) / 2.0
+        # One scale for all axes (the error is the same in every direction); a still
+        # point still gets a usable scale.
+        scale = max(float((hi - lo).max()) / 2.0 / 32767.0, 1e-9)
+    else:
+        origin, scale = np.zeros(3), 1e-9
+    values = np.rint((points - origin) / scale).clip(-32767, 32767).astype("<i2")
+    return dataclasses.replace(
+        wire,
+        positions=values.tobytes(),
+        encoding=INT16,
+        origin=(float(origin[0]), float(origin[1]), float(origin[2])),
+        scale=scale,
+    )
 
 
 def _wire_from(skeleton: bytes, *rest: Any) -> WireMotion:
@@ -185,8 +236,8 @@ def _convert(motion: Motion, step: int) -> WireMotion:
     )
 
 
-def frames_per_chunk(num_joints: int, requested: int) -> int:
-    cap = max(1, CHUNK_BYTES // max(1, num_joints * 12))
+def frames_per_chunk(num_joints: int, requested: int, encoding: int = FLOAT32) -> int:
+    cap = max(1, CHUNK_BYTES // max(1, num_joints * POINT_BYTES[encoding]))
     return cap if requested <= 0 else min(int(requested), cap)
 
 
@@ -207,17 +258,26 @@ def motion_chunks(
     yield pb.MotionChunk(
         header=header, candidate_index=index, candidate_count=count, generation_id=generation_id
     )
-    step = frames_per_chunk(wire.num_joints, max_frames)
-    frame_bytes = wire.num_joints * 12
+    step = frames_per_chunk(wire.num_joints, max_frames, wire.encoding)
+    frame_bytes = wire.num_joints * POINT_BYTES[wire.encoding]
     for first in range(0, wire.num_frames, step):
         n = min(step, wire.num_frames - first)
-        yield pb.MotionChunk(
-            frames=pb.FrameChunk(
+        part = wire.positions[first * frame_bytes : (first + n) * frame_bytes]
+        if wire.encoding == INT16:
+            frames = pb.FrameChunk(
                 first_frame=first,
                 num_frames=n,
                 num_joints=wire.num_joints,
-                positions=wire.positions[first * frame_bytes : (first + n) * frame_bytes],
-            ),
+                positions_int16=part,
+                origin=wire.origin,
+                scale=wire.scale,
+            )
+        else:
+            frames = pb.FrameChunk(
+                first_frame=first, num_frames=n, num_joints=wire.num_joints, positions=part
+            )
+        yield pb.MotionChunk(
+            frames=frames,
             candidate_index=index,
             candidate_count=count,
             generation_id=generation_id,
@@ -247,9 +307,19 @@ def positions_from_chunks(chunks: Sequence[pb.MotionChunk]) -> list[np.ndarray]:
     for index in sorted(out):
         parts = sorted(out[index], key=lambda f: f.first_frame)
         joints = len(heads[index].skeleton.joint_names) if index in heads else 0
-        data = b"".join(p.positions for p in parts)
-        arrays.append(np.frombuffer(data, dtype="<f4").reshape(-1, joints, 3))
+        points = [frame_positions(p) for p in parts]
+        flat = np.concatenate(points) if points else np.zeros((0, 3), np.float32)
+        arrays.append(flat.reshape(-1, joints, 3))
     return arrays
+
+
+def frame_positions(chunk: pb.FrameChunk) -> np.ndarray:
+    """Client side: a chunk's positions as (N, 3) float32 metres, either encoding."""
+    if chunk.positions_int16:
+        values = np.frombuffer(chunk.positions_int16, dtype="<i2").reshape(-1, 3)
+        origin = np.asarray(chunk.origin, dtype=np.float64)
+        return (origin + values * chunk.scale).astype(np.float32)
+    return np.frombuffer(chunk.positions, dtype="<f4").reshape(-1, 3)
 
 
 # ------------------------------------------------------------------ library

@@ -96,16 +96,17 @@ class LibraryWire:
     motion_id: str
     content_hash: str
     step: int
+    encoding: int = convert.FLOAT32
 
 
 @dataclass(frozen=True)
 class Shown:
     """A generation ready to stream: serialized candidate headers (protobuf messages do
-    not pickle) and wire-ready motions (or references to library ones), at one max frame
-    rate."""
+    not pickle) and wire-ready motions (or references to library ones), in one stream
+    form (max frame rate and position encoding)."""
 
     generation_id: int
-    max_frame_rate: float
+    form: convert.StreamForm
     headers: list[bytes]
     wires: list[convert.WireMotion | LibraryWire | SpooledWire]
 
@@ -124,26 +125,35 @@ class Loaded:
     """A hosted engine session and its wire-ready candidates."""
 
     engine: EngineSession
-    # Wire-ready candidates by (generation, max frame rate): what a viewer streams.
-    wire: OrderedDict[tuple[int, float], list[convert.WireMotion]] = field(
-        default_factory=OrderedDict
+    # Wire-ready candidates by (generation, stream form): what a viewer streams.
+    wire: OrderedDict[tuple[int, convert.StreamForm], list[convert.WireMotion | LibraryWire]] = (
+        field(default_factory=OrderedDict)
     )
-    # The max_frame_rate of the session's last stream: Rate and Branch convert the next
-    # generation at it, so the stream that follows finds it ready.
-    stream_rate: float = 0.0
+    # The form of the session's last stream: Rate and Branch convert the next generation
+    # in it, so the stream that follows finds it ready.
+    stream_form: convert.StreamForm = convert.EVERY_FRAME
 
     def build(self, gen_id: int) -> list[Candidate]:
         return self.engine.candidates(gen_id)
 
-    def wires(self, gen_id: int, max_frame_rate: float) -> list[convert.WireMotion]:
-        """The frame step is each candidate's own (retrieve mixes 120 and 30 fps clips)."""
-        key = (gen_id, float(max_frame_rate))
+    def wires(
+        self, gen_id: int, form: convert.StreamForm, library: Library
+    ) -> list[convert.WireMotion | LibraryWire]:
+        """Each candidate's wire form in `form`, or a reference where it is a library
+        clip shown unchanged (the server keeps those: library_wires.py). The frame step
+        is each candidate's own (retrieve mixes 120 and 30 fps clips)."""
+        key = (gen_id, form)
         found = self.wire.get(key)
         if found is None:
-            found = [
-                convert.candidate_wire(c, convert.frame_step(c.frame_time, max_frame_rate))
-                for c in self.build(gen_id)
-            ]
+            found = []
+            for c in self.build(gen_id):
+                step = convert.frame_step(c.frame_time, form.max_frame_rate)
+                entry = library.get(c.motion_id) if c.motion_id in library else None
+                # (A candidate built on demand is never the library's: no build to ask.)
+                if entry is not None and c.positions is None and entry.motion is c.motion:
+                    found.append(LibraryWire(entry.id, entry.content_hash, step, form.encoding))
+                else:
+                    found.append(convert.encoded(convert.candidate_wire(c, step), form.encoding))
             self.wire[key] = found
             while len(self.wire) > KEEP_WIRES:
                 self.wire.popitem(last=False)
@@ -182,18 +192,13 @@ class Loaded:
         self.wire.clear()
         self.engine.drop_built()
 
-    def shown(self, gen_id: int, max_frame_rate: float, library: Library) -> Shown:
+    def shown(self, gen_id: int, form: convert.StreamForm, library: Library) -> Shown:
         cands = self.build(gen_id)
         headers = [convert.candidate_header(c).SerializeToString() for c in cands]
-        wires: list[convert.WireMotion | LibraryWire | SpooledWire] = []
-        for cand, wire in zip(cands, self.wires(gen_id, max_frame_rate), strict=True):
-            entry = library.get(cand.motion_id) if cand.motion_id in library else None
-            # (A candidate built on demand is never the library's: no build to ask.)
-            if entry is not None and cand.positions is None and entry.motion is cand.motion:
-                wires.append(LibraryWire(entry.id, entry.content_hash, wire.frame_step))
-            else:
-                wires.append(spool(wire))
-        return Shown(gen_id, max_frame_rate, headers, wires)
+        wires: list[convert.WireMotion | LibraryWire | SpooledWire] = [
+            w if isinstance(w, LibraryWire) else spool(w) for w in self.wires(gen_id, form, library)
+        ]
+        return Shown(gen_id, form, headers, wires)
 
 
 def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]:
@@ -304,17 +309,17 @@ class Host:
             raise
         try:
             state = stored_part(loaded.engine.state(), to_store(new_id))
-            shown = loaded.shown(new_id, loaded.stream_rate, self.library)
+            shown = loaded.shown(new_id, loaded.stream_form, self.library)
             return new_id, state, loaded.view(), loaded.labels(new_id), shown
         except BaseException:
             self.forget(session_id)  # changed but not stored: replay what was
             raise
 
-    def candidates(self, session_id: str, gen_id: int | None, max_frame_rate: float) -> Shown:
+    def candidates(self, session_id: str, gen_id: int | None, form: convert.StreamForm) -> Shown:
         loaded = self._get(session_id)
         gen = loaded.engine.evolution.current if gen_id is None else gen_id
-        loaded.stream_rate = max_frame_rate
-        return loaded.shown(gen, max_frame_rate, self.library)
+        loaded.stream_form = form
+        return loaded.shown(gen, form, self.library)
 
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)

@@ -12,13 +12,13 @@ from __future__ import annotations
 import asyncio
 from collections import OrderedDict
 
-from .convert import WireMotion
+from .convert import FLOAT32, WireMotion, encoded
 from .hosts import EngineHosts
 
 #: Bytes of wire forms kept (the least recently streamed dropped first).
 BUDGET_BYTES = 256 << 20
 
-Key = tuple[str, str, int]  # motion id, content hash, frame step
+Key = tuple[str, str, int, int]  # motion id, content hash, frame step, position encoding
 
 
 class LibraryWires:
@@ -29,9 +29,12 @@ class LibraryWires:
         self._bytes = 0
         self._coming: dict[Key, asyncio.Future[WireMotion]] = {}
 
-    async def get(self, motion_id: str, content_hash: str, step: int, host: int) -> WireMotion:
-        """The wire form, from `host` (which holds that content) if not kept here."""
-        key = (motion_id, content_hash, step)
+    async def get(
+        self, motion_id: str, content_hash: str, step: int, host: int, encoding: int = FLOAT32
+    ) -> WireMotion:
+        """The wire form, from `host` (which holds that content) if not kept here; in
+        another encoding than float32, encoded here from the float32 form (once)."""
+        key = (motion_id, content_hash, step, encoding)
         found = self._kept.get(key)
         if found is not None:
             self._kept.move_to_end(key)
@@ -42,7 +45,11 @@ class LibraryWires:
         future: asyncio.Future[WireMotion] = asyncio.get_running_loop().create_future()
         self._coming[key] = future
         try:
-            wire: WireMotion = await self.hosts.call(host, "stream_motion", motion_id, step)
+            if encoding == FLOAT32:
+                wire: WireMotion = await self.hosts.call(host, "stream_motion", motion_id, step)
+            else:
+                exact = await self.get(motion_id, content_hash, step, host, FLOAT32)
+                wire = encoded(exact, encoding)
         except asyncio.CancelledError:
             future.cancel()
             raise

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..motion import Motion
+from ..proto import iec_motion_pb2 as pb
 
 MiB = 1 << 20
 
@@ -260,3 +261,14 @@ def check_frame_rate(value: float) -> float:
             "10000), or 0 for every frame"
         )
     return float(value)
+
+
+def check_encoding(value: int) -> int:
+    # An enum the client's proto is newer than ours may send: a clear refusal, not a guess.
+    known = {pb.POSITION_ENCODING_FLOAT32: "FLOAT32", pb.POSITION_ENCODING_INT16: "INT16"}
+    if value not in known:
+        raise ValueError(
+            f"position_encoding is {excerpt(value, 24)}; this server writes "
+            + ", ".join(f"{v} (POSITION_ENCODING_{k})" for v, k in known.items())
+        )
+    return int(value)

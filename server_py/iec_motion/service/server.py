@@ -117,6 +117,10 @@ def _max_frame_rate(value: float) -> float:
     return limits.check_frame_rate(value)
 
 
+def _encoding(value: int) -> int:
+    return limits.check_encoding(value)
+
+
 def _motion_id(value: str) -> str:
     limits.check_text("motion_id", value)
     return value
@@ -183,10 +187,11 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     ) -> None:
         entry = self._pinned(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
+        encoding = _encoding(request.position_encoding)
         async with self.gate.slot(self.tokens.caller(context)):
             hosts = self.sessions.hosts
             wire = await self.sessions.library_wires.get(
-                entry.id, entry.content_hash, step, hosts.any()
+                entry.id, entry.content_hash, step, hosts.any(), encoding
             )
             header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
             await self.gate.send(
@@ -491,10 +496,12 @@ class SessionServicer(rpc.SessionServiceServicer):
     ) -> None:
         _check_ref(request.session_id, request.secret)
         gen = request.generation_id if request.HasField("generation_id") else None
-        rate = _max_frame_rate(request.max_frame_rate)
+        form = convert.StreamForm(
+            _max_frame_rate(request.max_frame_rate), _encoding(request.position_encoding)
+        )
         async with self.gate.slot(self.tokens.caller(context)):
             gen_id, headers, wires = await self.sessions.candidates(
-                request.session_id, request.secret, gen, rate
+                request.session_id, request.secret, gen, form
             )
 
             def chunks() -> Any:

@@ -318,24 +318,27 @@ class Sessions:
         self._locks.pop(session_id, None)
 
     async def candidates(
-        self, session_id: str, secret: str, generation_id: int | None, max_frame_rate: float = 0
+        self,
+        session_id: str,
+        secret: str,
+        generation_id: int | None,
+        form: convert.StreamForm = convert.EVERY_FRAME,
     ) -> tuple[int, list[pb.CandidateHeader], list[convert.WireMotion]]:
         row = await self.authorise(session_id, secret)
         async with self.lock(session_id):
             shown = self._take_ready(session_id)
             held = self._views.get(session_id)
             wanted = held.view.current if generation_id is None and held else generation_id
-            if shown is None or (shown.generation_id, shown.max_frame_rate) != (
-                wanted,
-                max_frame_rate,
-            ):
-                shown = await self._hosted(row, "candidates", generation_id, max_frame_rate)
+            if shown is None or (shown.generation_id, shown.form) != (wanted, form):
+                shown = await self._hosted(row, "candidates", generation_id, form)
         headers = [pb.CandidateHeader.FromString(h) for h in shown.headers]
         host = self.hosts.of(session_id)
         wires: list[convert.WireMotion] = []
         for w in shown.wires:
             if isinstance(w, LibraryWire):
-                w = await self.library_wires.get(w.motion_id, w.content_hash, w.step, host)
+                w = await self.library_wires.get(
+                    w.motion_id, w.content_hash, w.step, host, w.encoding
+                )
             # Spooled ones were read back as the host's answer arrived (EngineHosts.call).
             assert isinstance(w, convert.WireMotion)
             wires.append(w)

@@ -39,6 +39,9 @@ class SpooledWire:
     num_joints: int
     frame_step: int
     path: str
+    encoding: int = convert.FLOAT32
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale: float = 0.0
 
     def load(self) -> convert.WireMotion:
         path = Path(self.path)
@@ -53,6 +56,9 @@ class SpooledWire:
             self.num_joints,
             positions,
             self.frame_step,
+            self.encoding,
+            self.origin,
+            self.scale,
         )
 
 
@@ -84,6 +90,9 @@ def spool(wire: convert.WireMotion) -> convert.WireMotion | SpooledWire:
         wire.num_joints,
         wire.frame_step,
         path,
+        wire.encoding,
+        wire.origin,
+        wire.scale,
     )
 
 
