@@ -1,7 +1,8 @@
 """Load: many concurrent sessions in one server process, loopback only, bounded.
 
     python benchmarks/load.py [--sessions 50] [--rounds 8] [--think 2.0] [--upload-mb 16]
-                              [--no-pause-rounds 3] [--max-frame-rate 0] [--engines ...]
+                              [--no-pause-rounds 3] [--max-frame-rate 60]
+                              [--encoding int16|float32] [--engines ...]
 
 What it models. Each simulated user creates a session (engines in turn: generate, edit,
 retrieve), streams generation 0, then for a fixed number of rounds: thinks, rates every
@@ -32,10 +33,12 @@ creates a retrieve session, which needs the feature index of the grown library (
 50 ms measures the event loop meanwhile (the issue's bound: 50 ms). The p99 target is
 200 ms for up to 50 sessions and 500 ms for more (200).
 
---max-frame-rate asks the server for at most that many frames a second (0, the default,
-= the motion's own rate, 120 fps for most of the library): a viewer drawing at 60 Hz can
-ask for 60. Printed per phase: p50 / p99 / max latency, generations per second, candidate
-bytes per second, and the server's and this client's CPU seconds during the phase.
+--max-frame-rate and --encoding ask for the streams the viewer asks for (viewer_rs
+client.rs: at most 60 frames a second, int16 positions); `--max-frame-rate 0 --encoding
+float32` asks for every frame, exact (what `iec-motion rate` asks: it differentiates
+positions), four times the bytes. Printed per phase: p50 / p99 / max latency,
+generations per second, candidate bytes per second, and the server's and this client's
+CPU seconds during the phase.
 """
 
 from __future__ import annotations
@@ -57,6 +60,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 from iec_motion import rate  # noqa: E402
 from iec_motion.proto import iec_motion_pb2 as pb  # noqa: E402
 from iec_motion.proto import iec_motion_pb2_grpc as rpc  # noqa: E402
+
+ENCODINGS = {"int16": pb.POSITION_ENCODING_INT16, "float32": pb.POSITION_ENCODING_FLOAT32}
+ENCODING = pb.POSITION_ENCODING_INT16  # set from --encoding
 
 REQUESTS = {
     "generate": lambda seed: pb.CreateSessionRequest(
@@ -88,7 +94,11 @@ async def stream_bytes(
 ) -> int:
     total = 0
     req = pb.StreamGenerationRequest(
-        session_id=sid, secret=secret, generation_id=gen, max_frame_rate=max_rate
+        session_id=sid,
+        secret=secret,
+        generation_id=gen,
+        max_frame_rate=max_rate,
+        position_encoding=ENCODING,
     )
     async for chunk in stub.StreamGeneration(req):
         total += chunk.ByteSize()
@@ -286,7 +296,10 @@ async def main_async(args: argparse.Namespace, address: str, server_pid: int | N
             if args.max_frame_rate > 0
             else "every frame (the motion's own rate)"
         )
-        print(f"engines {', '.join(args.engines)}; streams {rate_note}; {os.cpu_count()} CPUs")
+        print(
+            f"engines {', '.join(args.engines)}; streams {rate_note}, {args.encoding} positions; "
+            f"{os.cpu_count()} CPUs"
+        )
         upload = heavy_upload(args.upload_mb) if args.upload_mb > 0 else b""
         if args.rounds > 0:
             phase = Phase("think", args.think, args.rounds)
@@ -305,7 +318,18 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=8, help="rounds with think time")
     p.add_argument("--think", type=float, default=2.0, help="mean think time, seconds")
     p.add_argument("--no-pause-rounds", type=int, default=3, help="rounds back to back")
-    p.add_argument("--max-frame-rate", type=float, default=0.0, help="0 = every frame")
+    p.add_argument(
+        "--max-frame-rate",
+        type=float,
+        default=60.0,
+        help="0 = every frame (default 60: the viewer's)",
+    )
+    p.add_argument(
+        "--encoding",
+        choices=list(ENCODINGS),
+        default="int16",
+        help="positions (default int16: the viewer's)",
+    )
     p.add_argument("--engines", nargs="+", default=["generate", "edit", "retrieve"])
     p.add_argument(
         "--upload-mb",
@@ -318,6 +342,8 @@ def main() -> int:
     p.add_argument("--server-pid", type=int, default=None, help="--server's pid, for its CPU")
     p.add_argument("--server-args", default="", help="extra `iec-motion serve` arguments")
     args = p.parse_args()
+    global ENCODING
+    ENCODING = ENCODINGS[args.encoding]
     if args.think <= 0:
         p.error("--think must be positive; the no-pause phase is --no-pause-rounds")
     local = None if args.server else rate.LocalServer(None, *args.server_args.split())
