@@ -5,7 +5,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let relative = "../proto/iec_motion/v1/iec_motion.proto";
     println!("cargo:rerun-if-changed={relative}");
     println!("cargo:rerun-if-env-changed=PROTOC");
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
+    // Read when the script runs, not when it was compiled: a compiled build script is
+    // reused by clones in other folders that share the target dir.
+    let manifest = std::env::var("CARGO_MANIFEST_DIR")?;
+    let root = std::path::Path::new(&manifest).join("../proto");
     let file = root.join("iec_motion/v1/iec_motion.proto");
     let mut config = tonic_prost_build::Config::new();
     // The protoc that the protoc-bin-vendored crate ships, so that a build needs only Rust

@@ -570,7 +570,14 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
     let p = h.state().library.preview.clone().unwrap();
     assert_eq!(p.motion_id, motions[0].id);
     let c = p.generation.unwrap().candidates[0].clone().unwrap();
-    assert_eq!(c.num_frames, motions[0].num_frames);
+    // The viewer asks for at most 60 frames a second: every k-th frame of the motion.
+    let step = (c.frame_time / motions[0].frame_time).round() as u32;
+    assert!(
+        step >= 1 && 1.0 / c.frame_time <= 60.0 * 1.001,
+        "{step} {}",
+        c.frame_time
+    );
+    assert_eq!(c.num_frames, motions[0].num_frames.div_ceil(step));
 
     // A malformed file dropped on the window: the server's line and column, in words.
     let bad = dir.join("broken walk.bvh");
