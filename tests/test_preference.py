@@ -103,6 +103,36 @@ def test_preference_sessions_are_deterministic_and_restore(lib: Library) -> None
     ]
 
 
+def test_the_model_learns_from_a_bounded_window_of_recent_ratings(
+    lib: Library, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A long session's model step costs what its 60th generation did, not more: the GP
+    learns from the most recent ratings only (whole generations)."""
+    sizes: list[int] = []
+    real = preference.fit
+
+    def recording(x, y, groups, **kw):  # type: ignore[no-untyped-def]
+        sizes.append(len(x))
+        return real(x, y, groups, **kw)
+
+    monkeypatch.setattr(preference, "fit", recording)
+    goal = np.full(3, 0.8)
+    runs = {}
+    for window in (0, 10_000, 10):
+        s = _edit(lib, 4, {"model_window": window})
+        sizes.clear()
+        _rate_edit(s, np.resize(goal, s.band_count), 8)  # type: ignore[attr-defined]
+        runs[window] = ([g.genes for g in s.evolution.generations], list(sizes))
+    # A window that holds every rating changes nothing.
+    assert runs[0] == runs[10_000]
+    population = len(runs[10][0][0])
+    every, narrow = runs[0][1], runs[10][1]
+    assert every[-1] == 8 * population  # all 8 generations' ratings
+    assert max(narrow) <= 10 and narrow[-1] == population * (10 // population)
+    assert runs[10][0] != runs[0][0]  # it does learn from less
+    assert ga.resolve_options().model_window == 480  # the default preset's
+
+
 def test_a_state_saved_before_the_preference_model_replays_as_it_was_bred(lib: Library) -> None:
     old = _edit(lib, 5, {"preference": False, "offspring": 0})
     _rate_edit(old, np.full(old.band_count, 1.2), 3)  # type: ignore[attr-defined]

@@ -56,6 +56,11 @@ class GaOptions:
     # random (sessions saved before 2026-12-16 replay with it); 2, every random number
     # of a batch drawn at once and three quarters random (`breed_pool`, the presets').
     pool_breeding: int = 1
+    # The model learns from the ratings of the most recent generations, at most this many
+    # ratings (whole generations, the one just rated always): the GP's cost grows with the
+    # cube of what it learns from (65 ms a generation at 150 generations of 8). 0 = every
+    # rating of the session (sessions saved before 2026-12-17 replay with it).
+    model_window: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -112,6 +117,9 @@ class GaOptions:
             raise ValueError(f"exploration must be a number within 0..10, got {self.exploration!r}")
         if self.pool_breeding not in (1, 2) or isinstance(self.pool_breeding, bool):
             raise ValueError(f"pool_breeding must be 1 or 2, got {self.pool_breeding!r}")
+        w = self.model_window
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or not 0 <= w <= 100_000:
+            raise ValueError(f"model_window must be an integer within 0..100000, got {w!r}")
         return self
 
 
@@ -147,6 +155,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         offspring=160,
         exploration=1.0,
         pool_breeding=2,
+        # 60 generations of 8: above every convergence run (at most 20 generations), so
+        # the model's choices there are the same as with every rating; a longer session
+        # costs at most what its 60th generation did.
+        model_window=480,
     ),
 }
 
@@ -375,6 +387,23 @@ def breed_pool(
     return out[:count]
 
 
+def _recent(rated: list[Generation[G]], last: Generation[G], window: int) -> list[Generation[G]]:
+    """The rated generations the model learns from: all (window 0, or all fit), else the
+    most recent ones holding at most `window` ratings, `last` (just rated) always."""
+    if window <= 0 or sum(len(g.genes) for g in rated) <= window:
+        return rated
+    kept = [last]
+    count = len(last.genes)
+    for g in reversed(rated):
+        if g is last:
+            continue
+        if count + len(g.genes) > window:
+            break
+        kept.append(g)
+        count += len(g.genes)
+    return kept[::-1]
+
+
 def _key(ops: GeneOps[Any], gene: Any) -> str:
     return repr(ops.encode(gene))
 
@@ -522,6 +551,11 @@ class Evolution(Generic[G]):
                 seen.add(key)
                 fresh.append(i)
         mine = self._shown_descriptors(gen)
+        fit = _recent(rated, gen, o.model_window)
+        if fit is not rated:
+            x = np.concatenate([self._shown_descriptors(g) for g in fit])
+            y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
+            groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
         post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
         # The best of this generation stay, unchanged: every top-rated one (levels often
         # tie: two "good"), at most half the population, the model's favourite first.
