@@ -167,3 +167,24 @@ def test_float32_rotations_stay_within_a_micrometre(library: Library, name: str)
     assert error < 1e-6
     wire = ops.wire_positions(m)
     np.testing.assert_allclose(wire, ops.to_wire(m, exact), atol=2e-6)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1000.0, -40_000.0])
+def test_int16_encoding_is_within_half_a_step_anywhere(offset: float) -> None:
+    """Far from the origin too: the origin sent is one float32 holds exactly, so the
+    float32 arithmetic subtracts what the client adds back."""
+    rng = np.random.default_rng(3)
+    points = (rng.normal(size=(500, 4, 3)) * [2.0, 0.8, 5.0] + [offset, 1.0, -offset]).astype("<f4")
+    wire = convert.WireMotion(convert.pb.Skeleton(), 1 / 60, 500, 4, points.tobytes())
+    small = convert.encoded(wire, convert.INT16)
+    assert len(small.positions) * 2 == len(wire.positions)
+    chunk = convert.pb.FrameChunk(
+        positions_int16=small.positions, origin=small.origin, scale=small.scale
+    )
+    back = convert.frame_positions(chunk).reshape(points.shape).astype(np.float64)
+    err = np.abs(back - points)
+    # The decoded value is a float32 too: one ulp of it (4 mm at 40 km) counts as well.
+    slack = float(np.spacing(np.abs(points).max()))
+    assert err.max() <= 0.502 * small.scale + slack
+    assert small.scale == pytest.approx(np.ptp(points.reshape(-1, 3), axis=0).max() / 2 / 32767)
+    assert convert.encoded(small, convert.INT16) is small
