@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import operator
 import os
 import time
+from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 
@@ -17,10 +20,18 @@ def run(coro):  # type: ignore[no-untyped-def]
     return asyncio.run(coro)
 
 
+@contextlib.asynccontextmanager
+async def a_host(**options: Any) -> AsyncIterator[HostProcess]:
+    host = HostProcess(**options)
+    try:
+        yield host
+    finally:
+        host.close()
+
+
 def test_calls_run_in_one_worker_and_errors_come_back_with_its_traceback() -> None:
     async def go() -> None:
-        host = HostProcess()
-        try:
+        async with a_host() as host:
             pid = await host.run(os.getpid)
             assert pid != os.getpid() and pid == host.pid
             assert await host.run(os.getpid) == pid
@@ -30,16 +41,13 @@ def test_calls_run_in_one_worker_and_errors_come_back_with_its_traceback() -> No
             assert isinstance(raised.value.__cause__, RemoteTraceback)
             assert "ZeroDivisionError" in str(raised.value.__cause__)
             assert await host.run(os.getpid) == pid  # an error does not cost the worker
-        finally:
-            host.close()
 
     run(go())
 
 
 def test_a_call_past_its_limit_replaces_the_worker() -> None:
     async def go() -> None:
-        host = HostProcess()
-        try:
+        async with a_host() as host:
             pid = await host.run(os.getpid)
             started = time.monotonic()
             with pytest.raises(BusyError, match="longer than 0.5 s"):
@@ -47,16 +55,13 @@ def test_a_call_past_its_limit_replaces_the_worker() -> None:
             assert time.monotonic() - started < 5
             assert host.epoch == 1
             assert await host.run(os.getpid) not in (pid, None)
-        finally:
-            host.close()
 
     run(go())
 
 
 def test_a_worker_that_dies_is_replaced() -> None:
     async def go() -> None:
-        host = HostProcess()
-        try:
+        async with a_host() as host:
             pid = await host.run(os.getpid)
             with pytest.raises(MemoryError):
                 await host.run(os._exit, 3)  # dies with the call in flight
@@ -65,16 +70,13 @@ def test_a_worker_that_dies_is_replaced() -> None:
             os.kill(again, 9)  # dies while idle: the next call goes to a new one
             await asyncio.sleep(0.2)
             assert await host.run(os.getpid) not in (pid, again)
-        finally:
-            host.close()
 
     run(go())
 
 
 def test_a_full_queue_refuses_at_once() -> None:
     async def go() -> None:
-        host = HostProcess(queue=1, busy_message="busy, retry")
-        try:
+        async with a_host(queue=1, busy_message="busy, retry") as host:
             await host.run(os.getpid)
             first = asyncio.ensure_future(host.run(time.sleep, 0.5))
             second = asyncio.ensure_future(host.run(time.sleep, 0.1))
@@ -84,8 +86,6 @@ def test_a_full_queue_refuses_at_once() -> None:
                 await host.run(os.getpid)
             assert time.monotonic() - started < 0.1
             await asyncio.gather(first, second)
-        finally:
-            host.close()
 
     run(go())
 
@@ -95,8 +95,7 @@ def test_the_event_loop_runs_while_the_worker_works() -> None:
     loop free (the point of this module), measured as the lag of a 10 ms ticker."""
 
     async def go() -> float:
-        host = HostProcess()
-        try:
+        async with a_host() as host:
             await host.run(os.getpid)
             job = asyncio.ensure_future(host.run(time.sleep, 1.0))
             worst = 0.0
@@ -106,7 +105,5 @@ def test_the_event_loop_runs_while_the_worker_works() -> None:
                 worst = max(worst, time.monotonic() - t - 0.01)
             await job
             return worst
-        finally:
-            host.close()
 
     assert run(go()) < 0.05

@@ -174,15 +174,18 @@ def drop_tpose(motion: Motion, *, force: bool = False) -> Motion:
 
 
 def wire_positions(motion: Motion) -> np.ndarray:
-    """(F, J, 3) float32 world positions in metres, Y-up: what the service streams.
+    """(F, J, 3) float32 world positions in metres, Y-up: what the service streams."""
+    return to_wire(motion, posed_for_wire(motion, motion.values)).astype(np.float32)
 
-    The local rotations are built in float32 (kinematics.positions_from_channels'
-    rotation_dtype): 2-4x faster, and its error (~2e-7 m measured on the library) is
-    below what float32 positions resolve anyway."""
-    positions = positions_from_channels(
-        motion.parents, motion.offsets, motion.channels, motion.values, rotation_dtype=np.float32
+
+def posed_for_wire(motion: Motion, values: np.ndarray) -> np.ndarray:
+    """(F, J, 3) world positions, in file space, of channel `values` on `motion`'s
+    skeleton, at the wire's accuracy: the local rotations are built in float32
+    (kinematics.positions_from_channels' rotation_dtype), 2-4x faster, and their error
+    (~2e-7 m measured on the library) is below what float32 positions resolve anyway."""
+    return positions_from_channels(
+        motion.parents, motion.offsets, motion.channels, values, rotation_dtype=np.float32
     )
-    return to_wire(motion, positions).astype(np.float32)
 
 
 def to_wire(motion: Motion, vectors: np.ndarray) -> np.ndarray:

@@ -54,14 +54,16 @@ class Candidate:
         positions: Callable[[int], np.ndarray] | None = None,
         layout: Motion | None = None,
     ) -> None:
+        self._motion: Motion | None = None
+        self._build: Callable[[], Motion] | None = None
         if isinstance(motion, Motion):
-            self._motion: Motion | None = motion
-            self._build: Callable[[], Motion] | None = None
+            self._motion = motion
+            layout = layout if layout is not None else motion
         else:
-            if layout is None:
-                raise ValueError("a candidate built on demand needs its layout")
-            self._motion, self._build = None, motion
-        self.layout: Motion = layout if layout is not None else motion  # type: ignore[assignment]
+            self._build = motion
+        if layout is None:
+            raise ValueError("a candidate built on demand needs its layout")
+        self.layout: Motion = layout
         self.label = label
         self.motion_id = motion_id
         self.start_time = start_time

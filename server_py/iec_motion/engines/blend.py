@@ -22,9 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import ops, skeleton
 from .. import rotations as rot
-from .. import skeleton
-from ..kinematics import positions_from_channels
 from ..motion import Motion
 from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
 
@@ -392,10 +391,8 @@ class Joiner:
         return block.positions
 
     def _fk(self, values: np.ndarray) -> np.ndarray:
-        m = self.template
-        return positions_from_channels(
-            m.parents, m.offsets, m.channels, values, rotation_dtype=np.float32
-        ).astype(np.float32)
+        # Kept as float32: half the memory, and what the wire sends anyway.
+        return ops.posed_for_wire(self.template, values).astype(np.float32)
 
     def splice(self, ca: int, i: int, cb: int, j: int, context: int) -> Motion:
         """`context` frames of clip ca before frame i, the blend, then `context` frames

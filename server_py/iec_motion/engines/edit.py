@@ -38,8 +38,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .. import ops
 from .. import rotations as rot
-from ..kinematics import positions_from_channels
 from ..motion import Motion
 from . import wavelets as wv
 from .base import Candidate, ScoredSession, register
@@ -555,10 +555,7 @@ class EditSession(ScoredSession):
         only for the frames shown (float32 rotations, as ops.wire_positions)."""
         signal = self.decomposition.reconstruct(self._weights(weights))
         values = signal_to_values(self.motion, self.prepared.layout, signal, step)
-        m = self.motion
-        return positions_from_channels(
-            m.parents, m.offsets, m.channels, values, rotation_dtype=np.float32
-        )
+        return ops.posed_for_wire(self.motion, values)
 
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
         """Each band's weight times the band's RMS in the motion: how much of the motion

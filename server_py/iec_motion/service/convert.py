@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import weakref
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -156,19 +156,7 @@ def frame_step(frame_time: float, max_frame_rate: float) -> int:
 
 
 def wire_motion(motion: Motion, step: int = 1) -> WireMotion:
-    with _WIRE_LOCK:
-        cached = _WIRE_CACHE.get(motion, {}).get(step)
-    if cached is not None:
-        return cached
-    wire = _convert(motion, step)
-    with _WIRE_LOCK:
-        steps = _WIRE_CACHE.setdefault(motion, {})
-        steps[step] = wire
-        # Every distinct max_frame_rate a client asks for is another frame step: keep
-        # the latest few per motion, not one copy per rate ever asked (memory bound).
-        while len(steps) > WIRE_STEPS_KEPT:
-            steps.pop(next(iter(steps)))
-    return wire
+    return _kept(_WIRE_CACHE, motion, step, lambda: _convert(motion, step))
 
 
 def candidate_wire(candidate: Candidate, step: int = 1) -> WireMotion:
@@ -176,23 +164,33 @@ def candidate_wire(candidate: Candidate, step: int = 1) -> WireMotion:
     generations it is shown again), else from its motion."""
     if candidate.positions is None:
         return wire_motion(candidate.motion, step)
+    give = candidate.positions
+    layout = candidate.layout
+    return _kept(
+        _CANDIDATE_WIRES,
+        candidate,
+        step,
+        lambda: _wire_of(layout, ops.to_wire(layout, give(step)).astype(np.float32), step),
+    )
+
+
+def _kept(
+    cache: weakref.WeakKeyDictionary[Any, dict[int, WireMotion]],
+    owner: Any,
+    step: int,
+    make: Callable[[], WireMotion],
+) -> WireMotion:
+    """owner's wire form at `step` from `cache`, made and kept if missing."""
     with _WIRE_LOCK:
-        cached = _CANDIDATE_WIRES.get(candidate, {}).get(step)
+        cached = cache.get(owner, {}).get(step)
     if cached is not None:
         return cached
-    layout = candidate.layout
-    positions = ops.to_wire(layout, candidate.positions(step)).astype(np.float32)
-    wire = WireMotion(
-        skeleton=skeleton(layout),
-        frame_time=float(layout.frame_time) * step,
-        num_frames=int(positions.shape[0]),
-        num_joints=int(positions.shape[1]),
-        positions=_le32(positions),
-        frame_step=step,
-    )
+    wire = make()
     with _WIRE_LOCK:
-        steps = _CANDIDATE_WIRES.setdefault(candidate, {})
+        steps = cache.setdefault(owner, {})
         steps[step] = wire
+        # Every distinct max_frame_rate a client asks for is another frame step: keep
+        # the latest few per motion, not one copy per rate ever asked (memory bound).
         while len(steps) > WIRE_STEPS_KEPT:
             steps.pop(next(iter(steps)))
     return wire
@@ -233,10 +231,15 @@ def skeleton(motion: Motion) -> pb.Skeleton:
 
 def _convert(motion: Motion, step: int) -> WireMotion:
     sent = motion if step == 1 else motion.with_values(motion.values[::step])
-    positions = ops.wire_positions(sent)
+    return _wire_of(motion, ops.wire_positions(sent), step)
+
+
+def _wire_of(layout: Motion, positions: np.ndarray, step: int) -> WireMotion:
+    """The wire form of (F, J, 3) wire-space positions of every step-th frame of a motion
+    with `layout`'s skeleton, frame time and facts."""
     return WireMotion(
-        skeleton=skeleton(motion),
-        frame_time=float(motion.frame_time) * step,
+        skeleton=skeleton(layout),
+        frame_time=float(layout.frame_time) * step,
         num_frames=int(positions.shape[0]),
         num_joints=int(positions.shape[1]),
         positions=_le32(positions),

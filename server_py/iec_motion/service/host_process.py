@@ -164,18 +164,23 @@ class HostProcess:
         if self._proc is None:
             return
         log.warning("worker process replaced: %s", why)
-        proc, writer = self._proc, self._writer
-        self._proc = self._writer = None
         self.epoch += 1
         pending, self._pending = self._pending, {}
         for future in pending.values():
             if not future.done():
                 future.set_exception(WorkerDiedError(why))
+        self._end()
+
+    def _end(self) -> None:
+        """Close the socket and kill the process, if there is one."""
+        proc, writer = self._proc, self._writer
+        self._proc = self._writer = None
         if writer is not None:
             writer.close()
-        if proc.is_alive():
-            proc.kill()
-        proc.join(timeout=1.0)
+        if proc is not None:
+            if proc.is_alive():
+                proc.kill()
+            proc.join(timeout=1.0)
 
     async def warm(self) -> None:
         try:
@@ -220,10 +225,4 @@ class HostProcess:
     def close(self) -> None:
         if self._reading is not None:
             self._reading.cancel()
-        proc, writer = self._proc, self._writer
-        self._proc = self._writer = None
-        if writer is not None:
-            writer.close()
-        if proc is not None:
-            proc.kill()
-            proc.join(timeout=1.0)
+        self._end()

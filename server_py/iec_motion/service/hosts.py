@@ -57,7 +57,7 @@ class EngineHosts:
         per_host = -(-cache_sessions // self.count)
         self.spool_prefix = wire_spool.prefix_for_this_server()
         wire_spool.sweep()
-        self._pools = [
+        self._hosts = [
             HostProcess(
                 queue=QUEUE,
                 memory_bytes=memory_bytes,
@@ -70,7 +70,7 @@ class EngineHosts:
             )
             for _ in range(self.count)
         ]
-        # Per host: (pool epoch, library changes it has replayed).
+        # Per host: (process epoch, library changes it has replayed).
         self._synced: list[tuple[int, int]] = [(0, 0)] * self.count
         self._next = 0
 
@@ -84,13 +84,13 @@ class EngineHosts:
         return self._next
 
     async def call(self, host: int, method: str, *args: Any) -> Any:
-        pool = self._pools[host]
-        epoch = pool.epoch
+        process = self._hosts[host]
+        epoch = process.epoch
         synced_epoch, synced = self._synced[host]
         seen = synced if synced_epoch == epoch else 0  # a new process replays them all
         version = self.library.version
-        result = await pool.run(engine_host.call, self.library.changes_since(seen), method, args)
-        if pool.epoch == epoch:
+        result = await process.run(engine_host.call, self.library.changes_since(seen), method, args)
+        if process.epoch == epoch:
             synced_epoch, synced = self._synced[host]
             self._synced[host] = (epoch, max(version, synced if synced_epoch == epoch else 0))
         return unspool(result)
@@ -110,8 +110,8 @@ class EngineHosts:
         await asyncio.gather(*(self.call(host, "forget", "") for host in range(self.count)))
 
     def close(self) -> None:
-        for pool in self._pools:
-            pool.close()
+        for process in self._hosts:
+            process.close()
         wire_spool.sweep(0.0)
 
 

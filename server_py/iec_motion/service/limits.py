@@ -265,10 +265,11 @@ def check_frame_rate(value: float) -> float:
 
 def check_encoding(value: int) -> int:
     # An enum the client's proto is newer than ours may send: a clear refusal, not a guess.
-    known = {pb.POSITION_ENCODING_FLOAT32: "FLOAT32", pb.POSITION_ENCODING_INT16: "INT16"}
-    if value not in known:
+    from .convert import POINT_BYTES  # the encodings convert.encoded writes
+
+    if value not in POINT_BYTES:
         raise ValueError(
             f"position_encoding is {excerpt(value, 24)}; this server writes "
-            + ", ".join(f"{v} (POSITION_ENCODING_{k})" for v, k in known.items())
+            + ", ".join(f"{v} ({pb.PositionEncoding.Name(v)})" for v in POINT_BYTES)
         )
     return int(value)
