@@ -260,3 +260,58 @@ def test_retrieve_model_on_a_library_smaller_than_the_results() -> None:
         n = len(s.evolution.get(gen).genes)
         gen = s.rate(gen, (["good", "bad"] + ["normal"] * n)[:n])
     assert len(s.candidates(gen)) == len(s.evolution.get(gen).genes)
+
+
+# ------------------------------------------------------------ the best rated stays shown
+
+
+def test_every_top_rated_candidate_stays_shown_unchanged(lib: Library) -> None:
+    """Scores tied at the top: the default keeps every tied candidate (one place always
+    left for something new); a state saved before the option keeps at most half."""
+    rng = np.random.default_rng(7)
+    for seed in range(3):
+        s = _edit(lib, seed)
+        assert s.ga_options.kept_places() == s.ga_options.population - 1
+        gen = s.evolution.current
+        for _ in range(5):
+            n = len(s.evolution.get(gen).genes)
+            scores = [int(x) for x in rng.integers(1, 6, size=n)]
+            scores[int(rng.integers(n))] = 1  # at least one below the top
+            parent = s.evolution.get(gen)
+            gen = s.rate(gen, scores)
+            shown = s.evolution.get(gen).genes
+            top = [g for g, r in zip(parent.genes, scores, strict=True) if r == max(scores)]
+            assert all(g in shown for g in top), (scores, top, shown)
+    legacy = ga.GaOptions(population=4, preference=True, offspring=160)
+    assert legacy.keep_share == 0.5 and legacy.kept_places() == 2
+    assert ga.GaOptions(population=1).kept_places() == 1
+    with pytest.raises(ValueError, match="keep_share"):
+        ga.resolve_options({"keep_share": 1.5})
+
+
+def test_retrieve_shows_every_entry_rated_good_again(lib: Library) -> None:
+    """Whatever the person rated "good" in a generation is shown in the next one (up to
+    half the results), even where the model thinks another entry likelier (random
+    ratings: the model's best shown would keep only some of them)."""
+    rng = np.random.default_rng(3)
+    for seed in range(4):
+        s = base.create("retrieve", lib, {"results": 6}, None, seed)
+        assert s.options["keep"] == "rated"
+        gen = s.evolution.current
+        for _ in range(5):
+            shown = [c.motion_id for c in s.candidates(gen)]
+            levels = [str(x) for x in rng.choice(["bad", "normal", "good"], size=len(shown))]
+            if "good" not in levels:
+                levels[0] = "good"
+            if all(x == "good" for x in levels):
+                levels[-1] = "bad"
+            gen = s.rate(gen, levels)
+            again = [c.motion_id for c in s.candidates(gen)]
+            good = [m for m, x in zip(shown, levels, strict=True) if x == "good"]
+            assert sum(m in again for m in good) >= min(len(good), len(shown) // 2), (
+                levels,
+                shown,
+                again,
+            )
+    with pytest.raises(ValueError, match="keep"):
+        base.create("retrieve", lib, {"keep": "best"}, None, 1)

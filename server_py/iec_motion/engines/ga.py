@@ -61,6 +61,17 @@ class GaOptions:
     # cube of what it learns from (65 ms a generation at 150 generations of 8). 0 = every
     # rating of the session (sessions saved before 2026-12-17 replay with it).
     model_window: int = 0
+    # The best of a generation stay shown unchanged: every candidate tied at the top
+    # rating, at most this share of the population (at least one, and one place always
+    # left for something new). 0.5: what sessions saved before 2026-12-16 replay with;
+    # the presets keep every tie, so the best rated never leaves the screen while it
+    # ties (docs/iec-core.md, "The best rated stays shown").
+    keep_share: float = 0.5
+
+    def kept_places(self) -> int:
+        """The most top-rated candidates a bred generation keeps."""
+        cap = min(int(self.keep_share * self.population), self.population - 1)
+        return max(1, cap)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -120,6 +131,9 @@ class GaOptions:
         w = self.model_window
         if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or not 0 <= w <= 100_000:
             raise ValueError(f"model_window must be an integer within 0..100000, got {w!r}")
+        k = self.keep_share
+        if isinstance(k, bool) or not isinstance(k, (int, float, np.number)) or not 0 <= k <= 1:
+            raise ValueError(f"keep_share must be a number within 0..1, got {k!r}")
         return self
 
 
@@ -159,6 +173,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # the model's choices there are the same as with every rating; a longer session
         # costs at most what its 60th generation did.
         model_window=480,
+        keep_share=1.0,
     ),
 }
 
@@ -557,13 +572,13 @@ class Evolution(Generic[G]):
             y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
             groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
         post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
-        # The best of this generation stay, unchanged: every top-rated one (levels often
-        # tie: two "good"), at most half the population, the model's favourite first.
+        # The best of this generation stay, unchanged: every top-rated one (scores often
+        # tie: two 5s), at most `kept_places`, the model's favourite first.
         ratings = hooks.utility(gen.ratings or [])
         top = np.flatnonzero(ratings == ratings.max())
         mu_mine, _ = post.predict(mine[top])
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
-        kept = kept[: max(1, o.population // 2)]
+        kept = kept[: o.kept_places()]
         mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
         picks = preference.select(
             mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))

@@ -60,13 +60,24 @@ DEFAULTS: dict[str, Any] = {
     # entry as the one the person has in mind (preference.IdealPoint, docs/retrieve.md);
     # "gp": the GA breeds a pool and the generic GP picks from it (docs/iec-core.md).
     "model": "ideal-point",
+    # Which shown entries the ideal-point model shows again: "rated", the last
+    # generation's top-rated ones first (every one tied there, at most half the results),
+    # then the model's best shown; "model", the model's best shown only (sessions saved
+    # before 2026-12-16). docs/iec-core.md, "The best rated stays shown".
+    "keep": "rated",
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
 DESCRIPTORS = ("motion", "lma")
 SCALINGS = ("blocks", "whiten")
 MODELS = ("ideal-point", "gp")
+KEEPS = ("rated", "model")
 # What a session saved before an option existed was searched with.
-LEGACY_OPTIONS: dict[str, Any] = {"descriptor": "lma", "model": "gp", "scaling": "whiten"}
+LEGACY_OPTIONS: dict[str, Any] = {
+    "descriptor": "lma",
+    "model": "gp",
+    "scaling": "whiten",
+    "keep": "model",
+}
 MIN_FRAMES = 4
 
 
@@ -442,6 +453,8 @@ class RetrieveSession(EngineSession):
             raise ValueError(f"scaling must be one of {SCALINGS}, got {out['scaling']!r}")
         if out["model"] not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {out['model']!r}")
+        if out["keep"] not in KEEPS:
+            raise ValueError(f"keep must be one of {KEEPS}, got {out['keep']!r}")
         if out["shape_frame"] not in ("body", "world"):
             raise ValueError(f"shape_frame must be 'body' or 'world', got {out['shape_frame']!r}")
         for name, low, high in (("window_seconds", 0.0, 600.0), ("smoothing", 0.0, 1.0)):
@@ -637,11 +650,13 @@ class RetrieveSession(EngineSession):
         logp = model.log_posterior(terms)
         shown_any = np.unique(np.concatenate(seen))
         order: list[int] = [int(np.argmax(logp))]
-        best_shown = shown_any[np.argsort(-logp[shown_any], kind="stable")]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
-        for e in best_shown[:keep]:
-            if int(e) not in order:
-                order.append(int(e))
+        kept: list[int] = []
+        if self.options["keep"] == "rated":
+            kept = self._rated_best(generations, logp, max(1, population // 2))
+        best_shown = shown_any[np.argsort(-logp[shown_any], kind="stable")]
+        kept += [int(e) for e in best_shown if int(e) not in kept][: max(0, keep - len(kept))]
+        order += [e for e in kept if e not in order]
         keys = logp + float(exploration) * rng.gumbel(size=len(logp))
         keys[shown_any] = -np.inf
         keys[order] = -np.inf
@@ -667,6 +682,18 @@ class RetrieveSession(EngineSession):
             # More results than entries (a tiny library): repeats, as the GA would show.
             order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
+
+    def _rated_best(self, generations: Sequence[Any], logp: np.ndarray, cap: int) -> list[int]:
+        """The entries rated highest in the last rated generation (every one tied at the
+        top, none if it rated all alike), the model's likeliest first, at most `cap`."""
+        last = [g for g in generations if g.rated]
+        if not last:
+            return []
+        u = np.asarray(self.utility(last[-1].ratings), dtype=np.float64)
+        if u.max() <= u.min():
+            return []
+        top = np.unique(self._shown[last[-1].id][u == u.max()])
+        return [int(e) for e in top[np.argsort(-logp[top], kind="stable")][:cap]]
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
         out = []
