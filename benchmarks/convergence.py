@@ -8,10 +8,12 @@ engine and preset: how often the threshold was reached, generations and ratings 
 paper's figure is a lower bound), and the ratio paper / default of mean ratings.
 
     python benchmarks/convergence.py [--seeds 20] [--max-generations 20] [--engines ...]
-        [--library DIR | --archive N] [--noise 0 0.2] [--in-process] [--ga KEY=VALUE ...]
+        [--library DIR | --archive N [--archive-seed S]] [--noise 0 0.2] [--in-process]
+        [--ga KEY=VALUE ...]
 
 --archive N builds (once, cached under the cache dir) a synthetic archive of N clips from
-the bundled ones (benchmarks/archive.py: mirrored, time-warped, cut) and runs on it;
+the bundled ones (benchmarks/archive.py: mirrored, time-warped, cut; --archive-seed draws
+another one, for figures on an archive nothing was tuned on) and runs on it;
 --library DIR runs on any folder of BVH files. --noise P makes the rater imprecise
 (rate.noisy_scores: off by one with probability P, random with P/4), one block of
 figures per value. Printed per engine, preset and noise: runs reaching the target,
@@ -169,16 +171,17 @@ class InProcess:
             generation = engine.rate(generation, given)
 
 
-def archive_folder(clips: int) -> Path:
-    """A synthetic archive of `clips` clips (benchmarks/archive.py, seed 0), built once."""
+def archive_folder(clips: int, seed: int = 0) -> Path:
+    """A synthetic archive of `clips` clips (benchmarks/archive.py), built once."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import archive
 
     from iec_motion.library import default_cache_dir
 
-    folder = default_cache_dir() / "archives" / f"convergence-{clips}"
+    name = f"convergence-{clips}" + (f"-seed{seed}" if seed else "")
+    folder = default_cache_dir() / "archives" / name
     if not (folder / "labels.json").is_file():
-        archive.build(folder, clips=clips, seed=0)
+        archive.build(folder, clips=clips, seed=seed)
     return folder
 
 
@@ -265,6 +268,12 @@ def main() -> int:
     p.add_argument("--library", type=Path, default=None, help="a folder of BVH files")
     p.add_argument("--archive", type=int, default=0, help="a synthetic archive of N clips")
     p.add_argument(
+        "--archive-seed",
+        type=int,
+        default=0,
+        help="the archive's seed: another archive, for figures on one not tuned on",
+    )
+    p.add_argument(
         "--population", type=int, default=None, help="override the population (0: presets')"
     )
 
@@ -290,8 +299,8 @@ def main() -> int:
     profile = profiler = None
     library = args.library
     if args.archive:
-        library = archive_folder(args.archive)
-        print(f"archive of {args.archive} clips: {library}", flush=True)
+        library = archive_folder(args.archive, args.archive_seed)
+        print(f"archive of {args.archive} clips (seed {args.archive_seed}): {library}", flush=True)
     if args.in_process:
         api = InProcess(ga, engine_options, library)
     else:
