@@ -282,6 +282,11 @@ def test_every_top_rated_candidate_stays_shown_unchanged(lib: Library) -> None:
             shown = s.evolution.get(gen).genes
             top = [g for g, r in zip(parent.genes, scores, strict=True) if r == max(scores)]
             assert all(g in shown for g in top), (scores, top, shown)
+    # Rated all alike: no best to keep, so half stay and half are new.
+    s = _edit(lib, 5)
+    parent = s.evolution.get(s.evolution.current)
+    shown = s.evolution.get(s.rate(parent.id, [4] * len(parent.genes))).genes
+    assert sum(g in parent.genes for g in shown) == len(shown) // 2
     legacy = ga.GaOptions(population=4, preference=True, offspring=160)
     assert legacy.keep_share == 0.5 and legacy.kept_places() == 2
     assert ga.GaOptions(population=1).kept_places() == 1

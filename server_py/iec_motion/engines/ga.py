@@ -578,7 +578,8 @@ class Evolution(Generic[G]):
         top = np.flatnonzero(ratings == ratings.max())
         mu_mine, _ = post.predict(mine[top])
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
-        kept = kept[: o.kept_places()]
+        # A generation rated all alike says nothing of which is best: half stay, as before.
+        kept = kept[: o.kept_places() if len(top) < len(ratings) else max(1, o.population // 2)]
         mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
         picks = preference.select(
             mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
