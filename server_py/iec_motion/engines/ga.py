@@ -63,7 +63,7 @@ class GaOptions:
     model_window: int = 0
     # The best of a generation stay shown unchanged: every candidate tied at the top
     # rating, at most this share of the population (at least one, and one place always
-    # left for something new). 0.5: what sessions saved before 2026-12-16 replay with;
+    # left for something new). 0.5: what sessions saved before the option replay with;
     # the presets keep every tie, so the best rated never leaves the screen while it
     # ties (docs/iec-core.md, "The best rated stays shown").
     keep_share: float = 0.5

@@ -63,7 +63,7 @@ DEFAULTS: dict[str, Any] = {
     # Which shown entries the ideal-point model shows again: "rated", the last
     # generation's top-rated ones first (every one tied there, at most half the results),
     # then the model's best shown; "model", the model's best shown only (sessions saved
-    # before 2026-12-16). docs/iec-core.md, "The best rated stays shown".
+    # before the option). docs/iec-core.md, "The best rated stays shown".
     "keep": "rated",
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
