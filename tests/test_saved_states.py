@@ -4,8 +4,9 @@ genes that were saved (ga.Evolution.replay checks every generation).
 tests/data/states/<commit>.json holds, per engine, the state a session of that commit's
 default preset saved after four rated generations on tests/data/mocap (made with that
 commit's code; 7275b52's was rated with more ties at the top than half a generation,
-which GaOptions.keep_share and retrieve's `keep` then changed). A change to breeding that would alter what they replay to must come with
-an option whose old value keeps the old behaviour (GaOptions.pool_breeding, for one).
+which GaOptions.keep_share and retrieve's `keep` then changed). A change to breeding
+that would alter what they replay to must come with an option whose old value keeps the
+old behaviour (GaOptions.pool_breeding, for one).
 """
 
 from __future__ import annotations
