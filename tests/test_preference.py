@@ -320,3 +320,6 @@ def test_retrieve_shows_every_entry_rated_good_again(lib: Library) -> None:
             )
     with pytest.raises(ValueError, match="keep"):
         base.create("retrieve", lib, {"keep": "best"}, None, 1)
+    for bad in (1, 2.5, True):
+        with pytest.raises(ValueError, match="contenders"):
+            base.create("retrieve", lib, {"contenders": bad}, None, 1)

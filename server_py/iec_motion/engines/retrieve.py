@@ -65,6 +65,9 @@ DEFAULTS: dict[str, Any] = {
     # then the model's best shown; "model", the model's best shown only (sessions saved
     # before the option). docs/iec-core.md, "The best rated stays shown".
     "keep": "rated",
+    # How many of the likeliest entries the model's discriminating picks tell apart
+    # (preference.IdealPoint.discrimination). 6: sessions saved before the option.
+    "contenders": 10,
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
 DESCRIPTORS = ("motion", "lma")
@@ -77,6 +80,7 @@ LEGACY_OPTIONS: dict[str, Any] = {
     "model": "gp",
     "scaling": "whiten",
     "keep": "model",
+    "contenders": 6,
 }
 MIN_FRAMES = 4
 
@@ -443,6 +447,10 @@ class RetrieveSession(EngineSession):
         if not 1 <= int(results) <= 64:
             raise ValueError(f"results must be 1..64, got {results}")
         out["results"] = int(results)
+        c = out["contenders"]
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 2 <= c <= 64:
+            raise ValueError(f"contenders must be an integer 2..64, got {c!r}")
+        out["contenders"] = int(c)
         if out["normalisation"] not in NORMALISATIONS:
             raise ValueError(
                 f"normalisation must be one of {NORMALISATIONS}, got {out['normalisation']!r}"
@@ -609,12 +617,12 @@ class RetrieveSession(EngineSession):
 
     # ------------------------------------------------------------ the model
 
-    #: Entries shown again unchanged: the best rated so far by the model, and the next
-    #: (a noisy rating can demote the best for a generation; two keep it shown).
+    #: Kept places: entries shown again unchanged, the last generation's "good" ones
+    #: first (option `keep`), then the model's best shown (a noisy rating can demote the
+    #: best for a generation; two places keep it shown).
     KEEP = 2
     DISCRIMINATE = True
     SPACES = ("search", "lma")
-    TOP = 6
 
     def ideal_point(self) -> preference.IdealPoint:
         """The model over every entry, built on first use: the session's search space
@@ -666,7 +674,7 @@ class RetrieveSession(EngineSession):
         if split:
             # Entries that tell the likeliest targets apart: near one of them and far
             # from another, so the ratings order them differently under each.
-            disc = model.discrimination(terms, logp, self.TOP)
+            disc = model.discrimination(terms, logp, int(self.options["contenders"]))
             disc[~np.isfinite(keys)] = -np.inf
             fresh += [int(e) for e in np.argsort(-disc, kind="stable")[:split]]
             keys[fresh] = -np.inf
