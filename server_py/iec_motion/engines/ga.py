@@ -68,10 +68,11 @@ class GaOptions:
     # ties (docs/iec-core.md, "The best rated stays shown").
     keep_share: float = 0.5
 
-    def kept_places(self) -> int:
-        """The most top-rated candidates a bred generation keeps."""
-        cap = min(int(self.keep_share * self.population), self.population - 1)
-        return max(1, cap)
+    def kept_places(self, all_alike: bool = False) -> int:
+        """The most top-rated candidates a bred generation keeps. A generation rated all
+        alike says nothing of which is best: half of it stays, whatever the share."""
+        share = 0.5 if all_alike else self.keep_share
+        return max(1, min(int(share * self.population), self.population - 1))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -525,9 +526,6 @@ class Evolution(Generic[G]):
         if chosen is not None:
             return chosen
         rated = [g for g in self.generations if g.rated]
-        x = np.concatenate([self._shown_descriptors(g) for g in rated])
-        y = np.concatenate([hooks.utility(g.ratings or []) for g in rated])
-        groups = np.concatenate([np.full(len(g.genes), g.id) for g in rated])
         # The pool: bred without refusing duplicates (refusals cost up to 20 tries a
         # child once a population has converged: 190 ms of a Generate generation), the
         # duplicates dropped, and the gap bred again, a few rounds.
@@ -558,7 +556,7 @@ class Evolution(Generic[G]):
                     pool.append(child)
         pool_x = np.asarray(hooks.describe(pool, False), dtype=np.float64)
         # Nothing shown already (by what it shows, not by its gene), nothing twice.
-        seen = {row.tobytes() for row in x}
+        seen = {row.tobytes() for g in rated for row in self._shown_descriptors(g)}
         fresh = []
         for i, row in enumerate(pool_x):
             key = row.tobytes()
@@ -567,10 +565,9 @@ class Evolution(Generic[G]):
                 fresh.append(i)
         mine = self._shown_descriptors(gen)
         fit = _recent(rated, gen, o.model_window)
-        if fit is not rated:
-            x = np.concatenate([self._shown_descriptors(g) for g in fit])
-            y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
-            groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
+        x = np.concatenate([self._shown_descriptors(g) for g in fit])
+        y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
+        groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
         post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
         # The best of this generation stay, unchanged: every top-rated one (scores often
         # tie: two 5s), at most `kept_places`, the model's favourite first.
@@ -578,8 +575,7 @@ class Evolution(Generic[G]):
         top = np.flatnonzero(ratings == ratings.max())
         mu_mine, _ = post.predict(mine[top])
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
-        # A generation rated all alike says nothing of which is best: half stay, as before.
-        kept = kept[: o.kept_places() if len(top) < len(ratings) else max(1, o.population // 2)]
+        kept = kept[: o.kept_places(all_alike=len(top) == len(ratings))]
         mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
         picks = preference.select(
             mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
