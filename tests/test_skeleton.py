@@ -1,4 +1,4 @@
-"""Skeleton facts from the animation (skeleton.py): units, the quirk files through the
+"""Skeleton facts from the animation (the skeleton package): units, the quirk files through the
 real server (upright, their stated heights, one skeleton with the Daz originals, every
 engine), stated units, and invariance under re-expressed joint frames, moved root
 OFFSETs and other units (hypothesis)."""

@@ -61,7 +61,7 @@ def resample(motion: Motion, frame_time: float) -> Motion:
 
 # ---------------------------------------------------------------- up axis, height, units
 #
-# Read from the animation by skeleton.py (one home for skeleton analysis); a motion the
+# Read from the animation by the skeleton package (one home for skeleton analysis); a motion the
 # library loaded carries the facts it was read with (skeleton.stamp), so what engines
 # derive from it keeps them.
 

@@ -4,7 +4,7 @@ Pure functions over numpy arrays. The pipeline:
 
 1. `end_nodes(motion)` finds the five end nodes (head, both hands, both feet) plus the
    pelvis and chest of any humanoid skeleton from its topology and animation, with joint
-   names only as hints (skeleton.py; see docs/motion-core.md for the rules).
+   names only as hints (the skeleton package; see docs/motion-core.md for the rules).
 2. World positions are divided by the body size (`body_size`, from the animation, so CMU
    units, centimetres and metres compare), optionally smoothed in
    time (a Gaussian whose width is in seconds, so 30 and 120 fps clips get the same

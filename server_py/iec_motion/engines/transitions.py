@@ -121,7 +121,7 @@ class TableError(ValueError):
 
 # -------------------------------------------------------------- skeleton groups
 #
-# Compatibility, groups and the frame changes between skeletons live in skeleton.py (one
+# Compatibility, groups and the frame changes between skeletons live in the skeleton package (one
 # home for skeleton analysis, from the animation); these are the engine's views of them.
 
 
