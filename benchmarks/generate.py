@@ -46,14 +46,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "server_py"))
 
-from iec_motion.engines import transitions as tr  # noqa: E402
-from iec_motion.engines.blend import (  # noqa: E402
+from iec_motion.engines.generate import transitions as tr  # noqa: E402
+from iec_motion.engines.generate.blend import (  # noqa: E402
     Joiner,
     SeamScreen,
     joint_accelerations,
     source_acceleration_p99,
 )
-from iec_motion.engines.generate import GenerateOps, GenerateSession  # noqa: E402
+from iec_motion.engines.generate.engine import GenerateOps, GenerateSession  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
 
@@ -341,7 +341,7 @@ def big_build(work: Path, ids: list[str], lib: Library, frames: int) -> str:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import archive
 
-    from iec_motion import prepare
+    from iec_motion.engines.generate import table as prepare
     from iec_motion.progress import Progress
 
     folder = work / "big"

@@ -7,8 +7,8 @@ import pytest
 
 from iec_motion import bvh
 from iec_motion import rotations as rot
-from iec_motion.engines import blend as bl
-from iec_motion.engines import transitions as tr
+from iec_motion.engines.generate import blend as bl
+from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 
 
@@ -131,7 +131,7 @@ def test_euler_lerp_twists_when_one_side_carries_whole_turns(setup) -> None:
 def test_positions_without_building_match_the_built_motion(setup, blend: str, step: int) -> None:
     """The stream's shortcut (clip positions under each piece's placement) shows the same
     poses as forward kinematics of the built motion, for genes that cross clips."""
-    from iec_motion.engines.generate import GenerateOps
+    from iec_motion.engines.generate.engine import GenerateOps
 
     table, clips = setup
     joiner = bl.Joiner(table, clips, blend=blend)

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 
 from iec_motion import bvh
 from iec_motion.engines import base
-from iec_motion.engines import transitions as tr
-from iec_motion.engines.blend import joint_accelerations, source_acceleration_p99
-from iec_motion.engines.generate import GenerateOps, GenerateSession
+from iec_motion.engines.generate import transitions as tr
+from iec_motion.engines.generate.blend import joint_accelerations, source_acceleration_p99
+from iec_motion.engines.generate.engine import GenerateOps, GenerateSession
 from iec_motion.library import Library
 
 _CACHE: dict[str, object] = {}

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from service_harness import SERVER_PY, Client, Server
 
-from iec_motion import ops, prepare
-from iec_motion.engines import transition_index as ti
-from iec_motion.engines import transitions as tr
+from iec_motion import ops
+from iec_motion.engines.generate import table as prepare
+from iec_motion.engines.generate import transition_index as ti
+from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 from iec_motion.progress import Progress
 from iec_motion.proto import iec_motion_pb2 as pb
@@ -147,7 +148,7 @@ def test_the_shared_search_files_rebuild_the_same_search(group: tuple, tmp_path:
 
 def test_a_cached_table_is_the_built_one(group: tuple, tmp_path: Path) -> None:
     library, ids, clips, params = group
-    from iec_motion.engines.generate import resolve_generate_options
+    from iec_motion.engines.generate.engine import resolve_generate_options
 
     view = _fresh(library, tmp_path)
     o = resolve_generate_options(library, {})

@@ -20,7 +20,7 @@ from service_harness import Client, Server, json_lines, pb, run_rate
 from iec_motion import bvh, ops, skeleton
 from iec_motion import rotations as rot
 from iec_motion.engines import laban
-from iec_motion.engines import transitions as tr
+from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 

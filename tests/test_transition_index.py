@@ -7,8 +7,8 @@ import pytest
 
 from iec_motion import ops
 from iec_motion import rotations as rot
-from iec_motion.engines import transition_index as ti
-from iec_motion.engines import transitions as tr
+from iec_motion.engines.generate import transition_index as ti
+from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 
 

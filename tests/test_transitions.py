@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from iec_motion import ops
-from iec_motion.engines import transitions as tr
+from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 

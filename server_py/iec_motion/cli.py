@@ -231,7 +231,7 @@ def cmd_index(args: argparse.Namespace) -> int:
     import time
 
     from .library import Library
-    from .prepare import prepare_library
+    from .engines.generate.table import prepare_library
     from .progress import Progress
 
     data = args.data_dir or user_data_dir()

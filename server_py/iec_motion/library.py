@@ -668,7 +668,7 @@ def read_settings(folder: Path) -> skeleton.Stated:
 def engine_support(entry: Entry) -> dict[str, str]:
     """Per engine, "" if it can use the entry's motion, else why not in plain words."""
     from .engines.retrieve import MIN_FRAMES
-    from .engines.transitions import Params
+    from .engines.generate.transitions import Params
 
     motion = entry.motion
     out: dict[str, str] = {}

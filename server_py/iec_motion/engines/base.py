@@ -281,7 +281,8 @@ def register(cls: type[EngineSession]) -> type[EngineSession]:
 
 def _engine_class(kind: str) -> type[EngineSession]:
     # Importing the engine modules registers them.
-    from . import edit, generate, retrieve  # noqa: F401
+    from . import edit, retrieve  # noqa: F401
+    from .generate import engine  # noqa: F401
 
     if kind not in ENGINES:
         raise ValueError(f"unknown engine {kind!r}; use one of {sorted(ENGINES)}")

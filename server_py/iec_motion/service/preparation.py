@@ -21,10 +21,10 @@ from multiprocessing import get_context
 from multiprocessing.managers import SyncManager
 from typing import Any
 
-from .. import prepare
-from ..engines import transitions as tr
-from ..engines.generate import resolve_generate_options
-from ..engines.transitions import default_motion_ids
+from ..engines.generate import table as prepare
+from ..engines.generate import transitions as tr
+from ..engines.generate.engine import resolve_generate_options
+from ..engines.generate.transitions import default_motion_ids
 from ..progress import Progress
 from .workers import die_with_parent
 

@@ -5,7 +5,7 @@ A generate table is built from three kinds of work (docs/generate.md):
 1. per clip: the clip on the group's reference skeleton, its coarse joint track and its
    window features, cached on disk per (clip content, reference content, sampling);
    an upload only adds its own;
-2. per query block of windows (engines/transition_index.py): pure functions of the
+2. per query block of windows (transition_index.py): pure functions of the
    prepared search, run here, in worker processes (`process_map`) or on a Dask cluster
    (`dask_map`), with the same result;
 3. per table: cutting the clips and judging the seams, then the table itself is cached
@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from . import cache
-from .engines import transition_index as ti
-from .engines import transitions as tr
-from .engines.blend import SeamScreen
-from .motion import Motion
-from .progress import Progress
+from ... import cache
+from ...motion import Motion
+from ...progress import Progress
+from . import transition_index as ti
+from . import transitions as tr
+from .blend import SeamScreen
 
 __all__ = [
     "FEATURES_VERSION",
@@ -230,7 +230,7 @@ def generate_table(
     search: str | None = None,
     cached_only: bool = False,
 ) -> tuple[tr.TransitionTable, list[Motion]] | None:
-    """The generate table for resolved options `o` (engines/generate.py) and the clips
+    """The generate table for resolved options `o` (engine.py) and the clips
     on the reference skeleton. Cached per clip contents and options; with
     cached_only=True, None unless the table is on disk. search: default o["search"]."""
     search = str(o.get("search", "auto")) if search is None else search
@@ -435,7 +435,7 @@ def prepare_library(
     """Everything a server needs of a library for Generate with default options (the
     motions are parsed and cached by Library itself): the default table, its per-clip
     units and query blocks cached, so that `serve` on the folder starts at once."""
-    from .engines.generate import resolve_generate_options
+    from .engine import resolve_generate_options
 
     progress = progress or Progress()
     o = resolve_generate_options(library, {})

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .. import rotations as rot
-from ..motion import Motion
+from ... import rotations as rot
+from ...motion import Motion
 
 __all__ = [
     "SEARCH_VERSION",
@@ -52,7 +52,7 @@ __all__ = [
     "window_features",
 ]
 
-#: Bump when the minima a query block finds can change (prepare.py keys its cached
+#: Bump when the minima a query block finds can change (table.py keys its cached
 #: block results and candidate layers with it). 2: seeds walk as (min, max).
 SEARCH_VERSION = 2
 #: Frames of a window that make its feature, as fractions of the window (first, middle,
@@ -160,7 +160,7 @@ class SearchSpace:
     # speed; see descend).
     xzy32: np.ndarray
     # (C,) per clip, or None: only pairs with a clip in focus are searched (the clips
-    # added since the last search; prepare.py keeps the others' minima).
+    # added since the last search; table.py keeps the others' minima).
     focus: np.ndarray | None = None
 
     @property

@@ -39,12 +39,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from .. import cache, ops, skeleton
-from ..motion import Motion
+from ... import cache, ops, skeleton
+from ...motion import Motion
 from . import transition_index
 
 if TYPE_CHECKING:
-    from ..library import Library
+    from ...library import Library
 
 __all__ = [
     "METRICS",
@@ -72,7 +72,7 @@ SEARCHES = ("auto", "index", "exhaustive")
 #: motion): exact, and there no slower than building the index.
 EXHAUSTIVE_MAX_WINDOWS = 8000
 #: The index follows minima along their valleys below this multiple of the automatic
-#: threshold (engines/transition_index.py).
+#: threshold (transition_index.py).
 FOLLOW_OF_THRESHOLD = 1.5
 #: Bump when anything that changes the cached candidates changes.
 TABLE_VERSION = 2
@@ -719,7 +719,7 @@ def compute_candidates(
     map_blocks: MapBlocks | None = None,
 ) -> Candidates:
     """The local minima of the chosen distance over all clip pairs (the costly part):
-    by the exhaustive search or by the index (engines/transition_index.py); map_blocks
+    by the exhaustive search or by the index (transition_index.py); map_blocks
     runs the index's query blocks (default: here, one after another)."""
     tracks = tracks_for(motions, metric, params.stride)
     windows = sum(len(t) for t in tracks)

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import ops, skeleton
-from .. import rotations as rot
-from ..motion import Motion
+from ... import ops, skeleton
+from ... import rotations as rot
+from ...motion import Motion
 from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
 
 __all__ = [

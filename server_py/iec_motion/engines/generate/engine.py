@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from ..motion import Motion
-from .base import Candidate, ScoredSession, register
+from ...motion import Motion
+from ..base import Candidate, ScoredSession, register
 from .blend import ALIGNMENTS, BLENDS, Joiner
 from .transitions import (
     METRICS,
@@ -355,9 +355,9 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joine
     )
     if key in _PREPARED:
         return _PREPARED[key]
-    # Built (and cached per clip contents and options) by prepare.py; a server builds it
+    # Built (and cached per clip contents and options) by table.py; a server builds it
     # in worker processes before sessions need it (service/preparation.py).
-    from ..prepare import generate_table
+    from .table import generate_table
 
     built = generate_table(library, o)
     assert built is not None
@@ -380,7 +380,7 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     key = id(table)
     if key in _SEGMENT_FEATURES:
         return _SEGMENT_FEATURES[key]
-    from . import laban
+    from .. import laban
 
     rows = np.zeros((len(table), 0))
     parts = []
