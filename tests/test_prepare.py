@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from service_harness import SERVER_PY, Client, Server
 
-from iec_motion import ops
+from iec_motion import ops, parallel
 from iec_motion.engines.generate import table as prepare
 from iec_motion.engines.generate import transition_index as ti
 from iec_motion.engines.generate import transitions as tr
@@ -92,7 +92,7 @@ def test_worker_processes_and_a_dask_cluster_give_the_local_result(
         _fresh(library, tmp_path / "l"), ids, clips, params, Progress(), None
     )
     procs = prepare.index_candidates(
-        _fresh(library, tmp_path / "p"), ids, clips, params, Progress(), prepare.process_map(2)
+        _fresh(library, tmp_path / "p"), ids, clips, params, Progress(), prepare.blocks_on(parallel.process_map(2))
     )
     _same(local, procs)
     with (
@@ -114,13 +114,13 @@ def test_worker_processes_and_a_dask_cluster_give_the_local_result(
             clips,
             params,
             Progress(),
-            prepare.dask_map(client),
+            prepare.blocks_on(parallel.dask_map(client)),
         )
     _same(local, on_dask)
 
 
 def test_the_shared_search_files_rebuild_the_same_search(group: tuple, tmp_path: Path) -> None:
-    # What a worker process maps (prepare.process_map): the same blocks' results, bit
+    # What a worker process maps (parallel.process_map): the same blocks' results, bit
     # for bit, from read-only arrays (a focus, as an upload's search has, included).
     library, ids, clips, params = group
     units = [
@@ -148,7 +148,7 @@ def test_the_shared_search_files_rebuild_the_same_search(group: tuple, tmp_path:
 
 def test_a_cached_table_is_the_built_one(group: tuple, tmp_path: Path) -> None:
     library, ids, clips, params = group
-    from iec_motion.engines.generate.engine import resolve_generate_options
+    from iec_motion.engines.generate.options import resolve_generate_options
 
     view = _fresh(library, tmp_path)
     o = resolve_generate_options(library, {})

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from iec_motion import ops
+from iec_motion.engines.generate import distance as dm
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 from iec_motion.motion import Motion
@@ -52,7 +53,7 @@ def test_closed_form_distance_matches_brute_force_minimum() -> None:
     for i in (0, 3, 6):
         for j in (0, 2, 5):
             a, b = pa[i : i + k], pb[j : j + k]
-            theta, tx, tz = tr.optimal_floor_transform(a, b)
+            theta, tx, tz = dm.optimal_floor_transform(a, b)
             direct = np.mean(np.sum((a - _turn(b, theta, tx, tz)) ** 2, axis=-1))
             assert d[i, j] == pytest.approx(direct, rel=1e-9, abs=1e-12)
             # No other rotation (with its best translation) does better.
@@ -78,7 +79,7 @@ def test_optimal_floor_transform_recovers_a_known_one() -> None:
     rng = np.random.default_rng(5)
     pb = rng.normal(size=(20, 3))
     pa = _turn(pb, -0.7, 2.0, 4.0)
-    theta, tx, tz = tr.optimal_floor_transform(pa, pb)
+    theta, tx, tz = dm.optimal_floor_transform(pa, pb)
     assert (theta, tx, tz) == pytest.approx((-0.7, 2.0, 4.0), abs=1e-9)
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 from ..engines.generate import table as prepare
 from ..engines.generate import transitions as tr
-from ..engines.generate.engine import resolve_generate_options
+from ..engines.generate.options import resolve_generate_options
 from ..engines.generate.transitions import default_motion_ids
 from ..progress import Progress
 from .workers import die_with_parent

@@ -25,7 +25,8 @@ import numpy as np
 from ... import ops, skeleton
 from ... import rotations as rot
 from ...motion import Motion
-from .transitions import TransitionTable, cloud_joints, optimal_floor_transform
+from .distance import optimal_floor_transform
+from .transitions import TransitionTable, cloud_joints
 
 __all__ = [
     "ALIGNMENTS",

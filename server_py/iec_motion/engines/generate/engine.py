@@ -38,7 +38,6 @@ Options (all optional; docs/generate.md explains the defaults):
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -46,43 +45,15 @@ import numpy as np
 
 from ...motion import Motion
 from ..base import Candidate, ScoredSession, register
-from .blend import ALIGNMENTS, BLENDS, Joiner
-from .transitions import (
-    METRICS,
-    PAIR_TRANSITIONS,
-    SEARCHES,
-    TableError,
-    TransitionTable,
-    default_blend_frames,
-    default_motion_ids,
-)
+from .blend import Joiner
+from .options import LEGACY_OPTIONS, MUTATIONS, resolve_generate_options
+from .table import prepared
+from .transitions import TableError, TransitionTable
 
-__all__ = ["DEFAULT_OPTIONS", "GenerateOps", "GenerateSession", "Gene"]
+__all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
 Gene = tuple[int, ...]
 
-DEFAULT_OPTIONS: dict[str, Any] = {
-    "gene_length": 6,
-    "blend_frames": None,
-    "metric": "point_cloud",
-    "blend": "slerp",
-    "alignment": "point_cloud",
-    "motion_ids": None,
-    "threshold": None,
-    "seam_limit": 1.0,
-    "pair_transitions": PAIR_TRANSITIONS,
-    "pair_threshold": None,
-    "mutation": "segment",
-    "search": "auto",
-}
-MUTATIONS = ("segment", "point")
-#: Options a session saved before they existed replays with (how it was bred).
-LEGACY_OPTIONS: dict[str, Any] = {
-    "pair_transitions": 0,
-    "pair_threshold": None,
-    "mutation": "point",
-}
-MAX_GENE_LENGTH = 64
 
 
 class GenerateOps:
@@ -266,111 +237,8 @@ def _splice(a: Gene, b: Gene, p: int) -> Gene:
 # ----------------------------------------------------------------- session
 
 
-def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[str, Any]:
-    """Validated options with every default filled in (plain JSON data)."""
-    given = {k: v for k, v in dict(options or {}).items() if v is not None}
-    unknown = sorted(set(given) - set(DEFAULT_OPTIONS))
-    if unknown:
-        raise ValueError(f"unknown generate options {unknown}; known: {sorted(DEFAULT_OPTIONS)}")
-    out = dict(DEFAULT_OPTIONS)
-    out.update(given)
-    length = out["gene_length"]
-    if isinstance(length, bool) or not isinstance(length, (int, np.integer)):
-        raise ValueError(f"gene_length must be an integer, got {length!r}")
-    if not 1 <= int(length) <= MAX_GENE_LENGTH:
-        raise ValueError(f"gene_length must be 1..{MAX_GENE_LENGTH}, got {length}")
-    out["gene_length"] = int(length)
-    for name, allowed in (
-        ("metric", METRICS),
-        ("blend", BLENDS),
-        ("alignment", ALIGNMENTS),
-        ("mutation", MUTATIONS),
-        ("search", SEARCHES),
-    ):
-        if out[name] not in allowed:
-            raise ValueError(f"{name} must be one of {list(allowed)}, got {out[name]!r}")
-    ids = out["motion_ids"]
-    if ids is None:
-        ids = default_motion_ids(library)
-    if isinstance(ids, str) or not isinstance(ids, Sequence) or not ids:
-        raise ValueError(f"motion_ids must be a non-empty list of library ids, got {ids!r}")
-    ids = [str(i) for i in ids]
-    missing = [i for i in ids if i not in library]
-    if missing:
-        raise ValueError(f"motion_ids names clips the library lacks: {missing}")
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"motion_ids lists a clip twice: {ids}")
-    out["motion_ids"] = ids
-    bf = out["blend_frames"]
-    if bf is None:
-        bf = default_blend_frames(library.get(ids[0]).frame_time)
-    if isinstance(bf, bool) or not isinstance(bf, (int, np.integer)) or int(bf) < 2:
-        raise ValueError(f"blend_frames must be an integer of at least 2, got {bf!r}")
-    out["blend_frames"] = int(bf)
-    for name in ("threshold", "pair_threshold"):
-        thr = out[name]
-        if thr is None:
-            continue
-        if isinstance(thr, bool) or not isinstance(thr, (int, float, np.floating, np.integer)):
-            raise ValueError(f"{name} must be a number, got {thr!r}")
-        if not (math.isfinite(float(thr)) and float(thr) > 0):
-            raise ValueError(f"{name} must be a positive number, got {thr!r}")
-        out[name] = float(thr)
-    pt = out["pair_transitions"]
-    if isinstance(pt, bool) or not isinstance(pt, (int, np.integer)) or not 0 <= int(pt) <= 64:
-        raise ValueError(f"pair_transitions must be an integer 0..64 (0 = off), got {pt!r}")
-    out["pair_transitions"] = int(pt)
-    lim = out["seam_limit"]
-    if isinstance(lim, bool) or not isinstance(lim, (int, float, np.floating, np.integer)):
-        raise ValueError(f"seam_limit must be a number (0 = off), got {lim!r}")
-    if not (math.isfinite(float(lim)) and float(lim) >= 0):
-        raise ValueError(f"seam_limit must be 0 (off) or positive, got {lim!r}")
-    out["seam_limit"] = float(lim)
-    return out
-
-
-# Sessions over the same clips and options share one table and joiner (read-only once
-# built): a service starting many sessions prepares each combination once.
-_PREPARED: dict[tuple[Any, ...], tuple[TransitionTable, Joiner]] = {}
-_PREPARED_MAX = 8
-
-
-def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joiner]:
-    key = (
-        str(getattr(library, "cache_dir", "")),
-        # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
-        library.content_key_for(o["motion_ids"])
-        if hasattr(library, "content_key_for")
-        else library.content_key,
-        tuple(o["motion_ids"]),
-        o["metric"],
-        o["blend_frames"],
-        o["threshold"],
-        o["seam_limit"],
-        o["alignment"],
-        o["blend"],
-        o["pair_transitions"],
-        o["pair_threshold"],
-        o["search"],
-    )
-    if key in _PREPARED:
-        return _PREPARED[key]
-    # Built (and cached per clip contents and options) by table.py; a server builds it
-    # in worker processes before sessions need it (service/preparation.py).
-    from .table import generate_table
-
-    built = generate_table(library, o)
-    assert built is not None
-    table, clips = built
-    joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
-    joiner.warm()
-    if len(_PREPARED) >= _PREPARED_MAX:
-        _PREPARED.pop(next(iter(_PREPARED)))
-    _PREPARED[key] = (table, joiner)
-    return table, joiner
-
-
 _SEGMENT_FEATURES: dict[int, tuple[np.ndarray, Any]] = {}
+_SEGMENT_FEATURES_MAX = 8  # as many as table.prepared keeps tables
 
 
 def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.ndarray, Any]:
@@ -415,7 +283,7 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     def scaled(raw: np.ndarray) -> np.ndarray:
         return (np.log(np.maximum(raw, 0.0) + offset) - mu) / sd
 
-    if len(_SEGMENT_FEATURES) >= _PREPARED_MAX:
+    if len(_SEGMENT_FEATURES) >= _SEGMENT_FEATURES_MAX:
         _SEGMENT_FEATURES.pop(next(iter(_SEGMENT_FEATURES)))
     _SEGMENT_FEATURES[key] = (rows, scaled)
     return rows, scaled

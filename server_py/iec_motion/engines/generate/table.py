@@ -1,4 +1,4 @@
-"""Preparing a library's transition tables: work units, caches, worker pools.
+"""Generate's transition tables: their build from work units, and every cache of it.
 
 A generate table is built from three kinds of work (docs/generate.md):
 
@@ -6,14 +6,15 @@ A generate table is built from three kinds of work (docs/generate.md):
    window features, cached on disk per (clip content, reference content, sampling);
    an upload only adds its own;
 2. per query block of windows (transition_index.py): pure functions of the
-   prepared search, run here, in worker processes (`process_map`) or on a Dask cluster
-   (`dask_map`), with the same result;
+   prepared search, run here, in worker processes or on a Dask cluster (`blocks_on`
+   the maps of iec_motion/parallel.py), with the same result;
 3. per table: cutting the clips and judging the seams, then the table itself is cached
    per (clip contents, options), so that a server on a prepared folder only loads it.
 
-`generate_table` is the one entry point: the engine calls it (in the request path
-only when the table is cached), `iec-motion index` and the server's background builder
-(service/preparation.py) call it in worker processes.
+`generate_table` is the one entry point: the engine calls it through `prepared` (which
+keeps the tables in use in memory; in the request path only when the table is cached),
+`iec-motion index` and the server's background builder (service/preparation.py) call it
+in worker processes.
 """
 
 from __future__ import annotations
@@ -21,32 +22,28 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ... import cache
+from ... import cache, parallel
 from ...motion import Motion
 from ...progress import Progress
 from . import transition_index as ti
 from . import transitions as tr
-from .blend import SeamScreen
+from .blend import Joiner, SeamScreen
+from .options import resolve_generate_options
 
 __all__ = [
     "FEATURES_VERSION",
     "LibraryView",
-    "dask_map",
+    "blocks_on",
     "generate_table",
     "load_table",
     "prepare_library",
-    "process_map",
+    "prepared",
     "table_key",
     "table_path",
 ]
@@ -64,7 +61,7 @@ TABLE_OPTIONS = (
     "pair_threshold",
 )
 
-Map = Callable[[ti.Prepared, list[tuple[int, int]]], Iterable[tuple[np.ndarray, ...]]]
+Map = tr.MapBlocks
 
 
 # ------------------------------------------------------------------ a picklable library
@@ -316,7 +313,7 @@ def index_candidates(
                 done[b] = (got[1]["i"], got[1]["j"], got[1]["d"])
                 progress.advance("transitions")
         todo = [b for b in blocks if b not in done]
-        for b, r in zip(todo, (map_blocks or local_map)(prep, todo), strict=True):
+        for b, r in zip(todo, (map_blocks or blocks_on(parallel.local_map))(prep, todo), strict=True):
             if use:
                 cache.save_npz(folder / f"{b[0]}-{b[1]}.npz", i=r[0], j=r[1], d=r[2])
             done[b] = r
@@ -422,6 +419,48 @@ def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
     return Path(library.cache_dir) / "candidates" / h.hexdigest()[:32]
 
 
+# ------------------------------------------------------------------ in memory
+
+
+# Sessions over the same clips and options share one table and joiner (read-only once
+# built): a service starting many sessions prepares each combination once.
+_PREPARED: dict[tuple[Any, ...], tuple[TransitionTable, Joiner]] = {}
+_PREPARED_MAX = 8
+
+
+def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joiner]:
+    key = (
+        str(getattr(library, "cache_dir", "")),
+        # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
+        library.content_key_for(o["motion_ids"])
+        if hasattr(library, "content_key_for")
+        else library.content_key,
+        tuple(o["motion_ids"]),
+        o["metric"],
+        o["blend_frames"],
+        o["threshold"],
+        o["seam_limit"],
+        o["alignment"],
+        o["blend"],
+        o["pair_transitions"],
+        o["pair_threshold"],
+        o["search"],
+    )
+    if key in _PREPARED:
+        return _PREPARED[key]
+    # A server builds the table in a worker process before sessions need it
+    # (service/preparation.py): here it is then only loaded.
+    built = generate_table(library, o)
+    assert built is not None
+    table, clips = built
+    joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
+    joiner.warm()
+    if len(_PREPARED) >= _PREPARED_MAX:
+        _PREPARED.pop(next(iter(_PREPARED)))
+    _PREPARED[key] = (table, joiner)
+    return table, joiner
+
+
 # ------------------------------------------------------------------ a whole library
 
 
@@ -435,8 +474,6 @@ def prepare_library(
     """Everything a server needs of a library for Generate with default options (the
     motions are parsed and cached by Library itself): the default table, its per-clip
     units and query blocks cached, so that `serve` on the folder starts at once."""
-    from .engine import resolve_generate_options
-
     progress = progress or Progress()
     o = resolve_generate_options(library, {})
     client = None
@@ -444,9 +481,9 @@ def prepare_library(
         from distributed import Client
 
         client = Client(scheduler)
-        map_blocks = dask_map(client)
+        map_blocks = blocks_on(parallel.dask_map(client))
     else:
-        map_blocks = process_map(workers)
+        map_blocks = blocks_on(parallel.process_map(workers))
     try:
         built = generate_table(library, o, progress=progress, map_blocks=map_blocks)
     finally:
@@ -459,12 +496,6 @@ def prepare_library(
 # ------------------------------------------------------------------ where blocks run
 
 
-def local_map(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
-    for b in blocks:
-        yield ti.run_block(prep, b)
-
-
-_WORKER_PREP: ti.Prepared | None = None
 _ARRAY = "npy"  # marks a field kept in a shared .npy file
 
 
@@ -522,54 +553,14 @@ def load_shared(folder: Path, spec: Mapping[str, Any]) -> ti.Prepared:
     return ti.Prepared(space, index, spec["quantiles"], spec["follow_below"], focus_index)
 
 
-def _init_worker(folder: Path, spec: Mapping[str, Any], nice: int) -> None:
-    global _WORKER_PREP
-    _WORKER_PREP = load_shared(folder, spec)
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
+#: How a prepared search reaches worker processes: as memory-mapped files.
+PREPARED_FILES = parallel.Files(share_prepared, load_shared)
 
 
-def _worker_block(block: tuple[int, int]) -> tuple[np.ndarray, ...]:
-    assert _WORKER_PREP is not None
-    return ti.run_block(_WORKER_PREP, block)
-
-
-def process_map(workers: int, nice: int = 0) -> Map:
-    """Query blocks on `workers` worker processes (spawned: safe beside threads); the
-    prepared search is shared with them through memory-mapped files (share_prepared)."""
+def blocks_on(where: parallel.Map) -> Map:
+    """The query blocks' map on `where` (parallel.local_map, process_map, dask_map)."""
 
     def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
-        if workers <= 1:
-            yield from local_map(prep, blocks)
-            return
-        folder = Path(tempfile.mkdtemp(prefix="iec-motion-search-"))
-        try:
-            spec = share_prepared(prep, folder)
-            with ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(folder, spec, nice),
-            ) as pool:
-                yield from pool.map(_worker_block, blocks)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)
-
-    return run
-
-
-def dask_map(client: Any) -> Map:
-    """Query blocks as Dask tasks on a distributed.Client's cluster: the prepared
-    search is scattered to the workers once, each block is one task."""
-
-    def run(prep: ti.Prepared, blocks: list[tuple[int, int]]) -> Iterable[Any]:
-        [shared] = client.scatter([prep], broadcast=True)
-        futures = client.map(ti.run_block, [shared] * len(blocks), blocks, pure=True)
-        # In block order, whatever order they finish in.
-        for fut in futures:
-            yield fut.result()
+        return where(ti.run_block, prep, blocks, files=PREPARED_FILES)
 
     return run

@@ -34,6 +34,7 @@ from scipy.spatial import cKDTree
 
 from ... import rotations as rot
 from ...motion import Motion
+from .distance import clip_index, windows_of
 
 __all__ = [
     "SEARCH_VERSION",
@@ -170,10 +171,8 @@ class SearchSpace:
 
     @classmethod
     def of(cls, tracks: Sequence[np.ndarray], k: int, *, min_gap: int, margin: int) -> SearchSpace:
-        from .transitions import _clip_index, _windows
-
         lengths = np.array([len(t) for t in tracks], dtype=np.int64)
-        clip, local, valid = _clip_index(lengths.tolist(), k)
+        clip, local, valid = clip_index(lengths.tolist(), k)
         valid &= (local >= margin) & (local + margin <= lengths[clip] - k + 1)
         # C order whatever the tracks' layout: the window sums then add in one order,
         # and a track read back from the cache gives bit-identical distances.
@@ -182,7 +181,7 @@ class SearchSpace:
             if len(tracks)
             else np.zeros((0, 1, 3))
         )
-        w = _windows(points, k)
+        w = windows_of(points, k)
         xzy = np.ascontiguousarray(np.concatenate([w.xz, w.y], axis=1))
         return cls(
             xzy,

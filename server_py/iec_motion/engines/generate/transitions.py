@@ -42,6 +42,13 @@ from scipy.ndimage import minimum_filter
 from ... import cache, ops, skeleton
 from ...motion import Motion
 from . import transition_index
+from .distance import (
+    clip_index,
+    cloud_block,
+    paper_distance_matrix,
+    point_cloud_distance_matrix,
+    windows_of,
+)
 
 if TYPE_CHECKING:
     from ...library import Library
@@ -195,99 +202,6 @@ def cloud_joints(motion: Motion) -> np.ndarray:
     return np.flatnonzero(nonzero)
 
 
-@dataclass
-class _Windows:
-    """Per-window sums over k frames of a concatenation of clips (coarse frames)."""
-
-    xz: np.ndarray  # (N, 2P): x then z coordinates per frame
-    sz: np.ndarray  # (N, 2P): z then -x, so that xz[i] . sz[j] = x_i z_j - z_i x_j
-    y: np.ndarray  # (N, P)
-    mean_x: np.ndarray  # (M,) window centroid, M = N - k + 1 window starts
-    mean_z: np.ndarray
-    energy: np.ndarray  # (M,) mean |p|^2 minus the floor centroid's |c|^2
-    count: int  # points per window: k * P
-
-
-def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
-    c = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
-    return c[k:] - c[:-k]
-
-
-def _windows(points: np.ndarray, k: int) -> _Windows:
-    """points (N, P, 3) -> the window statistics of the closed-form distance."""
-    n, p, _ = points.shape
-    x, y, z = points[..., 0], points[..., 1], points[..., 2]
-    count = k * p
-    sx = _window_sum(x.sum(axis=1), k) / count
-    sz = _window_sum(z.sum(axis=1), k) / count
-    sq = _window_sum((points**2).sum(axis=(1, 2)), k) / count
-    return _Windows(
-        xz=np.concatenate([x, z], axis=1),
-        sz=np.concatenate([z, -x], axis=1),
-        y=y,
-        mean_x=sx,
-        mean_z=sz,
-        energy=sq - sx**2 - sz**2,
-        count=count,
-    )
-
-
-def _diag_window(g: np.ndarray, rows: int, cols: int, k: int) -> np.ndarray:
-    """sum_d g[r + d, c + d] for d < k: the k-frame window sum of frame products."""
-    out = g[:rows, :cols].copy()
-    for d in range(1, k):
-        out += g[d : d + rows, d : d + cols]
-    return out
-
-
-def _cloud_block(wa: _Windows, wb: _Windows, r0: int, r1: int, k: int) -> np.ndarray:
-    """Distances of windows r0..r1-1 of a against every window of b (mean squared
-    distance per point after the optimal vertical rotation and floor translation)."""
-    rows, cols = r1 - r0, len(wb.mean_x)
-    fa = slice(r0, r1 + k - 1)
-    c = _diag_window(wa.xz[fa] @ wb.xz.T, rows, cols, k) / wa.count
-    s = _diag_window(wa.xz[fa] @ wb.sz.T, rows, cols, k) / wa.count
-    yy = _diag_window(wa.y[fa] @ wb.y.T, rows, cols, k) / wa.count
-    ax, az = wa.mean_x[r0:r1, None], wa.mean_z[r0:r1, None]
-    bx, bz = wb.mean_x[None, :], wb.mean_z[None, :]
-    c -= ax * bx + az * bz
-    s -= ax * bz - az * bx
-    d = wa.energy[r0:r1, None] + wb.energy[None, :] - 2.0 * yy - 2.0 * np.hypot(c, s)
-    return np.maximum(d, 0.0)
-
-
-def point_cloud_distance_matrix(pa: np.ndarray, pb: np.ndarray, k: int) -> np.ndarray:
-    """(Na-k+1, Nb-k+1) windowed point-cloud distances of two position tracks (N, P, 3),
-    as mean squared distance per point (sqrt gives an RMS length). For tests and small
-    inputs; `find_minima` does the same in blocks."""
-    wa, wb = _windows(pa, k), _windows(pb, k)
-    return _cloud_block(wa, wb, 0, len(wa.mean_x), k)
-
-
-def paper_distance_matrix(sa: np.ndarray, sb: np.ndarray) -> np.ndarray:
-    """|sum of angles of frame i - sum of angles of frame j| (the paper's metric)."""
-    return np.abs(np.asarray(sa, dtype=np.float64)[:, None] - np.asarray(sb)[None, :])
-
-
-def optimal_floor_transform(pa: np.ndarray, pb: np.ndarray) -> tuple[float, float, float]:
-    """(theta, tx, tz): rotating pb by theta about +Y, then translating by (tx, 0, tz),
-    best matches pa in the least-squares sense (both (..., 3), equal shapes)."""
-    a = pa.reshape(-1, 3)
-    b = pb.reshape(-1, 3)
-    ca = a.mean(axis=0)
-    cb = b.mean(axis=0)
-    ac = a - ca
-    bc = b - cb
-    c = float(np.sum(ac[:, 0] * bc[:, 0] + ac[:, 2] * bc[:, 2]))
-    s = float(np.sum(ac[:, 0] * bc[:, 2] - ac[:, 2] * bc[:, 0]))
-    theta = float(np.arctan2(s, c))
-    cos, sin = np.cos(theta), np.sin(theta)
-    # R_y(theta) maps (x, z) to (x cos + z sin, -x sin + z cos).
-    rbx = cb[0] * cos + cb[2] * sin
-    rbz = -cb[0] * sin + cb[2] * cos
-    return theta, float(ca[0] - rbx), float(ca[2] - rbz)
-
-
 # ---------------------------------------------------------------- minima
 
 
@@ -307,19 +221,6 @@ class Candidates:
 
 
 QUANTILE_LEVELS = np.array([0.001, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5])
-
-
-def _clip_index(lengths: Sequence[int], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For the concatenated coarse frames: each window start's clip, its frame within
-    the clip, and whether the window lies inside one clip."""
-    sizes = np.asarray(lengths, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    total = int(sizes.sum())
-    m = max(total - k + 1, 0)
-    clip = np.repeat(np.arange(len(sizes)), sizes)[:m]
-    local = np.arange(m) - starts[clip]
-    valid = local + k <= sizes[clip]
-    return clip, local, valid
 
 
 def find_minima(
@@ -346,7 +247,7 @@ def find_minima(
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
     k = window if metric == "point_cloud" else 1
     lengths = [len(t) for t in tracks]
-    clip, local, valid = _clip_index(lengths, k)
+    clip, local, valid = clip_index(lengths, k)
     lengths_arr = np.asarray(lengths)
     valid &= (local >= margin) & (local + margin <= lengths_arr[clip] - k + 1)
     m = len(clip)
@@ -354,10 +255,10 @@ def find_minima(
         empty = np.zeros(0, dtype=np.int64)
         return Candidates(empty, empty, empty, empty, np.zeros(0), np.zeros(len(QUANTILE_LEVELS)))
     if metric == "point_cloud":
-        w = _windows(np.concatenate(list(tracks)).astype(np.float64), k)
+        w = windows_of(np.concatenate(list(tracks)).astype(np.float64), k)
 
         def rows_of(r0: int, r1: int) -> np.ndarray:
-            return _cloud_block(w, w, r0, r1, k)
+            return cloud_block(w, w, r0, r1, k)
 
     else:
         sums = np.concatenate([np.asarray(t, dtype=np.float64).reshape(-1) for t in tracks])
