@@ -110,7 +110,7 @@ class InProcess:
         )
 
     def run(self, s: rate.Settings) -> Any:
-        from iec_motion.engines import base
+        from iec_motion import engines
 
         ids = self.library.ids
         rng = np.random.default_rng([s.seed, 5])
@@ -122,7 +122,7 @@ class InProcess:
             ga["population"] = s.population
         if s.preset == "default":
             ga.update(self.ga)
-        engine: Any = base.create(s.engine, self.library, options, ga, s.seed)
+        engine: Any = engines.create(s.engine, self.library, options, ga, s.seed)
         target: rate.Target
         if s.engine == "edit":
             o = engine.options

@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 
 import numpy as np  # noqa: E402
 
-from iec_motion.engines import base  # noqa: E402
+from iec_motion import engines  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
 
@@ -45,7 +45,7 @@ def time_session(
     kind: str, library: Library, options: dict[str, Any], preset: str, args: argparse.Namespace
 ) -> tuple[list[float], list[float], list[float]]:
     ga: dict[str, Any] = {"preset": preset, "population": args.population}
-    s = base.create(kind, library, options, ga, 1)
+    s = engines.create(kind, library, options, ga, 1)
     rng = np.random.default_rng(2)
     rate_ms, cpu_ms, build_ms = [], [], []
     gen = s.evolution.current
@@ -88,7 +88,7 @@ def main() -> int:
         if kind == "retrieve":
             options["results"] = args.population
         t0 = time.perf_counter()
-        base.create(kind, library, options, {"population": args.population}, 0)
+        engines.create(kind, library, options, {"population": args.population}, 0)
         print(f"{kind:9} prepare {time.perf_counter() - t0:.1f} s", flush=True)
         for preset in ("paper", "default"):
             rate_ms, cpu_ms, build_ms = time_session(kind, library, options, preset, args)

@@ -376,13 +376,13 @@ def test_every_default_library_motion_edits(tmp_path: Path) -> None:
 
 
 def test_the_service_entry_points(library: Library) -> None:
-    from iec_motion.engines import base
+    from iec_motion import engines
 
-    s = base.create("edit", library, {"motion_id": WALK, "wavelet": ""}, {"preset": "paper"}, 5)
+    s = engines.create("edit", library, {"motion_id": WALK, "wavelet": ""}, {"preset": "paper"}, 5)
     assert isinstance(s, EditSession)
     assert (s.kind, s.rating_kind, s.info()) == ("edit", "scores", {"band_count": s.band_count})
     assert s.options["wavelet"] == wv.DEFAULT_WAVELET  # "" from the wire means the default
     nxt = s.rate(0, [5, 4, 1, 1])
     state = json.loads(json.dumps(s.state()))
-    again = base.restore("edit", library, state)
+    again = engines.restore("edit", library, state)
     assert [c.label for c in again.candidates(nxt)] == [c.label for c in s.candidates(nxt)]

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from iec_motion import bvh
-from iec_motion.engines import base
+from iec_motion import engines
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.engines.generate.blend import joint_accelerations, source_acceleration_p99
 from iec_motion.engines.generate.engine import GenerateOps, GenerateSession
@@ -248,12 +248,12 @@ def test_genes_mix_clips(session: GenerateSession) -> None:
 
 def test_a_state_saved_before_pair_transitions_restores_as_it_was_bred() -> None:
     lib = _library()
-    old = base.create("generate", lib, {"pair_transitions": 0, "mutation": "point"}, None, 4)
+    old = engines.create("generate", lib, {"pair_transitions": 0, "mutation": "point"}, None, 4)
     gen = old.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
     state = json.loads(json.dumps(old.state()))
     for key in ("pair_transitions", "pair_threshold", "mutation"):
         del state["engine_options"][key]
-    again = base.restore("generate", lib, state)
+    again = engines.restore("generate", lib, state)
     assert again.options["pair_transitions"] == 0 and again.options["mutation"] == "point"
     assert again.evolution.get(gen).genes == old.evolution.get(gen).genes
 
@@ -285,7 +285,7 @@ def test_candidate_exports_as_bvh_and_reads_back(session: GenerateSession) -> No
 
 def test_evolve_replay_and_branch_through_the_service_entry_points() -> None:
     lib = _library()
-    s = base.create("generate", lib, {"gene_length": 5}, {"preset": "default"}, 99)
+    s = engines.create("generate", lib, {"gene_length": 5}, {"preset": "default"}, 99)
     assert s.kind == "generate" and s.rating_kind == "scores"
     ids = [0]
     rng = np.random.default_rng(0)
@@ -294,7 +294,7 @@ def test_evolve_replay_and_branch_through_the_service_entry_points() -> None:
     s.branch(1)
     shown = {g: [c.motion.values.copy() for c in s.candidates(g)] for g in range(len(ids) + 1)}
     state = json.loads(json.dumps(s.state()))
-    again = base.restore("generate", lib, state)
+    again = engines.restore("generate", lib, state)
     for g, values in shown.items():
         got = [c.motion.values for c in again.candidates(g)]
         assert all(np.array_equal(a, b) for a, b in zip(values, got, strict=True))
@@ -302,7 +302,7 @@ def test_evolve_replay_and_branch_through_the_service_entry_points() -> None:
     # A tampered gene in the saved state is caught.
     state["generations"][2]["genes"][0] = [0] * 5
     with pytest.raises(ValueError):
-        base.restore("generate", lib, state)
+        engines.restore("generate", lib, state)
 
 
 def test_ratings_steer_the_population() -> None:

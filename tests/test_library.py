@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from mocap import MOCAP
 
-from iec_motion import bvh, library, ops
+from iec_motion import bvh, engines, library, ops
 from iec_motion.library import Library
 
 
 @pytest.fixture(scope="module")
 def default_lib(tmp_path_factory: pytest.TempPathFactory) -> Library:
-    return Library.default(cache_dir=tmp_path_factory.mktemp("cache"))
+    return Library.default(cache_dir=tmp_path_factory.mktemp("cache"), support=engines.support)
 
 
 def test_default_library(default_lib: Library) -> None:

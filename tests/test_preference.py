@@ -7,7 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from iec_motion.engines import base, ga, preference
+from iec_motion import engines
+from iec_motion.engines import ga, preference
+from iec_motion.engines.base import EngineSession
 from iec_motion.library import Library
 
 
@@ -47,11 +49,11 @@ def test_batch_ucb_spreads_its_picks() -> None:
     assert preference.select(mu, cov, 3, beta=1.0, given=[7])[0] == 7
 
 
-def _edit(lib: Library, seed: int, ga_options: dict | None = None) -> base.EngineSession:
-    return base.create("edit", lib, {"motion_id": "cmu/mb/02_01"}, ga_options, seed)
+def _edit(lib: Library, seed: int, ga_options: dict | None = None) -> EngineSession:
+    return engines.create("edit", lib, {"motion_id": "cmu/mb/02_01"}, ga_options, seed)
 
 
-def _rate_edit(s: base.EngineSession, goal: np.ndarray, generations: int) -> list[float]:
+def _rate_edit(s: EngineSession, goal: np.ndarray, generations: int) -> list[float]:
     """A rater who likes weights near `goal`: best similarity of each generation shown."""
     best = []
     gen = s.evolution.current
@@ -97,7 +99,7 @@ def test_preference_sessions_are_deterministic_and_restore(lib: Library) -> None
     _rate_edit(a, np.resize(goal, a.band_count), 4)  # type: ignore[attr-defined]
     _rate_edit(b, np.resize(goal, b.band_count), 4)  # type: ignore[attr-defined]
     assert [g.genes for g in a.evolution.generations] == [g.genes for g in b.evolution.generations]
-    again = base.restore("edit", lib, a.state())
+    again = engines.restore("edit", lib, a.state())
     assert [g.genes for g in again.evolution.generations] == [
         g.genes for g in a.evolution.generations
     ]
@@ -140,7 +142,7 @@ def test_a_state_saved_before_the_preference_model_replays_as_it_was_bred(lib: L
     for key in ("preference", "offspring", "exploration"):
         del state["options"][key]
     assert state["options"]["preset"] == "default"
-    again = base.restore("edit", lib, state)
+    again = engines.restore("edit", lib, state)
     assert not again.ga_options.preference
     assert [g.genes for g in again.evolution.generations] == [
         g.genes for g in old.evolution.generations
@@ -162,7 +164,7 @@ def test_retrieve_finds_the_target_and_keeps_it_first(lib: Library) -> None:
 
     target = "fair/wave_hello"
     for seed in range(3):
-        s = base.create("retrieve", lib, {"results": 4}, None, seed)
+        s = engines.create("retrieve", lib, {"results": 4}, None, seed)
         first = None
         for gen in range(8):
             shown = [c.motion_id for c in s.candidates(s.evolution.current)]
@@ -222,7 +224,7 @@ def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
     from test_retrieve import rate_towards
 
     target = "cmu/mb/unidentified_walk"
-    s = base.create("retrieve", lib, {"results": 6}, None, 2)
+    s = engines.create("retrieve", lib, {"results": 6}, None, 2)
     assert s.options["model"] == "ideal-point"
     found = None
     for gen in range(6):
@@ -233,19 +235,19 @@ def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
             assert target in shown[:2]  # kept among the best rated
         s.rate(s.evolution.current, rate_towards(s, target))  # type: ignore[arg-type]
     assert found is not None and found <= 3
-    again = base.restore("retrieve", lib, s.state())
+    again = engines.restore("retrieve", lib, s.state())
     assert [g.genes for g in again.evolution.generations] == [
         g.genes for g in s.evolution.generations
     ]
-    old = base.create("retrieve", lib, {"results": 6, "model": "gp"}, None, 2)
+    old = engines.create("retrieve", lib, {"results": 6, "model": "gp"}, None, 2)
     old.rate(0, ["good", "bad", "normal", "normal", "normal", "normal"])
     state = old.state()
     del state["engine_options"]["model"]
-    restored = base.restore("retrieve", lib, state)
+    restored = engines.restore("retrieve", lib, state)
     assert restored.options["model"] == "gp"
     assert restored.evolution.generations[1].genes == old.evolution.generations[1].genes
     with pytest.raises(ValueError, match="model"):
-        base.create("retrieve", lib, {"model": "bayes"}, None, 1)
+        engines.create("retrieve", lib, {"model": "bayes"}, None, 1)
 
 
 def test_retrieve_model_on_a_library_smaller_than_the_results() -> None:
@@ -254,7 +256,7 @@ def test_retrieve_model_on_a_library_smaller_than_the_results() -> None:
     from mocap import MOCAP
 
     small = Library(MOCAP / "quirks")
-    s = base.create("retrieve", small, {}, None, 2)
+    s = engines.create("retrieve", small, {}, None, 2)
     gen = s.evolution.current
     for _ in range(3):
         n = len(s.evolution.get(gen).genes)
@@ -300,7 +302,7 @@ def test_retrieve_shows_every_entry_rated_good_again(lib: Library) -> None:
     ratings: the model's best shown would keep only some of them)."""
     rng = np.random.default_rng(3)
     for seed in range(4):
-        s = base.create("retrieve", lib, {"results": 6}, None, seed)
+        s = engines.create("retrieve", lib, {"results": 6}, None, seed)
         assert s.options["keep"] == "rated"
         gen = s.evolution.current
         for _ in range(5):
@@ -319,7 +321,7 @@ def test_retrieve_shows_every_entry_rated_good_again(lib: Library) -> None:
                 again,
             )
     with pytest.raises(ValueError, match="keep"):
-        base.create("retrieve", lib, {"keep": "best"}, None, 1)
+        engines.create("retrieve", lib, {"keep": "best"}, None, 1)
     for bad in (1, 2.5, True):
         with pytest.raises(ValueError, match="contenders"):
-            base.create("retrieve", lib, {"contenders": bad}, None, 1)
+            engines.create("retrieve", lib, {"contenders": bad}, None, 1)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from iec_motion.engines import base, laban, retrieve
+from iec_motion import engines
+from iec_motion.engines import laban, retrieve
 from iec_motion.engines.ga import GaOptions, PreconditionError
 from iec_motion.engines.retrieve import CosineIndex, Normaliser, RetrieveSession, build_index
 from iec_motion.library import Library
@@ -26,7 +27,7 @@ def lib(cache: Path) -> Library:
 
 
 def session(lib: Library, seed: int = 1, ga: dict | None = None, **options: object):
-    s = base.create("retrieve", lib, options, ga, seed)
+    s = engines.create("retrieve", lib, options, ga, seed)
     assert isinstance(s, RetrieveSession)
     return s
 
@@ -122,7 +123,7 @@ def test_replay_is_exact(lib: Library) -> None:
     s.rate(s.evolution.current, ["bad"] * 9)
     s.rate(s.evolution.current, rate_towards(s, "fair/dab"))
     state = json.loads(json.dumps(s.state()))
-    r = base.restore("retrieve", lib, state)
+    r = engines.restore("retrieve", lib, state)
     assert r.options == s.options and r.ga_options == s.ga_options
     assert len(r.evolution.generations) == len(s.evolution.generations) == 7
     for g in range(7):
@@ -142,7 +143,7 @@ def test_restore_after_the_library_grew(lib: Library, tmp_path: Path) -> None:
     grown = Library.default(uploads_dir=tmp_path / "up", cache_dir=lib.cache_dir)
     text = (Path(lib.get("cmu/mb/02_01").path)).read_text()
     added = grown.add("another_walk.bvh", text).id
-    r = base.restore("retrieve", grown, state)
+    r = engines.restore("retrieve", grown, state)
     assert r.index.clip_ids == s.index.clip_ids
     assert shown(r, 1) == shown(s, 1)
     fresh = session(grown, 5)

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from mocap import MOCAP
 
-from iec_motion.engines import base
+from iec_motion import engines
 from iec_motion.library import Library
 
 STATES = sorted((Path(__file__).parent / "data" / "states").glob("*.json"))
@@ -32,7 +32,7 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
 @pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
 def test_an_earlier_releases_session_restores(library: Library, path: Path, kind: str) -> None:
     state = json.loads(path.read_text(encoding="utf-8"))[kind]
-    engine = base.restore(kind, library, state)
+    engine = engines.restore(kind, library, state)
     assert engine.evolution.current == state["current"]
     assert engine.state()["generations"] == state["generations"]
     # And it goes on: the current generation can be rated and bred.
@@ -42,5 +42,5 @@ def test_an_earlier_releases_session_restores(library: Library, path: Path, kind
 
 
 def test_new_sessions_breed_their_pool_the_current_way(library: Library) -> None:
-    engine = base.create("edit", library, {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    engine = engines.create("edit", library, {"motion_id": "cmu/mb/02_01"}, {}, 1)
     assert engine.ga_options.pool_breeding == 2

@@ -10,10 +10,11 @@ import pytest
 from mocap import MOCAP
 
 from iec_motion import bvh, ops, skeleton
-from iec_motion.engines import base
+from iec_motion import engines
 from iec_motion.kinematics import positions_from_channels
 from iec_motion.library import Library
 from iec_motion.service import convert
+from iec_motion.engines.base import EngineSession
 from iec_motion.service.engine_host import Loaded
 
 
@@ -29,7 +30,7 @@ OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
-def _ratings(engine: base.EngineSession, n: int, rng: np.random.Generator) -> list[object]:
+def _ratings(engine: EngineSession, n: int, rng: np.random.Generator) -> list[object]:
     if engine.rating_kind == "levels":
         return [["bad", "normal", "good"][int(x)] for x in rng.integers(0, 3, n)]
     return [int(x) for x in rng.integers(1, 6, n)]
@@ -37,9 +38,9 @@ def _ratings(engine: base.EngineSession, n: int, rng: np.random.Generator) -> li
 
 @pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
 def test_reused_candidates_are_what_the_engine_builds(library: Library, kind: str) -> None:
-    engine = base.create(kind, library, OPTIONS[kind], {}, 7)
+    engine = engines.create(kind, library, OPTIONS[kind], {}, 7)
     loaded = Loaded(engine)
-    fresh = base.create(kind, library, OPTIONS[kind], {}, 7)  # same seed: same genes
+    fresh = engines.create(kind, library, OPTIONS[kind], {}, 7)  # same seed: same genes
     rng = np.random.default_rng(0)
     gen, reused = 0, 0
     for _ in range(5):

@@ -24,7 +24,8 @@ a folder may state its unit and up axis in a small TOML file (`iec-motion.toml` 
 
 Lengths stay in file units (ops.metres_per_unit / ops.wire_positions convert). Motions
 of one skeleton form a group (skeleton.compatible); every entry says which engines can
-use it and, where one cannot, why (Entry.engines).
+use it and, where one cannot, why (Entry.engines), as the `support` function the library
+is given decides (engines.support: each engine says itself; the library imports none).
 
 Parsed, preprocessed motions are cached on disk as .npz keyed by the SHA-256 of the file
 bytes (plus the preprocessing version), so a restart reads no BVH text at all.
@@ -37,7 +38,7 @@ import json
 import os
 import re
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,7 @@ from .motion import Motion
 
 __all__ = [
     "DEFAULT_DATA_DIR",
-    "ENGINES",
+    "Support",
     "SETTINGS_NAMES",
     "Entry",
     "Library",
@@ -65,7 +66,8 @@ UPLOAD_PREFIX = "uploads/"
 PREPROCESS_VERSION = 3
 #: A folder's statement of its unit and up axis (the first name found wins).
 SETTINGS_NAMES = ("iec-motion.toml", "library.toml")
-ENGINES = ("generate", "edit", "retrieve")
+#: support(motion): per engine kind, "" if it can use the motion, else why not.
+Support = Callable[[Motion], dict[str, str]]
 
 
 def default_cache_dir() -> Path:
@@ -170,11 +172,14 @@ class Library:
         uploads_dir: str | os.PathLike[str] | None = None,
         cache_dir: str | os.PathLike[str] | None = None,
         use_cache: bool = True,
+        support: Support | None = None,
     ) -> None:
         self.folder = Path(folder) if folder is not None else DEFAULT_DATA_DIR
         self.uploads_dir = Path(uploads_dir) if uploads_dir is not None else None
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.use_cache = use_cache
+        # None: the entries list no engine (a copy that serves no listing).
+        self.support = support
         self.errors: list[LoadError] = []
         self._entries: dict[str, Entry] = {}
         self._hidden: set[str] = set()  # removed uploads sessions may still use
@@ -200,9 +205,10 @@ class Library:
         *,
         uploads_dir: str | os.PathLike[str] | None = None,
         cache_dir: str | os.PathLike[str] | None = None,
+        support: Support | None = None,
     ) -> Library:
         """The library shipped in the package (CMU and FAIR clips, see data/LICENCES.md)."""
-        return cls(DEFAULT_DATA_DIR, uploads_dir=uploads_dir, cache_dir=cache_dir)
+        return cls(DEFAULT_DATA_DIR, uploads_dir=uploads_dir, cache_dir=cache_dir, support=support)
 
     # ---------------------------------------------------------------- access
 
@@ -460,7 +466,7 @@ class Library:
             for i in members:
                 entries[i].skeleton_group = head
         for entry in entries:
-            entry.engines = engine_support(entry)
+            entry.engines = self._support(entry)
 
     def _group_one(self, entry: Entry) -> None:
         """A new entry's group: the first group whose head it fits, else its own."""
@@ -478,7 +484,10 @@ class Library:
             ),
             entry.id,
         )
-        entry.engines = engine_support(entry)
+        entry.engines = self._support(entry)
+
+    def _support(self, entry: Entry) -> dict[str, str]:
+        return {} if self.support is None else self.support(entry.motion)
 
     # ---------------------------------------------------------------- loading
 
@@ -663,37 +672,6 @@ def read_settings(folder: Path) -> skeleton.Stated:
             source=str(path),
         )
     return skeleton.Stated()
-
-
-def engine_support(entry: Entry) -> dict[str, str]:
-    """Per engine, "" if it can use the entry's motion, else why not in plain words."""
-    from .engines.retrieve import MIN_FRAMES
-    from .engines.generate.transitions import Params
-
-    motion = entry.motion
-    out: dict[str, str] = {}
-    need = Params.of(motion.frame_time).min_segment
-    out["generate"] = (
-        ""
-        if motion.num_frames >= need
-        else f"{motion.num_frames} frames: Generate cuts and joins pieces of at least {need}"
-    )
-    has_rotations = any(motion.rotation_order(j) for j in range(motion.num_joints))
-    out["edit"] = (
-        ""
-        if has_rotations and motion.num_frames >= 2
-        else "Edit needs rotation channels and at least two frames"
-    )
-    try:
-        skeleton.end_nodes(motion)
-        out["retrieve"] = (
-            ""
-            if motion.num_frames >= MIN_FRAMES
-            else f"{motion.num_frames} frames: Retrieve measures motion over at least {MIN_FRAMES}"
-        )
-    except skeleton.EndNodeError as exc:
-        out["retrieve"] = f"Retrieve needs a humanoid's head, hands and feet: {exc}"
-    return out
 
 
 def _within(path: Path, folder: Path) -> bool:

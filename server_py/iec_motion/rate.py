@@ -283,7 +283,7 @@ class PoseTarget(Target):
 def edit_target(api: Api, state: Any, weights: Sequence[float] | None, seed: int) -> PoseTarget:
     """The hidden edit: the session's motion with hidden band weights, made locally by
     the Edit engine on the motion as the server holds it (ExportMotion)."""
-    from .engines import base
+    from . import engines
     from .library import Library
 
     options = dict(
@@ -305,7 +305,7 @@ def edit_target(api: Api, state: Any, weights: Sequence[float] | None, seed: int
         path.parent.mkdir(parents=True)
         path.write_text(exported.bvh, encoding="utf-8")
         lib = Library(Path(tmp) / "lib", cache_dir=Path(tmp) / "cache", use_cache=False)
-        engine: Any = base.create("edit", lib, options, None, 0)
+        engine: Any = engines.create("edit", lib, options, None, 0)
         if weights is None:
             rng = np.random.default_rng([seed, 11])
             weights = rng.uniform(options["weight_min"], options["weight_max"], engine.band_count)

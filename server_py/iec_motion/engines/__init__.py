@@ -1,0 +1,66 @@
+"""The engines, by kind: the one place that lists them.
+
+The service reaches every engine through these functions and the EngineSession
+interface (engines/base.py): it never imports an engine module or names a kind. A new
+engine is a subclass of EngineSession added to ENGINES below.
+
+Importing this package imports no engine: each is imported when first asked for, so
+that a worker process that needs only one (a table build, say) loads only that one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ..library import Library
+    from ..motion import Motion
+    from .base import EngineSession
+
+__all__ = ["KINDS", "create", "engine_class", "rating_kind", "restore", "support"]
+
+#: The engines' kinds, in the order the wire and the viewer list them.
+KINDS = ("generate", "edit", "retrieve")
+
+
+def _classes() -> dict[str, type[EngineSession]]:
+    from .edit import EditSession
+    from .generate.engine import GenerateSession
+    from .retrieve import RetrieveSession
+
+    return {cls.kind: cls for cls in (GenerateSession, EditSession, RetrieveSession)}
+
+
+def engine_class(kind: str) -> type[EngineSession]:
+    classes = _classes()
+    if kind not in classes:
+        raise ValueError(f"unknown engine {kind!r}; use one of {sorted(classes)}")
+    return classes[kind]
+
+
+def create(
+    kind: str,
+    library: Library,
+    options: Mapping[str, Any],
+    ga: Mapping[str, Any] | None,
+    seed: int,
+) -> EngineSession:
+    return engine_class(kind)(library, options, ga, seed)
+
+
+def restore(kind: str, library: Library, state: Mapping[str, Any]) -> EngineSession:
+    return engine_class(kind)(
+        library, state["engine_options"], None, int(state["seed"]), state=state
+    )
+
+
+def rating_kind(kind: str) -> str:
+    """ "scores" (1..5) or "levels" (bad / normal / good): what the engine's ratings are."""
+    return engine_class(kind).rating_kind
+
+
+def support(motion: Motion) -> dict[str, str]:
+    """Per engine kind, "" if it can use the motion, else why not in plain words (what a
+    Library lists per entry when it is given this function)."""
+    return {kind: engine_class(kind).unusable(motion) for kind in KINDS}

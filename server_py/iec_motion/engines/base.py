@@ -1,8 +1,9 @@
 """What every engine offers the service, whatever its genes.
 
 An engine session is an Evolution (the IEC core) plus a way to turn a generation's genes
-into candidates a person can watch. The service knows engines only through this module:
-`create(kind, library, options, ga, seed)` and `restore(kind, library, state)`.
+into candidates a person can watch. The service knows engines only through this class
+and the registry in engines/__init__.py (`create(kind, library, options, ga, seed)`,
+`restore(kind, library, state)`, `support(motion)`): it never names one.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from ..motion import Motion
-from . import preference
+from .preference import utility_from_scores
 from .ga import (
     Evolution,
     FitnessMap,
@@ -125,6 +126,12 @@ class EngineSession(ABC):
 
     # ----------------------------------------------------- for the engines
 
+    @classmethod
+    @abstractmethod
+    def unusable(cls, motion: Motion) -> str:
+        """Why this engine cannot use a library motion, in plain words; "" if it can.
+        The library lists it per entry (Library's `support`, engines.support)."""
+
     @abstractmethod
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         """Validate the engine's options (ValueError naming the bad one), fill defaults."""
@@ -160,7 +167,7 @@ class EngineSession(ABC):
         return None
 
     def utility(self, ratings: Sequence[Any]) -> np.ndarray:
-        return preference.utility_from_scores(ratings)
+        return utility_from_scores(ratings)
 
     def keep_gene(self, genes: Sequence[Any], index: int) -> Any:
         """A gene that shows again what genes[index] showed in its generation."""
@@ -269,42 +276,3 @@ class _Hooks:
 def _gene_key(gene: Any) -> bytes:
     # pickle is exact for the genes' numbers (repr would summarise long arrays).
     return pickle.dumps(gene, protocol=pickle.HIGHEST_PROTOCOL)
-
-
-ENGINES: dict[str, type[EngineSession]] = {}
-
-
-def register(cls: type[EngineSession]) -> type[EngineSession]:
-    ENGINES[cls.kind] = cls
-    return cls
-
-
-def _engine_class(kind: str) -> type[EngineSession]:
-    # Importing the engine modules registers them.
-    from . import edit, retrieve  # noqa: F401
-    from .generate import engine  # noqa: F401
-
-    if kind not in ENGINES:
-        raise ValueError(f"unknown engine {kind!r}; use one of {sorted(ENGINES)}")
-    return ENGINES[kind]
-
-
-def create(
-    kind: str,
-    library: Library,
-    options: Mapping[str, Any],
-    ga: Mapping[str, Any] | None,
-    seed: int,
-) -> EngineSession:
-    return _engine_class(kind)(library, options, ga, seed)
-
-
-def rating_kind(kind: str) -> str:
-    """ "scores" (1..5) or "levels" (bad / normal / good): what the engine's ratings are."""
-    return _engine_class(kind).rating_kind
-
-
-def restore(kind: str, library: Library, state: Mapping[str, Any]) -> EngineSession:
-    return _engine_class(kind)(
-        library, state["engine_options"], None, int(state["seed"]), state=state
-    )

@@ -2,7 +2,7 @@
 
 Pure numpy. A descriptor is a fixed-length vector of explainable statistics of a frame
 range, every dimension belonging to one of the 18 Laban features' groups
-(laban.FEATURE_NAMES), so the Retrieve gene keeps its meaning: chromosome i takes group i
+(FEATURE_NAMES), so the Retrieve gene keeps its meaning: chromosome i takes group i
 of the entry it points at. Per group:
 
 - weight_<node>: the LMA Weight of the range and the median / 90th percentile of it over
@@ -29,7 +29,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..motion import Motion
-from . import laban
+from .laban import (
+    DEFAULT_SMOOTHING,
+    EndNodes,
+    FEATURE_NAMES,
+    FrameQuantities,
+    NODE_ORDER,
+    body_size,
+    end_nodes,
+    frame_quantities,
+    gaussian_kernels,
+    hip_frame,
+    range_features,
+    up_axis_index,
+)
 
 __all__ = [
     "DESCRIPTOR_VERSION",
@@ -53,7 +66,7 @@ DESCRIPTOR_VERSION = 1
 #: Length of the windows LMA features are pooled over (seconds); half overlapping.
 POOL_WINDOW = 1.0
 
-_NODES = laban.NODE_ORDER
+_NODES = NODE_ORDER
 _SHAPE_AXES = ("table", "door", "wheel")  # sideways, vertical, depth (laban's order)
 
 
@@ -64,10 +77,10 @@ def _layout() -> tuple[list[str], list[int], list[bool]]:
 
     def add(group: str, stat: str, pos: bool = True) -> None:
         names.append(f"{group}.{stat}")
-        groups.append(laban.FEATURE_NAMES.index(group))
+        groups.append(FEATURE_NAMES.index(group))
         positive.append(pos)
 
-    for g in laban.FEATURE_NAMES:
+    for g in FEATURE_NAMES:
         for stat in ("lma", "lma_win_p50", "lma_win_p90"):
             add(g, stat)
     for n in _NODES:
@@ -126,7 +139,7 @@ DIM_BLOCK = np.array([_block(n) for n in DIM_NAMES], dtype=np.int64)
 class Terms:
     """Per-frame quantities of one clip that the descriptor statistics are taken over."""
 
-    lma: laban.FrameQuantities
+    lma: FrameQuantities
     speed: np.ndarray  # (F, 5) |v| of the end nodes, heights per second
     rel_speed: np.ndarray  # (F, 5) |v| relative to the hip midpoint
     vert_speed: np.ndarray  # (F, 5) |v_up|
@@ -152,7 +165,7 @@ def _smooth_derivative(x: np.ndarray, frame_time: float, smoothing: float) -> np
     from scipy.ndimage import correlate1d
 
     sigma = max(smoothing / frame_time, 1.0)
-    kernels = laban.gaussian_kernels(sigma)
+    kernels = gaussian_kernels(sigma)
     r = kernels.shape[1] // 2
     pad = min(len(x) - 1, r)
     ext = np.concatenate(
@@ -164,16 +177,16 @@ def _smooth_derivative(x: np.ndarray, frame_time: float, smoothing: float) -> np
 def frame_terms(
     positions: np.ndarray,
     frame_time: float,
-    nodes: laban.EndNodes,
+    nodes: EndNodes,
     height: float,
     *,
-    smoothing: float = laban.DEFAULT_SMOOTHING,
+    smoothing: float = DEFAULT_SMOOTHING,
     up: int | None = None,
 ) -> Terms:
     """The per-frame terms from world positions (F, J, 3) in file units."""
     positions = np.asarray(positions, dtype=np.float64)
-    up_i = laban.up_axis_index(positions, nodes) if up is None else int(up)
-    lma = laban.frame_quantities(
+    up_i = up_axis_index(positions, nodes) if up is None else int(up)
+    lma = frame_quantities(
         positions, frame_time, nodes, height, smoothing=smoothing, shape_frame="body", up=up_i
     )
     keep = [*nodes.nodes, nodes.left_hip, nodes.right_hip]
@@ -185,7 +198,7 @@ def frame_terms(
     v_rel = v - v_hips[:, None]
     a = _smooth_derivative(v, frame_time, smoothing)
     # The body frame as laban's Shape uses it: up, sideways along the hip line, forward.
-    s, d = laban.hip_frame(p[:, 5], p[:, 6], up_i)
+    s, d = hip_frame(p[:, 5], p[:, 6], up_i)
     body = np.stack(
         [
             np.einsum("fnk,fk->fn", rel, s),
@@ -210,15 +223,15 @@ def frame_terms(
 def motion_terms(
     motion: Motion,
     *,
-    smoothing: float = laban.DEFAULT_SMOOTHING,
-    nodes: laban.EndNodes | None = None,
+    smoothing: float = DEFAULT_SMOOTHING,
+    nodes: EndNodes | None = None,
 ) -> Terms:
-    nodes = laban.end_nodes(motion) if nodes is None else nodes
+    nodes = end_nodes(motion) if nodes is None else nodes
     return frame_terms(
         motion.positions(),
         motion.frame_time,
         nodes,
-        laban.body_size(motion, nodes),
+        body_size(motion, nodes),
         smoothing=smoothing,
     )
 
@@ -237,11 +250,11 @@ def _pool_ranges(start: int, stop: int, frames_per_window: int) -> np.ndarray:
 def range_descriptors(t: Terms, ranges: np.ndarray) -> np.ndarray:
     """(R, NUM_DIMS) raw descriptors of frame ranges [start, stop) of one clip."""
     ranges = np.asarray(ranges, dtype=np.int64).reshape(-1, 2)
-    whole = laban.range_features(t.lma, ranges)  # checks the ranges
+    whole = range_features(t.lma, ranges)  # checks the ranges
     win = max(2, int(round(POOL_WINDOW / t.frame_time)))
     out = np.empty((len(ranges), NUM_DIMS))
     for r, (a, b) in enumerate(ranges):
-        pooled = laban.range_features(t.lma, _pool_ranges(int(a), int(b), win))
+        pooled = range_features(t.lma, _pool_ranges(int(a), int(b), win))
         p50, p90 = np.percentile(pooled, [50, 90], axis=0)
         lma = np.stack([whole[r], p50, p90], axis=1).ravel()  # per feature: whole, p50, p90
         sl = slice(int(a), int(b))
@@ -263,8 +276,8 @@ def range_descriptors(t: Terms, ranges: np.ndarray) -> np.ndarray:
 def describe(
     motion: Motion,
     *,
-    smoothing: float = laban.DEFAULT_SMOOTHING,
-    nodes: laban.EndNodes | None = None,
+    smoothing: float = DEFAULT_SMOOTHING,
+    nodes: EndNodes | None = None,
 ) -> np.ndarray:
     """(NUM_DIMS,) raw descriptor of a whole motion."""
     t = motion_terms(motion, smoothing=smoothing, nodes=nodes)

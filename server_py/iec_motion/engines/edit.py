@@ -41,8 +41,18 @@ import numpy as np
 from .. import ops
 from .. import rotations as rot
 from ..motion import Motion
-from . import wavelets as wv
-from .base import Candidate, ScoredSession, register
+from .wavelets import (
+    DEFAULT_BOUNDARY,
+    DEFAULT_TRANSFORM,
+    DEFAULT_WAVELET,
+    Decomposition,
+    TRANSFORMS,
+    WaveletOptionError,
+    check_boundary,
+    check_wavelet,
+    decompose,
+)
+from .base import Candidate, ScoredSession
 from .ga import GeneOps
 
 REPRESENTATIONS = ("rotvec", "unwrapped_euler", "euler")
@@ -52,9 +62,9 @@ DEFAULTS: dict[str, Any] = {
     "motion_id": None,
     "weight_min": 0.0,
     "weight_max": 2.0,
-    "wavelet": wv.DEFAULT_WAVELET,
-    "boundary": wv.DEFAULT_BOUNDARY,
-    "transform": wv.DEFAULT_TRANSFORM,
+    "wavelet": DEFAULT_WAVELET,
+    "boundary": DEFAULT_BOUNDARY,
+    "transform": DEFAULT_TRANSFORM,
     "representation": "rotvec",
     "edit_root_translation": False,
     "crossover": "blend",
@@ -170,7 +180,7 @@ class RotationBlock:
 class Prepared:
     signal: np.ndarray  # (F, S) the filtered representation of the motion
     layout: EditLayout
-    decomposition: wv.Decomposition
+    decomposition: Decomposition
 
 
 def mean_rotation(q: np.ndarray) -> np.ndarray:
@@ -395,7 +405,7 @@ def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) 
     )
     if signal.shape[1] == 0:
         raise EditOptionError(f"motion {motion.name!r} has no channels the Edit engine can edit")
-    decomposition = wv.decompose(
+    decomposition = decompose(
         signal, options["wavelet"], options["boundary"], options["transform"]
     )
     prepared = Prepared(signal, layout, decomposition)
@@ -430,7 +440,6 @@ def format_weights(weights: Sequence[float] | np.ndarray) -> str:
     return "w=[" + " ".join(f"{w:.2f}" for w in weights) + "]"
 
 
-@register
 class EditSession(ScoredSession):
     """Edit one library motion by evolving the weights of its wavelet bands."""
 
@@ -444,6 +453,13 @@ class EditSession(ScoredSession):
     }
 
     # ------------------------------------------------------------- options
+
+    @classmethod
+    def unusable(cls, motion: Motion) -> str:
+        has_rotations = any(motion.rotation_order(j) for j in range(motion.num_joints))
+        if has_rotations and motion.num_frames >= 2:
+            return ""
+        return "Edit needs rotation channels and at least two frames"
 
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         # None or "" mean "the default" (how the wire's optional / empty fields arrive).
@@ -472,11 +488,11 @@ class EditSession(ScoredSession):
         out["weight_min"], out["weight_max"] = low, high
         out["representation"] = _choice(out, "representation", REPRESENTATIONS)
         out["crossover"] = _choice(out, "crossover", CROSSOVERS)
-        out["transform"] = _choice(out, "transform", wv.TRANSFORMS)
+        out["transform"] = _choice(out, "transform", TRANSFORMS)
         try:
-            wv.check_wavelet(out["wavelet"], out["transform"])
-            wv.check_boundary(out["boundary"], out["transform"])
-        except wv.WaveletOptionError as exc:
+            check_wavelet(out["wavelet"], out["transform"])
+            check_boundary(out["boundary"], out["transform"])
+        except WaveletOptionError as exc:
             raise EditOptionError(str(exc)) from None
         if not isinstance(out["edit_root_translation"], (bool, np.bool_)):
             raise EditOptionError(
@@ -504,11 +520,11 @@ class EditSession(ScoredSession):
             self.prepared = prepare_motion(
                 self.motion, self.options, key=(entry.id, entry.content_hash)
             )
-        except wv.WaveletOptionError as exc:
+        except WaveletOptionError as exc:
             raise EditOptionError(f"motion {entry.id!r}: {exc}") from None
 
     @property
-    def decomposition(self) -> wv.Decomposition:
+    def decomposition(self) -> Decomposition:
         return self.prepared.decomposition
 
     @property

@@ -517,7 +517,7 @@ class Evolution(Generic[G]):
     ) -> list[G]:
         """The next generation: the best of `gen` unchanged, then the offspring a GP fitted
         on every rating of the session rates highest by batch UCB (engines/preference.py)."""
-        from . import preference
+        from .preference import fit as fit_preference, lengthscale, select
 
         hooks = self.hooks
         assert hooks is not None
@@ -568,7 +568,7 @@ class Evolution(Generic[G]):
         x = np.concatenate([self._shown_descriptors(g) for g in fit])
         y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
         groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
-        post = preference.fit(x, y, groups, scale=preference.lengthscale(np.vstack([x, pool_x])))
+        post = fit_preference(x, y, groups, scale=lengthscale(np.vstack([x, pool_x])))
         # The best of this generation stay, unchanged: every top-rated one (scores often
         # tie: two 5s), at most `kept_places`, the model's favourite first.
         ratings = hooks.utility(gen.ratings or [])
@@ -577,7 +577,7 @@ class Evolution(Generic[G]):
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
         kept = kept[: o.kept_places(all_alike=len(top) == len(ratings))]
         mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
-        picks = preference.select(
+        picks = select(
             mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
         )
         genes = [hooks.keep(gen.genes, i) for i in kept]

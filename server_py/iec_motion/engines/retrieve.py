@@ -18,8 +18,29 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import cache
-from . import descriptors, laban, preference
-from .base import Candidate, EngineSession, register
+from ..motion import Motion
+from .descriptors import (
+    DESCRIPTOR_VERSION,
+    DIM_BLOCK,
+    DIM_GROUP,
+    DIM_POSITIVE,
+    NUM_DIMS,
+    Scaler,
+    motion_terms,
+    range_descriptors,
+)
+from .laban import (
+    end_nodes,
+    DEFAULT_SMOOTHING,
+    EndNodeError,
+    FEATURE_NAMES,
+    FEATURE_VERSION,
+    motion_quantities,
+    range_features,
+    window_ranges,
+)
+from .preference import IdealPoint, utility_from_levels
+from .base import Candidate, EngineSession
 from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 
 if TYPE_CHECKING:
@@ -35,7 +56,7 @@ __all__ = [
     "level_fitness",
 ]
 
-NUM_FEATURES = len(laban.FEATURE_NAMES)
+NUM_FEATURES = len(FEATURE_NAMES)
 
 DEFAULTS: dict[str, Any] = {
     "results": 9,
@@ -48,7 +69,7 @@ DEFAULTS: dict[str, Any] = {
     "scaling": "blocks",
     "normalisation": "log-zscore",
     "window_seconds": 0.0,
-    "smoothing": laban.DEFAULT_SMOOTHING,
+    "smoothing": DEFAULT_SMOOTHING,
     "shape_frame": "body",
     # Roulette needs non-negative fitness; "bad" keeps a small chance (a quarter of an
     # unrated result), "good" four times an unrated one. bad_fitness=0 forbids bad ones.
@@ -57,7 +78,7 @@ DEFAULTS: dict[str, Any] = {
     "good_fitness": 4.0,
     "entries": None,  # library ids searched; None = every entry at creation
     # With the GA's preference model on (the default preset): "ideal-point" scores every
-    # entry as the one the person has in mind (preference.IdealPoint, docs/retrieve.md);
+    # entry as the one the person has in mind (IdealPoint, docs/retrieve.md);
     # "gp": the GA breeds a pool and the generic GP picks from it (docs/iec-core.md).
     "model": "ideal-point",
     # Which shown entries the ideal-point model shows again: "rated", the last
@@ -66,7 +87,7 @@ DEFAULTS: dict[str, Any] = {
     # before the option). docs/iec-core.md, "The best rated stays shown".
     "keep": "rated",
     # How many of the likeliest entries the model's discriminating picks tell apart
-    # (preference.IdealPoint.discrimination). 6: sessions saved before the option.
+    # (IdealPoint.discrimination). 6: sessions saved before the option.
     "contenders": 10,
 }
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
@@ -99,8 +120,8 @@ class FeatureIndex:
     raw: np.ndarray  # (E, 18) float64
     clip_raw: np.ndarray  # (C, 18) whole-clip features, windows or not
     skipped: dict[str, str]  # library id -> why it is not indexed
-    desc: np.ndarray  # (E, descriptors.NUM_DIMS) raw motion descriptors
-    clip_desc: np.ndarray  # (C, descriptors.NUM_DIMS) whole clips
+    desc: np.ndarray  # (E, NUM_DIMS) raw motion descriptors
+    clip_desc: np.ndarray  # (C, NUM_DIMS) whole clips
 
     def __len__(self) -> int:
         return len(self.clip_of)
@@ -137,8 +158,8 @@ _MEMO: dict[str, FeatureIndex] = {}
 def _params_key(smoothing: float, window_seconds: float, shape_frame: str) -> str:
     text = json.dumps(
         [
-            laban.FEATURE_VERSION,
-            descriptors.DESCRIPTOR_VERSION,
+            FEATURE_VERSION,
+            DESCRIPTOR_VERSION,
             round(smoothing, 9),
             round(window_seconds, 9),
             shape_frame,
@@ -150,7 +171,7 @@ def _params_key(smoothing: float, window_seconds: float, shape_frame: str) -> st
 def build_index(
     library: Library,
     *,
-    smoothing: float = laban.DEFAULT_SMOOTHING,
+    smoothing: float = DEFAULT_SMOOTHING,
     window_seconds: float = 0.0,
     shape_frame: str = "body",
     use_cache: bool = True,
@@ -184,20 +205,20 @@ def _compute_index(
             skipped[entry.id] = f"{motion.num_frames} frames; at least {MIN_FRAMES} needed"
             continue
         try:
-            q = laban.motion_quantities(motion, smoothing=smoothing, shape_frame=shape_frame)
-            terms = descriptors.motion_terms(motion, smoothing=smoothing)
-        except laban.EndNodeError as exc:
+            q = motion_quantities(motion, smoothing=smoothing, shape_frame=shape_frame)
+            terms = motion_terms(motion, smoothing=smoothing)
+        except EndNodeError as exc:
             skipped[entry.id] = str(exc)
             continue
-        r = laban.window_ranges(motion.num_frames, motion.frame_time, window_seconds)
+        r = window_ranges(motion.num_frames, motion.frame_time, window_seconds)
         whole = np.array([[0, motion.num_frames]])
         clip_of.append(np.full(len(r), len(clip_ids)))
         ranges.append(r)
         times.append(r * motion.frame_time)
-        raw.append(laban.range_features(q, r))
-        clip_raw.append(laban.range_features(q, whole)[0])
-        d_whole = descriptors.range_descriptors(terms, whole)
-        desc.append(d_whole if len(r) == 1 else descriptors.range_descriptors(terms, r))
+        raw.append(range_features(q, r))
+        clip_raw.append(range_features(q, whole)[0])
+        d_whole = range_descriptors(terms, whole)
+        desc.append(d_whole if len(r) == 1 else range_descriptors(terms, r))
         clip_desc.append(d_whole[0])
         clip_ids.append(entry.id)
     if not clip_ids:
@@ -399,7 +420,6 @@ class _Genes:
         return gene
 
 
-@register
 class RetrieveSession(EngineSession):
     kind = "retrieve"
     rating_kind = "levels"
@@ -489,6 +509,16 @@ class RetrieveSession(EngineSession):
         out["entries"] = list(entries)
         return out
 
+    @classmethod
+    def unusable(cls, motion: Motion) -> str:
+        try:
+            end_nodes(motion)
+        except EndNodeError as exc:
+            return f"Retrieve needs a humanoid's head, hands and feet: {exc}"
+        if motion.num_frames >= MIN_FRAMES:
+            return ""
+        return f"{motion.num_frames} frames: Retrieve measures motion over at least {MIN_FRAMES}"
+
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return self._resolve(options, self.library)
 
@@ -515,14 +545,14 @@ class RetrieveSession(EngineSession):
                 f"results ({o['results']}) must not exceed the {len(self.index)} searchable "
                 "library entries (results are distinct within a generation)"
             )
-        self.normaliser: Normaliser | descriptors.Scaler
+        self.normaliser: Normaliser | Scaler
         if o["descriptor"] == "motion":
-            blocks = descriptors.DIM_BLOCK if o["scaling"] == "blocks" else None
-            self.normaliser = descriptors.Scaler(
-                self.index.desc, descriptors.DIM_POSITIVE, blocks=blocks
+            blocks = DIM_BLOCK if o["scaling"] == "blocks" else None
+            self.normaliser = Scaler(
+                self.index.desc, DIM_POSITIVE, blocks=blocks
             )
             self.entry_raw, self.clip_raw = self.index.desc, self.index.clip_desc
-            self._dim_group = descriptors.DIM_GROUP
+            self._dim_group = DIM_GROUP
         else:
             self.normaliser = Normaliser(self.index.raw, o["normalisation"])
             self.entry_raw, self.clip_raw = self.index.raw, self.index.clip_raw
@@ -547,7 +577,7 @@ class RetrieveSession(EngineSession):
         return {
             "entries": len(self.index),
             "clips": len(self.index.clip_ids),
-            "feature_names": list(laban.FEATURE_NAMES),
+            "feature_names": list(FEATURE_NAMES),
             "windowed": self.options["window_seconds"] > 0,
         }
 
@@ -609,7 +639,7 @@ class RetrieveSession(EngineSession):
         return self.search.nearest(queries, 1)[0][:, 0]
 
     def utility(self, ratings: Sequence[Any]) -> np.ndarray:
-        return preference.utility_from_levels(ratings)
+        return utility_from_levels(ratings)
 
     def keep_gene(self, genes: Sequence[Any], index: int) -> Any:
         # All 18 chromosomes from the entry shown: its own vector, so it finds itself.
@@ -624,7 +654,7 @@ class RetrieveSession(EngineSession):
     DISCRIMINATE = True
     SPACES = ("search", "lma")
 
-    def ideal_point(self) -> preference.IdealPoint:
+    def ideal_point(self) -> IdealPoint:
         """The model over every entry, built on first use: the session's search space
         and the 18 LMA features z-scored over the entries (the paper's features, each
         standardised), two hypotheses of what "similar" means to the person."""
@@ -632,7 +662,7 @@ class RetrieveSession(EngineSession):
             raw = np.asarray(self.index.raw, dtype=np.float64)
             z = (raw - raw.mean(axis=0)) / np.maximum(raw.std(axis=0), 1e-12)
             spaces = {"search": self.vectors, "lma": z}
-            self._ideal = preference.IdealPoint([spaces[k] for k in self.SPACES])
+            self._ideal = IdealPoint([spaces[k] for k in self.SPACES])
             self._shown: dict[int, np.ndarray] = {}
         return self._ideal
 

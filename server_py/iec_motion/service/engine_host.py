@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .. import bvh
-from ..engines import base, ga
+from .. import engines
+from ..engines import ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Change, Library
 from . import convert, limits, wire_spool
@@ -256,13 +257,13 @@ class Host:
         ga_overrides: dict[str, Any],
         seed: int,
     ) -> tuple[dict[str, Any], SessionView, list[str]]:
-        engine = base.create(kind, self.library, options, ga_overrides, seed)
+        engine = engines.create(kind, self.library, options, ga_overrides, seed)
         loaded = self._keep(session_id, engine)
         return engine.state(), loaded.view(), loaded.labels(engine.evolution.current)
 
     def restore(self, session_id: str, kind: str, state: dict[str, Any]) -> None:
         try:
-            engine = base.restore(kind, self.library, state)
+            engine = engines.restore(kind, self.library, state)
         except (ValueError, KeyError) as exc:
             raise ga.PreconditionError(
                 f"session {limits.excerpt(session_id)} cannot be restored: {exc}"

@@ -27,7 +27,8 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from ..engines import base, ga
+from .. import engines
+from ..engines import ga
 from ..engines.generate.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
@@ -526,7 +527,7 @@ class SessionServicer(rpc.SessionServiceServicer):
         if len(request.scores) + len(request.levels) > limits.MAX_LIST:
             raise limits.CostError(f"more than {limits.MAX_LIST} ratings")
         row = await self.sessions.authorise(request.session_id, request.secret)
-        ratings = convert.ratings(row.kind, base.rating_kind(row.kind), request)
+        ratings = convert.ratings(row.kind, engines.rating_kind(row.kind), request)
         remaining = context.time_remaining()
         deadline = None if remaining is None else time.monotonic() + remaining
         held, new_id, labels = await self.sessions.rate(
@@ -592,9 +593,12 @@ class Running:
 def load_library(config: ServerConfig) -> Library:
     uploads_dir = config.data_dir / "uploads"
     cache = config.cache_dir or config.data_dir / "cache"
+    # Each entry lists the engines that can use it, as each engine says (ListMotions).
     if config.library_dir is None:
-        return Library.default(uploads_dir=uploads_dir, cache_dir=cache)
-    return Library(config.library_dir, uploads_dir=uploads_dir, cache_dir=cache)
+        return Library.default(uploads_dir=uploads_dir, cache_dir=cache, support=engines.support)
+    return Library(
+        config.library_dir, uploads_dir=uploads_dir, cache_dir=cache, support=engines.support
+    )
 
 
 def _check_data_dir(path: Path) -> None:

@@ -4,7 +4,7 @@ A session is what `EngineSession.state()` returns: its options, seed and the Evo
 generations (origin, parent, ratings, genes). The generations are stored one row each, so
 rating a generation writes two small rows (the rated one, the new child) in one
 transaction, committed before Rate returns. Everything else (candidates, positions,
-engine caches) is recomputed by replaying this record (`base.restore`).
+engine caches) is recomputed by replaying this record (`engines.restore`).
 
 The secret is never stored, only its SHA-256 (a random 256-bit secret needs no salt or
 slow hash: there is nothing to brute-force).

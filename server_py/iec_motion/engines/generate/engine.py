@@ -44,11 +44,11 @@ from typing import Any
 import numpy as np
 
 from ...motion import Motion
-from ..base import Candidate, ScoredSession, register
+from ..base import Candidate, ScoredSession
 from .blend import Joiner
 from .options import LEGACY_OPTIONS, MUTATIONS, resolve_generate_options
 from .table import prepared
-from .transitions import TableError, TransitionTable
+from .transitions import Params, TableError, TransitionTable
 
 __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
@@ -248,7 +248,7 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     key = id(table)
     if key in _SEGMENT_FEATURES:
         return _SEGMENT_FEATURES[key]
-    from .. import laban
+    from ..laban import EndNodeError, motion_quantities, range_features
 
     rows = np.zeros((len(table), 0))
     parts = []
@@ -256,9 +256,9 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
         sel = np.flatnonzero(table.seg_clip == c)
         ranges = np.stack([table.seg_start[sel], table.seg_stop[sel]], axis=1)
         try:
-            q = laban.motion_quantities(clip)
-            parts.append((sel, laban.range_features(q, ranges)))
-        except laban.EndNodeError:
+            q = motion_quantities(clip)
+            parts.append((sel, range_features(q, ranges)))
+        except EndNodeError:
             p = clip.positions()
             p = p - p[:, :1]
             speed = np.linalg.norm(np.gradient(p, clip.frame_time, axis=0), axis=-1)
@@ -293,7 +293,6 @@ def _built(joiner: Joiner, gene: tuple[int, ...], name: str) -> Motion:
     return joiner.build(gene, name=name).motion
 
 
-@register
 class GenerateSession(ScoredSession):
     """Sequences of sub-motions of library clips, rated 1..5."""
 
@@ -316,6 +315,13 @@ class GenerateSession(ScoredSession):
             # A state saved before an option existed was bred without it.
             options = {**LEGACY_OPTIONS, **dict(options or {})}
         super().__init__(library, options, ga, seed, state)
+
+    @classmethod
+    def unusable(cls, motion: Motion) -> str:
+        need = Params.of(motion.frame_time).min_segment
+        if motion.num_frames >= need:
+            return ""
+        return f"{motion.num_frames} frames: Generate cuts and joins pieces of at least {need}"
 
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return resolve_generate_options(self.library, options)
