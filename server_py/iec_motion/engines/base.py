@@ -97,6 +97,10 @@ class EngineSession(ABC):
     per_gene: ClassVar[bool] = True
     # Generations whose candidates stay in memory; older ones are rebuilt from genes.
     keep_generations: ClassVar[int] = 3
+    # The server's background preparation (service/) a session of this engine waits for
+    # before it is created or restored ("": none), by the name its preparer has; so the
+    # service asks the engine, and never branches on its kind.
+    preparation: ClassVar[str] = ""
 
     def __init__(
         self,
@@ -123,6 +127,22 @@ class EngineSession(ABC):
             )
         # Candidates of recently shown generations, with the gene key of each.
         self._built: OrderedDict[int, list[tuple[bytes, Candidate]]] = OrderedDict()
+
+    # ----------------------------------------------------- for the service
+
+    @classmethod
+    def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
+        """The library motions a new session's (unresolved) options name: one removed
+        from the library refuses the session."""
+        return []
+
+    @classmethod
+    def with_own_defaults(cls, options: Mapping[str, Any], own: Any) -> dict[str, Any]:
+        """A new session's options, with what it takes from the server's own clips
+        (`own`: the library without uploads) where the request leaves it out. Uploads
+        join a session only when named, so that one client's upload never changes
+        everyone's default sessions."""
+        return dict(options)
 
     # ----------------------------------------------------- for the engines
 

@@ -455,6 +455,10 @@ class EditSession(ScoredSession):
     # ------------------------------------------------------------- options
 
     @classmethod
+    def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
+        return [str(options["motion_id"])] if "motion_id" in options else []
+
+    @classmethod
     def unusable(cls, motion: Motion) -> str:
         has_rotations = any(motion.rotation_order(j) for j in range(motion.num_joints))
         if has_rotations and motion.num_frames >= 2:

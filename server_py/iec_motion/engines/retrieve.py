@@ -509,6 +509,13 @@ class RetrieveSession(EngineSession):
         out["entries"] = list(entries)
         return out
 
+    # Its feature index, built in a worker after the library changes.
+    preparation = "retrieve_index"
+
+    @classmethod
+    def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
+        return [str(x) for x in options.get("entries", [])]
+
     @classmethod
     def unusable(cls, motion: Motion) -> str:
         try:

@@ -105,6 +105,9 @@ def _family(o: Mapping[str, Any]) -> str:
 class TablePreparer:
     """Builds generate tables in a worker process and tracks their progress."""
 
+    # The preparation Generate's sessions wait for (EngineSession.preparation).
+    name = "transition_table"
+
     def __init__(self, library: Any, progress: Progress | None = None) -> None:
         self.library = library
         self.progress = progress or Progress()

@@ -31,6 +31,9 @@ def warm_retrieve_index(folder: str, uploads_dir: str | None, cache_dir: str) ->
 
 
 class RetrieveWarmer:
+    # The preparation Retrieve's sessions wait for (EngineSession.preparation).
+    name = "retrieve_index"
+
     def __init__(self, library: Library, pool: WorkerPool) -> None:
         self.library = library
         self.pool = pool

@@ -29,7 +29,6 @@ from grpc_reflection.v1alpha import reflection
 
 from .. import engines
 from ..engines import ga
-from ..engines.generate.transitions import default_motion_ids
 from ..library import Entry, Library
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
@@ -354,20 +353,14 @@ def session_state(held: Held, current_labels: list[str]) -> pb.SessionState:
 
 
 class _LibraryOnly:
-    """The server's own library without uploads, for generate's default clips: an upload
-    joins a session only when named, so one client's upload never changes (or forces a
-    rebuild of the transition tables of) everyone's default sessions."""
+    """The server's own library without uploads, for the defaults of new sessions
+    (EngineSession.with_own_defaults) and the default transition table: an upload joins a
+    session only when named, so one client's upload never changes (or forces a rebuild of
+    the transition tables of) everyone's default sessions."""
 
     def __init__(self, library: Library) -> None:
         self.entries = [e for e in library.entries if e.source != "upload"]
         self.get = library.get
-
-
-def _named_motions(kind: str, options: dict[str, Any]) -> list[str]:
-    if kind == "edit":
-        return [str(options.get("motion_id", ""))]
-    key = "motion_ids" if kind == "generate" else "entries"
-    return [str(x) for x in options.get(key, [])]
 
 
 def _check_ref(session_id: str, secret: str) -> None:
@@ -378,21 +371,17 @@ def _check_ref(session_id: str, secret: str) -> None:
 
 
 class SessionServicer(rpc.SessionServiceServicer):
-    tables: TablePreparer | None = None  # set by start()
-
     def __init__(
         self,
         sessions: Sessions,
         library: Library,
         tokens: Tokens,
         gate: StreamGate,
-        warmer: RetrieveWarmer,
     ) -> None:
         self.sessions = sessions
         self.library = library
         self.tokens = tokens
         self.gate = gate
-        self.warmer = warmer
 
     def _owner_key(self, caller: Caller) -> str | None:
         """Who may reach a session without its secret: an admin any, a token client its
@@ -412,29 +401,22 @@ class SessionServicer(rpc.SessionServiceServicer):
         limits.check_options(type(getattr(request, kind)).__name__, options)
         overrides = convert.ga_overrides(request.ga)
         limits.check_options("GaOptions", overrides)
-        for motion_id in _named_motions(kind, options):
+        engine = engines.engine_class(kind)
+        named = engine.named_motions(options)
+        for motion_id in named:
             if self.library.is_removed(motion_id):
                 raise NotFoundError(
                     f"motion {limits.excerpt(motion_id)} was removed; new sessions cannot use it"
                 )
-        named = bool(options.get("motion_ids"))
-        if kind == "generate" and not options.get("motion_ids"):
-            own = _LibraryOnly(self.library)
-            if own.entries:
-                options["motion_ids"] = await self.sessions.run(default_motion_ids, own)
-        if kind == "generate" and self.tables is not None:
-            # Only a table already built: building runs in the table preparer's process.
-            try:
-                options, pending = await self.sessions.run(
-                    self.tables.ready_options, options, named
-                )
-            except Unavailable as exc:
-                raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
-            if pending is not None:
-                await asyncio.wrap_future(pending)
+        options = await self.sessions.run(
+            engine.with_own_defaults, options, _LibraryOnly(self.library)
+        )
+        prepare = self.sessions.preparations.get(engine.preparation)
+        if prepare is not None:
+            # What the session needs is built in a worker (a transition table, an index):
+            # wait for it here, not in the engine's host.
+            options = await prepare(options, bool(named))
         seed = request.seed if request.HasField("seed") else None
-        if kind == "retrieve":
-            await self.warmer.ready()  # its index is being built in a worker
         caller = self.tokens.caller(context)
         held, secret, labels = await self.sessions.create(
             kind, options, overrides, seed, owner=caller.identity
@@ -724,21 +706,24 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
     tables = TablePreparer(library)
     library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, warmer)
-    session_servicer = SessionServicer(sessions, library, tokens, gate, warmer)
-    library_servicer.tables = session_servicer.tables = tables
+    session_servicer = SessionServicer(sessions, library, tokens, gate)
+    library_servicer.tables = tables
 
-    async def table_ready(options: Mapping[str, Any]) -> None:
-        # A restored generate session's table: built by the preparer, not in its host.
+    async def table_ready(options: dict[str, Any], named: bool) -> dict[str, Any]:
+        # Only a table already built: building runs in the table preparer's process.
         try:
-            _, pending = await sessions.run(tables.ready_options, options, True)
+            options, pending = await sessions.run(tables.ready_options, options, named)
         except Unavailable as exc:
             raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
-        except ValueError:
-            return  # options this library cannot resolve now: restore says why
         if pending is not None:
             await asyncio.wrap_future(pending)
+        return options
 
-    sessions.table_ready = table_ready
+    async def index_ready(options: dict[str, Any], named: bool) -> dict[str, Any]:
+        await warmer.ready()  # a warm-up in progress: the session would redo its work
+        return options
+
+    sessions.preparations = {tables.name: table_ready, warmer.name: index_ready}
     rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
     rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()

@@ -21,6 +21,7 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from .. import engines
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
 from .engine_host import LibraryWire, NotHosted, SessionView, Shown
@@ -29,6 +30,9 @@ from .library_wires import LibraryWires
 from .store import SessionRow, Store
 
 T = TypeVar("T")
+#: prepare(options, named): the options once what a session needs is built (a preparer's
+#: wait, server.py); named: whether the request named its clips.
+Prepare = Callable[[dict[str, Any], bool], Awaitable[dict[str, Any]]]
 
 
 class NotFoundError(LookupError):
@@ -97,9 +101,11 @@ class Sessions:
         self._ready_bytes = 0
         self._locks: dict[str, asyncio.Lock] = {}
         self._create_lock = asyncio.Lock()
-        # Awaited before a generate session is restored in its host: its table must be
-        # on disk, built by the table preparer, not inline in the host (server.py sets it).
-        self.table_ready: Callable[[Mapping[str, Any]], Awaitable[None]] | None = None
+        # The background preparations a session waits for before it is created or
+        # restored in its host, by the name an engine gives (EngineSession.preparation):
+        # what they build (a transition table, say) is built by a preparer, never inline
+        # in the host. server.py sets them.
+        self.preparations: dict[str, Prepare] = {}
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
         return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
@@ -217,8 +223,12 @@ class Sessions:
         except NotHosted:
             pass
         state = await self.run(self.store.state, row.id)
-        if row.kind == "generate" and self.table_ready is not None:
-            await self.table_ready(state.get("engine_options", {}))
+        prepare = self.preparations.get(engines.engine_class(row.kind).preparation)
+        if prepare is not None:
+            try:
+                await prepare(dict(state.get("engine_options", {})), True)
+            except ValueError:
+                pass  # options this library cannot resolve now: restore says why
         await self.hosts.session(row.id, "restore", row.kind, state)
         return await self.hosts.session(row.id, method, *args)
 

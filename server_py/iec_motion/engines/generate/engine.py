@@ -48,7 +48,7 @@ from ..base import Candidate, ScoredSession
 from .blend import Joiner
 from .options import LEGACY_OPTIONS, MUTATIONS, resolve_generate_options
 from .table import prepared
-from .transitions import Params, TableError, TransitionTable
+from .transitions import Params, TableError, TransitionTable, default_motion_ids
 
 __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
@@ -315,6 +315,20 @@ class GenerateSession(ScoredSession):
             # A state saved before an option existed was bred without it.
             options = {**LEGACY_OPTIONS, **dict(options or {})}
         super().__init__(library, options, ga, seed, state)
+
+    # Its transition table, built in a worker process, never in a request.
+    preparation = "transition_table"
+
+    @classmethod
+    def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
+        return [str(x) for x in options.get("motion_ids", [])]
+
+    @classmethod
+    def with_own_defaults(cls, options: Mapping[str, Any], own: Any) -> dict[str, Any]:
+        out = dict(options)
+        if not out.get("motion_ids") and own.entries:
+            out["motion_ids"] = default_motion_ids(own)
+        return out
 
     @classmethod
     def unusable(cls, motion: Motion) -> str:
