@@ -132,7 +132,9 @@ def test_each_module_imports_only_its_layer_and_below(graph: dict[str, set[str]]
 
 def test_the_service_imports_no_engine_module(graph: dict[str, set[str]]) -> None:
     importing = {
-        m: sorted(t for t in graph[m] if t.startswith("iec_motion.engines") and t not in ENGINE_INTERFACE)
+        m: sorted(
+            t for t in graph[m] if t.startswith("iec_motion.engines") and t not in ENGINE_INTERFACE
+        )
         for m in _service_modules(graph)
     }
     importing = {m: ts for m, ts in importing.items() if ts}
@@ -167,15 +169,17 @@ def _engine_branches(path: Path, kinds: set[str]) -> list[str]:
 
 def test_the_service_branches_on_no_engine() -> None:
     kinds = set(engines.KINDS)
-    found = [b for p in sorted((PACKAGE / "service").rglob("*.py")) for b in _engine_branches(p, kinds)]
+    found = [
+        b for p in sorted((PACKAGE / "service").rglob("*.py")) for b in _engine_branches(p, kinds)
+    ]
     assert found == []
     # The check itself finds such branches.
-    sample = ast.parse('if kind == "generate" or k in ("x", "edit") or e is pb.ENGINE_RETRIEVE:\n    pass')
+    sample = ast.parse(
+        'if kind == "generate" or k in ("x", "edit") or e is pb.ENGINE_RETRIEVE:\n    pass'
+    )
     compares = [n for n in ast.walk(sample) if isinstance(n, ast.Compare)]
     assert len(compares) == 3
-    assert all(
-        any(_names_an_engine(x, kinds) for x in [c.left, *c.comparators]) for c in compares
-    )
+    assert all(any(_names_an_engine(x, kinds) for x in [c.left, *c.comparators]) for c in compares)
 
 
 def test_every_engine_preparation_has_its_preparer() -> None:

@@ -10,8 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from iec_motion import bvh
-from iec_motion import engines
+from iec_motion import bvh, engines
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.engines.generate.blend import joint_accelerations, source_acceleration_p99
 from iec_motion.engines.generate.engine import GenerateOps, GenerateSession

@@ -92,7 +92,12 @@ def test_worker_processes_and_a_dask_cluster_give_the_local_result(
         _fresh(library, tmp_path / "l"), ids, clips, params, Progress(), None
     )
     procs = prepare.index_candidates(
-        _fresh(library, tmp_path / "p"), ids, clips, params, Progress(), prepare.blocks_on(parallel.process_map(2))
+        _fresh(library, tmp_path / "p"),
+        ids,
+        clips,
+        params,
+        Progress(),
+        prepare.blocks_on(parallel.process_map(2)),
     )
     _same(local, procs)
     with (

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 from mocap import MOCAP
 
-from iec_motion import bvh, ops, skeleton
-from iec_motion import engines
+from iec_motion import bvh, engines, ops, skeleton
+from iec_motion.engines.base import EngineSession
 from iec_motion.kinematics import positions_from_channels
 from iec_motion.library import Library
 from iec_motion.service import convert
-from iec_motion.engines.base import EngineSession
 from iec_motion.service.engine_host import Loaded
 
 

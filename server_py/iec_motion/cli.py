@@ -230,8 +230,8 @@ def cmd_index(args: argparse.Namespace) -> int:
     transition table cached where `serve` with the same --data-dir/--cache-dir looks."""
     import time
 
-    from .library import Library
     from .engines.generate.table import prepare_library
+    from .library import Library
     from .progress import Progress
 
     data = args.data_dir or user_data_dir()

@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from ..motion import Motion
-from .preference import utility_from_scores
 from .ga import (
     Evolution,
     FitnessMap,
@@ -29,6 +28,7 @@ from .ga import (
     resolve_options,
     score_fitness,
 )
+from .preference import utility_from_scores
 
 if TYPE_CHECKING:
     from ..library import Library

@@ -31,10 +31,10 @@ import numpy as np
 from ..motion import Motion
 from .laban import (
     DEFAULT_SMOOTHING,
-    EndNodes,
     FEATURE_NAMES,
-    FrameQuantities,
     NODE_ORDER,
+    EndNodes,
+    FrameQuantities,
     body_size,
     end_nodes,
     frame_quantities,

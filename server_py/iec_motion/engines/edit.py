@@ -41,19 +41,19 @@ import numpy as np
 from .. import ops
 from .. import rotations as rot
 from ..motion import Motion
+from .base import Candidate, ScoredSession
+from .ga import GeneOps
 from .wavelets import (
     DEFAULT_BOUNDARY,
     DEFAULT_TRANSFORM,
     DEFAULT_WAVELET,
-    Decomposition,
     TRANSFORMS,
+    Decomposition,
     WaveletOptionError,
     check_boundary,
     check_wavelet,
     decompose,
 )
-from .base import Candidate, ScoredSession
-from .ga import GeneOps
 
 REPRESENTATIONS = ("rotvec", "unwrapped_euler", "euler")
 CROSSOVERS = ("blend", "one_point")
@@ -405,9 +405,7 @@ def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) 
     )
     if signal.shape[1] == 0:
         raise EditOptionError(f"motion {motion.name!r} has no channels the Edit engine can edit")
-    decomposition = decompose(
-        signal, options["wavelet"], options["boundary"], options["transform"]
-    )
+    decomposition = decompose(signal, options["wavelet"], options["boundary"], options["transform"])
     prepared = Prepared(signal, layout, decomposition)
     if cache_key is not None:
         _CACHE[cache_key] = prepared

@@ -517,7 +517,8 @@ class Evolution(Generic[G]):
     ) -> list[G]:
         """The next generation: the best of `gen` unchanged, then the offspring a GP fitted
         on every rating of the session rates highest by batch UCB (engines/preference.py)."""
-        from .preference import fit as fit_preference, lengthscale, select
+        from .preference import fit as fit_preference
+        from .preference import lengthscale, select
 
         hooks = self.hooks
         assert hooks is not None
@@ -577,9 +578,7 @@ class Evolution(Generic[G]):
         kept = [int(top[i]) for i in np.argsort(-mu_mine, kind="stable")]
         kept = kept[: o.kept_places(all_alike=len(top) == len(ratings))]
         mu, cov = post.predict(np.vstack([mine[kept], pool_x[fresh]]))
-        picks = select(
-            mu, cov, o.population, beta=float(o.exploration), given=range(len(kept))
-        )
+        picks = select(mu, cov, o.population, beta=float(o.exploration), given=range(len(kept)))
         genes = [hooks.keep(gen.genes, i) for i in kept]
         genes += [pool[fresh[i - len(kept)]] for i in picks[len(kept) :]]
         while len(genes) < o.population:  # a pool with too few new genes: random ones

@@ -19,29 +19,28 @@ import numpy as np
 
 from .. import cache
 from ..motion import Motion
+from .base import Candidate, EngineSession
 from .descriptors import (
     DESCRIPTOR_VERSION,
     DIM_BLOCK,
     DIM_GROUP,
     DIM_POSITIVE,
-    NUM_DIMS,
     Scaler,
     motion_terms,
     range_descriptors,
 )
+from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 from .laban import (
-    end_nodes,
     DEFAULT_SMOOTHING,
-    EndNodeError,
     FEATURE_NAMES,
     FEATURE_VERSION,
+    EndNodeError,
+    end_nodes,
     motion_quantities,
     range_features,
     window_ranges,
 )
 from .preference import IdealPoint, utility_from_levels
-from .base import Candidate, EngineSession
-from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 
 if TYPE_CHECKING:
     from ..library import Library
@@ -555,9 +554,7 @@ class RetrieveSession(EngineSession):
         self.normaliser: Normaliser | Scaler
         if o["descriptor"] == "motion":
             blocks = DIM_BLOCK if o["scaling"] == "blocks" else None
-            self.normaliser = Scaler(
-                self.index.desc, DIM_POSITIVE, blocks=blocks
-            )
+            self.normaliser = Scaler(self.index.desc, DIM_POSITIVE, blocks=blocks)
             self.entry_raw, self.clip_raw = self.index.desc, self.index.clip_desc
             self._dim_group = DIM_GROUP
         else:

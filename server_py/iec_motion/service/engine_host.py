@@ -29,8 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .. import bvh
-from .. import engines
+from .. import bvh, engines
 from ..engines import ga
 from ..engines.base import Candidate, EngineSession
 from ..library import Change, Library

@@ -55,7 +55,6 @@ __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 Gene = tuple[int, ...]
 
 
-
 class GenerateOps:
     """Gene operators over one transition table; genes of a fixed length."""
 

@@ -313,7 +313,9 @@ def index_candidates(
                 done[b] = (got[1]["i"], got[1]["j"], got[1]["d"])
                 progress.advance("transitions")
         todo = [b for b in blocks if b not in done]
-        for b, r in zip(todo, (map_blocks or blocks_on(parallel.local_map))(prep, todo), strict=True):
+        for b, r in zip(
+            todo, (map_blocks or blocks_on(parallel.local_map))(prep, todo), strict=True
+        ):
             if use:
                 cache.save_npz(folder / f"{b[0]}-{b[1]}.npz", i=r[0], j=r[1], d=r[2])
             done[b] = r
@@ -424,11 +426,11 @@ def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
 
 # Sessions over the same clips and options share one table and joiner (read-only once
 # built): a service starting many sessions prepares each combination once.
-_PREPARED: dict[tuple[Any, ...], tuple[TransitionTable, Joiner]] = {}
+_PREPARED: dict[tuple[Any, ...], tuple[tr.TransitionTable, Joiner]] = {}
 _PREPARED_MAX = 8
 
 
-def prepared(library: Any, o: Mapping[str, Any]) -> tuple[TransitionTable, Joiner]:
+def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Joiner]:
     key = (
         str(getattr(library, "cache_dir", "")),
         # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
