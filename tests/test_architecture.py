@@ -83,7 +83,6 @@ OVER_LIMIT_LEFT = {
     "library.py",
     "rate.py",
     "service/server.py",
-    "skeleton.py",
 }
 
 WIRE_ENUMS = {"ENGINE_GENERATE", "ENGINE_EDIT", "ENGINE_RETRIEVE"}
