@@ -1,34 +1,43 @@
 """User fatigue: ratings needed to reach a target, the paper's GA settings vs our default.
 
-For each engine and each of N seeds, the simulated rater (iec_motion.rate, over gRPC
-against a local server) rates towards a hidden target drawn from the seed until the best
-candidate's similarity reaches the engine's threshold, or a generation cap. Printed per
-engine and preset: how often the threshold was reached, generations and ratings needed
-(mean and median; a run that never reached it counts with the cap's ratings, so the
-paper's figure is a lower bound), and the ratio paper / default of mean ratings.
+For each engine and each of N seeds, a simulated rater (iec_motion.client: the same
+policies behind a gRPC driver, against a local server, or an in-process driver) rates
+towards what it wants, drawn from the seed, until the best candidate's similarity
+reaches the engine's threshold, or a generation cap. Printed per engine and preset: how
+often the threshold was reached, generations and ratings needed (mean and median; a run
+that never reached it counts with the cap's ratings, so the paper's figure is a lower
+bound), and the ratio paper / default of mean ratings.
 
     python benchmarks/convergence.py [--seeds 20] [--max-generations 20] [--engines ...]
-        [--library DIR | --archive N [--archive-seed S]] [--noise 0 0.2] [--in-process]
-        [--ga KEY=VALUE ...]
+        [--library DIR | --archive N [--archive-seed S] | --labelled many|diverse]
+        [--rater laban|pose|labels [--labels FILE] [--want a,b]] [--noise 0 0.2]
+        [--in-process [--ga KEY=VALUE ...] [--option ENGINE.KEY=VALUE ...]]
 
 --archive N builds (once, cached under the cache dir) a synthetic archive of N clips from
 the bundled ones (benchmarks/archive.py: mirrored, time-warped, cut; --archive-seed draws
 another one, for figures on an archive nothing was tuned on) and runs on it;
---library DIR runs on any folder of BVH files. --noise P makes the rater imprecise
-(rate.noisy_scores: off by one with probability P, random with P/4), one block of
-figures per value. Printed per engine, preset and noise: runs reaching the target,
-generations and ratings needed (mean, median), runs in which the best similarity shown
-ever fell ("fell"), runs in which it fell below the best the rater had rated best so far
-("fell*": a "good" or a generation's top score, noise included; --in-process only, as it
-needs the ratings given), and for Retrieve the runs with the target at rank 1 within 10
-generations.
+--labelled builds a labelled archive (benchmarks/labelled_archive.py: contents x styles)
+and --rater labels then wants one of its classes; --library DIR runs on any folder of
+BVH files. Raters (client/raters.py): laban, a hidden clip by the paper's 18 features
+(the engines' own notion); pose, a hidden clip by pose-and-speed histograms no engine
+computes; labels, a wanted class (good: all wanted labels, normal: some, bad: none).
+--noise P makes the rater imprecise (client.noisy_scores: off by one with probability P,
+random with P/4), one block of figures per value. Printed per engine, preset and noise:
+runs reaching the target, generations and ratings needed (mean, median), runs in which
+the best similarity shown ever fell ("fell"), runs in which it fell below the best the
+rater had rated best so far ("fell*": a "good" or a generation's top score, noise
+included), and for Retrieve the runs with what is wanted (the target, a class member)
+at rank 1 within 10 generations counted from 0 ("rank1<=10", the older figures), by
+generation 5 and 10 counted from 1 = the first shown ("r1 g5", "r1 g10"), and the mean
+share of the shown that are wanted at generations 1, 5, 10. With the label rater every
+run goes to the cap.
 
 --in-process drives the engines directly (no server, no gRPC) with the same rater code
-(rate.FeatureTarget / rate.PoseTarget on the very float32 positions the service would
-stream), for exploring GA options quickly: `--ga key=value` overrides the default
-preset's GA options there (the server exposes only the presets). Edit targets are made
-on the session's motion itself, not on its BVH export, so edit figures can differ from
-the gRPC run in the last digits. The figures to report come from the gRPC run.
+on the very float32 positions the service would stream, for exploring options quickly:
+`--ga key=value` overrides the default preset's GA options there and `--option` sets
+engine options (the server exposes only the presets). Edit targets are made on the
+session's motion itself, not on its BVH export, so edit figures can differ from the gRPC
+run in the last digits.
 
 Presets: "paper" is the GA the paper describes (roulette on raw scores, one-point
 crossover every time, no elitism, duplicates allowed, as engines/ga.py PRESETS and each
@@ -44,14 +53,11 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 
-import numpy as np  # noqa: E402
-
-from iec_motion import rate  # noqa: E402
+from iec_motion import client  # noqa: E402
 
 # Threshold of a run: its first generation's best similarity s0 plus GAIN of the way
 # to 1 (s0 + gain * (1 - s0)). An absolute threshold says little here: targets differ a
@@ -60,115 +66,6 @@ from iec_motion import rate  # noqa: E402
 # population), so each seed is a paired comparison. Retrieve: the target itself shown.
 GAIN = {"generate": 0.4, "edit": 0.5, "retrieve": 1.0}
 POPULATION = {"generate": 0, "edit": 0, "retrieve": 4}  # 0 = the engine's preset
-
-
-class InProcess:
-    """The engines and the rater without the server: what rate.run does over gRPC."""
-
-    def __init__(
-        self, ga: dict[str, Any], options: dict[str, Any], library: Path | None = None
-    ) -> None:
-        from iec_motion.library import Library
-
-        self.library = Library(library) if library is not None else Library.default()
-        self.ga = ga
-        self.options = options
-        self.profiler = rate.Profiler()
-        feats = {}
-        for entry in self.library.entries:
-            try:
-                feats[entry.id] = self.profiler.features(self.shown(entry.motion, 0))
-            except ValueError:
-                continue
-        stack = np.array(list(feats.values()))
-        mean = stack.mean(axis=0)
-        scale = np.maximum(stack.std(axis=0), 1e-6 + 1e-3 * np.abs(mean))
-        self.profile = rate.LibraryProfile(feats, mean, scale)
-
-    def shown(self, motion: Any, index: int, candidate: Any = None) -> rate.Shown:
-        """What the service streams: float32 wire positions and the wire skeleton (rest
-        offsets from the all-zero frame, as the service computes them)."""
-        positions = rate.ops.wire_positions(motion).astype(np.float64)
-        rest = rate.ops.wire_positions(motion.with_values(np.zeros((1, motion.num_channels))))[0]
-        parents = np.asarray(motion.parents, dtype=np.int64)
-        offsets = rest - np.where(parents[:, None] >= 0, rest[np.maximum(parents, 0)], 0.0)
-        skeleton = SimpleNamespace(
-            joint_names=list(motion.joint_names),
-            parents=[int(x) for x in parents],
-            is_end_site=[bool(e) for e in motion.is_end_site],
-            rest_offsets=np.ascontiguousarray(offsets, dtype="<f4").tobytes(),
-        )
-        return rate.Shown(
-            index,
-            getattr(candidate, "label", ""),
-            getattr(candidate, "motion_id", ""),
-            getattr(candidate, "start_time", 0.0),
-            getattr(candidate, "end_time", 0.0),
-            float(motion.frame_time),
-            skeleton,
-            positions,
-        )
-
-    def run(self, s: rate.Settings) -> Any:
-        from iec_motion import engines
-
-        ids = self.library.ids
-        rng = np.random.default_rng([s.seed, 5])
-        options: dict[str, Any] = dict(self.options.get(s.engine, {}))
-        if s.engine == "edit":
-            options["motion_id"] = str(rng.choice(ids))
-        ga: dict[str, Any] = {"preset": s.preset}
-        if s.population:
-            ga["population"] = s.population
-        if s.preset == "default":
-            ga.update(self.ga)
-        engine: Any = engines.create(s.engine, self.library, options, ga, s.seed)
-        target: rate.Target
-        if s.engine == "edit":
-            o = engine.options
-            w = np.random.default_rng([s.seed, 11]).uniform(
-                o["weight_min"], o["weight_max"], engine.band_count
-            )
-            target = rate.PoseTarget(w, rate.ops.wire_positions(engine.apply(w)).astype(float))
-        else:
-            pool = sorted(self.profile.features)
-            if s.engine == "generate":
-                pool = [m for m in engine.options["motion_ids"] if m in self.profile.features]
-            motion_id = str(np.random.default_rng([s.seed, 7]).choice(pool))
-            target = rate.FeatureTarget(motion_id, self.profile, self.profiler)
-        ratings = 0
-        generation = engine.evolution.current
-        for shown_count in range(s.generations):
-            cands = engine.candidates(generation)
-            shown = [self.shown(c.motion, i, c) for i, c in enumerate(cands)]
-            sims = target.similarities(shown)
-            record = {
-                "generation": shown_count,
-                "best_similarity": round(max(sims), 6),
-                "ratings": ratings,
-            }
-            rank = target.rank(shown)
-            if rank is not None:
-                record["target_rank"] = rank
-            noise = rate.noise_rng(s.seed, shown_count)
-            given: list[Any]
-            if s.engine == "retrieve":
-                given = rate.noisy_levels(rate.levels_for(sims), s.noise, noise)
-                top = [i for i, x in enumerate(given) if x == "good"]
-            else:
-                given = rate.noisy_scores(rate.scores_for(sims), s.noise, noise)
-                top = [i for i, x in enumerate(given) if x == max(given)]
-            # What the rater marked best this generation (noise included): the issue's
-            # "the best rated stays shown" is about these.
-            record["rated_best_similarity"] = round(max((sims[i] for i in top), default=-1.0), 6)
-            yield record
-            if shown_count == s.generations - 1:
-                break
-            if s.engine == "retrieve":
-                ratings += sum(x != "normal" for x in given)
-            else:
-                ratings += len(sims)
-            generation = engine.rate(generation, given)
 
 
 def archive_folder(clips: int, seed: int = 0) -> Path:
@@ -185,24 +82,41 @@ def archive_folder(clips: int, seed: int = 0) -> Path:
     return folder
 
 
+def labelled_folder(kind: str, clips: int | None, seed: int = 0) -> Path:
+    """A labelled archive (benchmarks/labelled_archive.py), built once."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import labelled_archive
+
+    from iec_motion.library import default_cache_dir
+
+    name = f"labelled-{kind}" + (f"-{clips}" if clips else "") + (f"-seed{seed}" if seed else "")
+    folder = default_cache_dir() / "archives" / name
+    if not (folder / "labels.json").is_file():
+        labelled_archive.build(folder, kind, clips=clips, seed=seed)
+    return folder
+
+
 def run_one(
-    api: Any,
+    driver: Any,
     engine: str,
     preset: str,
     seed: int,
     noise: float,
     args: argparse.Namespace,
-    profile: rate.LibraryProfile | None,
-    profiler: rate.Profiler | None,
 ) -> dict[str, Any]:
     gain = args.gain.get(engine, GAIN[engine])
-    settings = rate.Settings(
+    settings = client.Settings(
         engine=engine,
         generations=args.max_generations,
         preset=preset,
         seed=seed,
         population=POPULATION[engine] if args.population is None else args.population,
         noise=noise,
+        rater=args.rater,
+        labels=args.labels,
+        want=args.want,
+        ga=args.ga,
+        options=args.engine_options.get(engine, {}),
     )
     last: dict[str, Any] = {}
     reached = False
@@ -212,12 +126,9 @@ def run_one(
     ratings_at = gens_at = 0
     per_gen = 0
     threshold = 2.0
-    records = (
-        api.run(settings)
-        if isinstance(api, InProcess)
-        else rate.run(api, settings, profile=profile, profiler=profiler)
-    )
-    for record in records:
+    shares: dict[int, float] = {}
+    for record in client.run(driver, settings):
+        shares[record["generation"]] = record.get("share", 0.0)
         fell = fell or record["best_similarity"] < best_so_far - 1e-9
         best_so_far = max(best_so_far, record["best_similarity"])
         # Shown less than the best the rater has marked best so far ("good", the top
@@ -236,7 +147,10 @@ def run_one(
             reached = True
             ratings_at = record["ratings"]
             gens_at = record["generation"]
-        # Retrieve goes on until the target is also at rank 1 (for that figure).
+        # Retrieve goes on until the target is also at rank 1 (for that figure); with
+        # the label rater, to the cap (for the share of the class shown).
+        if args.rater == "labels":
+            continue
         if reached and (engine != "retrieve" or rank1_at is not None):
             break
     if reached:
@@ -252,6 +166,11 @@ def run_one(
         "fell": fell,
         "fell_rated": fell_rated,
         "rank1_within_10": rank1_at is not None and rank1_at <= 10,
+        # "By generation k": within the first k generations shown (generation 1 is the
+        # first, random one).
+        "rank1_by_5": rank1_at is not None and rank1_at < 5,
+        "rank1_by_10": rank1_at is not None and rank1_at < 10,
+        "share": [shares.get(k - 1) for k in (1, 5, 10)],
     }
 
 
@@ -286,41 +205,62 @@ def main() -> int:
         default=[],
         help="--in-process: ENGINE.KEY=VALUE engine options (both presets)",
     )
+    p.add_argument(
+        "--rater",
+        default="laban",
+        choices=client.RATERS,
+        help="laban: the paper's features; pose: pose-and-speed histograms; labels: a "
+        "wanted class (--labels, or --labelled)",
+    )
+    p.add_argument("--labels", type=Path, default=None, help="--rater labels: a labels file")
+    p.add_argument(
+        "--want", default="", help="--rater labels: wanted labels (default: drawn per seed)"
+    )
+    p.add_argument(
+        "--labelled",
+        choices=("many", "diverse"),
+        default=None,
+        help="run on a labelled archive (benchmarks/labelled_archive.py; --rater labels "
+        "reads its labels): many takes per class (--archive N clips, default 2200), or "
+        "style-diverse with few",
+    )
     args = p.parse_args()
-    engine_options: dict[str, dict[str, Any]] = {}
+    args.engine_options = {}
     for x in args.option:
         k, v = x.split("=", 1)
         eng, key = k.split(".", 1)
-        engine_options.setdefault(eng, {})[key] = json.loads(v)
+        args.engine_options.setdefault(eng, {})[key] = json.loads(v)
     args.gain = {k: float(v) for k, v in (x.split("=") for x in args.gain)}
-    ga = {k: json.loads(v) for k, v in (x.split("=", 1) for x in args.ga)}
+    args.ga = {k: json.loads(v) for k, v in (x.split("=", 1) for x in args.ga)}
+    args.want = [x for x in args.want.split(",") if x]
     local = None
-    api: Any
-    profile = profiler = None
+    driver: Any
     library = args.library
-    if args.archive:
+    if args.labelled:
+        library = labelled_folder(args.labelled, args.archive or None, args.archive_seed)
+        args.labels = args.labels or library / "labels.json"
+        print(f"labelled archive ({args.labelled}): {library}", flush=True)
+    elif args.archive:
         library = archive_folder(args.archive, args.archive_seed)
         print(f"archive of {args.archive} clips (seed {args.archive_seed}): {library}", flush=True)
     if args.in_process:
-        api = InProcess(ga, engine_options, library)
+        driver = client.InProcessDriver(library)
     else:
-        local = None if args.server else rate.LocalServer(library=library)
-        api = rate.Api(args.server or local.address)  # type: ignore[union-attr]
-        profiler = rate.Profiler()
-        profile = rate.LibraryProfile.fetch(api, profiler)
-    if ga or engine_options:
-        print(f"default preset overrides: {ga}; engine options: {engine_options}")
+        local = None if args.server else client.LocalServer(library=library)
+        driver = client.GrpcDriver(client.Api(args.server or local.address))  # type: ignore[union-attr]
+    if args.ga or args.engine_options:
+        print(f"default preset overrides: {args.ga}; engine options: {args.engine_options}")
     print(
-        f"{args.seeds} seeds, cap {args.max_generations} generations; threshold "
-        f"s0 + gain * (1 - s0), gain { ({e: args.gain.get(e, GAIN[e]) for e in args.engines}) }"
+        f"{args.seeds} seeds, cap {args.max_generations} generations, rater {args.rater}; "
+        f"threshold s0 + gain * (1 - s0), gain "
+        f"{ ({e: args.gain.get(e, GAIN[e]) for e in args.engines}) }"
     )
     print(
         f"{'engine':9} {'preset':8} {'noise':>5} {'reached':>8} {'gens mean':>9} "
         f"{'gens med':>8} {'ratings mean':>12} {'ratings med':>11} {'best mean':>9} "
-        f"{'fell':>5} {'fell*':>5} {'rank1<=10':>9} {'s/run':>6}"
+        f"{'fell':>5} {'fell*':>5} {'rank1<=10':>9} {'r1 g5':>6} {'r1 g10':>6} "
+        f"{'share g1/g5/g10':>15} {'s/run':>6}"
     )
-    # fell*: the best rated dropped (needs the ratings given: --in-process only).
-    api_rated = isinstance(api, InProcess)
     try:
         for engine in args.engines:
             for noise in args.noise:
@@ -328,7 +268,7 @@ def main() -> int:
                 for preset in args.presets:
                     t0 = time.perf_counter()
                     runs = [
-                        run_one(api, engine, preset, seed, noise, args, profile, profiler)
+                        run_one(driver, engine, preset, seed, noise, args)
                         for seed in range(1, args.seeds + 1)
                     ]
                     dt = (time.perf_counter() - t0) / len(runs)
@@ -336,11 +276,21 @@ def main() -> int:
                     rts = [r["ratings"] for r in runs]
                     means[preset] = statistics.mean(rts)
                     n = len(runs)
-                    rank1 = (
-                        f"{sum(r['rank1_within_10'] for r in runs)}/{n}"
-                        if engine == "retrieve"
-                        else "-"
-                    )
+                    retrieve = engine == "retrieve"
+
+                    def count(
+                        key: str, runs: list[dict[str, Any]] = runs, retrieve: bool = retrieve
+                    ) -> str:
+                        return f"{sum(r[key] for r in runs)}/{len(runs)}" if retrieve else "-"
+
+                    share = "-"
+                    if retrieve:
+                        share = "/".join(
+                            f"{statistics.mean(x for x in col if x is not None):.2f}"
+                            if any(x is not None for x in col)
+                            else "-"
+                            for col in zip(*(r["share"] for r in runs), strict=True)
+                        )
                     print(
                         f"{engine:9} {preset:8} {noise:5.2f} "
                         f"{sum(r['reached'] for r in runs):>4}/{n:<3} "
@@ -348,8 +298,9 @@ def main() -> int:
                         f"{statistics.mean(rts):12.1f} {statistics.median(rts):11.1f} "
                         f"{statistics.mean(r['best'] for r in runs):9.3f} "
                         f"{sum(r['fell'] for r in runs):>5} "
-                        f"{sum(r['fell_rated'] for r in runs) if api_rated else '-':>5} "
-                        f"{rank1:>9} {dt:6.2f}",
+                        f"{sum(r['fell_rated'] for r in runs):>5} "
+                        f"{count('rank1_within_10'):>9} {count('rank1_by_5'):>6} "
+                        f"{count('rank1_by_10'):>6} {share:>15} {dt:6.2f}",
                         flush=True,
                     )
                 if set(means) != {"paper", "default"}:
@@ -362,8 +313,8 @@ def main() -> int:
                     flush=True,
                 )
     finally:
-        if not args.in_process:
-            api.channel.close()
+        if isinstance(driver, client.GrpcDriver):
+            driver.api.close()
         if local is not None:
             local.close()
     return 0

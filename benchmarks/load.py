@@ -57,7 +57,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 
-from iec_motion import rate  # noqa: E402
+from iec_motion.client import LocalServer  # noqa: E402
 from iec_motion.proto import iec_motion_pb2 as pb  # noqa: E402
 from iec_motion.proto import iec_motion_pb2_grpc as rpc  # noqa: E402
 
@@ -346,7 +346,7 @@ def main() -> int:
     ENCODING = ENCODINGS[args.encoding]
     if args.think <= 0:
         p.error("--think must be positive; the no-pause phase is --no-pause-rounds")
-    local = None if args.server else rate.LocalServer(None, *args.server_args.split())
+    local = None if args.server else LocalServer(None, *args.server_args.split())
     address = args.server or local.address  # type: ignore[union-attr]
     if not address.startswith(("127.", "localhost", "[::1]")):
         print("load.py talks to loopback servers only", file=sys.stderr)

@@ -1,5 +1,6 @@
-"""The simulated remote rater: the CLI against its own local server, and in-process
-against a running one (the target itself scores 1, ranks are where it was shown)."""
+"""The simulated remote rater: the CLI against its own local server, the client
+package's gRPC driver against a running one (the target itself scores 1, ranks are
+where it was shown), and the in-process driver giving the same records as the gRPC one."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from service_harness import Server, json_lines, run_rate
 
-from iec_motion import rate
+from iec_motion import client
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +21,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 
 @pytest.fixture(scope="module")
-def api(server: Server) -> Iterator[rate.Api]:
-    a = rate.Api(server.address)
+def api(server: Server) -> Iterator[client.Api]:
+    a = client.Api(server.address)
     yield a
     a.channel.close()
 
@@ -37,20 +38,20 @@ def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
     assert all("target_rank" not in x for x in lines)
 
 
-def test_edit_rates_towards_hidden_weights(api: rate.Api) -> None:
+def test_edit_rates_towards_hidden_weights(api: client.Api) -> None:
     # Hidden weights drawn from the seed: random candidates are clearly less than 1.
-    settings = rate.Settings(
+    settings = client.Settings(
         engine="edit", generations=2, seed=5, motion="cmu/mb/02_01", target=None
     )
-    records = list(rate.run(api, settings))
+    records = list(client.run(client.GrpcDriver(api), settings))
     assert len(records) == 2 and 0 < records[0]["best_similarity"] < 1
 
 
-def test_retrieve_target_is_found_with_similarity_one(api: rate.Api) -> None:
-    settings = rate.Settings(
+def test_retrieve_target_is_found_with_similarity_one(api: client.Api) -> None:
+    settings = client.Settings(
         engine="retrieve", generations=12, seed=3, target="fair/dab", population=4, stop_at=0.999999
     )
-    records = list(rate.run(api, settings))
+    records = list(client.run(client.GrpcDriver(api), settings))
     found = [r for r in records if "target_rank" in r]
     assert found, records
     assert found[0]["best_similarity"] == pytest.approx(1.0)
@@ -59,28 +60,28 @@ def test_retrieve_target_is_found_with_similarity_one(api: rate.Api) -> None:
     assert [r["ratings"] for r in records] == sorted(r["ratings"] for r in records)
 
 
-def test_generate_similarity_is_in_range_and_deterministic(api: rate.Api) -> None:
-    settings = rate.Settings(engine="generate", generations=3, seed=9)
-    a = list(rate.run(api, settings))
-    b = list(rate.run(api, settings))
+def test_generate_similarity_is_in_range_and_deterministic(api: client.Api) -> None:
+    settings = client.Settings(engine="generate", generations=3, seed=9)
+    a = list(client.run(client.GrpcDriver(api), settings))
+    b = list(client.run(client.GrpcDriver(api), settings))
     assert [x["best_similarity"] for x in a] == [x["best_similarity"] for x in b]
     assert all(0 < x["best_similarity"] <= 1 for x in a)
     assert [x["ratings"] for x in a] == [0, 8, 16]
 
 
 def test_rating_policies() -> None:
-    assert rate.scores_for([0.1, 0.5, 0.9]) == [1, 3, 5]
-    assert rate.scores_for([0.4, 0.4]) == [3, 3]
-    levels = rate.levels_for(list(np.linspace(0, 1, 8)))
+    assert client.scores_for([0.1, 0.5, 0.9]) == [1, 3, 5]
+    assert client.scores_for([0.4, 0.4]) == [3, 3]
+    levels = client.levels_for(list(np.linspace(0, 1, 8)))
     assert levels.count("good") == 2 and levels.count("bad") == 2
     assert levels[-1] == "good" and levels[0] == "bad"
 
 
 def test_noisy_ratings_are_honest_but_imprecise() -> None:
     scores = [1, 2, 3, 4, 5, 5, 3, 1] * 500
-    assert rate.noisy_scores(scores, 0.0, np.random.default_rng(1)) == scores
-    noisy = rate.noisy_scores(scores, 0.2, np.random.default_rng(1))
-    assert noisy == rate.noisy_scores(scores, 0.2, np.random.default_rng(1))  # seeded
+    assert client.noisy_scores(scores, 0.0, np.random.default_rng(1)) == scores
+    noisy = client.noisy_scores(scores, 0.2, np.random.default_rng(1))
+    assert noisy == client.noisy_scores(scores, 0.2, np.random.default_rng(1))  # seeded
     diff = np.abs(np.array(noisy) - np.array(scores))
     assert set(noisy) <= {1, 2, 3, 4, 5}
     # off by one with p = 0.2 (less at the ends, where one way is clipped), random with
@@ -88,7 +89,7 @@ def test_noisy_ratings_are_honest_but_imprecise() -> None:
     assert 0.17 < np.mean(diff > 0) < 0.27
     assert np.mean(diff > 1) < 0.05
     levels = ["bad", "normal", "good", "normal"] * 500
-    noisy_levels = rate.noisy_levels(levels, 0.2, np.random.default_rng(2))
+    noisy_levels = client.noisy_levels(levels, 0.2, np.random.default_rng(2))
     assert set(noisy_levels) <= {"bad", "normal", "good"}
     changed = np.mean([a != b for a, b in zip(levels, noisy_levels, strict=True)])
     assert 0.1 < changed < 0.3
@@ -135,7 +136,7 @@ def test_cli_noise_on_another_library(tmp_path: Path) -> None:
 
 
 def test_rater_prints_its_session_first_and_skips_others_uploads(
-    server: Server, api: rate.Api, capsys: pytest.CaptureFixture[str]
+    server: Server, api: client.Api, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from service_harness import MOCAP, pb
 
@@ -147,14 +148,14 @@ def test_rater_prints_its_session_first_and_skips_others_uploads(
     streamed: list[str] = []
     original = api.stream_motion
 
-    def counting(motion_id: str) -> rate.Shown:
+    def counting(motion_id: str) -> client.Shown:
         streamed.append(motion_id)
         return original(motion_id)
 
     api.stream_motion = counting  # type: ignore[method-assign]
     try:
-        settings = rate.Settings(engine="retrieve", generations=2, seed=3)
-        records = list(rate.run(api, settings))
+        settings = client.Settings(engine="retrieve", generations=2, seed=3)
+        records = list(client.run(client.GrpcDriver(api), settings))
     finally:
         api.stream_motion = original  # type: ignore[method-assign]
     assert len(records) == 2
