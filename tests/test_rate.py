@@ -4,6 +4,7 @@ where it was shown), and the in-process driver giving the same records as the gR
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -163,3 +164,104 @@ def test_rater_prints_its_session_first_and_skips_others_uploads(
     err = capsys.readouterr().err
     assert err.startswith("iec-motion rate: session ") and " secret " in err
     api.library.RemoveMotion(pb.RemoveMotionRequest(motion_id=info.id))
+
+
+def test_in_process_driver_gives_the_grpc_records(api: client.Api) -> None:
+    """The two drivers run one rater policy: the same session, rated the same, gives the
+    same records (what the benchmarks measure in process is what a remote client sees)."""
+    settings = client.Settings(engine="retrieve", generations=3, seed=3, population=4)
+    over_grpc = list(client.run(client.GrpcDriver(api), settings))
+    in_process = list(client.run(client.InProcessDriver(), settings))
+    for r in over_grpc + in_process:
+        r.pop("generation_id")
+    assert over_grpc == in_process
+    assert [r["generation"] for r in in_process] == [0, 1, 2]
+
+
+def test_label_rater_judges_by_the_wanted_labels() -> None:
+    labels = {
+        "a": frozenset({"walk", "plain"}),
+        "b": frozenset({"walk", "mj"}),
+        "c": frozenset({"jump", "forward"}),
+    }
+    rater = client.LabelRater(labels, frozenset({"walk", "plain"}))
+    shown = [
+        client.Shown(i, "", m, 0.0, 1.0, 0.1, None, np.zeros((1, 1, 3)))
+        for i, m in enumerate(["c", "b", "a", "unlabelled"])
+    ]
+    sims = rater.similarities(shown)
+    assert sims == [0.0, 0.5, 1.0, 0.0]
+    assert rater.levels(shown, sims) == ["bad", "normal", "good", "bad"]
+    assert rater.scores(shown, sims) == [1, 3, 5, 1]
+    assert rater.rank(shown) == 3 and rater.share(shown) == 0.25
+    with pytest.raises(ValueError, match="elderly"):
+        client.LabelRater(labels, frozenset({"walk", "elderly"}))
+
+
+def test_label_and_pose_raters_over_grpc(api: client.Api, tmp_path: Path) -> None:
+    """A wanted class from a labels file: target_rank is where a class member is shown,
+    share how many are; the pose rater finds its hidden clip with similarity 1."""
+    ids = api.motion_ids(uploaded=False)
+    walks = {"cmu/mb/02_01", "cmu/mb/unidentified_walk", "cmu/max/131_01", "cmu/max/131_02"}
+    labels = {m: ["walk" if m in walks else "other", "plain"] for m in ids}
+    path = tmp_path / "labels.json"
+    path.write_text(json.dumps(labels))
+    settings = client.Settings(
+        engine="retrieve",
+        generations=4,
+        seed=2,
+        population=4,
+        rater="labels",
+        labels=path,
+        want=["walk", "plain"],
+    )
+    records = list(client.run(client.GrpcDriver(api), settings))
+    assert len(records) == 4
+    for r in records:
+        # similarity 1 = a walk shown; then it has a place and a share of at least 1/4
+        assert (r["best_similarity"] == 1.0) == ("target_rank" in r) == (r["share"] >= 0.25)
+    assert any("target_rank" in r for r in records)
+    pose = client.Settings(
+        engine="retrieve",
+        generations=12,
+        seed=3,
+        target="fair/dab",
+        population=4,
+        stop_at=0.999999,
+        rater="pose",
+    )
+    found = [r for r in client.run(client.GrpcDriver(api), pose) if "target_rank" in r]
+    assert found and found[0]["best_similarity"] == pytest.approx(1.0)
+
+
+def test_pose_features_are_histograms_blind_to_the_engines() -> None:
+    from iec_motion.client import features
+    from iec_motion.client.bodies import Bodies
+    from iec_motion.client.drivers import shown_of
+    from iec_motion.library import Library
+
+    lib = Library.default()
+    bodies = Bodies()
+    walk = shown_of(lib.get("cmu/mb/02_01").motion, 0)
+    f = features.pose_features(walk, bodies)
+    blocks = np.split(f[: 6 * 17], np.cumsum([9, 8] * 6)[:-1])
+    assert all(b.sum() == pytest.approx(1.0) for b in blocks)  # every histogram sums to 1
+    assert f[6 * 17 :].sum() == pytest.approx(1.0)
+    # Slower: the root-speed histogram moves to lower bins; the pose ones hardly change.
+    slow = shown_of(lib.get("cmu/mb/02_01").motion, 0)
+    slow.frame_time *= 2.0
+    g = features.pose_features(slow, bodies)
+    bins = np.arange(len(features.SPEED_BINS) - 1)
+    assert (g[6 * 17 :] * bins).sum() < (f[6 * 17 :] * bins).sum()
+    assert np.allclose(g[: 6 * 17], f[: 6 * 17])
+
+
+def test_cli_label_rater_refuses_a_bad_labels_file(tmp_path: Path) -> None:
+    base = ["--engine", "retrieve", "--rater", "labels", "--json"]
+    missing = run_rate(base, tmp_path / "c", timeout=60)
+    assert missing.returncode == 2 and "--labels" in missing.stderr
+    bad = tmp_path / "labels.json"
+    bad.write_text('{"a": "walk"}')
+    wrong = run_rate([*base, "--labels", str(bad)], tmp_path / "c", timeout=60)
+    assert wrong.returncode == 2 and "lists of labels" in wrong.stderr
+    assert "Traceback" not in wrong.stderr

@@ -31,7 +31,17 @@ import os
 import sys
 from pathlib import Path
 
-from .client import ENGINES, RATERS, Api, GrpcDriver, LocalServer, Settings, run, tls_credentials
+from .client import (
+    ENGINES,
+    RATERS,
+    Api,
+    GrpcDriver,
+    LocalServer,
+    Settings,
+    load_labels,
+    run,
+    tls_credentials,
+)
 
 # ------------------------------------------------------------------ CLI
 
@@ -116,9 +126,14 @@ def cmd_rate(args: argparse.Namespace) -> int:
     if not 0.0 <= args.noise <= 0.8:
         print("iec-motion rate: --noise must be within 0..0.8", file=sys.stderr)
         return 2
-    if args.rater == "labels" and args.labels is None:
-        print("iec-motion rate: --rater labels needs --labels FILE", file=sys.stderr)
-        return 2
+    if args.rater == "labels":
+        try:  # before a server starts: a wrong file is the caller's to fix
+            if args.labels is None:
+                raise ValueError("--rater labels needs --labels FILE")
+            load_labels(args.labels)
+        except ValueError as exc:
+            print(f"iec-motion rate: {exc}", file=sys.stderr)
+            return 2
     local = None if args.server else LocalServer(library=args.library)
     address = args.server or (local.address if local else "")
     try:
