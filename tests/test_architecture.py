@@ -81,7 +81,6 @@ OVER_LIMIT_LEFT = {
     "engines/generate/transitions.py",
     "engines/retrieve.py",
     "library.py",
-    "rate.py",
     "service/server.py",
 }
 
