@@ -77,8 +77,6 @@ OVER_LIMIT_LEFT = {
     "bvh.py",
     "engines/edit.py",
     "engines/ga.py",
-    "engines/generate/transition_index.py",
-    "engines/generate/transitions.py",
     "engines/retrieve.py",
     "library.py",
     "service/server.py",

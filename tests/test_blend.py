@@ -8,6 +8,7 @@ import pytest
 from iec_motion import bvh
 from iec_motion import rotations as rot
 from iec_motion.engines.generate import blend as bl
+from iec_motion.engines.generate import table as tb
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 
@@ -17,7 +18,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
     library = Library.default(cache_dir=tmp_path_factory.mktemp("cache"))
     ids = tr.default_motion_ids(library)
     clips = tr.reference_clips(library, ids)
-    table = tr.table_for_library(library, ids, motions=clips)[0]
+    table = tb.table_for_library(library, ids, motions=clips)[0]
     return table, clips
 
 

@@ -140,8 +140,8 @@ def test_the_shared_search_files_rebuild_the_same_search(group: tuple, tmp_path:
         levels=tr.QUANTILE_LEVELS,
         focus=[False] * (len(ids) - 1) + [True],
     )
-    spec = prepare.share_prepared(prep, tmp_path / "shared")
-    again = prepare.load_shared(tmp_path / "shared", spec)
+    spec = ti.share_prepared(prep, tmp_path / "shared")
+    again = ti.load_shared(tmp_path / "shared", spec)
     assert not again.space.xzy.flags.writeable and again.focus_index is not None
     found = 0
     for block in prep.blocks(1500):

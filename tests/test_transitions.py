@@ -9,6 +9,8 @@ import pytest
 
 from iec_motion import ops
 from iec_motion.engines.generate import distance as dm
+from iec_motion.engines.generate import minima
+from iec_motion.engines.generate import table as tb
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
 from iec_motion.motion import Motion
@@ -28,7 +30,7 @@ def group(library: Library) -> tuple[list[str], list]:
 @pytest.fixture(scope="module")
 def table(library: Library, group: tuple[list[str], list]) -> tr.TransitionTable:
     ids, clips = group
-    return tr.table_for_library(library, ids, motions=clips)[0]
+    return tb.table_for_library(library, ids, motions=clips)[0]
 
 
 def _turn(points: np.ndarray, theta: float, tx: float, tz: float) -> np.ndarray:
@@ -88,9 +90,9 @@ def test_blocked_minima_equal_one_block(monkeypatch: pytest.MonkeyPatch, group) 
     params = tr.Params.of(clips[0].frame_time)
     tracks = [t[:150] for t in tr.tracks_for(clips, "point_cloud", params.stride)]
     kwargs = dict(metric="point_cloud", window=params.window, min_gap=20, margin=5)
-    monkeypatch.setattr(tr, "_BLOCK_ROWS", 10_000)
+    monkeypatch.setattr(minima, "_BLOCK_ROWS", 10_000)
     whole = tr.find_minima(tracks, **kwargs)
-    monkeypatch.setattr(tr, "_BLOCK_ROWS", 7)
+    monkeypatch.setattr(minima, "_BLOCK_ROWS", 7)
     blocked = tr.find_minima(tracks, **kwargs)
     assert len(whole) > 50
     for name in ("clip_a", "frame_a", "clip_b", "frame_b"):
@@ -256,7 +258,7 @@ def test_every_pair_of_clips_is_connected(table: tr.TransitionTable) -> None:
 
 def test_pair_transitions_off_is_the_global_threshold_alone(library: Library, group) -> None:
     ids, clips = group
-    table = tr.table_for_library(library, ids, motions=clips, pair_transitions=0)[0]
+    table = tb.table_for_library(library, ids, motions=clips, pair_transitions=0)[0]
     assert all(d <= table.threshold for d in table.edge_distance.values())
     cross = sum(v for (a, b), v in _pair_counts(table).items() if a != b)
     assert cross < 8
@@ -266,7 +268,7 @@ def test_pair_transitions_off_is_the_global_threshold_alone(library: Library, gr
 
 def test_pair_threshold_override_bounds_the_pairs(library: Library, group) -> None:
     ids, clips = group
-    table = tr.table_for_library(library, ids, motions=clips, pair_threshold=0.12)[0]
+    table = tb.table_for_library(library, ids, motions=clips, pair_threshold=0.12)[0]
     assert table.meta["pair_threshold_option"] == pytest.approx(0.12)
     limit = (0.12 / ops.CMU_UNIT_METRES) ** 2
     assert all(d <= max(limit, table.threshold) for d in table.edge_distance.values())
@@ -286,10 +288,10 @@ def test_edge_distances_are_the_distances_at_the_cuts(table: tr.TransitionTable,
 
 def test_threshold_override_in_metres(library: Library, group) -> None:
     ids, clips = group
-    strict = tr.table_for_library(library, ids, motions=clips, threshold=0.03, pair_transitions=0)[
+    strict = tb.table_for_library(library, ids, motions=clips, threshold=0.03, pair_transitions=0)[
         0
     ]
-    loose = tr.table_for_library(library, ids, motions=clips, threshold=0.12, pair_transitions=0)[0]
+    loose = tb.table_for_library(library, ids, motions=clips, threshold=0.12, pair_transitions=0)[0]
     assert strict.meta["threshold_option"] == pytest.approx(0.03)
     assert len(strict.edge_distance) < len(loose.edge_distance)
     limit = (0.03 / ops.CMU_UNIT_METRES) ** 2
@@ -300,7 +302,7 @@ def test_candidates_are_cached_under_the_library_cache(library: Library, group) 
     ids, clips = group
     files = list((Path(library.cache_dir) / "transitions").glob("*.npz"))
     assert files, "the table fixture should have written the cache"
-    again = tr.table_for_library(library, ids, motions=clips)[0]
+    again = tb.table_for_library(library, ids, motions=clips)[0]
     fresh = tr.build_table(ids, clips)
     assert np.array_equal(again.follows, fresh.follows)
     assert np.array_equal(again.seg_start, fresh.seg_start)

@@ -2,11 +2,17 @@
 
 The modules, each importing only those before it:
 
-- transition_index: the indexed search for transition candidates (pure numpy/scipy);
-- transitions: distances, transition points, cutting clips, the transition table;
+- distance: the windowed point-cloud distance in closed form;
+- minima: the exhaustive search for transition candidates (local minima of it);
+- search_space, transition_index: the indexed search for the same candidates, in
+  query blocks that run anywhere (pure numpy/scipy);
+- cutting: cutting clips at accepted transitions, the table of what may follow what;
+- transitions: clips onto one reference skeleton, thresholds, the whole table build;
 - blend: joining sub-motions into one motion, and the seam screen;
+- options: the engine's options and their defaults;
 - table: the one owner of a table's build and its caches (per clip, per query block,
-  per table), for the engine, the server's background builder and `iec-motion index`;
+  the candidates, per table, and the tables in use in memory), for the engine, the
+  server's background builder and `iec-motion index`;
 - engine: the IEC engine (genes, operators, candidates).
 
 This file imports nothing, so that importing one module does not import them all.

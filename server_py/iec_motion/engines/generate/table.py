@@ -19,7 +19,6 @@ in worker processes.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from collections.abc import Iterable, Mapping, Sequence
@@ -44,6 +43,7 @@ __all__ = [
     "load_table",
     "prepare_library",
     "prepared",
+    "table_for_library",
     "table_key",
     "table_path",
 ]
@@ -215,6 +215,86 @@ def load_table(path: Path) -> tr.TransitionTable | None:
         return None
 
 
+# ------------------------------------------------------------------ the exhaustive search's minima
+
+
+def _cache_key(
+    library: Any, clip_ids: Sequence[str], metric: str, params: tr.Params, search: str
+) -> str:
+    h = hashlib.sha256(f"transitions-v{tr.TABLE_VERSION}-{metric}-{params}-{search}".encode())
+    for cid in clip_ids:
+        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    return h.hexdigest()[:32]
+
+
+def _load_candidates(path: Path) -> tr.Candidates | None:
+    cached = cache.load_npz(path)
+    if cached is None:
+        return None
+    z = cached[1]
+    try:
+        return tr.Candidates(
+            z["clip_a"], z["frame_a"], z["clip_b"], z["frame_b"], z["distance"], z["quantiles"]
+        )
+    except KeyError:  # an old or damaged file: a miss
+        return None
+
+
+def _save_candidates(path: Path, cand: tr.Candidates) -> None:
+    cache.save_npz(
+        path,
+        clip_a=cand.clip_a,
+        frame_a=cand.frame_a,
+        clip_b=cand.clip_b,
+        frame_b=cand.frame_b,
+        distance=cand.distance,
+        quantiles=cand.quantiles,
+    )
+
+
+def table_for_library(
+    library: Any,
+    clip_ids: Sequence[str],
+    *,
+    metric: str = "point_cloud",
+    blend_frames: int | None = None,
+    threshold: float | None = None,
+    motions: Sequence[Motion] | None = None,
+    accept: tr.Accept | None = None,
+    pair_transitions: int = tr.PAIR_TRANSITIONS,
+    pair_threshold: float | None = None,
+    search: str = "auto",
+    candidates: tr.Candidates | None = None,
+) -> tuple[tr.TransitionTable, list[Motion]]:
+    """The table for library clips; the distance minima are cached on disk under
+    library.cache_dir, keyed by the clips' content, the metric, the window and the
+    search (unless given: candidates)."""
+    motions = list(motions) if motions is not None else tr.reference_clips(library, clip_ids)
+    params = tr.Params.of(motions[0].frame_time, blend_frames)
+    key = _cache_key(library, clip_ids, metric, params, search)
+    path = Path(library.cache_dir) / "transitions" / f"{key}.npz"
+    use_cache = bool(getattr(library, "use_cache", True))
+    cand = candidates
+    if cand is None and use_cache:
+        cand = _load_candidates(path)
+    if cand is None:
+        cand = tr.compute_candidates(motions, metric, params, search)
+        if use_cache:
+            _save_candidates(path, cand)
+    table = tr.build_table(
+        clip_ids,
+        motions,
+        metric=metric,
+        blend_frames=params.blend_frames,
+        threshold=threshold,
+        candidates=cand,
+        accept=accept,
+        pair_transitions=pair_transitions,
+        pair_threshold=pair_threshold,
+    )
+    return table, motions
+
+
 # ------------------------------------------------------------------ the build
 
 
@@ -256,7 +336,7 @@ def generate_table(
     cand = None
     if tr.resolve_search(search, o["metric"], windows) == "index":
         cand = index_candidates(library, ids, clips, params, progress, map_blocks)
-    table, clips = tr.table_for_library(
+    table, clips = table_for_library(
         library,
         ids,
         metric=o["metric"],
@@ -498,65 +578,8 @@ def prepare_library(
 # ------------------------------------------------------------------ where blocks run
 
 
-_ARRAY = "npy"  # marks a field kept in a shared .npy file
-
-
-def share_prepared(prep: ti.Prepared, folder: Path) -> dict[str, Any]:
-    """Writes the prepared search's arrays into `folder` as .npy files; returns what
-    else rebuilds it (load_shared). Worker processes map the files instead of each
-    unpickling its own copy: on an archive of 165,000 frames that is about 250 MB a
-    worker less, and no pipe to push it through."""
-    folder.mkdir(parents=True, exist_ok=True)
-
-    def fields(prefix: str, obj: Any, names: Sequence[str]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for name in names:
-            value = getattr(obj, name)
-            if isinstance(value, np.ndarray):
-                np.save(folder / f"{prefix}.{name}.npy", value, allow_pickle=False)
-                out[name] = _ARRAY
-            else:
-                out[name] = value
-        return out
-
-    index_fields = ("mean", "axes", "rows", "query")
-    space_fields = [f.name for f in dataclasses.fields(prep.space)]
-    return {
-        "space": fields("space", prep.space, space_fields),
-        "index": fields("index", prep.index, index_fields),
-        "focus_index": (
-            None
-            if prep.focus_index is None
-            else fields("focus_index", prep.focus_index, index_fields)
-        ),
-        "quantiles": prep.quantiles,
-        "follow_below": prep.follow_below,
-    }
-
-
-def load_shared(folder: Path, spec: Mapping[str, Any]) -> ti.Prepared:
-    """The prepared search share_prepared wrote, its arrays mapped read-only (the
-    kd-trees rebuilt from them: the same arrays give the same trees)."""
-
-    def fields(prefix: str, values: Mapping[str, Any]) -> dict[str, Any]:
-        return {
-            name: (
-                np.asarray(np.load(folder / f"{prefix}.{name}.npy", mmap_mode="r"))
-                if value == _ARRAY
-                else value
-            )
-            for name, value in values.items()
-        }
-
-    space = ti.SearchSpace(**fields("space", spec["space"]))
-    index = ti.Index.over(**fields("index", spec["index"]))
-    focus = spec["focus_index"]
-    focus_index = None if focus is None else ti.Index.over(**fields("focus_index", focus))
-    return ti.Prepared(space, index, spec["quantiles"], spec["follow_below"], focus_index)
-
-
 #: How a prepared search reaches worker processes: as memory-mapped files.
-PREPARED_FILES = parallel.Files(share_prepared, load_shared)
+PREPARED_FILES = parallel.Files(ti.share_prepared, ti.load_shared)
 
 
 def blocks_on(where: parallel.Map) -> Map:
