@@ -75,7 +75,6 @@ ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion
 #: from here once it is under; a file not listed must stay under.
 OVER_LIMIT_LEFT = {
     "bvh.py",
-    "engines/edit.py",
     "engines/ga.py",
     "engines/retrieve.py",
     "library.py",

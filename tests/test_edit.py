@@ -14,7 +14,7 @@ from mocap import MOCAP
 
 from iec_motion import bvh, ops
 from iec_motion import rotations as rot
-from iec_motion.engines import edit
+from iec_motion.engines import edit, edit_signal
 from iec_motion.engines import wavelets as wv
 from iec_motion.engines.edit import EditSession, WeightOps
 from iec_motion.library import Library
@@ -223,9 +223,9 @@ def test_root_heading_and_tilt_tracks_are_continuous(library: Library) -> None:
     # starting orientation; heading + swing does not.
     motion = library.get(SPIN).motion
     q = motion.local_rotations()[:, :1]
-    assert edit.count_jumps(rot.continuous_rotvec(q), q)[0] > 0
-    heading, swing = edit.heading_swing(q)
-    assert edit.count_jumps(rot.continuous_rotvec(swing), swing)[0] == 0
+    assert edit_signal.count_jumps(rot.continuous_rotvec(q), q)[0] > 0
+    heading, swing = edit_signal.heading_swing(q)
+    assert edit_signal.count_jumps(rot.continuous_rotvec(swing), swing)[0] == 0
     steps = np.abs(np.diff(heading[:, 0]))
     true = np.linalg.norm(rot.quat_log(rot.quat_mul(rot.quat_inv(q[:-1]), q[1:])), axis=-1)
     assert np.all(steps <= 3 * true[:, 0] + 0.2)
