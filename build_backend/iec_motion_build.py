@@ -16,10 +16,8 @@ import subprocess
 import sys
 from typing import Any
 
-# Set before maturin is imported: its backend reads this to skip its own Rust download.
+# Read by maturin's backend: never download a Rust toolchain of its own.
 os.environ["MATURIN_NO_INSTALL_RUST"] = "1"
-
-import maturin  # noqa: E402 - after the setting above
 
 RUST_MIN = (1, 95)  # Cargo.toml's rust-version
 RUSTUP = "curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh -s -- -y"
@@ -54,7 +52,7 @@ def problems() -> list[str]:
     if rust is None:
         out.append(
             f"Rust >= {want} (cargo and rustc) is not on PATH. Install it with rustup "
-            f"(https://rustup.rs), then open a new shell or run `. \"$HOME/.cargo/env\"`:\n"
+            f'(https://rustup.rs), then open a new shell or run `. "$HOME/.cargo/env"`:\n'
             f"      {RUSTUP}"
         )
     elif rust < RUST_MIN:
@@ -84,25 +82,66 @@ def _check() -> None:
         raise SystemExit(1)
 
 
-# The hooks pip calls first (get_requires_*) check; the rest are maturin's own.
+def _maturin() -> Any:
+    """maturin's backend, imported only once the check passed (and testable without it)."""
+    import maturin
+
+    return maturin
+
+
+# The hooks pip calls first (get_requires_*) check; all of them then are maturin's own.
 def get_requires_for_build_wheel(config_settings: dict[str, Any] | None = None) -> list[str]:
     _check()
-    return list(maturin.get_requires_for_build_wheel(config_settings))
+    return list(_maturin().get_requires_for_build_wheel(config_settings))
 
 
 def get_requires_for_build_editable(
     config_settings: dict[str, Any] | None = None,
 ) -> list[str]:
     _check()
-    return list(maturin.get_requires_for_build_editable(config_settings))
+    return list(_maturin().get_requires_for_build_editable(config_settings))
 
 
 def get_requires_for_build_sdist(config_settings: dict[str, Any] | None = None) -> list[str]:
-    return list(maturin.get_requires_for_build_sdist(config_settings))
+    return list(_maturin().get_requires_for_build_sdist(config_settings))
 
 
-prepare_metadata_for_build_wheel = maturin.prepare_metadata_for_build_wheel
-prepare_metadata_for_build_editable = maturin.prepare_metadata_for_build_editable
-build_wheel = maturin.build_wheel
-build_editable = maturin.build_editable
-build_sdist = maturin.build_sdist
+def prepare_metadata_for_build_wheel(
+    metadata_directory: str, config_settings: dict[str, Any] | None = None
+) -> str:
+    _check()
+    return str(_maturin().prepare_metadata_for_build_wheel(metadata_directory, config_settings))
+
+
+def prepare_metadata_for_build_editable(
+    metadata_directory: str, config_settings: dict[str, Any] | None = None
+) -> str:
+    _check()
+    return str(_maturin().prepare_metadata_for_build_editable(metadata_directory, config_settings))
+
+
+def build_wheel(
+    wheel_directory: str,
+    config_settings: dict[str, Any] | None = None,
+    metadata_directory: str | None = None,
+) -> str:
+    _check()
+    return str(_maturin().build_wheel(wheel_directory, config_settings, metadata_directory))
+
+
+def build_editable(
+    wheel_directory: str,
+    config_settings: dict[str, Any] | None = None,
+    metadata_directory: str | None = None,
+) -> str:
+    _check()
+    return str(_maturin().build_editable(wheel_directory, config_settings, metadata_directory))
+
+
+def build_sdist(sdist_directory: str, config_settings: dict[str, Any] | None = None) -> str:
+    return str(_maturin().build_sdist(sdist_directory, config_settings))
+
+
+if __name__ == "__main__":  # `python build_backend/iec_motion_build.py`: the check alone
+    _check()
+    print("ready to build: Rust and a C compiler found")

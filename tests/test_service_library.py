@@ -175,3 +175,31 @@ def test_uploads_survive_a_restart(tmp_path: Path) -> None:
         c = Client(s.address)
         assert c.library.GetMotion(pb.GetMotionRequest(motion_id=info.id)).num_frames == 343
         c.close()
+
+
+def test_names_tell_entries_apart_in_the_list_and_in_labels(client: Client) -> None:
+    motions = list(client.library.ListMotions(pb.ListMotionsRequest()).motions)
+    names = [m.name for m in motions]
+    assert len(set(names)) == len(names), names
+    stems = [m.id.rsplit("/", 1)[-1] for m in motions]
+    twice = {s for s in stems if stems.count(s) > 1}
+    assert twice, "the bundled library has no two entries of one name to tell apart"
+    for m, stem in zip(motions, stems, strict=True):
+        # A shared name shows a longer tail of the id (the folder); a unique one is kept.
+        assert m.name == stem if stem not in twice else m.id.endswith("/" + m.name)
+    by_id = {m.id: m.name for m in motions}
+    # A library motion's stream is labelled by the same name.
+    dup = next(m for m in motions if m.id.rsplit("/", 1)[-1] in twice)
+    chunks = client.library.StreamMotion(pb.StreamMotionRequest(motion_id=dup.id))
+    assert next(iter(chunks)).header.label == by_id[dup.id]
+
+    # Generate's labels name each piece's clip as the list does.
+    created = client.sessions.CreateSession(
+        pb.CreateSessionRequest(engine=pb.ENGINE_GENERATE, seed=3), timeout=300
+    )
+    gen = created.session.generations[-1]
+    shown = set(by_id.values())
+    assert gen.labels, gen
+    for label in gen.labels:
+        for piece in label.split(" > "):
+            assert piece.rsplit(" ", 1)[0] in shown, (piece, shown)

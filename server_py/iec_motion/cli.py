@@ -3,7 +3,9 @@
 iec-motion serve [--host 127.0.0.1] [--port 50051] [--library DIR] [--data-dir DIR]
                  [--token T ...] [--admin-token T] [--tls-cert F --tls-key F] [limits]
 iec-motion rate --engine {generate,edit,retrieve} [--target ...] [--server HOST:PORT] ...
-iec-motion run      # local server + the viewer; the server stops when the viewer exits
+iec-motion run [--port N] [--library DIR] [--data-dir DIR]
+                    # a local server and the viewer: both end when the viewer is closed,
+                    # and on Ctrl-C, SIGTERM or SIGHUP
 iec-motion index DIR [--workers N | --scheduler tcp://HOST:PORT] [--data-dir D]
                     # prepare a library folder for `serve --library DIR` (resumable)
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import shutil
@@ -19,13 +22,19 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .service.server import ServerConfig
 
 MiB = 1 << 20
+LIBRARY_HELP = "folder of BVH files to serve (default: the bundled library)"
+DATA_DIR_HELP = (
+    "sessions, uploads and caches (default: $IEC_MOTION_DATA, else the user's data folder, "
+    "~/.local/share/iec-motion on Linux)"
+)
 
 
 def user_data_dir() -> Path:
@@ -52,14 +61,25 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def add_serve_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
-    p.add_argument("--port", type=int, default=50051, help="0 = any free port")
-    p.add_argument("--library", type=Path, default=None, help="folder of BVH files")
-    p.add_argument("--data-dir", type=Path, default=None, help="sessions, uploads, caches")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)"
+    )
+    p.add_argument(
+        "--port", type=int, default=50051, metavar="N", help="default 50051; 0: any free port"
+    )
+    p.add_argument(
+        "--library",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=LIBRARY_HELP,
+    )
+    p.add_argument("--data-dir", type=Path, default=None, metavar="DIR", help=DATA_DIR_HELP)
     p.add_argument(
         "--cache-dir",
         type=Path,
         default=None,
+        metavar="DIR",
         help="parsed motions, engine tables "
         "(default DATA_DIR/cache); safe to share between servers",
     )
@@ -67,6 +87,7 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         "--token",
         action="append",
         default=None,
+        metavar="T",
         help="a client token (repeat for several clients): every call must carry "
         "'authorization: Bearer <token>' (default: $IEC_MOTION_TOKEN); at least 16 visible "
         "characters; required to bind anything but loopback (127.0.0.0/8, ::1, localhost)",
@@ -75,21 +96,44 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         "--admin-token",
         action="append",
         default=None,
+        metavar="T",
         help="a token that may also remove any upload and delete any session "
         "(default: $IEC_MOTION_ADMIN_TOKEN)",
     )
-    p.add_argument("--tls-cert", type=Path, default=None)
-    p.add_argument("--tls-key", type=Path, default=None)
-    p.add_argument("--max-upload-mb", type=float, default=16.0)
-    p.add_argument("--max-upload-frames", type=int, default=200_000)
-    p.add_argument("--max-upload-joints", type=int, default=1024)
+    p.add_argument(
+        "--tls-cert",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="serve TLS with this certificate (PEM; with --tls-key)",
+    )
+    p.add_argument(
+        "--tls-key", type=Path, default=None, metavar="FILE", help="the private key of --tls-cert"
+    )
+    p.add_argument(
+        "--max-upload-mb", type=float, default=16.0, help="largest upload, in MiB (default 16)"
+    )
+    p.add_argument(
+        "--max-upload-frames",
+        type=int,
+        default=200_000,
+        help="most frames an uploaded motion may have (default 200000)",
+    )
+    p.add_argument(
+        "--max-upload-joints",
+        type=int,
+        default=1024,
+        help="most joints an uploaded motion may have (default 1024)",
+    )
     p.add_argument(
         "--max-uploads-per-client",
         type=int,
         default=100,
         help="uploads one client may hold (each at most --max-upload-mb)",
     )
-    p.add_argument("--max-sessions", type=int, default=1000)
+    p.add_argument(
+        "--max-sessions", type=int, default=1000, help="sessions the server holds (default 1000)"
+    )
     p.add_argument(
         "--max-sessions-per-client",
         type=int,
@@ -102,7 +146,9 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         default=30.0,
         help="a session nobody touched for this long is deleted (default 30)",
     )
-    p.add_argument("--max-streams", type=int, default=256, help="streams sent at once")
+    p.add_argument(
+        "--max-streams", type=int, default=256, help="streams sent at once (default 256)"
+    )
     p.add_argument(
         "--stream-idle-seconds",
         type=float,
@@ -113,9 +159,14 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         "--engine-processes",
         type=int,
         default=0,
+        metavar="N",
         help="processes running the sessions' engines (default 0: one per core)",
     )
-    p.add_argument("--log-level", default="WARNING")
+    p.add_argument(
+        "--log-level",
+        default="WARNING",
+        help="DEBUG, INFO, WARNING (default) or ERROR: what the server logs to stderr",
+    )
 
 
 def _config(args: argparse.Namespace) -> ServerConfig:
@@ -165,7 +216,10 @@ async def _serve(args: argparse.Namespace) -> int:
     print(f"listening on {host}:{running.port}", flush=True)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    # SIGHUP too: a closed terminal ends the server as cleanly as Ctrl-C does.
+    for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is None:  # pragma: no cover - Windows
+            continue
         try:
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):  # pragma: no cover - Windows
@@ -184,12 +238,78 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def find_viewer() -> str | None:
+    """$IEC_MOTION_VIEWER (a viewer built elsewhere, as the tests use), else the one
+    installed beside this script or this Python (`pip install .`), else PATH's."""
+    if os.environ.get("IEC_MOTION_VIEWER"):
+        return os.environ["IEC_MOTION_VIEWER"]
     name = "iec-motion-viewer" + (".exe" if sys.platform == "win32" else "")
     here = Path(sys.argv[0]).resolve().parent
     for folder in (here, Path(sys.executable).resolve().parent):
         if (folder / name).is_file():
             return str(folder / name)
     return shutil.which(name)
+
+
+class _Stopped(Exception):
+    """A signal asked `iec-motion run` to end."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _StopSignals:
+    """SIGTERM, SIGINT and SIGHUP while `iec-motion run` runs: each raises _Stopped in the
+    main thread (interrupting the wait on the viewer), so the children are ended, not
+    orphaned (Python's default for SIGTERM and SIGHUP is to die at once). While `held`,
+    a signal is only noted and raised when the hold ends: a child is never started
+    without being recorded for the cleanup, and a second signal never cuts it short."""
+
+    NAMES = ("SIGTERM", "SIGINT", "SIGHUP")
+
+    def __init__(self) -> None:
+        self.held = False
+        self.pending: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopSignals:
+        for name in self.NAMES:
+            sig = getattr(signal, name, None)
+            if sig is not None:  # Windows has no SIGHUP
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        if self.held:
+            self.pending = self.pending or signum
+            return
+        raise _Stopped(signum)
+
+    @contextlib.contextmanager
+    def hold(self) -> Iterator[None]:
+        self.held = True
+        try:
+            yield
+        finally:
+            self.held = False
+        if self.pending is not None:
+            raise _Stopped(self.pending)
+
+
+def _end(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
+    """SIGTERM, then SIGKILL after `grace_s`; always reaped."""
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -206,20 +326,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     cmd += ["--data-dir", str(args.data_dir or user_data_dir())]
     if args.library:
         cmd += ["--library", str(args.library)]
-    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    try:
-        assert server.stdout is not None
-        line = server.stdout.readline()
-        if not line.startswith("listening on "):
-            print("iec-motion run: the server did not start", file=sys.stderr)
-            return 1
-        return subprocess.call([viewer, "--server", f"http://127.0.0.1:{port}"])
-    finally:
-        server.send_signal(signal.SIGTERM)
+    viewer_cmd = [viewer, "--server", f"http://127.0.0.1:{port}"]
+    server = shown = None
+    with _StopSignals() as signals:
         try:
-            server.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            server.kill()
+            with signals.hold():
+                server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            assert server.stdout is not None
+            line = server.stdout.readline()
+            if not line.startswith("listening on "):
+                print("iec-motion run: the server did not start", file=sys.stderr)
+                return 1
+            with signals.hold():
+                shown = subprocess.Popen(viewer_cmd)
+            return shown.wait()
+        except _Stopped as stopped:
+            return 128 + stopped.signum  # as a shell reports a command a signal ended
+        finally:
+            # The viewer first (its window goes at once), then the server, which ends its
+            # engine processes itself. Signals meanwhile are noted, not acted on.
+            signals.held = True
+            _end(shown, 5.0)
+            _end(server, 15.0)
 
 
 # ------------------------------------------------------------------ index
@@ -285,24 +413,50 @@ def build_parser() -> argparse.ArgumentParser:
     rater.set_defaults(func=rate.cmd_rate)
 
     index = sub.add_parser("index", help="prepare a library folder ahead of serving")
-    index.add_argument("folder", type=Path, help="folder of BVH files (as for --library)")
     index.add_argument(
-        "--workers", type=int, default=max(1, os.cpu_count() or 1), help="worker processes"
+        "folder", type=Path, metavar="DIR", help="folder of BVH files (as for --library)"
+    )
+    index.add_argument(
+        "--workers",
+        type=int,
+        default=max(1, os.cpu_count() or 1),
+        metavar="N",
+        help="worker processes (default: one per core)",
     )
     index.add_argument(
         "--scheduler",
         default=None,
-        help="a Dask scheduler (tcp://HOST:PORT): the work units run on its cluster",
+        metavar="tcp://HOST:PORT",
+        help="a Dask scheduler: the work units run on its cluster",
     )
-    index.add_argument("--data-dir", type=Path, default=None, help="as for serve")
-    index.add_argument("--cache-dir", type=Path, default=None, help="as for serve")
+    index.add_argument(
+        "--data-dir", type=Path, default=None, metavar="DIR", help="as for serve: " + DATA_DIR_HELP
+    )
+    index.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="as for serve (default DATA_DIR/cache)",
+    )
     index.add_argument("--quiet", action="store_true", help="no progress bars")
     index.set_defaults(func=cmd_index)
 
-    run = sub.add_parser("run", help="start a local server and the viewer")
-    run.add_argument("--port", type=int, default=0)
-    run.add_argument("--library", type=Path, default=None)
-    run.add_argument("--data-dir", type=Path, default=None)
+    run = sub.add_parser(
+        "run",
+        help="start a local server and the viewer on it",
+        description="Start a local server and the viewer on it; closing the viewer stops "
+        "the server, and so do Ctrl-C, SIGTERM and SIGHUP (both end).",
+    )
+    run.add_argument(
+        "--port",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the local server's port (default 0: any free port)",
+    )
+    run.add_argument("--library", type=Path, default=None, metavar="DIR", help=LIBRARY_HELP)
+    run.add_argument("--data-dir", type=Path, default=None, metavar="DIR", help=DATA_DIR_HELP)
     run.set_defaults(func=cmd_run)
     return parser
 

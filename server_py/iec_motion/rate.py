@@ -47,7 +47,7 @@ from .client import (
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--engine", required=True, choices=ENGINES)
+    p.add_argument("--engine", required=True, choices=ENGINES, help="the engine to rate in")
     p.add_argument(
         "--target",
         default=None,
@@ -55,44 +55,89 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "weights. Default: drawn from --seed",
     )
     p.add_argument("--motion", default=None, help="edit: the motion to edit (default: drawn)")
-    p.add_argument("--server", default=None, help="HOST:PORT (default: a local server)")
-    p.add_argument("--token", default=None, help="default: $IEC_MOTION_TOKEN")
+    p.add_argument(
+        "--server",
+        default=None,
+        metavar="HOST:PORT",
+        help="the server to rate on (default: a local one, started and stopped here)",
+    )
+    p.add_argument(
+        "--token", default=None, metavar="T", help="the client token (default: $IEC_MOTION_TOKEN)"
+    )
     p.add_argument(
         "--tls-ca",
         type=Path,
         default=None,
+        metavar="FILE",
         help="talk TLS to --server, verifying its certificate against this PEM file",
     )
     p.add_argument("--tls", action="store_true", help="TLS with the system's root certificates")
-    p.add_argument("--tls-cert", type=Path, default=None, help="client certificate (optional)")
-    p.add_argument("--tls-key", type=Path, default=None, help="its private key")
+    p.add_argument(
+        "--tls-cert", type=Path, default=None, metavar="FILE", help="client certificate (optional)"
+    )
+    p.add_argument(
+        "--tls-key", type=Path, default=None, metavar="FILE", help="the private key of --tls-cert"
+    )
     p.add_argument(
         "--rater",
         default="laban",
         choices=RATERS,
         help="generate / retrieve: what the simulated person judges by (see above)",
     )
-    p.add_argument("--labels", type=Path, default=None, help="--rater labels: the labels file")
+    p.add_argument(
+        "--labels",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="--rater labels: the labels file",
+    )
     p.add_argument(
         "--want",
         default=None,
         help="--rater labels: the wanted labels, comma-separated (default: drawn from --seed)",
     )
-    p.add_argument("--generations", type=int, default=10, help="generations shown")
-    p.add_argument("--preset", default="", choices=("", "default", "paper"))
-    p.add_argument("--population", type=int, default=0)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument(
+        "--generations", type=int, default=10, metavar="N", help="generations shown (default 10)"
+    )
+    p.add_argument(
+        "--preset",
+        default="",
+        choices=("", "default", "paper"),
+        help="the GA's settings: paper (the paper's GA) or default (ours, also when omitted)",
+    )
+    p.add_argument(
+        "--population",
+        type=int,
+        default=0,
+        metavar="N",
+        help="candidates a generation (default 0: the engine's own)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        metavar="S",
+        help="seeds the session, the hidden target and the rater's noise (default 1)",
+    )
     p.add_argument(
         "--window-seconds",
         type=float,
         default=0.0,
+        metavar="SECONDS",
         help="retrieve: search overlapping windows of this length",
     )
-    p.add_argument("--stop-at", type=float, default=None, help="stop at this similarity")
+    p.add_argument(
+        "--stop-at",
+        type=float,
+        default=None,
+        metavar="SIM",
+        help="stop once the best candidate is this similar to the target (0..1)",
+    )
     p.add_argument(
         "--noise",
         type=float,
         default=0.0,
+        metavar="P",
         help="an honest but imprecise rater: a rating is off by one with probability P "
         "and random with probability P/4 (0..0.8)",
     )
@@ -100,9 +145,14 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "--library",
         type=Path,
         default=None,
+        metavar="DIR",
         help="without --server: the local server's library folder (default: the bundled one)",
     )
-    p.add_argument("--json", action="store_true", help="one JSON line a generation")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object a generation (default: one line of text a generation)",
+    )
 
 
 def cmd_rate(args: argparse.Namespace) -> int:

@@ -28,10 +28,11 @@ usage: iec-motion-viewer [--server URL] [--token T] [--tls-ca FILE] [--resume ID
   --resume ID|last   resume a saved session (default: the newest one of this server,
                      or a new generate session when there is none)
   --export-dir DIR   where BVH exports go (default: the current folder)
-  --screenshot FILE  no window: start a seeded session, render the window at --at seconds
-                     of playback into FILE (PNG), exit
+  --screenshot FILE  no window and no display, but a running server (--server): start a
+                     seeded session there, render the window at --at seconds of playback
+                     into FILE (PNG), exit
   --at SECONDS       playback time of the screenshot (default 1.0)
-  --bench-frames N   no window: render N frames, print `fps: N`
+  --bench-frames N   no window, but a running server: render N frames, print `fps: N`
   --bench-evolve K   with --bench-frames: also time K Evolve-to-first-frame round trips
   --size WxH         offscreen size (default 1280x720)
   --engine E         offscreen session engine: generate (default), edit, retrieve

@@ -30,6 +30,7 @@ from grpc_reflection.v1alpha import reflection
 from .. import engines
 from ..engines import ga
 from ..library import Entry, Library
+from ..names import entry_names
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads, wire_spool
@@ -149,13 +150,21 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self.warmer = warmer
         self._lock = asyncio.Lock()
 
-    def _info(self, entry: Entry, caller: Caller) -> pb.MotionInfo:
+    def _info(
+        self, entry: Entry, caller: Caller, names: dict[str, str] | None = None
+    ) -> pb.MotionInfo:
+        """`names`: entry_names over the library, computed once for a whole list."""
         info = convert.motion_info(entry)
+        info.name = (names or self._names()).get(entry.id, entry.name)
         info.content_hash = entry.content_hash
         info.owned_by_caller = (
             entry.source == "upload" and bool(entry.owner) and (entry.owner == caller.identity)
         )
         return info
+
+    def _names(self) -> dict[str, str]:
+        """The names a user reads: "mb/01_01" where two entries are called "01_01"."""
+        return entry_names(self.library.all_entries)
 
     def _visible(self, motion_id: str) -> Entry:
         entry = self.library.get(_motion_id(motion_id))
@@ -173,7 +182,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self, request: pb.ListMotionsRequest, context: grpc.aio.ServicerContext
     ) -> pb.ListMotionsResponse:
         caller = self.tokens.caller(context)
-        return pb.ListMotionsResponse(motions=[self._info(e, caller) for e in self.library])
+        names = self._names()
+        return pb.ListMotionsResponse(motions=[self._info(e, caller, names) for e in self.library])
 
     @unary
     async def GetMotion(
@@ -193,7 +203,8 @@ class LibraryServicer(rpc.LibraryServiceServicer):
             wire = await self.sessions.library_wires.get(
                 entry.id, entry.content_hash, step, hosts.any(), encoding
             )
-            header = pb.CandidateHeader(label=entry.name, motion_id=entry.id)
+            label = self._names().get(entry.id, entry.name)
+            header = pb.CandidateHeader(label=label, motion_id=entry.id)
             await self.gate.send(
                 context,
                 convert.motion_chunks(

@@ -62,10 +62,14 @@ def init_worker(
 
 def die_with_parent() -> None:
     """Linux: the kernel kills this worker when the server dies, even by SIGKILL, so no
-    orphan keeps its memory or an old copy of the library."""
+    orphan keeps its memory or an old copy of the library. Ctrl-C, which a terminal sends
+    to its whole process group, is left to the server: it ends its workers itself, and
+    each would otherwise print a KeyboardInterrupt traceback."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import ctypes
-        import signal
 
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG

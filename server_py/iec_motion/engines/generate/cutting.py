@@ -6,7 +6,7 @@ no clip's last, so a clip's head can only stand first in a gene and its tail onl
 from __future__ import annotations
 
 from bisect import bisect_left
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -88,8 +88,11 @@ class TransitionTable:
                 return f"position {p + 1}: sub-motion {gene[p + 1]} may not follow {gene[p]}"
         return None
 
-    def label(self, s: int) -> str:
-        name = self.clip_ids[int(self.seg_clip[s])].rsplit("/", 1)[-1]
+    def label(self, s: int, names: Mapping[str, str] | None = None) -> str:
+        """ "01_01 0.0-2.3s": the clip's name (from `names`, clip id -> the name a user
+        reads, names.entry_names; else the id's last part) and the sub-motion's times."""
+        clip = self.clip_ids[int(self.seg_clip[s])]
+        name = names[clip] if names and clip in names else clip.rsplit("/", 1)[-1]
         t0 = self.seg_start[s] * self.frame_time
         t1 = self.seg_stop[s] * self.frame_time
         return f"{name} {t0:.1f}-{t1:.1f}s"

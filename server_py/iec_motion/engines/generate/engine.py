@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ...motion import Motion
+from ...names import entry_names
 from ..base import Candidate, ScoredSession
 from .blend import Joiner
 from .options import LEGACY_OPTIONS, MUTATIONS, resolve_generate_options
@@ -343,6 +344,8 @@ class GenerateSession(ScoredSession):
         o = self.options
         self.table, self.joiner = prepared(self.library, o)
         self.ops = GenerateOps(self.table, o["gene_length"], o["mutation"])
+        # Labels name clips as the library list does: "mb/01_01" where "01_01" is twice.
+        self.names = entry_names(self.library.all_entries)
         # The preference model's descriptors, once per table (shared by its sessions):
         # here rather than in a person's first Evolve (about 0.2 s on the default library).
         segment_features(self.table, self.joiner.clips)
@@ -351,7 +354,7 @@ class GenerateSession(ScoredSession):
         return self.ops
 
     def label(self, gene: Gene) -> str:
-        return " > ".join(self.table.label(s) for s in gene)
+        return " > ".join(self.table.label(s, self.names) for s in gene)
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
         # Built on demand (an export): the stream takes the positions straight from the
