@@ -45,8 +45,9 @@ def _library(tmp: Path) -> Path:
 @pytest.mark.skipif(not Path(VIEWER).is_file(), reason="viewer binary not built")
 @pytest.mark.parametrize(
     ("name", "to_group"),
-    [("SIGTERM", False), ("SIGHUP", False), ("SIGINT", True)],
-    ids=["SIGTERM", "SIGHUP", "Ctrl-C (SIGINT to the group)"],
+    [("SIGTERM", False), ("SIGHUP", True), ("SIGINT", True)],
+    # A terminal sends SIGINT (Ctrl-C) and SIGHUP (closed) to its foreground group.
+    ids=["SIGTERM", "SIGHUP to the group", "Ctrl-C: SIGINT to the group"],
 )
 def test_run_ends_server_and_viewer_on_a_signal(
     tmp_path: Path, display: str, name: str, to_group: bool

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import logging
 import os
 import shutil
@@ -22,7 +21,6 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -250,26 +248,18 @@ def find_viewer() -> str | None:
     return shutil.which(name)
 
 
-class _Stopped(Exception):
-    """A signal asked `iec-motion run` to end."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
 class _StopSignals:
-    """SIGTERM, SIGINT and SIGHUP while `iec-motion run` runs: each raises _Stopped in the
-    main thread (interrupting the wait on the viewer), so the children are ended, not
-    orphaned (Python's default for SIGTERM and SIGHUP is to die at once). While `held`,
-    a signal is only noted and raised when the hold ends: a child is never started
-    without being recorded for the cleanup, and a second signal never cuts it short."""
+    """SIGTERM, SIGINT and SIGHUP while `iec-motion run` runs: noted, and passed on as
+    SIGTERM to the children started through `start` (the viewer, the server), so the
+    command's own flow ends as when the viewer is closed, and its cleanup runs. (Python's
+    default for SIGTERM and SIGHUP is to die at once, leaving both running.) The handler
+    raises nothing: no point in the flow, its cleanup included, can be cut short."""
 
     NAMES = ("SIGTERM", "SIGINT", "SIGHUP")
 
     def __init__(self) -> None:
-        self.held = False
         self.pending: int | None = None
+        self._children: list[subprocess.Popen[Any]] = []
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> _StopSignals:
@@ -283,21 +273,25 @@ class _StopSignals:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
-    def _handle(self, signum: int, _frame: object) -> None:
-        if self.held:
-            self.pending = self.pending or signum
-            return
-        raise _Stopped(signum)
+    def start(self, cmd: list[str], **kwargs: Any) -> subprocess.Popen[Any]:
+        proc = subprocess.Popen(cmd, **kwargs)
+        self._children.append(proc)
+        if self.pending is not None:  # it came while Popen ran
+            _terminate(proc)
+        return proc
 
-    @contextlib.contextmanager
-    def hold(self) -> Iterator[None]:
-        self.held = True
+    def _handle(self, signum: int, _frame: object) -> None:
+        self.pending = self.pending or signum
+        for proc in self._children:
+            _terminate(proc)
+
+
+def _terminate(proc: subprocess.Popen[Any]) -> None:
+    if proc.returncode is None:
         try:
-            yield
-        finally:
-            self.held = False
-        if self.pending is not None:
-            raise _Stopped(self.pending)
+            os.kill(proc.pid, signal.SIGTERM)
+        except (ProcessLookupError, PermissionError):
+            pass  # just ended
 
 
 def _end(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
@@ -330,22 +324,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     server = shown = None
     with _StopSignals() as signals:
         try:
-            with signals.hold():
-                server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            # The server in a process group of its own: a terminal's Ctrl-C or hang-up
+            # (sent to its foreground group) reaches this process and the viewer, not the
+            # server's engine processes halfway through their start; the server is
+            # ended from here, in order.
+            group = {} if sys.platform == "win32" else {"process_group": 0}
+            server = signals.start(cmd, stdout=subprocess.PIPE, text=True, **group)
             assert server.stdout is not None
-            line = server.stdout.readline()
-            if not line.startswith("listening on "):
-                print("iec-motion run: the server did not start", file=sys.stderr)
-                return 1
-            with signals.hold():
-                shown = subprocess.Popen(viewer_cmd)
-            return shown.wait()
-        except _Stopped as stopped:
-            return 128 + stopped.signum  # as a shell reports a command a signal ended
+            line = server.stdout.readline()  # "" once a signal has ended the server
+            code = 0
+            if signals.pending is None:
+                if not line.startswith("listening on "):
+                    print("iec-motion run: the server did not start", file=sys.stderr)
+                    return 1
+                shown = signals.start(viewer_cmd)
+                code = shown.wait()  # the window closed, or a signal ended the viewer
+            if signals.pending is not None:
+                return 128 + signals.pending  # as a shell reports a command a signal ended
+            return code
         finally:
             # The viewer first (its window goes at once), then the server, which ends its
-            # engine processes itself. Signals meanwhile are noted, not acted on.
-            signals.held = True
+            # engine processes itself.
             _end(shown, 5.0)
             _end(server, 15.0)
 
