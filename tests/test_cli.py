@@ -100,6 +100,9 @@ def test_every_option_of_every_command_has_help() -> None:
         for action in parser._actions:
             flags = "/".join(action.option_strings) or action.dest
             assert action.help and action.help.strip(), f"iec-motion {name} {flags}: no help"
+
+
+def test_every_option_of_the_viewer_has_help() -> None:
     viewer_help = _viewer_help()
     # The viewer's own list: each option line says what it does.
     listed = [line for line in viewer_help.splitlines() if line.startswith("  -")]
@@ -169,6 +172,10 @@ def test_readme_usage_lines_match_the_help() -> None:
                     f"{'optional' if optional else 'required'}; --help says otherwise"
                 )
             assert required <= set(given), f"README: {name} lacks {required - set(given)}"
+
+
+def test_readme_viewer_lines_match_its_help() -> None:
+    readme = _readme_usage()
     viewer = _options(_viewer_help())
     assert "iec-motion-viewer" in readme
     for line in readme["iec-motion-viewer"]:
