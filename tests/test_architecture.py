@@ -55,7 +55,7 @@ LAYERS: list[tuple[str, ...]] = [
         "progress",
         "parallel",
     ),
-    ("library",),
+    ("library", "names"),  # the library; the names a user reads for its entries
     ("engines",),  # pure numpy/scipy: no gRPC, no service
     ("proto", "service"),  # the wire and the server
     ("client", "rate", "cli", "__main__"),  # what people and programs run
