@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 
 import labelled  # noqa: E402
 
-from iec_motion.engines import descriptors, laban, retrieve  # noqa: E402
+from iec_motion.engines import descriptors, laban, retrieve_index  # noqa: E402
 
 
 def spaces(data: labelled.LabelledSet) -> dict[str, np.ndarray]:
@@ -59,8 +59,8 @@ def spaces(data: labelled.LabelledSet) -> dict[str, np.ndarray]:
     print(f"{len(data)} entries; motion descriptors in {t_rich:.1f} s")
     return {
         "trivial": z,
-        "lma-raw": retrieve.Normaliser(lma, "raw")(lma),
-        "lma": retrieve.Normaliser(lma, "log-zscore")(lma),
+        "lma-raw": retrieve_index.Normaliser(lma, "raw")(lma),
+        "lma": retrieve_index.Normaliser(lma, "log-zscore")(lma),
         "motion-z": descriptors.Scaler(rich, descriptors.DIM_POSITIVE, whiten=False)(rich),
         "motion-whiten": descriptors.Scaler(rich, descriptors.DIM_POSITIVE)(rich),
         "motion": descriptors.Scaler(rich, descriptors.DIM_POSITIVE, blocks=descriptors.DIM_BLOCK)(

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 from iec_motion import ops  # noqa: E402
 from iec_motion.engines import laban  # noqa: E402
-from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index  # noqa: E402
+from iec_motion.engines.retrieve_index import CosineIndex, Normaliser, build_index  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
 TARGET_MS = 20.0

@@ -76,7 +76,6 @@ ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion
 OVER_LIMIT_LEFT = {
     "bvh.py",
     "engines/ga.py",
-    "engines/retrieve.py",
     "library.py",
     "service/server.py",
 }

@@ -14,7 +14,7 @@ from mocap import FILES, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh, ops
 from iec_motion.engines import laban
-from iec_motion.engines.retrieve import CosineIndex, Normaliser, build_index
+from iec_motion.engines.retrieve_index import CosineIndex, Normaliser, build_index
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from iec_motion import engines
-from iec_motion.engines import laban, retrieve
+from iec_motion.engines import laban, retrieve_index
 from iec_motion.engines.ga import GaOptions, PreconditionError
-from iec_motion.engines.retrieve import CosineIndex, Normaliser, RetrieveSession, build_index
+from iec_motion.engines.retrieve import RetrieveSession
+from iec_motion.engines.retrieve_index import CosineIndex, Normaliser, build_index
 from iec_motion.library import Library
 
 
@@ -166,7 +167,7 @@ def test_windows(lib: Library, cache: Path) -> None:
     assert len(files) >= 2
     again = build_index(lib, window_seconds=2.0)
     assert again is build_index(lib, window_seconds=2.0)
-    retrieve._MEMO.clear()
+    retrieve_index._MEMO.clear()
     from_disk = build_index(lib, window_seconds=2.0)
     assert from_disk is not again
     np.testing.assert_array_equal(from_disk.raw, again.raw)
