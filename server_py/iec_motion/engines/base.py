@@ -101,6 +101,8 @@ class EngineSession(ABC):
     # before it is created or restored ("": none), by the name its preparer has; so the
     # service asks the engine, and never branches on its kind.
     preparation: ClassVar[str] = ""
+    # Options a state saved before they existed is replayed with (how it was bred).
+    legacy_options: ClassVar[Mapping[str, Any]] = {}
 
     def __init__(
         self,
@@ -111,6 +113,8 @@ class EngineSession(ABC):
         state: Mapping[str, Any] | None = None,
     ) -> None:
         self.library = library
+        if state is not None:
+            options = {**self.legacy_options, **dict(options or {})}
         self.options = self.resolve(options)
         self.prepare()
         ops = self.gene_ops()

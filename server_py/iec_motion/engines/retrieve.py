@@ -142,6 +142,7 @@ class RetrieveSession(EngineSession):
     rating_kind = "levels"
     per_gene = False
     default_population = DEFAULTS["results"]
+    legacy_options = LEGACY_OPTIONS
 
     def __init__(
         self,
@@ -151,8 +152,6 @@ class RetrieveSession(EngineSession):
         seed: int,
         state: Mapping[str, Any] | None = None,
     ) -> None:
-        if state is not None:
-            options = {**LEGACY_OPTIONS, **dict(options or {})}
         if state is None:
             # The number of results is the population: fill one from the other.
             resolved = self._resolve(options, library)

@@ -302,19 +302,7 @@ class GenerateSession(ScoredSession):
     # segment mutation its search is exploring enough, and a random gene of six
     # sub-motions is seldom better than a bred one (docs/iec-core.md has the figures).
     engine_presets = {"default": {"immigrants": 0}}
-
-    def __init__(
-        self,
-        library: Any,
-        options: Mapping[str, Any],
-        ga: Mapping[str, Any] | None,
-        seed: int,
-        state: Mapping[str, Any] | None = None,
-    ) -> None:
-        if state is not None:
-            # A state saved before an option existed was bred without it.
-            options = {**LEGACY_OPTIONS, **dict(options or {})}
-        super().__init__(library, options, ga, seed, state)
+    legacy_options = LEGACY_OPTIONS
 
     # Its transition table, built in a worker process, never in a request.
     preparation = "transition_table"
