@@ -9,6 +9,16 @@ one. The clips are written as BVH files into a folder (with a manifest.json the 
 reads, and labels.json), so the folder can be served as a library:
 
     python benchmarks/archive.py OUT_DIR [--clips 2000] [--frames 165000] [--seed 0] [--at-least]
+                                 [--capture]
+
+With --figures SIZES (e.g. `--figures 300 3000`), it builds capture-like archives of those
+sizes in OUT_DIR (six channels on every joint, travelling actors, FIGURE_FRAMES frames a
+clip on average: 3,000 clips are about 420k frames) and measures a server on each, pinned
+to two cores (--cores): from a cold cache, the time to answer health, to each engine's
+first CreateSession that works (UNAVAILABLE with the progress until then), to Generate's
+default table, the longest any CreateSession took to answer, the peak memory of the
+server and its workers (PSS), and a restart on the prepared cache; then how each grows
+from the first size to the last.
 
     from archive import build          # with benchmarks/ on sys.path
     labels = build(out_dir, clips=2000, frames=165_000)
@@ -23,11 +33,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
+import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,9 +48,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "server_py") not in sys.path:
     sys.path.insert(0, str(ROOT / "server_py"))
 
-from iec_motion import bvh, rotations  # noqa: E402
+from iec_motion import bvh, ops, rotations  # noqa: E402
 from iec_motion.library import DEFAULT_DATA_DIR, Library  # noqa: E402
-from iec_motion.motion import Motion  # noqa: E402
+from iec_motion.motion import POSITION_CHANNELS, Motion  # noqa: E402
 
 __all__ = ["ClipLabel", "build", "mirror", "time_warp", "load_labels"]
 
@@ -52,6 +65,8 @@ WOBBLE_PERIOD_S = (1.0, 4.0)
 MEAN_CLIP_S = 4.0
 #: The shortest clip written (frames at FPS): shorter cuts leave no room for transitions.
 MIN_FRAMES = 45
+#: build(capture=True): how far from the origin a clip's actor may start (metres).
+CAPTURE_REACH_M = 20.0
 #: Left/right spellings in joint names ("LeftArm", "LHipJoint", "lThigh", "lhand",
 #: "hand_L"); a rewrite counts only if the other side's name exists in the skeleton.
 _SIDES = [
@@ -159,6 +174,44 @@ def _action(description: str) -> str:
     return text or description.strip()
 
 
+def six_channels(motion: Motion) -> Motion:
+    """The same motion with position and rotation channels on every joint (the habit of
+    some capture software): positions hold the bone offsets where the file had none."""
+    channels: list[tuple[str, ...]] = []
+    for j in range(motion.num_joints):
+        if motion.is_end_site[j]:
+            channels.append(())
+            continue
+        order = motion.rotation_order(j)
+        order += "".join(a for a in "ZXY" if a not in order)
+        channels.append(POSITION_CHANNELS + tuple(f"{a}rotation" for a in order))
+    width = sum(len(c) for c in channels)
+    layout = replace(motion, channels=channels, values=np.zeros((motion.num_frames, width)))
+    return layout.with_pose(motion.local_rotations(), motion.local_translations())
+
+
+def travel(motion: Motion, rng: np.random.Generator, repeats: int, reach_m: float) -> Motion:
+    """The motion repeated `repeats` times end to end (each repeat starts where the last
+    left the root, in the ground plane), turned to a random heading and moved to a
+    random place up to `reach_m` metres from the origin: an actor that travels and does
+    not start at the origin, as in a real capture. Library motions are Y-up."""
+    q = motion.local_rotations()
+    t = motion.local_translations()
+    step = t[-1, 0] - t[0, 0]
+    step[1] = 0.0
+    q = np.concatenate([q] * repeats)
+    t = np.concatenate([t + r * step for r in range(repeats)])
+    yaw = rotations.yaw_quat(np.array(rng.uniform(0.0, 2.0 * np.pi)))
+    q[:, 0] = rotations.quat_mul(np.broadcast_to(yaw, q[:, 0].shape), q[:, 0])
+    t[:, 0] = rotations.quat_rotate(np.broadcast_to(yaw, q[:, 0].shape), t[:, 0])
+    unit = ops.metres_per_unit(motion)
+    place = rng.uniform(-reach_m, reach_m, size=2) / max(unit, 1e-12)
+    t[:, 0, 0] += place[0]
+    t[:, 0, 2] += place[1]
+    out = motion.with_values(np.zeros((len(q), motion.num_channels)))
+    return out.with_pose(q, t)
+
+
 def variant(
     source: Motion, rng: np.random.Generator, frames: int
 ) -> tuple[Motion, dict[str, float | bool]]:
@@ -185,6 +238,7 @@ def build(
     sources: Sequence[str] | None = None,
     library: Library | None = None,
     at_least: bool = False,
+    capture: bool = False,
 ) -> list[ClipLabel]:
     """Write `clips` variants into `folder` (BVH files, manifest.json, labels.json) and
     return their labels. frames: the archive's total frames at 30 fps (about; each clip
@@ -192,7 +246,9 @@ def build(
     about MEAN_CLIP_S seconds. at_least: more clips (numbered on, the same mean) until
     the total reaches `frames` (short sources give less than the mean asks). sources:
     library ids to draw from (default: every clip of the bundled library), taken in
-    turn."""
+    turn. capture: as a capture studio's archive is: six channels on every joint, and
+    actors that travel (a third of the clips their cut twice end to end), each clip at
+    its own place and heading up to CAPTURE_REACH_M from the origin."""
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     lib = library or Library(DEFAULT_DATA_DIR)
@@ -210,7 +266,10 @@ def build(
         src_id = ids[i % len(ids)]
         entry = lib.get(src_id)
         want = max(MIN_FRAMES, int(round(mean * rng.uniform(0.5, 1.5))))
-        clip, how = variant(entry.motion, rng, want)
+        repeats = 2 if capture and rng.random() < 1 / 3 else 1
+        clip, how = variant(entry.motion, rng, -(-want // repeats))
+        if capture:
+            clip = six_channels(travel(clip, rng, repeats, CAPTURE_REACH_M))
         name = f"{i:05d}_{src_id.replace('/', '_')}" + ("_mirror" if how["mirrored"] else "")
         clip = clip.with_values(clip.values, name=name)
         bvh.dump(clip, out / f"{name}.bvh", precision=7)
@@ -251,16 +310,228 @@ def load_labels(folder: str | Path) -> list[ClipLabel]:
     return [ClipLabel(**row) for row in rows]
 
 
+# ------------------------------------------------------------------- figures (a server)
+
+#: Frames a clip of a figures archive, on average (3,000 clips: about 420k frames).
+FIGURE_FRAMES = 140
+ENGINES = ("edit", "retrieve", "generate")
+
+
+@dataclass
+class Figures:
+    """One cold start and one restart of a server on an archive of `files` clips."""
+
+    files: int
+    frames: int
+    health_s: float = float("nan")
+    usable_s: dict[str, float] | None = None  # engine -> first CreateSession that worked
+    table_s: float = float("nan")  # Generate's default table ready (GetLibraryStatus)
+    worst_create_s: float = 0.0  # the longest any CreateSession took to answer
+    unavailable: int = 0  # CreateSession answers UNAVAILABLE
+    last_message: str = ""  # an UNAVAILABLE message, as a user reads it
+    peak_mib: float = 0.0  # the server and its workers together (PSS)
+    restart_health_s: float = float("nan")
+    restart_usable_s: float = float("nan")  # every engine usable after a restart
+
+
+def _tree(pid: int) -> list[int]:
+    """The process and its descendants."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
+        except OSError:
+            continue
+        todo += [int(k) for k in kids]
+    return out
+
+
+def _pss_mib(pid: int) -> float:
+    """Proportional set size of the tree (shared pages counted once), MiB."""
+    total = 0
+    for p in _tree(pid):
+        try:
+            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    total += int(line.split()[1])
+        except OSError:
+            continue
+    return total / 1024
+
+
+def _serve(folder: Path, data: Path, cores: str) -> tuple[Any, str]:
+    import subprocess
+
+    cmd = [sys.executable, "-m", "iec_motion", "serve", "--port", "0", "--library", str(folder)]
+    cmd += ["--data-dir", str(data)]
+    if cores:
+        cmd = ["taskset", "-c", cores, *cmd]
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "server_py"))
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
+    )
+    line = proc.stdout.readline() if proc.stdout else ""
+    if not line.startswith("listening on "):
+        proc.kill()
+        raise RuntimeError(f"the server did not start: {line!r}")
+    return proc, "127.0.0.1:" + line.strip().rsplit(":", 1)[1]
+
+
+def _request(engine: str, motion_id: str) -> Any:
+    from iec_motion.proto import iec_motion_pb2 as pb
+
+    kind = {"edit": pb.ENGINE_EDIT, "retrieve": pb.ENGINE_RETRIEVE, "generate": pb.ENGINE_GENERATE}
+    req = pb.CreateSessionRequest(engine=kind[engine], seed=1)
+    if engine == "edit":
+        req.edit.motion_id = motion_id
+    return req
+
+
+def _run(folder: Path, data: Path, cores: str, fig: Figures, first: bool, limit_s: float) -> None:
+    """Start a server, poll until every engine is usable (and, first time, the table is
+    ready); fill `fig`."""
+    import grpc
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    from iec_motion.proto import iec_motion_pb2 as pb
+    from iec_motion.proto import iec_motion_pb2_grpc as rpc
+
+    started = time.monotonic()
+    proc, address = _serve(folder, data, cores)
+    channel = grpc.insecure_channel(address)
+    health = health_pb2_grpc.HealthStub(channel)
+    library, sessions = rpc.LibraryServiceStub(channel), rpc.SessionServiceStub(channel)
+    edit_id = sorted(p.stem for p in folder.glob("*.bvh"))[0]
+    usable: dict[str, float] = {}
+    table = float("nan")
+    try:
+        while True:
+            try:
+                health.Check(health_pb2.HealthCheckRequest(), timeout=1.0)
+                break
+            except grpc.RpcError:
+                time.sleep(0.02)
+        at = time.monotonic() - started
+        if first:
+            fig.health_s = at
+        else:
+            fig.restart_health_s = at
+        while time.monotonic() - started < limit_s:
+            fig.peak_mib = max(fig.peak_mib, _pss_mib(proc.pid))
+            for engine in ENGINES:
+                if engine in usable:
+                    continue
+                t = time.monotonic()
+                try:
+                    made = sessions.CreateSession(_request(engine, edit_id), timeout=60)
+                    usable[engine] = time.monotonic() - started
+                    ref = pb.SessionRef(session_id=made.session.session_id, secret=made.secret)
+                    sessions.DeleteSession(ref)
+                except grpc.RpcError as exc:
+                    if exc.code() != grpc.StatusCode.UNAVAILABLE:
+                        raise RuntimeError(f"{engine}: {exc.code()} {exc.details()}") from None
+                    fig.unavailable += 1
+                    fig.last_message = exc.details() or ""
+                fig.worst_create_s = max(fig.worst_create_s, time.monotonic() - t)
+            status = library.GetLibraryStatus(pb.GetLibraryStatusRequest(), timeout=5)
+            if table != table and any(x.name == "transitions" and x.ready for x in status.tasks):
+                table = time.monotonic() - started
+            if len(usable) == len(ENGINES) and (table == table or not first):
+                break
+            time.sleep(0.5)
+    finally:
+        channel.close()
+        proc.terminate()
+        proc.wait(30)
+    if first:
+        fig.usable_s, fig.table_s = usable, table
+    else:
+        fig.restart_usable_s = max(usable.values()) if len(usable) == len(ENGINES) else float("nan")
+
+
+def figures(
+    sizes: Sequence[int], work: Path, cores: str, seed: int, limit_s: float
+) -> list[Figures]:
+    """Per size: build the archive (once; kept in `work`), then a cold start (an empty
+    data folder: no cache) and a restart on what it prepared."""
+    import shutil
+
+    out = []
+    for n in sizes:
+        folder = work / f"archive-{n}"
+        if not (folder / "labels.json").is_file():
+            build(folder, clips=n, frames=n * FIGURE_FRAMES, seed=seed, capture=True)
+        frames = sum(x.frames for x in load_labels(folder))
+        data = work / f"data-{n}"
+        shutil.rmtree(data, ignore_errors=True)
+        fig = Figures(n, frames)
+        _run(folder, data, cores, fig, True, limit_s)
+        _run(folder, data, cores, fig, False, 120.0)
+        out.append(fig)
+        _print([fig])
+    return out
+
+
+def _print(figs: Sequence[Figures]) -> None:
+    for f in figs:
+        u = f.usable_s or {}
+        print(
+            f"{f.files} files, {f.frames:,} frames: health {f.health_s:.2f} s; usable: "
+            + ", ".join(f"{e} {u.get(e, float('nan')):.1f} s" for e in ENGINES)
+            + f"; Generate's table {f.table_s:.1f} s; worst CreateSession {f.worst_create_s:.2f} s"
+            f" ({f.unavailable} UNAVAILABLE); peak {f.peak_mib:,.0f} MiB; restart: health "
+            f"{f.restart_health_s:.2f} s, all usable {f.restart_usable_s:.2f} s",
+            flush=True,
+        )
+    if len(figs) >= 2:
+        a, b = figs[0], figs[-1]
+        ua, ub = a.usable_s or {}, b.usable_s or {}
+        grow = {"health": (a.health_s, b.health_s), "table": (a.table_s, b.table_s)}
+        grow.update({e: (ua.get(e, float("nan")), ub.get(e, float("nan"))) for e in ENGINES})
+        grow["restart"] = (a.restart_usable_s, b.restart_usable_s)
+        grow["peak memory"] = (a.peak_mib, b.peak_mib)
+        print(
+            f"growth {a.files} -> {b.files} files (x{b.files / a.files:g}): "
+            + ", ".join(f"{k} x{y / x:.1f}" for k, (x, y) in grow.items() if x > 0)
+        )
+        print(f"last UNAVAILABLE message: {b.last_message}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folder")
+    ap.add_argument("folder", help="where the archive goes (--figures: a work folder)")
     ap.add_argument("--clips", type=int, default=2000)
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--at-least", action="store_true", help="add clips until --frames")
+    ap.add_argument(
+        "--capture", action="store_true", help="six channels a joint, travelling actors"
+    )
+    ap.add_argument(
+        "--figures",
+        type=int,
+        nargs="*",
+        default=None,
+        help="archive sizes to start a server on (e.g. 300 3000): preparation figures",
+    )
+    ap.add_argument("--cores", default="0,1", help="taskset CPU list for the server ('' all)")
+    ap.add_argument("--limit-s", type=float, default=1800.0, help="give up a start after")
     args = ap.parse_args()
+    if args.figures is not None:
+        figs = figures(
+            args.figures or [300], Path(args.folder), args.cores, args.seed, args.limit_s
+        )
+        _print(figs)
+        return
     labels = build(
-        args.folder, clips=args.clips, frames=args.frames, seed=args.seed, at_least=args.at_least
+        args.folder,
+        clips=args.clips,
+        frames=args.frames,
+        seed=args.seed,
+        at_least=args.at_least,
+        capture=args.capture,
     )
     total = sum(x.frames for x in labels)
     print(f"{len(labels)} clips, {total} frames at {FPS:.0f} fps in {args.folder}")

@@ -62,11 +62,11 @@ LAYERS: list[tuple[str, ...]] = [
 ]
 
 #: Service modules that still import an engine's own modules: Generate's table
-#: preparer and Retrieve's index warm-up, which the one worker mechanism (issue 24)
-#: turns into work each engine contributes through its interface.
+#: preparer and Retrieve's index preparer (readiness.py), which run on the one worker
+#: mechanism (workers.py) but still call the engines' build functions by name.
 ENGINE_IMPORTS_LEFT = {
     "iec_motion.service.preparation",
-    "iec_motion.service.retrieve_warmup",
+    "iec_motion.service.readiness",
 }
 #: Service modules may import these of the engines.
 ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion.engines.ga"}
@@ -76,7 +76,6 @@ ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion
 OVER_LIMIT_LEFT = {
     "bvh.py",
     "engines/ga.py",
-    "library.py",
     "service/server.py",
 }
 
@@ -103,7 +102,8 @@ def _service_modules(graph: dict[str, set[str]]) -> list[str]:
 def test_the_graph_sees_lazy_and_type_checking_imports(graph: dict[str, set[str]]) -> None:
     # Guards the checks below: a graph blind to these would find no cycle anywhere.
     assert "iec_motion.library" in graph["iec_motion.engines.retrieve"]  # TYPE_CHECKING
-    assert "iec_motion.engines.retrieve" in graph["iec_motion.service.retrieve_warmup"]  # lazy
+    assert "iec_motion.library" in graph["iec_motion.engines.retrieve"]  # and lazy
+    assert "iec_motion.service.server" in graph["iec_motion.cli"]  # lazy
     assert import_graph.cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [
         ["a", "b", "c"]
     ]
@@ -178,12 +178,12 @@ def test_the_service_branches_on_no_engine() -> None:
 
 def test_every_engine_preparation_has_its_preparer() -> None:
     from iec_motion.service.preparation import TablePreparer
-    from iec_motion.service.retrieve_warmup import RetrieveWarmer
+    from iec_motion.service.readiness import IndexPreparer
 
     classes = [engines.engine_class(k) for k in engines.KINDS]
     assert [c.kind for c in classes] == list(engines.KINDS)
     wanted = {c.preparation for c in classes if c.preparation}
-    assert wanted == {TablePreparer.name, RetrieveWarmer.name}
+    assert wanted == {TablePreparer.name, IndexPreparer.name}
 
 
 def test_no_file_over_the_line_limit() -> None:

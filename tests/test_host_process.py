@@ -12,8 +12,7 @@ from typing import Any
 
 import pytest
 
-from iec_motion.service.host_process import HostProcess, RemoteTraceback
-from iec_motion.service.workers import BusyError
+from iec_motion.service.workers import BusyError, RemoteTraceback, Worker
 
 
 def run(coro):  # type: ignore[no-untyped-def]
@@ -21,8 +20,8 @@ def run(coro):  # type: ignore[no-untyped-def]
 
 
 @contextlib.asynccontextmanager
-async def a_host(**options: Any) -> AsyncIterator[HostProcess]:
-    host = HostProcess(**options)
+async def a_host(**options: Any) -> AsyncIterator[Worker]:
+    host = Worker(**options)
     try:
         yield host
     finally:

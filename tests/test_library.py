@@ -72,7 +72,7 @@ def test_cache_means_no_reparse(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     def no_parsing(*args: object, **kwargs: object) -> None:
         raise AssertionError("the cache should have been used")
 
-    monkeypatch.setattr(library.bvh, "loads", no_parsing)
+    monkeypatch.setattr(bvh, "loads", no_parsing)
     second = Library(folder, cache_dir=tmp_path / "cache")
     assert second.content_key == first.content_key
     for a, b in zip(first.entries, second.entries, strict=True):

@@ -30,7 +30,9 @@ def test_generate_waits_for_the_background_table(tmp_path: Path) -> None:
         assert "transitions" in err.value.details()
         status = _status(c)
         assert status.motion_count > 0 and not status.ready
-        assert [t.name for t in status.tasks] == ["transitions"]
+        tasks = {t.name: t for t in status.tasks}
+        assert set(tasks) == {"library", "skeletons", "retrieve index", "transitions"}
+        assert tasks["library"].ready and not tasks["transitions"].ready
         # Another session is served meanwhile.
         gen0 = other.session.generations[0]
         rated = c.sessions.Rate(
@@ -47,15 +49,19 @@ def test_generate_waits_for_the_background_table(tmp_path: Path) -> None:
         while not _status(c).ready:
             assert time.monotonic() < deadline, _status(c)
             time.sleep(0.2)
-        task = _status(c).tasks[0]
+        task = next(t for t in _status(c).tasks if t.name == "transitions")
         assert task.ready and task.done == task.total
         made = c.create(pb.ENGINE_GENERATE, seed=1)
         assert made.session.engine == pb.ENGINE_GENERATE
         c.close()
-    # A prepared folder: the next server has the table at once.
+    # A prepared folder: the next server loads the library and finds the table on disk,
+    # building nothing.
     with Server(tmp_path / "data", env=env) as server:
         c = Client(server.address)
-        assert _status(c).ready
+        deadline = time.monotonic() + 30
+        while not _status(c).ready:
+            assert time.monotonic() < deadline, _status(c)
+            time.sleep(0.1)
         assert c.create(pb.ENGINE_GENERATE, seed=2).session.engine == pb.ENGINE_GENERATE
         c.close()
 

@@ -25,10 +25,10 @@ class Task:
     message: str = ""
 
     def line(self) -> str:
-        """'transitions: 3/10 query blocks' or 'transitions: ready'."""
+        """'library: 1,234 of 3,000 files read' or 'transitions: ready'."""
         if self.ready:
             return f"{self.name}: ready"
-        count = f"{self.done}/{self.total}" if self.total else f"{self.done}"
+        count = f"{self.done:,} of {self.total:,}" if self.total else f"{self.done:,}"
         return f"{self.name}: {count}" + (f" {self.message}" if self.message else "")
 
 

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..motion import Motion
+from ..progress import Progress
 from .base import Candidate, EngineSession
 from .descriptors import (
     DIM_BLOCK,
@@ -30,18 +31,27 @@ from .laban import (
 )
 from .preference import IdealPoint, utility_from_levels
 from .retrieve_index import (
+    INDEX_TASK,
     MIN_FRAMES,
     NORMALISATIONS,
     NUM_FEATURES,
     CosineIndex,
     Normaliser,
     build_index,
+    index_ready,
 )
 
 if TYPE_CHECKING:
     from ..library import Library
 
-__all__ = ["DEFAULTS", "RetrieveSession", "level_fitness"]
+__all__ = [
+    "DEFAULTS",
+    "INDEX_TASK",
+    "RetrieveSession",
+    "build_default_index",
+    "default_index_ready",
+    "level_fitness",
+]
 
 DEFAULTS: dict[str, Any] = {
     "results": 9,
@@ -135,6 +145,32 @@ class _Genes:
                 f"a retrieve gene is {NUM_FEATURES} entry numbers within 0..{self.size - 1}"
             )
         return gene
+
+
+def default_index_ready(library: Library) -> bool:
+    """The default sessions' index is built (a file check)."""
+    return index_ready(
+        library,
+        smoothing=DEFAULTS["smoothing"],
+        window_seconds=DEFAULTS["window_seconds"],
+        shape_frame=DEFAULTS["shape_frame"],
+    )
+
+
+def build_default_index(recipe: dict[str, Any], progress: Progress) -> str:
+    """In a worker process: the default sessions' index of the library as stored now,
+    written to the disk cache; the content key it was built for."""
+    from ..library import Library
+
+    library = Library(**recipe)
+    build_index(
+        library,
+        smoothing=DEFAULTS["smoothing"],
+        window_seconds=DEFAULTS["window_seconds"],
+        shape_frame=DEFAULTS["shape_frame"],
+        progress=progress,
+    )
+    return library.content_key
 
 
 class RetrieveSession(EngineSession):

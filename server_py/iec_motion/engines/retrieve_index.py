@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import cache
+from ..progress import Progress
 from .descriptors import (
     DESCRIPTOR_VERSION,
     motion_terms,
@@ -40,11 +41,14 @@ __all__ = [
     "FeatureIndex",
     "Normaliser",
     "build_index",
+    "index_ready",
 ]
 
 NUM_FEATURES = len(FEATURE_NAMES)
 
 MIN_FRAMES = 4
+#: The progress task of building an index (GetLibraryStatus shows the default one's).
+INDEX_TASK = "retrieve index"
 NORMALISATIONS = ("log-zscore", "zscore", "raw")
 
 
@@ -117,16 +121,18 @@ def build_index(
     window_seconds: float = 0.0,
     shape_frame: str = "body",
     use_cache: bool = True,
+    progress: Progress | None = None,
 ) -> FeatureIndex:
     """Features of every library entry (or of its windows), computed once per library
-    content and options: kept in memory and in library.cache_dir/laban/."""
-    key = f"{library.content_key[:32]}-{_params_key(smoothing, window_seconds, shape_frame)}"
+    content and options: kept in memory and in library.cache_dir/laban/. `progress`:
+    INDEX_TASK, entries done."""
+    key = _index_key(library, smoothing, window_seconds, shape_frame)
     if use_cache and key in _MEMO:
         return _MEMO[key]
-    path = Path(library.cache_dir) / "laban" / f"{key}.npz"
+    path = _index_path(library, key)
     index = _read_index(path) if use_cache else None
     if index is None:
-        index = _compute_index(library, smoothing, window_seconds, shape_frame)
+        index = _compute_index(library, smoothing, window_seconds, shape_frame, progress)
         if use_cache:
             _write_index(path, index)
     if use_cache:
@@ -134,14 +140,38 @@ def build_index(
     return index
 
 
+def _index_key(library: Library, smoothing: float, window_seconds: float, shape_frame: str) -> str:
+    return f"{library.content_key[:32]}-{_params_key(smoothing, window_seconds, shape_frame)}"
+
+
+def _index_path(library: Library, key: str) -> Path:
+    return Path(library.cache_dir) / "laban" / f"{key}.npz"
+
+
+def index_ready(
+    library: Library, *, smoothing: float, window_seconds: float, shape_frame: str
+) -> bool:
+    """The index of these options is built (in memory or on disk: a file check)."""
+    key = _index_key(library, smoothing, window_seconds, shape_frame)
+    return key in _MEMO or _index_path(library, key).is_file()
+
+
 def _compute_index(
-    library: Library, smoothing: float, window_seconds: float, shape_frame: str
+    library: Library,
+    smoothing: float,
+    window_seconds: float,
+    shape_frame: str,
+    progress: Progress | None = None,
 ) -> FeatureIndex:
     clip_ids: list[str] = []
     clip_of, ranges, times, raw, clip_raw, desc, clip_desc = [], [], [], [], [], [], []
     skipped: dict[str, str] = {}
     # Removed uploads still in use count: a stored session searches what it was made with.
-    for entry in getattr(library, "all_entries", library.entries):
+    entries = library.all_entries
+    progress = progress or Progress()
+    progress.start(INDEX_TASK, len(entries), "clips measured")
+    for entry in entries:
+        progress.advance(INDEX_TASK)
         motion = entry.motion
         if motion.num_frames < MIN_FRAMES:
             skipped[entry.id] = f"{motion.num_frames} frames; at least {MIN_FRAMES} needed"

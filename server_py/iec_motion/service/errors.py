@@ -22,6 +22,7 @@ from ..engines import ga
 from . import limits
 from .blame import from_a_library
 from .engine_host import HostInternalError
+from .preparation import Unavailable
 from .sessions import (
     DeadlineError,
     NotFoundError,
@@ -53,6 +54,8 @@ def _classify(exc: BaseException) -> tuple[grpc.StatusCode, str]:
         return exc.code, str(exc)
     if isinstance(exc, HostInternalError):
         return grpc.StatusCode.INTERNAL, str(exc)  # logged in the host, with its id
+    if isinstance(exc, Unavailable):  # being prepared: the message says how far
+        return grpc.StatusCode.UNAVAILABLE, str(exc)
     if isinstance(exc, ClientGoneError):
         return grpc.StatusCode.CANCELLED, str(exc)
     if isinstance(exc, (DeadlineError, StalledError)):

@@ -1,6 +1,6 @@
 """The engine hosts, seen from the server: which host holds a session, and calls to it.
 
-Each host is one worker process (host_process.py) running engine_host.py: calls to one
+Each host is one worker process (workers.Worker) running engine_host.py: calls to one
 host run one at a time, in order; different hosts run in parallel on different cores.
 A session always goes to the same host (its id's hash), so its engine stays warm there.
 A host's queue is bounded (a full one answers RESOURCE_EXHAUSTED "busy"), its memory is
@@ -18,14 +18,14 @@ import asyncio
 import dataclasses
 import hashlib
 import os
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from ..library import Library
 from . import engine_host, wire_spool
 from .engine_host import Shown
-from .host_process import HostProcess
 from .wire_spool import SpooledWire
-from .workers import GiB
+from .workers import GiB, Worker
 
 #: Each call's time limit. A generation takes milliseconds; restoring a long session or
 #: building an uncached engine index takes seconds; past this the host is replaced.
@@ -58,7 +58,7 @@ class EngineHosts:
         self.spool_prefix = wire_spool.prefix_for_this_server()
         wire_spool.sweep()
         self._hosts = [
-            HostProcess(
+            Worker(
                 queue=QUEUE,
                 memory_bytes=memory_bytes,
                 timeout_s=CALL_TIMEOUT_S,
@@ -73,6 +73,10 @@ class EngineHosts:
         # Per host: (process epoch, library changes it has replayed).
         self._synced: list[tuple[int, int]] = [(0, 0)] * self.count
         self._next = 0
+        # Awaited before every call: a host starts by loading its copy of the library,
+        # which must not happen before the library is prepared (readiness.py); raises
+        # Unavailable meanwhile.
+        self.gate: Callable[[], Awaitable[None]] | None = None
 
     def of(self, session_id: str) -> int:
         """The host of a session: stable across restarts of the server."""
@@ -84,6 +88,8 @@ class EngineHosts:
         return self._next
 
     async def call(self, host: int, method: str, *args: Any) -> Any:
+        if self.gate is not None:
+            await self.gate()
         process = self._hosts[host]
         epoch = process.epoch
         synced_epoch, synced = self._synced[host]
@@ -100,6 +106,8 @@ class EngineHosts:
         return await self.call(self.of(session_id), method, session_id, *args)
 
     async def forget(self, session_id: str) -> None:
+        if self._hosts[self.of(session_id)].pid is None:
+            return  # not started: it holds nothing
         try:
             await self.session(session_id, "forget")
         except Exception:  # noqa: BLE001 - a dead host holds nothing anyway

@@ -31,15 +31,16 @@ from .. import engines
 from ..engines import ga
 from ..library import Entry, Library
 from ..names import entry_names
+from ..progress import Progress
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
 from . import convert, limits, uploads, wire_spool
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .engine_host import SessionView
-from .errors import ClientError, unary
+from .errors import unary
 from .hosts import EngineHosts
-from .preparation import TablePreparer, Unavailable
-from .retrieve_warmup import RetrieveWarmer
+from .preparation import TablePreparer
+from .readiness import Readiness, background_pool
 from .sessions import (
     Held,
     NotFoundError,
@@ -139,7 +140,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         tokens: Tokens,
         pool: WorkerPool,
         gate: StreamGate,
-        warmer: RetrieveWarmer,
+        readiness: Readiness,
     ) -> None:
         self.library = library
         self.sessions = sessions
@@ -147,7 +148,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         self.tokens = tokens
         self.pool = pool
         self.gate = gate
-        self.warmer = warmer
+        self.readiness = readiness
         self._lock = asyncio.Lock()
 
     def _info(
@@ -166,15 +167,17 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         """The names a user reads: "mb/01_01" where two entries are called "01_01"."""
         return entry_names(self.library.all_entries)
 
-    def _visible(self, motion_id: str) -> Entry:
+    async def _visible(self, motion_id: str) -> Entry:
+        await self.readiness.need_library()
         entry = self.library.get(_motion_id(motion_id))
         if self.library.is_removed(entry.id):
             raise NotFoundError(f"no motion {limits.excerpt(motion_id)} in the library (removed)")
         return entry
 
-    def _pinned(self, motion_id: str) -> Entry:
+    async def _pinned(self, motion_id: str) -> Entry:
         """Any motion a session may use, removed uploads still in use included (a client
         of such a session can still fetch the motion it was made from)."""
+        await self.readiness.need_library()
         return self.library.get(_motion_id(motion_id))
 
     @unary
@@ -189,13 +192,13 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def GetMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.MotionInfo:
-        return self._info(self._pinned(request.motion_id), self.tokens.caller(context))
+        return self._info(await self._pinned(request.motion_id), self.tokens.caller(context))
 
     @unary
     async def StreamMotion(
         self, request: pb.StreamMotionRequest, context: grpc.aio.ServicerContext
     ) -> None:
-        entry = self._pinned(request.motion_id)
+        entry = await self._pinned(request.motion_id)
         step = convert.frame_step(entry.motion.frame_time, _max_frame_rate(request.max_frame_rate))
         encoding = _encoding(request.position_encoding)
         async with self.gate.slot(self.tokens.caller(context)):
@@ -230,6 +233,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         if not request.bvh.strip():
             raise ValueError("the upload is empty: send the BVH file's bytes in 'bvh'")
         limits.check_text("name", request.name)
+        await self.readiness.need_library()
         caller = self.tokens.caller(context)
         held = sum(
             1 for e in self.library.entries if e.source == "upload" and e.owner == caller.identity
@@ -252,14 +256,14 @@ class LibraryServicer(rpc.LibraryServiceServicer):
                 self.library.add_parsed, name, data, motion, flags, caller.identity
             )
         if entry.id not in known:
-            self.warmer.library_changed()
+            self.readiness.library_changed()
         return self._info(entry, caller)
 
     @unary
     async def RemoveMotion(
         self, request: pb.RemoveMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.RemoveMotionResponse:
-        entry = self._visible(request.motion_id)
+        entry = await self._visible(request.motion_id)
         if entry.source != "upload":
             raise ga.PreconditionError(
                 f"{entry.id!r} is part of the server's library; only uploads can be removed"
@@ -279,19 +283,17 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def ExportMotion(
         self, request: pb.GetMotionRequest, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
-        entry = self._pinned(request.motion_id)
+        entry = await self._pinned(request.motion_id)
         hosts = self.sessions.hosts
         text = await hosts.call(hosts.any(), "export_motion", entry.id)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
-
-    # Set by start(): the background table builder (service/preparation.py).
-    tables: TablePreparer | None = None
 
     @unary
     async def GetLibraryStatus(
         self, request: pb.GetLibraryStatusRequest, context: grpc.aio.ServicerContext
     ) -> pb.LibraryStatus:
-        tasks, ready = self.tables.status() if self.tables is not None else ([], True)
+        tasks = self.readiness.progress.snapshot()
+        ready = self.readiness.loaded.is_set() and all(t.ready for t in tasks)
         return pb.LibraryStatus(
             motion_count=len(self.library),
             tasks=[
@@ -388,11 +390,13 @@ class SessionServicer(rpc.SessionServiceServicer):
         library: Library,
         tokens: Tokens,
         gate: StreamGate,
+        readiness: Readiness,
     ) -> None:
         self.sessions = sessions
         self.library = library
         self.tokens = tokens
         self.gate = gate
+        self.readiness = readiness
 
     def _owner_key(self, caller: Caller) -> str | None:
         """Who may reach a session without its secret: an admin any, a token client its
@@ -412,6 +416,9 @@ class SessionServicer(rpc.SessionServiceServicer):
         limits.check_options(type(getattr(request, kind)).__name__, options)
         overrides = convert.ga_overrides(request.ga)
         limits.check_options("GaOptions", overrides)
+        # The library first: UNAVAILABLE at once, with the progress, while it is being
+        # loaded (readiness.py).
+        await self.readiness.need_library()
         engine = engines.engine_class(kind)
         named = engine.named_motions(options)
         for motion_id in named:
@@ -424,8 +431,9 @@ class SessionServicer(rpc.SessionServiceServicer):
         )
         prepare = self.sessions.preparations.get(engine.preparation)
         if prepare is not None:
-            # What the session needs is built in a worker (a transition table, an index):
-            # wait for it here, not in the engine's host.
+            # What the session needs is built in a background worker (a transition table,
+            # an index): UNAVAILABLE with the progress until it is, never built in the
+            # engine's host.
             options = await prepare(options, bool(named))
         seed = request.seed if request.HasField("seed") else None
         caller = self.tokens.caller(context)
@@ -567,8 +575,10 @@ class Running:
     store: Store
     pool: WorkerPool
     hosts: EngineHosts
+    background: WorkerPool
+    tables: TablePreparer
+    readiness: Readiness
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
-    tables: TablePreparer | None = None
 
     async def stop(self, grace: float | None = 1.0) -> None:
         for task in self.tasks:
@@ -577,20 +587,24 @@ class Running:
         await self.server.stop(grace)
         self.pool.close()
         self.hosts.close()
-        if self.tables is not None:
-            self.tables.close()
+        self.tables.close()
+        self.background.close()
         self.executor.shutdown(wait=True, cancel_futures=True)
         self.store.close()
 
 
-def load_library(config: ServerConfig) -> Library:
+def load_library(config: ServerConfig, load: bool = True) -> Library:
+    """The configured library; load=False: empty, to be loaded in the background
+    (readiness.py)."""
     uploads_dir = config.data_dir / "uploads"
     cache = config.cache_dir or config.data_dir / "cache"
     # Each entry lists the engines that can use it, as each engine says (ListMotions).
-    if config.library_dir is None:
-        return Library.default(uploads_dir=uploads_dir, cache_dir=cache, support=engines.support)
     return Library(
-        config.library_dir, uploads_dir=uploads_dir, cache_dir=cache, support=engines.support
+        config.library_dir,
+        uploads_dir=uploads_dir,
+        cache_dir=cache,
+        support=engines.support,
+        load=load,
     )
 
 
@@ -675,17 +689,20 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     except Exception as exc:  # StoreError: already one clear line
         raise StartError(str(exc)) from None
     executor = ThreadPoolExecutor(max_workers=config.workers, thread_name_prefix="engine")
-    loop = asyncio.get_running_loop()
     try:
+        # Empty for now: it is loaded in the background while the server answers.
         if library is None:
-            library = await loop.run_in_executor(executor, load_library, config)
+            library = load_library(config, load=False)
     except (OSError, ValueError) as exc:
         store.close()
         executor.shutdown()
         raise StartError(f"cannot load the motion library: {exc}") from None
-    for err in library.errors:
-        log.warning("library: skipped %s", err)
+    background = background_pool()
+    tables = TablePreparer(library, Progress(), background)
+    readiness = Readiness(library, background, tables.progress)
     hosts = EngineHosts(library, config.engine_processes, config.cache_sessions)
+    # No host starts (loading its copy of the library) before the library is loaded.
+    hosts.gate = readiness.need_library
     sessions = Sessions(
         store,
         executor,
@@ -696,7 +713,6 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     pool = WorkerPool(workers=config.upload_workers)
     tokens = Tokens(config.tokens, config.admin_tokens)
     gate = StreamGate(config.max_streams, config.max_streams_per_client, config.stream_idle_s)
-    warmer = RetrieveWarmer(library, pool)
     limit = config.max_upload_bytes + MiB  # room for the other fields of the request
     options = [
         ("grpc.max_receive_message_length", limit),
@@ -715,26 +731,15 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         ("grpc.http2.max_pings_without_data", 0),
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
-    tables = TablePreparer(library)
-    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, warmer)
-    session_servicer = SessionServicer(sessions, library, tokens, gate)
-    library_servicer.tables = tables
+    library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, readiness)
+    session_servicer = SessionServicer(sessions, library, tokens, gate, readiness)
 
-    async def table_ready(options: dict[str, Any], named: bool) -> dict[str, Any]:
-        # Only a table already built: building runs in the table preparer's process.
-        try:
-            options, pending = await sessions.run(tables.ready_options, options, named)
-        except Unavailable as exc:
-            raise ClientError(grpc.StatusCode.UNAVAILABLE, str(exc)) from None
-        if pending is not None:
-            await asyncio.wrap_future(pending)
-        return options
-
-    async def index_ready(options: dict[str, Any], named: bool) -> dict[str, Any]:
-        await warmer.ready()  # a warm-up in progress: the session would redo its work
-        return options
-
-    sessions.preparations = {tables.name: table_ready, warmer.name: index_ready}
+    # What each engine's sessions wait for, by the name the engine gives
+    # (EngineSession.preparation): built in the background pool, never in a host.
+    sessions.preparations = {
+        tables.name: tables.ready_options,
+        readiness.index.name: readiness.index.ready_options,
+    }
     rpc.add_LibraryServiceServicer_to_server(library_servicer, server)
     rpc.add_SessionServiceServicer_to_server(session_servicer, server)
     health_servicer = health.aio.HealthServicer()
@@ -763,21 +768,42 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         executor.shutdown()
         pool.close()
         hosts.close()
+        tables.close()
+        background.close()
         raise StartError(
             f"cannot listen on {address}: the port is in use, or the address is not one of "
             "this machine's"
         )
     await server.start()
-    running = Running(server, port, sessions, health_servicer, executor, store, pool, hosts)
-    running.tables = tables
+    running = Running(
+        server,
+        port,
+        sessions,
+        health_servicer,
+        executor,
+        store,
+        pool,
+        hosts,
+        background,
+        tables,
+        readiness,
+    )
     # Warm the worker in the background: serving starts now, the first upload finds
     # numpy imported.
     running.tasks.append(asyncio.create_task(pool.warm()))
-    running.tasks.append(asyncio.create_task(hosts.warm()))
-    # The default generate table (the server's own clips): loaded if prepared
-    # (iec-motion index), else a large one is built in the background while the server
-    # already answers.
-    await loop.run_in_executor(executor, tables.start_default, _LibraryOnly(library))
+
+    async def after_load() -> None:
+        await readiness.loaded.wait()
+        await hosts.warm()
+        # The default generate table (the server's own clips): loaded if prepared
+        # (iec-motion index), else a large one is built in the background.
+        await tables.start_default(_LibraryOnly(library))
+
+    if library.loaded:
+        readiness.loaded_already()
+    else:
+        running.tasks.append(readiness.start())
+    running.tasks.append(asyncio.create_task(after_load()))
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)

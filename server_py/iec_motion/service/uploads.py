@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from .. import bvh
-from ..library import _slug, preprocess
+from ..library import preprocess, slug
 from ..motion import Motion
 from . import limits
 
@@ -42,9 +42,9 @@ def _parse(
     data: bytes, name: str, motion_limits: limits.MotionLimits
 ) -> tuple[Motion, dict[str, Any]]:
     limits.check_header(limits.scan_header(data), motion_limits)
-    slug = _slug(name)
+    stem = slug(name)
     try:
-        raw = bvh.loads(data, path=f"{slug}.bvh", name=slug)
+        raw = bvh.loads(data, path=f"{stem}.bvh", name=stem)
     except MemoryError:
         raise limits.MotionLimitError(
             "the upload needs more memory to read than this server gives one request"

@@ -1,63 +1,75 @@
-"""A small pool of worker processes for heavy one-off jobs, with admission control.
+"""The service's one way to run work in another process: `Worker`, and `WorkerPool` of them.
 
-Engine work runs on threads and holds the GIL, so anything heavy enough to be felt by
-every other session (parsing a 16 MB upload: seconds and gigabytes) runs here instead,
-in another process: the event loop keeps answering health checks and streams, and a job
-that runs out of memory or time takes only its worker down.
+Engine work, uploads and the library's preparation are Python and numpy that hold the
+GIL. Run in the server's own process they would make every health check, stream and
+Rate wait behind them, so all of it runs in worker processes, each one a `Worker`:
 
-- Bounded: at most `workers` jobs run and `queue` more wait; the next one is refused at
-  once (`BusyError`, RESOURCE_EXHAUSTED "busy, retry") rather than queued without end.
-- Each worker's address space is capped (RLIMIT_AS), so a job that would take the
-  machine's memory gets MemoryError in its own process.
-- A job over its time limit has its pool torn down (the processes are killed) and a fresh
-  one started; the caller gets `BusyError`.
-- Workers are started with "spawn" (gRPC's threads do not survive fork) and warmed at
-  start, so the first upload does not pay for numpy's import.
+- spawned (gRPC's threads do not survive fork), killed by the kernel when the server
+  dies, even by SIGKILL (`die_with_parent`), so no orphan keeps its memory;
+- its address space capped (RLIMIT_AS): a job that would take the machine's memory gets
+  MemoryError in its own process; a worker that dies takes only its calls down
+  (MemoryError to their callers) and is replaced on the next call;
+- at a niceness, and optionally SCHED_IDLE (background preparation: it runs only on CPU
+  time no session wants);
+- each call with a time limit: past it the process is replaced and the caller gets
+  BusyError;
+- a bounded queue: the next call past it is refused at once (BusyError, "retry") rather
+  than queued without end;
+- a progress channel: a job may report progress (`channel_progress()`, a Progress whose
+  changes reach the caller's `progress` callback while the call runs).
 
-Generic on purpose: any picklable top-level function can be submitted.
+A call is a length-prefixed pickle on a socket pair that the event loop reads and writes
+itself: no helper threads between the loop and the worker (a ProcessPoolExecutor's take
+the GIL from the loop at every call). Calls to one Worker run one at a time, in order;
+`WorkerPool` runs up to `workers` at once, each on its own Worker.
+
+Generic on purpose: any picklable top-level function can be called.
 """
 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import multiprocessing
 import os
+import pickle
+import socket
+import struct
+import threading
+import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
+
+from ..progress import Progress
 
 log = logging.getLogger("iec_motion.service.workers")
 
 T = TypeVar("T")
 GiB = 1 << 30
+_HEAD = struct.Struct("!Q")
+
+#: What a worker reports while a call runs: (Progress method name, its arguments).
+ProgressEvent = tuple[str, tuple[Any, ...]]
+OnProgress = Callable[[str, tuple[Any, ...]], None]
 
 
 class BusyError(Exception):
-    """The pool is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
+    """The worker's queue is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
 
 
-def init_worker(
-    memory_bytes: int, nice: int, setup: Callable[..., None] | None, setup_args: tuple[Any, ...]
-) -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    die_with_parent()
-    try:
-        import resource
+class RemoteTraceback(Exception):
+    """The worker's traceback of an error, kept as the error's __cause__ for the log."""
 
-        if memory_bytes > 0:
-            resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
-    except (ImportError, ValueError, OSError):  # pragma: no cover - not POSIX
-        pass
-    try:
-        if nice:
-            os.nice(nice)  # e.g. uploads below interactive work
-    except OSError:  # pragma: no cover
-        pass
-    if setup is not None:
-        setup(*setup_args)
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+class WorkerDiedError(Exception):
+    """The worker process ended (killed, out of memory) with this call in flight."""
+
+
+# ---------------------------------------------------------------- the worker's side
 
 
 def die_with_parent() -> None:
@@ -79,13 +91,299 @@ def die_with_parent() -> None:
         pass
 
 
+def init_worker(
+    memory_bytes: int,
+    nice: int,
+    setup: Callable[..., None] | None,
+    setup_args: tuple[Any, ...],
+    idle: bool = False,
+) -> None:
+    """A worker process's limits, then its own setup (e.g. loading a library copy)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    die_with_parent()
+    try:
+        import resource
+
+        if memory_bytes > 0:
+            resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
+    except (ImportError, ValueError, OSError):  # pragma: no cover - not POSIX
+        pass
+    try:
+        if nice:
+            os.nice(nice)
+    except OSError:  # pragma: no cover
+        pass
+    if idle:
+        # Background preparation: at nice 10 alone it still took a tenth of a contended
+        # core, and other sessions' Rate p99 rose 30-160 %.
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except (AttributeError, OSError):  # not Linux: the niceness alone
+            pass
+    if setup is not None:
+        setup(*setup_args)
+
+
 def warm_worker() -> int:
-    from .. import bvh  # noqa: F401 - imports numpy, pandas: the slow part of a start
+    from .. import bvh  # noqa: F401 - imports numpy: the slow part of a start
 
     return os.getpid()
 
 
+class _Channel:
+    """The worker's end of the socket, shared by answers and progress reports."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.call_id = -1
+        self._lock = threading.Lock()  # a job's own threads may report too
+
+    def send(self, message: tuple[Any, ...]) -> None:
+        try:
+            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # noqa: BLE001 - an answer that does not pickle
+            error = RuntimeError(f"the worker's answer could not be sent ({type(exc).__name__})")
+            data = pickle.dumps((message[0], "err", error, traceback.format_exc()))
+        with self._lock:
+            self.sock.sendall(_HEAD.pack(len(data)))
+            self.sock.sendall(data)
+
+
+_CHANNEL: _Channel | None = None
+
+
+class _ChannelProgress(Progress):
+    """A Progress in a worker whose every change goes to the caller, as it happens."""
+
+    def __init__(self, channel: _Channel) -> None:
+        super().__init__()
+        self._channel = channel
+
+    def _send(self, method: str, *args: Any) -> None:
+        self._channel.send((self._channel.call_id, "progress", (method, args), ""))
+
+    def start(self, name: str, total: int = 0, message: str = "") -> None:
+        self._send("start", name, total, message)
+
+    def advance(self, name: str, n: int = 1, message: str | None = None) -> None:
+        self._send("advance", name, n, message)
+
+    def finish(self, name: str, message: str = "") -> None:
+        self._send("finish", name, message)
+
+    def fail(self, name: str, message: str) -> None:
+        self._send("fail", name, message)
+
+
+def channel_progress() -> Progress:
+    """In a job: a Progress whose changes reach the caller's `progress` callback (a
+    plain Progress when not running in a worker)."""
+    return _ChannelProgress(_CHANNEL) if _CHANNEL is not None else Progress()
+
+
+def _recv_exact(sock: socket.socket, n: int) -> bytes | None:
+    buf = bytearray(n)
+    view = memoryview(buf)
+    got = 0
+    while got < n:
+        k = sock.recv_into(view[got:])
+        if k == 0:
+            return None  # the server closed its end: time to go
+        got += k
+    return bytes(buf)
+
+
+def _worker_main(sock: socket.socket, init_args: tuple[Any, ...]) -> None:
+    global _CHANNEL
+    init_worker(*init_args)
+    channel = _CHANNEL = _Channel(sock)
+    with sock:
+        while True:
+            head = _recv_exact(sock, _HEAD.size)
+            if head is None:
+                return
+            body = _recv_exact(sock, _HEAD.unpack(head)[0])
+            if body is None:
+                return
+            call_id, fn, args = pickle.loads(body)
+            channel.call_id = call_id
+            try:
+                answer: tuple[Any, ...] = (call_id, "ok", fn(*args), "")
+            except BaseException as exc:  # noqa: BLE001 - every error goes back
+                answer = (call_id, "err", exc, traceback.format_exc())
+            channel.send(answer)
+
+
+# ---------------------------------------------------------------- the server's side
+
+
+class Worker:
+    """One worker process, called from the event loop."""
+
+    def __init__(
+        self,
+        queue: int = 4,
+        memory_bytes: int = 0,
+        timeout_s: float = 120.0,
+        *,
+        nice: int = 0,
+        idle: bool = False,
+        setup: Callable[..., None] | None = None,
+        setup_args: tuple[Any, ...] = (),
+        busy_message: str = "the server is busy; retry in a few seconds",
+    ) -> None:
+        self.timeout_s = timeout_s
+        self.busy_message = busy_message
+        self._init_args = (memory_bytes, nice, setup, setup_args, idle)
+        # Bumped whenever the process is replaced: whatever it held is gone.
+        self.epoch = 0
+        self._slots = asyncio.Semaphore(1 + max(0, queue))
+        self._ids = itertools.count()
+        self._pending: dict[int, asyncio.Future[tuple[str, Any, str]]] = {}
+        self._progress: dict[int, OnProgress] = {}
+        self._proc: multiprocessing.process.BaseProcess | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._reading: asyncio.Task[None] | None = None
+        self._starting = asyncio.Lock()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    @property
+    def busy(self) -> bool:
+        """A call is running or waiting."""
+        return bool(self._pending)
+
+    async def _started(self) -> asyncio.StreamWriter:
+        async with self._starting:
+            if self._proc is not None and not self._proc.is_alive():
+                # Died while idle (killed, out of memory): nothing of this call ran yet.
+                self._replace("the worker had died")
+            if self._writer is None:
+                ctx = multiprocessing.get_context("spawn")  # gRPC's threads do not fork
+                mine, theirs = socket.socketpair()
+                proc = ctx.Process(target=_worker_main, args=(theirs, self._init_args))
+                proc.start()
+                theirs.close()
+                reader, writer = await asyncio.open_unix_connection(sock=mine)
+                self._proc, self._writer = proc, writer
+                self._reading = asyncio.get_running_loop().create_task(self._read(reader, proc))
+            return self._writer
+
+    async def _read(
+        self, reader: asyncio.StreamReader, proc: multiprocessing.process.BaseProcess
+    ) -> None:
+        """Hand each answer to its caller (and each report to its callback), until the
+        worker's end closes."""
+        try:
+            while True:
+                head = await reader.readexactly(_HEAD.size)
+                body = await reader.readexactly(_HEAD.unpack(head)[0])
+                call_id, tag, value, tb = pickle.loads(body)
+                if tag == "progress":
+                    on_progress = self._progress.get(call_id)
+                    if on_progress is not None:
+                        try:
+                            on_progress(*value)
+                        except Exception:  # noqa: BLE001 - a report must not end the reader
+                            log.exception("a progress callback failed")
+                    continue
+                future = self._pending.pop(call_id, None)
+                if future is not None and not future.done():
+                    future.set_result((tag, value, tb))
+        except (asyncio.IncompleteReadError, ConnectionError):
+            pass
+        except Exception:  # noqa: BLE001 - an answer that does not unpickle here
+            log.exception("reading the worker's answers failed")
+        if proc is self._proc:
+            self._replace("the worker died")
+
+    def _replace(self, why: str) -> None:
+        """Kill the process; the next call starts a fresh one. Calls in flight fail."""
+        if self._proc is None:
+            return
+        log.warning("worker process replaced: %s", why)
+        self.epoch += 1
+        pending, self._pending = self._pending, {}
+        for future in pending.values():
+            if not future.done():
+                future.set_exception(WorkerDiedError(why))
+        self._end()
+
+    def _end(self) -> None:
+        """Close the socket and kill the process, if there is one."""
+        proc, writer = self._proc, self._writer
+        self._proc = self._writer = None
+        if writer is not None:
+            writer.close()
+        if proc is not None:
+            if proc.is_alive():
+                proc.kill()
+            proc.join(timeout=1.0)
+
+    async def warm(self) -> None:
+        try:
+            await self.run(warm_worker)
+        except Exception:  # noqa: BLE001 - only a head start; the first call starts it
+            log.warning("warming the worker failed", exc_info=True)
+
+    async def run(
+        self,
+        fn: Callable[..., T],
+        *args: Any,
+        timeout_s: float | None = None,
+        progress: OnProgress | None = None,
+    ) -> T:
+        """`fn(*args)` in the worker. `progress(method, args)`: each change the job
+        reports through channel_progress()."""
+        if self._slots.locked():
+            raise BusyError(self.busy_message)
+        limit = timeout_s or self.timeout_s
+        async with self._slots:
+            writer = await self._started()
+            call_id = next(self._ids)
+            future: asyncio.Future[tuple[str, Any, str]] = (
+                asyncio.get_running_loop().create_future()
+            )
+            self._pending[call_id] = future
+            if progress is not None:
+                self._progress[call_id] = progress
+            body = pickle.dumps((call_id, fn, args), protocol=pickle.HIGHEST_PROTOCOL)
+            try:
+                writer.write(_HEAD.pack(len(body)))
+                writer.write(body)
+                await writer.drain()
+                tag, value, tb = await asyncio.wait_for(asyncio.shield(future), limit)
+            except TimeoutError:
+                self._replace("a job ran past its time limit")
+                raise BusyError(
+                    f"the request took longer than {limit:g} s of work and was stopped"
+                ) from None
+            except (WorkerDiedError, ConnectionError):
+                self._replace("the worker died")
+                raise MemoryError("the worker ran out of memory or died") from None
+            finally:
+                self._pending.pop(call_id, None)
+                self._progress.pop(call_id, None)
+            if tag == "ok":
+                return value
+            # The job's own error, raised again here: its traceback then ends on a
+            # `raise` (errors.py reads that as a deliberate refusal); the worker's
+            # traceback stays in __cause__ for the log.
+            raise value from RemoteTraceback(tb)
+
+    def close(self) -> None:
+        if self._reading is not None:
+            self._reading.cancel()
+        self._end()
+
+
 class WorkerPool:
+    """Up to `workers` jobs at once, each on its own Worker; `queue` more wait, and the
+    next one is refused at once (BusyError)."""
+
     def __init__(
         self,
         workers: int = 1,
@@ -94,86 +392,55 @@ class WorkerPool:
         timeout_s: float = 120.0,
         *,
         nice: int = 5,
+        idle: bool = False,
         setup: Callable[..., None] | None = None,
         setup_args: tuple[Any, ...] = (),
         busy_message: str = "the server is busy with other heavy requests (uploads); retry "
         "in a few seconds",
     ) -> None:
-        self.workers = max(1, workers)
-        self.memory_bytes = memory_bytes
-        self.timeout_s = timeout_s
-        self.nice = nice
-        self.setup = setup
-        self.setup_args = setup_args
+        self.workers = [
+            Worker(
+                0,
+                memory_bytes,
+                timeout_s,
+                nice=nice,
+                idle=idle,
+                setup=setup,
+                setup_args=setup_args,
+                busy_message=busy_message,
+            )
+            for _ in range(max(1, workers))
+        ]
         self.busy_message = busy_message
-        # Bumped whenever the processes are replaced: whatever they held is gone.
-        self.epoch = 0
-        self._slots = asyncio.Semaphore(self.workers + max(0, queue))
-        self._pool = self._new_pool()
+        self._slots = asyncio.Semaphore(len(self.workers) + max(0, queue))
+        self._idle: asyncio.Queue[Worker] = asyncio.Queue()
+        for worker in self.workers:
+            self._idle.put_nowait(worker)
 
-    def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=init_worker,
-            initargs=(self.memory_bytes, self.nice, self.setup, self.setup_args),
-        )
+    @property
+    def epoch(self) -> int:
+        """Bumped whenever one of the processes is replaced."""
+        return sum(w.epoch for w in self.workers)
 
     async def warm(self) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            await asyncio.gather(
-                *(loop.run_in_executor(self._pool, warm_worker) for _ in range(self.workers))
-            )
-        except Exception:  # noqa: BLE001 - only a head start; a job spawns its worker
-            log.warning("warming the worker pool failed", exc_info=True)
+        await asyncio.gather(*(w.warm() for w in self.workers))
 
-    async def run(self, fn: Callable[..., T], *args: Any, timeout_s: float | None = None) -> T:
+    async def run(
+        self,
+        fn: Callable[..., T],
+        *args: Any,
+        timeout_s: float | None = None,
+        progress: OnProgress | None = None,
+    ) -> T:
         if self._slots.locked():
             raise BusyError(self.busy_message)
         async with self._slots:
-            loop = asyncio.get_running_loop()
-            pool = self._pool
+            worker = await self._idle.get()
             try:
-                future = loop.run_in_executor(pool, fn, *args)
-            except BrokenProcessPool:
-                # A worker died while idle (killed, out of memory): nothing of this job
-                # ran, so it goes to a fresh pool.
-                self._restart(pool, "a worker had died")
-                pool = self._pool
-                future = loop.run_in_executor(pool, fn, *args)
-            try:
-                return await asyncio.wait_for(future, timeout_s or self.timeout_s)
-            except TimeoutError:
-                self._restart(pool, "a job ran past its time limit")
-                raise BusyError(
-                    f"the request took longer than {timeout_s or self.timeout_s:g} s of work "
-                    "and was stopped"
-                ) from None
-            except BrokenProcessPool:
-                self._restart(pool, "a worker died")
-                raise MemoryError("the worker ran out of memory or died") from None
-            except Exception as exc:  # noqa: BLE001
-                # The job's own error, raised again here: its traceback then ends on a
-                # `raise` (errors.py reads that as a deliberate refusal); the worker's
-                # traceback stays in __cause__ for the log.
-                raise exc.with_traceback(None)  # noqa: B904
-
-    def _restart(self, pool: ProcessPoolExecutor, why: str) -> None:
-        if pool is not self._pool:
-            return  # another job already replaced it
-        log.warning("worker pool restarted: %s", why)
-        self.epoch += 1
-        self._pool = self._new_pool()
-        _kill(pool)
+                return await worker.run(fn, *args, timeout_s=timeout_s, progress=progress)
+            finally:
+                self._idle.put_nowait(worker)
 
     def close(self) -> None:
-        _kill(self._pool)
-
-
-def _kill(pool: ProcessPoolExecutor) -> None:
-    processes = list(getattr(pool, "_processes", {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in processes:
-        if p.is_alive():
-            p.kill()
+        for worker in self.workers:
+            worker.close()

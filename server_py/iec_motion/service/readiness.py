@@ -1,0 +1,279 @@
+"""The library's preparation in the background: the server answers from its first second.
+
+The server listens before the library is loaded. Everything slow runs in background
+worker processes (one WorkerPool at a low priority, SCHED_IDLE: it only gets CPU time no
+request wants), in stages that GetLibraryStatus shows as progress tasks:
+
+1. "library": every file read, its skeleton analysed, its motion cached (the pool's
+   workers share the files); then one worker groups the skeletons ("skeletons") and
+   writes the folder's snapshot (library/snapshot.py); then this process, and each
+   engine host as it starts, loads that snapshot (a fraction of a second).
+2. What the engines' sessions wait for (EngineSession.preparation names it): Retrieve's
+   feature index (IndexPreparer, "retrieve index") and Generate's transition table
+   (preparation.TablePreparer, "transitions"), side by side.
+
+Every stage is resumable and cached: a restart finds the motion cache, the snapshot, the
+index and the table on disk and skips what is done.
+
+A request that needs a stage not finished answers UNAVAILABLE at once, saying what it
+waits for and how far along that is; except on a small library (SMALL_ENTRIES files or
+fewer), where the wait is a second or two and the request waits instead.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from ..engines.retrieve import INDEX_TASK, build_default_index, default_index_ready
+from ..library import GROUP_TASK, LOAD_TASK, Library, loading, snapshot
+from ..progress import Progress
+from .preparation import Unavailable
+from .workers import GiB, WorkerPool, channel_progress
+
+log = logging.getLogger("iec_motion.service.readiness")
+
+__all__ = ["SMALL_ENTRIES", "Readiness", "Unavailable"]
+
+#: A library of at most this many files is awaited (seconds); a larger one answers
+#: UNAVAILABLE while it is prepared. $IEC_MOTION_AWAIT_ENTRIES overrides it (0: every
+#: request that needs unfinished preparation answers UNAVAILABLE).
+SMALL_ENTRIES = 200
+AWAIT_ENV = "IEC_MOTION_AWAIT_ENTRIES"
+#: The background workers: their niceness (they are SCHED_IDLE too), memory cap, and
+#: time limit a job.
+NICE = 10
+MEMORY = 6 * GiB
+TIMEOUT_S = 6 * 3600.0
+
+
+def background_pool(workers: int = 0) -> WorkerPool:
+    """The pool every background preparation runs in (0 workers: one per core, at most
+    two: the library's files are read in parallel; the index and the table side by
+    side)."""
+    count = workers or max(1, min(2, len(os.sched_getaffinity(0))))
+    return WorkerPool(
+        workers=count,
+        queue=64,
+        memory_bytes=MEMORY,
+        timeout_s=TIMEOUT_S,
+        nice=NICE,
+        idle=True,
+        busy_message="too much preparation is queued; retry in a minute",
+    )
+
+
+# ---------------------------------------------------------------- in the workers
+
+
+def read_files(recipe: dict[str, Any], paths: list[str]) -> int:
+    """Parse and cache these files of the library (those the motion cache lacks)."""
+    library = Library(**recipe, load=False)
+    library.read_files([Path(p) for p in paths], channel_progress())
+    return len(paths)
+
+
+def load_and_snapshot(recipe: dict[str, Any]) -> int:
+    """Load the library (every motion cached by now), group it, write its snapshot."""
+    library = Library(**recipe, load=False)
+    library.load(channel_progress())
+    return len(library)
+
+
+def build_index_job(recipe: dict[str, Any]) -> str:
+    """Retrieve's default index of the library as stored now, into the disk cache."""
+    return build_default_index(recipe, channel_progress())
+
+
+# ---------------------------------------------------------------- in the server
+
+
+class Readiness:
+    """The background preparation's stages, their progress, and the gate requests
+    pass (`need_library`; `index` for Retrieve's). Runs on the event loop."""
+
+    def __init__(self, library: Library, pool: WorkerPool, progress: Progress) -> None:
+        self.library = library
+        self.pool = pool
+        self.progress = progress
+        env = os.environ.get(AWAIT_ENV, "")
+        self.small = int(env) if env.strip().isdigit() else SMALL_ENTRIES
+        self.files = 0  # in the folder, once listed
+        self.loaded = asyncio.Event()
+        self._loading: asyncio.Task[None] | None = None
+        self.index = IndexPreparer(self)
+
+    # ------------------------------------------------------------ stages
+
+    def loaded_already(self) -> None:
+        """The library was loaded before the server started (in-process callers)."""
+        self.files = len(self.library)
+        self.progress.finish(LOAD_TASK, f"{self.files} files read")
+        self.loaded.set()
+        self.library_changed()
+
+    def start(self) -> asyncio.Task[None]:
+        """Start loading the library (then each engine's preparation)."""
+        self._loading = asyncio.get_running_loop().create_task(self._load())
+        return self._loading
+
+    async def _load(self) -> None:
+        lib = self.library
+        try:
+            files = await asyncio.to_thread(loading.bvh_files, lib.folder)
+            self.files = len(files)
+            self.progress.start(LOAD_TASK, len(files), "files read")
+            key = await asyncio.to_thread(snapshot.listing_key, lib.folder, files)
+            if lib.use_cache and not snapshot.exists(lib.cache_dir, lib.folder, key):
+                await self._read_in_workers(files)
+            # From the snapshot now: quick, and the GIL is let go between files.
+            await asyncio.to_thread(lib.load, _Mirror(self.progress))
+        except Exception as exc:  # noqa: BLE001 - shown in the status; the log has it
+            log.exception("loading the library failed")
+            self.progress.fail(LOAD_TASK, f"failed: {type(exc).__name__}: {exc}")
+            return
+        for err in lib.errors:
+            log.warning("library: skipped %s", err)
+        self.loaded.set()
+        self.library_changed()
+
+    async def _read_in_workers(self, files: list[Path]) -> None:
+        recipe = self.library.recipe()
+        n = len(self.pool.workers)
+        counted = _Counted(self.progress, LOAD_TASK)
+        await asyncio.gather(
+            *(
+                self.pool.run(read_files, recipe, [str(p) for p in files[i::n]], progress=counted)
+                for i in range(n)
+                if files[i::n]
+            )
+        )
+        self.progress.start(GROUP_TASK, 0, "motions grouped by skeleton")
+        await self.pool.run(load_and_snapshot, recipe, progress=_Only(self.progress, {GROUP_TASK}))
+
+    def library_changed(self) -> None:
+        """What depends on the library's content, prepared again (after the load, and
+        after an upload)."""
+        self.index.library_changed()
+
+    # ------------------------------------------------------------ the gate
+
+    def is_small(self) -> bool:
+        return 0 < self.files <= self.small or (self.files == 0 and self.small > 0)
+
+    async def need_library(self) -> None:
+        """Return once the library is loaded, or raise Unavailable at once with how far
+        its loading is (a small library is awaited)."""
+        if self.loaded.is_set():
+            return
+        if self._loading is not None and self._loading.done():
+            task = self.progress.get(LOAD_TASK)
+            why = task.message if task is not None else "failed"
+            raise Unavailable(f"the motion library could not be loaded ({why}); see the server log")
+        if self.is_small():
+            await self.loaded.wait()
+            return
+        raise Unavailable(
+            f"the motion library is being loaded ({self.progress.summary()}); try again in a few "
+            "seconds (GetLibraryStatus reports the progress)"
+        )
+
+
+class IndexPreparer:
+    """Retrieve's default feature index, built in the background pool once the library
+    is loaded and again after each upload; what Retrieve's sessions wait for."""
+
+    # The preparation Retrieve's sessions wait for (EngineSession.preparation).
+    name = "retrieve_index"
+    title = "Retrieve's feature index"
+
+    def __init__(self, readiness: Readiness) -> None:
+        self.readiness = readiness
+        self._job: asyncio.Task[None] | None = None
+
+    def library_changed(self) -> None:
+        """(Re)start the build for the library as it is now, after the one running."""
+        self._job = asyncio.get_running_loop().create_task(self._build(self._job))
+
+    async def _build(self, previous: asyncio.Task[None] | None) -> None:
+        if previous is not None:
+            await asyncio.gather(previous, return_exceptions=True)
+        r = self.readiness
+        if await asyncio.to_thread(default_index_ready, r.library):
+            r.progress.finish(INDEX_TASK)
+            return
+        r.progress.start(INDEX_TASK, len(r.library.all_entries), "starting")
+        try:
+            await r.pool.run(
+                build_index_job, r.library.recipe(), progress=_Only(r.progress, {INDEX_TASK})
+            )
+        except Exception as exc:  # noqa: BLE001 - a session then builds it in its host
+            log.warning("preparing %s failed: %s", self.title, exc)
+            r.progress.fail(INDEX_TASK, f"failed: {type(exc).__name__}")
+            return
+        r.progress.finish(INDEX_TASK)
+
+    async def ready_options(self, options: dict[str, Any], named: bool) -> dict[str, Any]:
+        """The options, once the index is built; Unavailable at once while it is (a
+        small library's is awaited)."""
+        await self.readiness.need_library()
+        job = self._job
+        if job is None or job.done():
+            return options  # built, or failed: the session then computes it itself
+        if self.readiness.is_small():
+            await asyncio.shield(job)
+            return options
+        raise Unavailable(
+            f"{self.title} is being prepared ({self.readiness.progress.summary()}); try again "
+            "in a few seconds (GetLibraryStatus reports the progress)"
+        )
+
+
+class _Mirror(Progress):
+    """The server's own load reported on the shared progress, but for its restart of
+    LOAD_TASK: that task already counts the files the workers read."""
+
+    def __init__(self, target: Progress) -> None:
+        super().__init__()
+        self._target = target
+
+    def start(self, name: str, total: int = 0, message: str = "") -> None:
+        if name != LOAD_TASK:
+            self._target.start(name, total, message)
+
+    def advance(self, name: str, n: int = 1, message: str | None = None) -> None:
+        self._target.advance(name, n, message)
+
+    def finish(self, name: str, message: str = "") -> None:
+        self._target.finish(name, message)
+
+    def fail(self, name: str, message: str) -> None:
+        self._target.fail(name, message)
+
+
+class _Counted:
+    """A worker's reports of one task that several workers share: only their advances
+    count (each worker starts and finishes its own share)."""
+
+    def __init__(self, target: Progress, name: str) -> None:
+        self.target = target
+        self.name = name
+
+    def __call__(self, method: str, args: tuple[Any, ...]) -> None:
+        if method == "advance" and args[0] == self.name:
+            self.target.advance(self.name, int(args[1]), None)
+
+
+class _Only:
+    """A worker's reports of the named tasks, passed on as they are."""
+
+    def __init__(self, target: Progress, names: set[str]) -> None:
+        self.target = target
+        self.names = names
+
+    def __call__(self, method: str, args: tuple[Any, ...]) -> None:
+        if args and args[0] in self.names:
+            getattr(self.target, method)(*args)
