@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -211,8 +212,15 @@ def test_index_command_then_serve_starts_prepared(tmp_path: Path) -> None:
         data, "--library", str(folder), env={"IEC_MOTION_AWAIT_TABLE_WINDOWS": "0"}
     ) as server:
         c = Client(server.address)
+        # Loaded from the folder's snapshot: seconds, nothing built.
+        deadline = time.monotonic() + 30
         status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
-        assert status.ready and status.motion_count == 12
+        while not status.ready:
+            assert time.monotonic() < deadline, status
+            time.sleep(0.1)
+            status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
+        assert status.motion_count == 12
+        assert all(t.name != "transitions" or t.done == t.total for t in status.tasks)
         made = c.create(pb.ENGINE_GENERATE, seed=4)
         assert made.session.engine == pb.ENGINE_GENERATE
         c.close()

@@ -184,6 +184,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
     async def ListMotions(
         self, request: pb.ListMotionsRequest, context: grpc.aio.ServicerContext
     ) -> pb.ListMotionsResponse:
+        await self.readiness.need_library()
         caller = self.tokens.caller(context)
         names = self._names()
         return pb.ListMotionsResponse(motions=[self._info(e, caller, names) for e in self.library])
