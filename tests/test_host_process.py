@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from iec_motion.service.workers import BusyError, RemoteTraceback, Worker
+from iec_motion.service.workers import BusyError, RemoteTraceback, Worker, WorkerPool
 
 
 def run(coro):  # type: ignore[no-untyped-def]
@@ -106,3 +106,49 @@ def test_the_event_loop_runs_while_the_worker_works() -> None:
             return worst
 
     assert run(go()) < 0.05
+
+
+def _report(n: int) -> int:
+    """In a worker: report n steps of a task, then answer."""
+    from iec_motion.service.workers import channel_progress
+
+    progress = channel_progress()
+    progress.start("steps", n, "counting")
+    for _ in range(n):
+        progress.advance("steps")
+    progress.finish("steps")
+    return n
+
+
+def test_a_job_reports_its_progress_to_the_caller_as_it_runs() -> None:
+    async def go() -> list[tuple[str, tuple[object, ...]]]:
+        seen: list[tuple[str, tuple[object, ...]]] = []
+        async with a_host() as host:
+            assert await host.run(_report, 3, progress=lambda m, a: seen.append((m, a))) == 3
+            # Reports reach only the call that asked for them.
+            assert await host.run(_report, 2) == 2
+        return seen
+
+    seen = run(go())
+    assert seen[0] == ("start", ("steps", 3, "counting"))
+    assert [m for m, _ in seen] == ["start", "advance", "advance", "advance", "finish"]
+
+
+def test_a_pool_runs_jobs_side_by_side_and_refuses_past_its_queue() -> None:
+    async def go() -> None:
+        pool = WorkerPool(workers=2, queue=1, memory_bytes=0, nice=0, busy_message="full")
+        try:
+            await pool.warm()
+            started = time.monotonic()
+            both = asyncio.gather(pool.run(time.sleep, 0.6), pool.run(time.sleep, 0.6))
+            waiting = asyncio.ensure_future(pool.run(os.getpid))
+            await asyncio.sleep(0.05)
+            with pytest.raises(BusyError, match="full"):
+                await pool.run(os.getpid)
+            await both
+            assert time.monotonic() - started < 1.1  # in parallel, not one after the other
+            assert await waiting in {w.pid for w in pool.workers}
+        finally:
+            pool.close()
+
+    run(go())

@@ -178,3 +178,52 @@ def test_uploads_stored_by_an_older_server_still_load(tmp_path: Path) -> None:
 def test_missing_folder(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="does not exist"):
         Library(tmp_path / "nope")
+
+
+def test_a_snapshot_loads_what_the_files_give_and_follows_the_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The folder's snapshot holds every entry as reading the files one by one makes it;
+    a file added (or changed) makes another snapshot, reading only that file again."""
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for name in ("dab", "wave_hello"):
+        shutil.copy(MOCAP / "fair" / f"{name}.bvh", folder / f"{name}.bvh")
+    (folder / "bad.bvh").write_text("HIERARCHY\n")
+    fresh = Library(folder, cache_dir=tmp_path / "cache", use_cache=False)
+    Library(folder, cache_dir=tmp_path / "cache")  # writes the caches and the snapshot
+    assert list((tmp_path / "cache" / "libraries").rglob("entries.json"))
+
+    def no_parsing(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the snapshot should have been used")
+
+    monkeypatch.setattr(bvh, "loads", no_parsing)
+    snap = Library(folder, cache_dir=tmp_path / "cache")
+    assert snap.ids == fresh.ids and [str(e) for e in snap.errors] == [str(e) for e in fresh.errors]
+    for a, b in zip(fresh.entries, snap.entries, strict=True):
+        assert (a.id, a.content_hash, a.facts, a.skeleton_group) == (
+            b.id,
+            b.content_hash,
+            b.facts,
+            b.skeleton_group,
+        )
+        assert a.motion.channels == b.motion.channels and a.motion.frame_time == b.motion.frame_time
+        np.testing.assert_array_equal(a.motion.values, b.motion.values)
+        np.testing.assert_array_equal(a.motion.offsets, b.motion.offsets)
+        np.testing.assert_array_equal(a.motion.parents, b.motion.parents)
+        np.testing.assert_array_equal(a.motion.positions(), b.motion.positions())
+    monkeypatch.undo()
+    # A new file: only it is parsed, the others come from the motion cache.
+    shutil.copy(MOCAP / "fair" / "zombie.bvh", folder / "zombie.bvh")
+    parsed: list[str] = []
+    real = bvh.loads
+
+    def counting(data: bytes, **kwargs: object) -> object:
+        parsed.append(str(kwargs.get("name")))
+        return real(data, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(bvh, "loads", counting)
+    grown = Library(folder, cache_dir=tmp_path / "cache")
+    assert grown.ids == ["dab", "wave_hello", "zombie"]
+    assert sorted(parsed) == ["bad", "zombie"]  # the unreadable file is tried again
+    assert len(list((tmp_path / "cache" / "libraries").rglob("entries.json"))) == 1
