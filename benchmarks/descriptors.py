@@ -10,9 +10,9 @@ Compares, on the same entries, these spaces:
 - lma-raw: the paper's 18 features, raw cosine;
 - lma: the 18 features, log-z-scored, profile correlation (retrieve's `log-zscore`);
 - motion-z: our descriptor (engines/descriptors.py), log + z-score, cosine;
-- motion-whiten: our descriptor whitened as a whole (retrieve's `scaling="whiten"`);
+- motion-whiten: our descriptor whitened as a whole (retrieve's scaling before the blocks);
 - motion: our descriptor, each family of statistics whitened on its own with an equal
-  share of the cosine (`scaling="blocks"`, the default).
+  share of the cosine (what retrieve searches with).
 
 Sets (benchmarks/labelled.py):
 

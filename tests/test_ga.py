@@ -1,7 +1,8 @@
-"""The IEC core: selection, breeding, history, replay, rating checks."""
+"""The IEC core: selection, breeding, history, restore, rating checks."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -123,33 +124,67 @@ def test_levels() -> None:
         ga.check_levels(["great", "bad", "good"], 3)
 
 
+def _restored(evo: ga.Evolution[Any]) -> ga.Evolution[Any]:
+    state = json.loads(json.dumps(evo.to_state()))
+    return ga.Evolution.from_state(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     seed=st.integers(0, 2**32),
-    actions=st.lists(st.tuples(st.booleans(), st.integers(0, 50)), max_size=12),
+    actions=st.lists(st.tuples(st.booleans(), st.integers(0, 50), st.booleans()), max_size=12),
 )
-def test_replay_reproduces_every_generation(seed: int, actions: list[tuple[bool, int]]) -> None:
-    evo = make(seed=seed)
-    rng = np.random.default_rng(seed)
-    for do_branch, pick in actions:
-        if do_branch:
-            evo.branch(pick % len(evo.generations))
-        else:
-            gen = evo.generations[evo.current]
-            evo.rate(gen.id, [int(x) for x in rng.integers(1, 6, len(gen.genes))])
-    state = evo.to_state()
-    again = ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
-    assert again.to_state() == state
-    assert again.current == evo.current
+def test_a_restored_session_goes_on_as_if_never_stopped(
+    seed: int, actions: list[tuple[bool, int, bool]]
+) -> None:
+    """Ratings, branches and restarts (from the state as JSON) at random points: the
+    restarted session ends equal to the one that never stopped."""
+    evo, restarted = make(seed=seed), make(seed=seed)
+    for do_branch, pick, restart in actions:
+        if restart:
+            restarted = _restored(restarted)
+        for e in (evo, restarted):
+            if do_branch:
+                e.branch(pick % len(e.generations))
+            else:
+                gen = e.generations[e.current]
+                e.rate(gen.id, [int(x) for x in np.random.default_rng(pick).integers(1, 6, 8)])
+    assert _restored(restarted).to_state() == evo.to_state()
+    assert restarted.to_state() == evo.to_state()
 
 
-def test_replay_detects_tampered_genes() -> None:
+def test_restore_takes_the_stored_genes_without_breeding() -> None:
+    """Genes no breeding would give (an edited state) restore as stored: the state is
+    the truth, not a recipe."""
     evo = make()
     evo.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
     state = evo.to_state()
     state["generations"][1]["genes"][0][0] ^= 1
-    with pytest.raises(ValueError, match="other genes"):
-        ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+    again = ga.Evolution.from_state(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
+    assert again.to_state() == state
+    assert again.rate(1, [3] * 8).id == 2
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda s: s["generations"][1].update(parent=5), "parent"),
+        (lambda s: s["generations"][1].update(depth=4), "depth"),
+        (lambda s: s["generations"][1].update(id=3), "numbered"),
+        (lambda s: s["generations"][1].update(origin="grown"), "origin"),
+        (lambda s: s["generations"][0].update(ratings=[9] * 8), "rating"),
+        (lambda s: s["generations"][1]["genes"].pop(), "population"),
+        (lambda s: s.update(current=7), "current"),
+        (lambda s: s["options"].update(pool_breeding=2), "migrate"),
+    ],
+)
+def test_a_state_that_is_no_consistent_history_is_refused(change: Any, message: str) -> None:
+    evo = make()
+    evo.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
+    state = json.loads(json.dumps(evo.to_state()))
+    change(state)
+    with pytest.raises(ValueError, match=message):
+        ga.Evolution.from_state(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
 
 
 def test_presets_keep_the_paper_faithful() -> None:
@@ -209,17 +244,3 @@ def test_mutation_steps_change_several_elements() -> None:
 def test_new_options_are_validated(options: dict[str, Any], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         ga.resolve_options(options)
-
-
-def test_a_state_saved_before_immigrants_replays_as_it_was_bred() -> None:
-    options = ga.resolve_options({"immigrants": 0})
-    evo = ga.Evolution(BitOps(), options, 9, ga.check_scores(1, 5), ga.score_fitness)
-    for _ in range(3):
-        gen = evo.generations[evo.current]
-        evo.rate(gen.id, [ones_rater(g) for g in gen.genes])
-    state = evo.to_state()
-    for key in ("immigrants", "mutation_steps"):
-        del state["options"][key]
-    again = ga.Evolution.replay(BitOps(), state, ga.check_scores(1, 5), ga.score_fitness)
-    assert again.options.immigrants == 0 and again.options.mutation_steps == 1
-    assert [g.genes for g in again.generations] == [g.genes for g in evo.generations]

@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from iec_motion import bvh, engines
+from iec_motion.engines import legacy
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.engines.generate.blend import joint_accelerations, source_acceleration_p99
 from iec_motion.engines.generate.engine import GenerateOps, GenerateSession
@@ -245,14 +246,17 @@ def test_genes_mix_clips(session: GenerateSession) -> None:
     assert single.info()["cross_clip_transitions"] < 8
 
 
-def test_a_state_saved_before_pair_transitions_restores_as_it_was_bred() -> None:
+def test_a_state_saved_before_pair_transitions_restores_on_its_table() -> None:
+    """An earlier release's state without the options (format 1) migrates to the table
+    its genes index (engines/legacy.py)."""
     lib = _library()
     old = engines.create("generate", lib, {"pair_transitions": 0, "mutation": "point"}, None, 4)
     gen = old.rate(0, [1, 2, 3, 4, 5, 1, 2, 3])
     state = json.loads(json.dumps(old.state()))
+    del state["format"]
     for key in ("pair_transitions", "pair_threshold", "mutation"):
         del state["engine_options"][key]
-    again = engines.restore("generate", lib, state)
+    again = engines.restore("generate", lib, legacy.migrate(state))
     assert again.options["pair_transitions"] == 0 and again.options["mutation"] == "point"
     assert again.evolution.get(gen).genes == old.evolution.get(gen).genes
 
@@ -298,7 +302,7 @@ def test_evolve_replay_and_branch_through_the_service_entry_points() -> None:
         got = [c.motion.values for c in again.candidates(g)]
         assert all(np.array_equal(a, b) for a, b in zip(values, got, strict=True))
     assert again.evolution.current == s.evolution.current
-    # A tampered gene in the saved state is caught.
+    # A gene the table does not hold, in the saved state, is refused.
     state["generations"][2]["genes"][0] = [0] * 5
     with pytest.raises(ValueError):
         engines.restore("generate", lib, state)

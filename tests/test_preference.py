@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from iec_motion import engines
-from iec_motion.engines import ga, preference
+from iec_motion.engines import ga, legacy, preference
 from iec_motion.engines.base import EngineSession
 from iec_motion.library import Library
 
@@ -118,10 +118,12 @@ def test_the_model_learns_from_a_bounded_window_of_recent_ratings(
         return real(x, y, groups, **kw)
 
     monkeypatch.setattr(preference, "fit", recording)
+    assert ga.MODEL_WINDOW == 480
     goal = np.full(3, 0.8)
     runs = {}
     for window in (0, 10_000, 10):
-        s = _edit(lib, 4, {"model_window": window})
+        monkeypatch.setattr(ga, "MODEL_WINDOW", window)
+        s = _edit(lib, 4)
         sizes.clear()
         _rate_edit(s, np.resize(goal, s.band_count), 8)  # type: ignore[attr-defined]
         runs[window] = ([g.genes for g in s.evolution.generations], list(sizes))
@@ -132,21 +134,25 @@ def test_the_model_learns_from_a_bounded_window_of_recent_ratings(
     assert every[-1] == 8 * population  # all 8 generations' ratings
     assert max(narrow) <= 10 and narrow[-1] == population * (10 // population)
     assert runs[10][0] != runs[0][0]  # it does learn from less
-    assert ga.resolve_options().model_window == 480  # the default preset's
 
 
-def test_a_state_saved_before_the_preference_model_replays_as_it_was_bred(lib: Library) -> None:
+def test_a_state_saved_before_the_preference_model_goes_on_without_it(lib: Library) -> None:
+    """An earlier release's state without the model's options (format 1) migrates to
+    the GA it was made with (engines/legacy.py), its genes as stored."""
     old = _edit(lib, 5, {"preference": False, "offspring": 0})
     _rate_edit(old, np.full(old.band_count, 1.2), 3)  # type: ignore[attr-defined]
     state = old.state()
+    del state["format"]
     for key in ("preference", "offspring", "exploration"):
         del state["options"][key]
     assert state["options"]["preset"] == "default"
-    again = engines.restore("edit", lib, state)
+    again = engines.restore("edit", lib, legacy.migrate(state))
     assert not again.ga_options.preference
     assert [g.genes for g in again.evolution.generations] == [
         g.genes for g in old.evolution.generations
     ]
+    gen = again.evolution.current
+    assert again.rate(gen, [5, 1, 3, 2]) == gen + 1
 
 
 def test_options_are_checked() -> None:
@@ -219,13 +225,11 @@ def test_ideal_point_picks_the_space_the_ratings_follow() -> None:
 
 def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
     """The default Retrieve model shows entries no gene was bred towards (it scores the
-    whole index), keeps the best rated, replays exactly, and a state saved before the
-    option restores with the GA's pool and GP."""
+    whole index), keeps the best rated and restores exactly."""
     from test_retrieve import rate_towards
 
     target = "cmu/mb/unidentified_walk"
     s = engines.create("retrieve", lib, {"results": 6}, None, 2)
-    assert s.options["model"] == "ideal-point"
     found = None
     for gen in range(6):
         shown = [c.motion_id for c in s.candidates(s.evolution.current)]
@@ -239,13 +243,9 @@ def test_retrieve_model_scores_every_entry_and_restores(lib: Library) -> None:
     assert [g.genes for g in again.evolution.generations] == [
         g.genes for g in s.evolution.generations
     ]
-    old = engines.create("retrieve", lib, {"results": 6, "model": "gp"}, None, 2)
-    old.rate(0, ["good", "bad", "normal", "normal", "normal", "normal"])
-    state = old.state()
-    del state["engine_options"]["model"]
-    restored = engines.restore("retrieve", lib, state)
-    assert restored.options["model"] == "gp"
-    assert restored.evolution.generations[1].genes == old.evolution.generations[1].genes
+    gen = again.rate(again.evolution.current, rate_towards(again, target))  # type: ignore[arg-type]
+    assert gen == s.rate(s.evolution.current, rate_towards(s, target))  # type: ignore[arg-type]
+    assert again.state() == s.state()
     with pytest.raises(ValueError, match="model"):
         engines.create("retrieve", lib, {"model": "bayes"}, None, 1)
 
@@ -268,8 +268,8 @@ def test_retrieve_model_on_a_library_smaller_than_the_results() -> None:
 
 
 def test_every_top_rated_candidate_stays_shown_unchanged(lib: Library) -> None:
-    """Scores tied at the top: the default keeps every tied candidate (one place always
-    left for something new); a state saved before the option keeps at most half."""
+    """Scores tied at the top: every tied candidate is kept (one place always left for
+    something new)."""
     rng = np.random.default_rng(7)
     for seed in range(3):
         s = _edit(lib, seed)
@@ -289,10 +289,8 @@ def test_every_top_rated_candidate_stays_shown_unchanged(lib: Library) -> None:
     parent = s.evolution.get(s.evolution.current)
     shown = s.evolution.get(s.rate(parent.id, [4] * len(parent.genes))).genes
     assert sum(g in parent.genes for g in shown) == len(shown) // 2
-    legacy = ga.GaOptions(population=4, preference=True, offspring=160)
-    assert legacy.keep_share == 0.5 and legacy.kept_places() == 2
     assert ga.GaOptions(population=1).kept_places() == 1
-    with pytest.raises(ValueError, match="keep_share"):
+    with pytest.raises(ValueError, match="keep_share"):  # not an option (always every tie)
         ga.resolve_options({"keep_share": 1.5})
 
 
@@ -303,7 +301,6 @@ def test_retrieve_shows_every_entry_rated_good_again(lib: Library) -> None:
     rng = np.random.default_rng(3)
     for seed in range(4):
         s = engines.create("retrieve", lib, {"results": 6}, None, seed)
-        assert s.options["keep"] == "rated"
         gen = s.evolution.current
         for _ in range(5):
             shown = [c.motion_id for c in s.candidates(gen)]

@@ -268,7 +268,7 @@ def test_rating_errors(lib: Library) -> None:
     [
         ({"colour": 1}, None, "unknown retrieve options"),
         ({"results": 16}, None, "must not exceed the 15"),
-        ({"results": 0}, None, "results must be 1..64"),
+        ({"results": 0}, None, "results must be within 1..64"),
         ({"results": "9"}, None, "results must be an integer"),
         ({"results": 8}, {"population": 9}, "differ"),
         ({"normalisation": "l2"}, None, "normalisation must be one of"),
@@ -277,7 +277,7 @@ def test_rating_errors(lib: Library) -> None:
         ({"smoothing": "a"}, None, "smoothing must be a number"),
         ({"shape_frame": "hips"}, None, "shape_frame"),
         ({"bad_fitness": 2.0}, None, "bad <= normal <= good"),
-        ({"good_fitness": -1.0}, None, "non-negative"),
+        ({"good_fitness": -1.0}, None, "good_fitness must be within 0"),
         ({"entries": ["cmu/mb/02_01", "nope"]}, None, "nope"),
         ({"entries": "cmu/mb/02_01"}, None, "list of library ids"),
     ],

@@ -1,26 +1,35 @@
-"""Sessions saved by earlier releases still restore: their ratings replay to the very
-genes that were saved (ga.Evolution.replay checks every generation).
+"""Sessions saved by earlier releases restore, keep the genes that were stored, and go on;
+and a restore does not depend on the machine's floating-point sums.
 
 tests/data/states/<commit>.json holds, per engine, the state a session of that commit's
 default preset saved after four rated generations on tests/data/mocap (made with that
-commit's code; 7275b52's was rated with more ties at the top than half a generation,
-which GaOptions.keep_share and retrieve's `keep` then changed). A change to breeding
-that would alter what they replay to must come with an option whose old value keeps the
-old behaviour (GaOptions.pool_breeding, for one).
+commit's code, state format 1). engines/legacy.migrate brings them to the current format
+(the store runs it when it opens); restoring takes the stored genes as they are, so none
+of this depends on how a generation is bred today, nor on the CPU or BLAS that bred it.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sqlite3
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 from mocap import MOCAP
 
 from iec_motion import engines
+from iec_motion.engines import legacy
+from iec_motion.engines.base import EngineSession
 from iec_motion.library import Library
+from iec_motion.service.store import Store
 
 STATES = sorted((Path(__file__).parent / "data" / "states").glob("*.json"))
+KINDS = ["generate", "edit", "retrieve"]
 
 
 @pytest.fixture(scope="module")
@@ -28,19 +37,198 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
     return Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
 
 
+def saved(path: Path, kind: str) -> dict[str, Any]:
+    state: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))[kind]
+    return state
+
+
+def some_ratings(engine: EngineSession, generation: int, salt: int = 0) -> list[Any]:
+    """Ratings that differ within the generation (so the model has something to learn)."""
+    n = len(engine.evolution.get(generation).genes)
+    rng = np.random.default_rng(generation + 100 * salt)
+    if engine.rating_kind == "levels":
+        return [["bad", "normal", "good"][int(i)] for i in rng.integers(0, 3, n)]
+    return [int(i) for i in rng.integers(1, 6, n)]
+
+
+def assert_valid_generation(engine: EngineSession, generation: int) -> None:
+    """Every gene is one the engine's decoder accepts, and the candidates build."""
+    ops = engine.evolution.ops
+    genes = engine.evolution.get(generation).genes
+    assert len(genes) == engine.ga_options.population
+    for gene in genes:
+        assert ops.decode(ops.encode(gene)) == gene
+    assert len(engine.candidates(generation)) == len(genes)
+
+
+def go_on(engine: EngineSession, generations: int = 2) -> None:
+    for i in range(generations):
+        current = engine.evolution.current
+        new = engine.rate(current, some_ratings(engine, current, i))
+        assert new == len(engine.evolution.generations) - 1
+        assert_valid_generation(engine, new)
+
+
 @pytest.mark.parametrize("path", STATES, ids=[p.stem for p in STATES])
-@pytest.mark.parametrize("kind", ["generate", "edit", "retrieve"])
-def test_an_earlier_releases_session_restores(library: Library, path: Path, kind: str) -> None:
-    state = json.loads(path.read_text(encoding="utf-8"))[kind]
-    engine = engines.restore(kind, library, state)
+@pytest.mark.parametrize("kind", KINDS)
+def test_an_earlier_releases_session_restores_and_goes_on(
+    library: Library, path: Path, kind: str
+) -> None:
+    state = saved(path, kind)
+    migrated = legacy.migrate(state)
+    assert migrated["format"] == legacy.STATE_FORMAT
+    engine = engines.restore(kind, library, migrated)
     assert engine.evolution.current == state["current"]
-    assert engine.state()["generations"] == state["generations"]
-    # And it goes on: the current generation can be rated and bred.
-    gen = engine.evolution.get(engine.evolution.current)
-    ratings = ["good"] * len(gen.genes) if engine.rating_kind == "levels" else [3] * len(gen.genes)
-    assert engine.rate(gen.id, ratings) == gen.id + 1
+    restored = engine.state()["generations"]
+    # The genes, ratings and lineage are what was stored, generation by generation.
+    for old, new in zip(state["generations"], restored, strict=True):
+        assert {k: new[k] for k in old} == old
+    assert [g["depth"] for g in restored] == [0, 1, 2, 3, 4]
+    go_on(engine)
+    # And what it became restores equal to itself.
+    again = engines.restore(kind, library, json.loads(json.dumps(engine.state())))
+    assert again.state() == engine.state()
 
 
-def test_new_sessions_breed_their_pool_the_current_way(library: Library) -> None:
-    engine = engines.create("edit", library, {"motion_id": "cmu/mb/02_01"}, {}, 1)
-    assert engine.ga_options.pool_breeding == 2
+def test_migration_keeps_what_the_genes_mean_and_drops_replay_switches() -> None:
+    old = saved(STATES[0], "retrieve")  # 2df9b11: before descriptor's "scaling" and "model"
+    new = legacy.migrate(old)
+    assert "model" not in new["engine_options"] and "scaling" not in new["engine_options"]
+    assert "pool_breeding" not in new["options"]
+    assert new["engine_options"]["descriptor"] == "motion"  # stored: kept
+    generate = saved(STATES[0], "generate")
+    del generate["engine_options"]["pair_transitions"]
+    # A session saved before pair transitions was made without them: its genes index
+    # that table, so the option that built it is kept.
+    assert legacy.migrate(generate)["engine_options"]["pair_transitions"] == 0
+    assert legacy.migrate(new) == new  # a current state is left as it is
+    with pytest.raises(ValueError, match="newer"):
+        legacy.migrate({**new, "format": legacy.STATE_FORMAT + 1})
+
+
+def test_the_store_migrates_an_earlier_releases_sessions_when_it_opens(
+    library: Library, tmp_path: Path
+) -> None:
+    """A data dir of an earlier release (schema 2, states of format 1) opens, and its
+    sessions restore and go on."""
+    path = tmp_path / "sessions.sqlite3"
+    store = Store(path)
+    for kind in KINDS:
+        store.create(f"s-{kind}", kind, b"\0" * 32, saved(STATES[1], kind))
+    store.close()
+    with sqlite3.connect(path) as db:  # as the earlier release left it
+        db.execute("UPDATE meta SET value='2' WHERE key='schema'")
+    store = Store(path)
+    for kind in KINDS:
+        state = store.state(f"s-{kind}")
+        assert state["format"] == legacy.STATE_FORMAT
+        engine = engines.restore(kind, library, state)
+        go_on(engine, 1)
+    store.close()
+    with sqlite3.connect(path) as db:
+        assert db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()[0] == "3"
+
+
+# ------------------------------------------------------------ other numerics
+
+
+@pytest.fixture
+def other_sums(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The preference models' inputs and outputs as another CPU or BLAS might compute
+    them: every descriptor, GP prediction and ideal-point posterior off by a relative 1e-9 (sums in
+    another order differ by about 1e-16; this is far more)."""
+    from iec_motion.engines import preference
+
+    rng = np.random.default_rng(5)
+
+    def noisy(x: Any) -> Any:
+        x = np.asarray(x, dtype=np.float64)
+        return x * (1.0 + 1e-9 * rng.standard_normal(x.shape))
+
+    for cls in {engines.engine_class(kind) for kind in KINDS}:
+        describe = cls.describe_genes
+        monkeypatch.setattr(
+            cls, "describe_genes", lambda self, g, shown, d=describe: noisy(d(self, g, shown))
+        )
+    predict = preference.Posterior.predict
+
+    def noisy_predict(self: Any, x: Any) -> Any:
+        mu, cov = predict(self, x)
+        return noisy(mu), cov
+
+    monkeypatch.setattr(preference.Posterior, "predict", noisy_predict)
+    log_posterior = preference.IdealPoint.log_posterior
+    monkeypatch.setattr(
+        preference.IdealPoint,
+        "log_posterior",
+        lambda self, terms: noisy(log_posterior(self, terms)),
+    )
+
+
+@pytest.mark.parametrize("path", STATES, ids=[p.stem for p in STATES])
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_session_restores_and_goes_on_under_other_numerics(
+    library: Library, path: Path, kind: str, other_sums: None
+) -> None:
+    migrated = legacy.migrate(saved(path, kind))
+    engine = engines.restore(kind, library, migrated)
+    assert [g["genes"] for g in engine.state()["generations"]] == [
+        g["genes"] for g in migrated["generations"]
+    ]
+    go_on(engine)
+
+
+_CHILD = """
+import json, sys
+from iec_motion.engines import base
+from iec_motion.library import Library
+sys.path.insert(0, {tests!r})
+from mocap import MOCAP
+library = Library(MOCAP, cache_dir={cache!r})
+out = {{}}
+for kind, state in json.load(sys.stdin).items():
+    engine = engines.restore(kind, library, state)
+    gen = engine.evolution.current
+    n = len(engine.evolution.get(gen).genes)
+    ratings = ["good", "bad"] * n if engine.rating_kind == "levels" else [5, 1] * n
+    new = engine.rate(gen, ratings[:n])
+    engine.candidates(new)
+    out[kind] = engine.state()
+print(json.dumps(out))
+"""
+
+
+def test_a_session_restores_in_a_process_with_other_thread_counts(
+    library: Library, tmp_path: Path
+) -> None:
+    """Sessions made here restore in a process whose BLAS and OpenMP use other thread
+    counts (other summation orders in the model's matrix products), and go on there."""
+    states = {}
+    for kind in KINDS:
+        engine = engines.restore(kind, library, legacy.migrate(saved(STATES[-1], kind)))
+        go_on(engine, 1)
+        states[kind] = engine.state()
+    env = {
+        **os.environ,
+        "OPENBLAS_NUM_THREADS": "3",
+        "OMP_NUM_THREADS": "3",
+        "MKL_NUM_THREADS": "3",
+        "PYTHONPATH": os.pathsep.join(sys.path),
+    }
+    child = _CHILD.format(tests=str(Path(__file__).parent), cache=str(library.cache_dir))
+    done = subprocess.run(
+        [sys.executable, "-c", child],
+        input=json.dumps(states),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        check=True,
+    )
+    there = json.loads(done.stdout)
+    for kind in KINDS:
+        before, after = states[kind]["generations"], there[kind]["generations"]
+        assert after[: len(before) - 1] == before[:-1]  # the history as it was stored
+        assert after[len(before) - 1]["genes"] == before[-1]["genes"]
+        engine = engines.restore(kind, library, there[kind])
+        assert_valid_generation(engine, engine.evolution.current)

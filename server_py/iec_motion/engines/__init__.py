@@ -13,12 +13,29 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+# The state format and its migration, and the options' declarations: data the service
+# reads without naming an engine (both modules import no engine).
+from .legacy import STATE_FORMAT, migrate
+from .options import proto_field, specs
+
 if TYPE_CHECKING:
     from ..library import Library
     from ..motion import Motion
     from .base import EngineSession
 
-__all__ = ["KINDS", "create", "engine_class", "rating_kind", "restore", "support"]
+__all__ = [
+    "KINDS",
+    "STATE_FORMAT",
+    "create",
+    "engine_class",
+    "migrate",
+    "options_class",
+    "proto_field",
+    "rating_kind",
+    "restore",
+    "specs",
+    "support",
+]
 
 #: The engines' kinds, in the order the wire and the viewer list them.
 KINDS = ("generate", "edit", "retrieve")
@@ -53,6 +70,11 @@ def restore(kind: str, library: Library, state: Mapping[str, Any]) -> EngineSess
     return engine_class(kind)(
         library, state["engine_options"], None, int(state["seed"]), state=state
     )
+
+
+def options_class(kind: str) -> type:
+    """The declaration of an engine's options (engines/options.py)."""
+    return engine_class(kind).options_class
 
 
 def rating_kind(kind: str) -> str:

@@ -3,7 +3,8 @@
 An engine session is an Evolution (the IEC core) plus a way to turn a generation's genes
 into candidates a person can watch. The service knows engines only through this class
 and the registry in engines/__init__.py (`create(kind, library, options, ga, seed)`,
-`restore(kind, library, state)`, `support(motion)`): it never names one.
+`restore(kind, library, state)`, `support(motion)`): it never names one. A state is data,
+restored from its stored genes (ga.Evolution.from_state), never re-bred.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from .ga import (
     resolve_options,
     score_fitness,
 )
+from .legacy import STATE_FORMAT
 from .preference import utility_from_scores
 
 if TYPE_CHECKING:
@@ -101,8 +103,8 @@ class EngineSession(ABC):
     # before it is created or restored ("": none), by the name its preparer has; so the
     # service asks the engine, and never branches on its kind.
     preparation: ClassVar[str] = ""
-    # Options a state saved before they existed is replayed with (how it was bred).
-    legacy_options: ClassVar[Mapping[str, Any]] = {}
+    # The engine's options: a dataclass declared with engines/options.option.
+    options_class: ClassVar[type]
 
     def __init__(
         self,
@@ -113,8 +115,6 @@ class EngineSession(ABC):
         state: Mapping[str, Any] | None = None,
     ) -> None:
         self.library = library
-        if state is not None:
-            options = {**self.legacy_options, **dict(options or {})}
         self.options = self.resolve(options)
         self.prepare()
         ops = self.gene_ops()
@@ -126,7 +126,12 @@ class EngineSession(ABC):
                 ops, ga_options, seed, self.check_ratings, self.fitness, hooks=self.hooks()
             )
         else:
-            self.evolution = Evolution.replay(
+            if state.get("format") != STATE_FORMAT:
+                raise ValueError(
+                    f"the state has format {state.get('format', 1)}, this version reads "
+                    f"{STATE_FORMAT}; migrate it first (engines/legacy.migrate)"
+                )
+            self.evolution = Evolution.from_state(
                 ops, state, self.check_ratings, self.fitness, hooks=self.hooks()
             )
         # Candidates of recently shown generations, with the gene key of each.
@@ -258,8 +263,15 @@ class EngineSession(ABC):
         return self.evolution.branch(generation_id).id
 
     def state(self) -> dict[str, Any]:
-        """Everything needed to restore this session exactly (plain JSON data)."""
-        return {"kind": self.kind, "engine_options": self.options, **self.evolution.to_state()}
+        """Everything needed to restore this session exactly (plain JSON data): the state
+        format (engines/legacy.py migrates older ones), the engine's options and the
+        Evolution's history."""
+        return {
+            "format": STATE_FORMAT,
+            "kind": self.kind,
+            "engine_options": self.options,
+            **self.evolution.to_state(),
+        }
 
 
 class ScoredSession(EngineSession):

@@ -33,7 +33,7 @@ from __future__ import annotations
 import functools
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -43,6 +43,7 @@ from ..motion import Motion
 from .base import Candidate, ScoredSession
 from .edit_signal import EditLayout, build_signal, signal_to_values
 from .ga import GeneOps
+from .options import option, resolve, specs
 from .wavelets import (
     DEFAULT_BOUNDARY,
     DEFAULT_TRANSFORM,
@@ -58,19 +59,42 @@ from .wavelets import (
 REPRESENTATIONS = ("rotvec", "unwrapped_euler", "euler")
 CROSSOVERS = ("blend", "one_point")
 
-DEFAULTS: dict[str, Any] = {
-    "motion_id": None,
-    "weight_min": 0.0,
-    "weight_max": 2.0,
-    "wavelet": DEFAULT_WAVELET,
-    "boundary": DEFAULT_BOUNDARY,
-    "transform": DEFAULT_TRANSFORM,
-    "representation": "rotvec",
-    "edit_root_translation": False,
-    "crossover": "blend",
-    "blend_alpha": 0.5,
-    "mutation_scale": 0.15,
-}
+
+@dataclass(frozen=True)
+class EditOptions:
+    """The Edit engine's options (engines/options.py: validation, proto, docs)."""
+
+    motion_id: str | None = option(None, "the library id of the motion to edit (required)")
+    weight_min: float = option(
+        0.0, "the smallest band weight (< weight_max)", low=-100.0, high=100.0
+    )
+    weight_max: float = option(2.0, "the largest band weight", low=-100.0, high=100.0)
+    wavelet: str = option(DEFAULT_WAVELET, "PyWavelets wavelet name")
+    boundary: str = option(DEFAULT_BOUNDARY, "PyWavelets signal extension mode")
+    transform: str = option(
+        DEFAULT_TRANSFORM,
+        'stationary (`"swt"`) or decimated (`"dwt"`) wavelet transform',
+        choices=TRANSFORMS,
+    )
+    representation: str = option(
+        "rotvec",
+        "what is filtered: rotation vectors, unwrapped Euler angles or the file's Euler "
+        'channels (`"euler"`: the paper)',
+        choices=REPRESENTATIONS,
+    )
+    edit_root_translation: bool = option(
+        False, "filter the root's position too (false: the character goes where it went)"
+    )
+    crossover: str = option(
+        "blend", 'BLX-alpha blend or one-point (`"one_point"`: the paper)', choices=CROSSOVERS
+    )
+    blend_alpha: float = option(0.5, "blend crossover spread beyond the parents", low=0.0, high=2.0)
+    mutation_scale: float = option(
+        0.15, "mutation sd as a fraction of the weight range (> 0)", low=0.0, high=1.0
+    )
+
+
+DEFAULTS: dict[str, Any] = {name: spec.default for name, (spec, _) in specs(EditOptions).items()}
 
 
 class EditOptionError(ValueError):
@@ -188,23 +212,6 @@ def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) 
 # ------------------------------------------------------------------ the engine
 
 
-def _number(options: Mapping[str, Any], name: str) -> float:
-    value = options[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise EditOptionError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not np.isfinite(value):
-        raise EditOptionError(f"{name} must be finite, got {value}")
-    return value
-
-
-def _choice(options: Mapping[str, Any], name: str, allowed: Sequence[str]) -> str:
-    value = options[name]
-    if value not in allowed:
-        raise EditOptionError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
-    return str(value)
-
-
 def format_weights(weights: Sequence[float] | np.ndarray) -> str:
     return "w=[" + " ".join(f"{w:.2f}" for w in weights) + "]"
 
@@ -213,6 +220,7 @@ class EditSession(ScoredSession):
     """Edit one library motion by evolving the weights of its wavelet bands."""
 
     kind: ClassVar[str] = "edit"
+    options_class = EditOptions
     default_population: ClassVar[int] = 4
     engine_presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "paper": {"population": 4},
@@ -237,12 +245,10 @@ class EditSession(ScoredSession):
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         # None or "" mean "the default" (how the wire's optional / empty fields arrive).
         given = {k: v for k, v in dict(options or {}).items() if v is not None and v != ""}
-        unknown = sorted(set(given) - set(DEFAULTS))
-        if unknown:
-            raise EditOptionError(
-                f"unknown Edit engine options {unknown}; known: {sorted(DEFAULTS)}"
-            )
-        out = {**DEFAULTS, **given}
+        try:
+            out = asdict(resolve(EditOptions, given, label="Edit engine"))
+        except ValueError as exc:
+            raise EditOptionError(str(exc)) from None
         motion_id = out["motion_id"]
         if not isinstance(motion_id, str) or not motion_id:
             raise EditOptionError(
@@ -255,33 +261,20 @@ class EditSession(ScoredSession):
                 f"motion_id {motion_id!r} is not in the library (it has {len(self.library)} "
                 f"motions, e.g. {some})"
             )
-        low, high = _number(out, "weight_min"), _number(out, "weight_max")
+        low, high = out["weight_min"], out["weight_max"]
         if not low < high:
             raise EditOptionError(f"weight_min ({low}) must be smaller than weight_max ({high})")
-        out["weight_min"], out["weight_max"] = low, high
-        out["representation"] = _choice(out, "representation", REPRESENTATIONS)
-        out["crossover"] = _choice(out, "crossover", CROSSOVERS)
-        out["transform"] = _choice(out, "transform", TRANSFORMS)
         try:
             check_wavelet(out["wavelet"], out["transform"])
             check_boundary(out["boundary"], out["transform"])
         except WaveletOptionError as exc:
             raise EditOptionError(str(exc)) from None
-        if not isinstance(out["edit_root_translation"], (bool, np.bool_)):
-            raise EditOptionError(
-                f"edit_root_translation must be true or false, got {out['edit_root_translation']!r}"
-            )
-        out["edit_root_translation"] = bool(out["edit_root_translation"])
-        alpha = _number(out, "blend_alpha")
-        if not 0.0 <= alpha <= 2.0:
-            raise EditOptionError(f"blend_alpha must be within 0..2, got {alpha}")
-        scale = _number(out, "mutation_scale")
+        scale = out["mutation_scale"]
         if not 0.0 < scale <= 1.0:
             raise EditOptionError(
                 f"mutation_scale (the mutation's standard deviation as a fraction of the "
                 f"weight range) must be within (0, 1], got {scale}"
             )
-        out["blend_alpha"], out["mutation_scale"] = alpha, scale
         return out
 
     # ------------------------------------------------------- precomputation

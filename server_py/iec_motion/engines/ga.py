@@ -1,20 +1,22 @@
 """The IEC core: a genetic algorithm whose fitness is a person's ratings.
 
 Shared by the three engines. An engine supplies its gene operators (GeneOps) and the map
-from ratings to fitness; this module does selection, breeding, history and replay.
+from ratings to fitness; this module does selection, breeding, history and persistence.
 
 Determinism: generation g of a session is bred with numpy's Generator seeded by
-(session seed, g), so replaying the stored ratings rebuilds every generation exactly,
-whatever order the generations are looked at in.
+(session seed, g). A session is restored from its stored genes (`Evolution.from_state`),
+never bred again: what it goes on with depends only on what is stored.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
+
+from .options import PRESET_NAMES, check_value, option, resolve, specs
 
 G = TypeVar("G")
 
@@ -30,152 +32,116 @@ class UnknownGenerationError(LookupError):
 # ------------------------------------------------------------------- options
 
 
+#: The model learns from the ratings of the most recent generations, at most this many
+#: ratings (whole generations, the one just rated always): the GP's cost grows with the
+#: cube of what it learns from (65 ms a generation at 150 generations of 8). 60
+#: generations of 8 is above every convergence run (at most 20 generations), so the
+#: model's choices there are the same as with every rating.
+MODEL_WINDOW = 480
+
+
 @dataclass(frozen=True)
 class GaOptions:
-    preset: str = "default"
-    population: int = 8
-    selection: str = "tournament"  # "roulette" (eq. 3.1) or "tournament"
-    tournament_size: int = 3
-    crossover_rate: float = 0.9
-    mutation_rate: float = 0.2  # probability that a child is mutated
-    elitism: int = 1  # the k best of a generation are kept unchanged
-    # Our default refuses exact duplicate children (retrying a few times): a person
-    # learns nothing from rating the same candidate twice.
-    unique_children: bool = True
-    # The fields below came later; their dataclass defaults are the behaviour before
-    # them, so a state saved without them replays as it was bred (presets set them).
-    immigrants: int = 0  # fresh random genes in every bred generation
-    mutation_steps: int = 1  # a mutated child is mutated 1..mutation_steps times
-    # A model of the person's taste (engines/preference.py) picks what is shown from
-    # `offspring` bred genes, by upper confidence bound with `exploration` as its beta,
-    # and the best rated so far stays shown. Off: the plain GA above.
-    preference: bool = False
-    offspring: int = 0
-    exploration: float = 1.0
-    # How the model's offspring pool is bred: 1, one tournament at a time and half of it
-    # random (sessions saved before 2026-12-16 replay with it); 2, every random number
-    # of a batch drawn at once and three quarters random (`breed_pool`, the presets').
-    pool_breeding: int = 1
-    # The model learns from the ratings of the most recent generations, at most this many
-    # ratings (whole generations, the one just rated always): the GP's cost grows with the
-    # cube of what it learns from (65 ms a generation at 150 generations of 8). 0 = every
-    # rating of the session (sessions saved before 2026-12-17 replay with it).
-    model_window: int = 0
-    # The best of a generation stay shown unchanged: every candidate tied at the top
-    # rating, at most this share of the population (at least one, and one place always
-    # left for something new). 0.5: what sessions saved before the option replay with;
-    # the presets keep every tie, so the best rated never leaves the screen while it
-    # ties (docs/iec-core.md, "The best rated stays shown").
-    keep_share: float = 0.5
+    """The GA's options: one declaration (engines/options.py) gives the validation, the
+    presets (the paper's GA and ours), the proto GaOptions mapping and the docs' table."""
+
+    preset: str = option(
+        "default", "the preset the other defaults come from", choices=PRESET_NAMES, paper="paper"
+    )
+    population: int = option(8, "candidates a generation (engines set their own)", low=1, high=64)
+    selection: str = option(
+        "tournament",
+        "how parents are drawn: roulette wheel (eq. 3.1) or the fittest of a tournament",
+        choices=("roulette", "tournament"),
+        paper="roulette",
+    )
+    tournament_size: int = option(3, "entrants of a tournament (<= population)", low=1, high=64)
+    crossover_rate: float = option(
+        0.9, "probability that two parents are crossed", low=0.0, high=1.0, paper=1.0
+    )
+    mutation_rate: float = option(
+        0.2, "probability that a child is mutated", low=0.0, high=1.0, paper=0.1
+    )
+    elitism: int = option(
+        1, "the k best of a generation kept unchanged (< population)", low=0, high=63, paper=0
+    )
+    unique_children: bool = option(
+        True,
+        "refuse exact duplicate children (a person learns nothing from rating one twice)",
+        paper=False,
+    )
+    immigrants: int = option(
+        1,
+        "fresh random genes in every bred generation (<= population - elitism; Generate: 0)",
+        low=0,
+        high=64,
+        paper=0,
+    )
+    mutation_steps: int = option(1, "a mutated child is mutated 1..k times", low=1, high=16)
+    preference: bool = option(
+        True,
+        "a model of the person's taste picks what is shown from `offspring` bred genes",
+        paper=False,
+    )
+    offspring: int = option(
+        160,
+        "genes bred a generation for the model to choose from (>= population with preference)",
+        low=0,
+        high=1000,
+        paper=0,
+    )
+    exploration: float = option(
+        1.0,
+        "the model's beta: how far it looks beyond its best guess (Edit: 2)",
+        low=0.0,
+        high=10.0,
+    )
 
     def kept_places(self, all_alike: bool = False) -> int:
-        """The most top-rated candidates a bred generation keeps. A generation rated all
-        alike says nothing of which is best: half of it stays, whatever the share."""
-        share = 0.5 if all_alike else self.keep_share
+        """The most top-rated candidates a bred generation keeps: every one tied at the
+        top, one place always left for something new. A generation rated all alike says
+        nothing of which is best: half of it stays."""
+        share = 0.5 if all_alike else 1.0
         return max(1, min(int(share * self.population), self.population - 1))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     def validate(self) -> GaOptions:
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown preset {self.preset!r}; use one of {sorted(PRESETS)}")
-        if not 1 <= self.population <= 64:
-            raise ValueError(f"population must be 1..64, got {self.population}")
-        if self.selection not in ("roulette", "tournament"):
-            raise ValueError(
-                f"selection must be 'roulette' or 'tournament', got {self.selection!r}"
-            )
+        """Every option within its declared range, then the checks that tie them together."""
+        for name, (spec, hint) in specs(GaOptions).items():
+            check_value(name, getattr(self, name), spec, hint)
         if not 1 <= self.tournament_size <= self.population:
             raise ValueError(
                 f"tournament_size must be 1..population ({self.population}), "
                 f"got {self.tournament_size}"
             )
-        for name in ("crossover_rate", "mutation_rate"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be within 0..1, got {value}")
         if not 0 <= self.elitism < self.population:
             raise ValueError(
                 f"elitism must be 0..population-1 ({self.population - 1}), got {self.elitism}"
             )
-        for name in ("elitism", "immigrants", "mutation_steps", "population", "tournament_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise ValueError(f"{name} must be an integer, got {value!r}")
         if not 0 <= self.immigrants <= self.population - self.elitism:
             raise ValueError(
                 f"immigrants must be 0..population - elitism "
                 f"({self.population - self.elitism}), got {self.immigrants}"
             )
-        if not 1 <= self.mutation_steps <= 16:
-            raise ValueError(f"mutation_steps must be 1..16, got {self.mutation_steps}")
-        if not isinstance(self.preference, (bool, np.bool_)):
-            raise ValueError(f"preference must be true or false, got {self.preference!r}")
-        if isinstance(self.offspring, bool) or not isinstance(self.offspring, (int, np.integer)):
-            raise ValueError(f"offspring must be an integer, got {self.offspring!r}")
-        if not 0 <= self.offspring <= 1000:
-            raise ValueError(f"offspring must be 0..1000, got {self.offspring}")
         if self.preference and self.offspring < self.population:
             raise ValueError(
                 f"with preference, offspring ({self.offspring}) must be at least the "
                 f"population ({self.population})"
             )
-        if not (
-            isinstance(self.exploration, (int, float, np.number))
-            and not isinstance(self.exploration, bool)
-            and 0.0 <= float(self.exploration) <= 10.0
-        ):
-            raise ValueError(f"exploration must be a number within 0..10, got {self.exploration!r}")
-        if self.pool_breeding not in (1, 2) or isinstance(self.pool_breeding, bool):
-            raise ValueError(f"pool_breeding must be 1 or 2, got {self.pool_breeding!r}")
-        w = self.model_window
-        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or not 0 <= w <= 100_000:
-            raise ValueError(f"model_window must be an integer within 0..100000, got {w!r}")
-        k = self.keep_share
-        if isinstance(k, bool) or not isinstance(k, (int, float, np.number)) or not 0 <= k <= 1:
-            raise ValueError(f"keep_share must be a number within 0..1, got {k!r}")
         return self
 
 
-# The paper: roulette wheel (eq. 3.1), one-point crossover, no elitism; it names no
-# mutation rate beyond "small".
+#: The paper's GA (roulette wheel, eq. 3.1, one-point crossover, no elitism; it names no
+#: mutation rate beyond "small") and ours (docs/iec-core.md): the declaration's values.
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(
-        selection="roulette",
-        crossover_rate=1.0,
-        mutation_rate=0.1,
-        elitism=0,
-        unique_children=False,
-        immigrants=0,
-        mutation_steps=1,
-        preference=False,
-        offspring=0,
-    ),
-    # Measured with benchmarks/convergence.py (docs/iec-core.md): one fresh random gene
-    # a generation halves the ratings edit and retrieve need; the Generate engine turns
-    # it off in its own preset (there it costs more refinement than it finds).
-    "default": dict(
-        selection="tournament",
-        tournament_size=3,
-        crossover_rate=0.9,
-        mutation_rate=0.2,
-        elitism=1,
-        unique_children=True,
-        immigrants=1,
-        mutation_steps=1,
-        # docs/iec-core.md: every session learns from all its ratings (a GP) and shows
-        # the best of 160 bred genes by batch UCB, plus the best rated so far.
-        preference=True,
-        offspring=160,
-        exploration=1.0,
-        pool_breeding=2,
-        # 60 generations of 8: above every convergence run (at most 20 generations), so
-        # the model's choices there are the same as with every rating; a longer session
-        # costs at most what its 60th generation did.
-        model_window=480,
-        keep_share=1.0,
-    ),
+    p: {
+        name: spec.default_for(p)
+        for name, (spec, _) in specs(GaOptions).items()
+        if name not in ("preset", "population")
+    }
+    for p in PRESET_NAMES
 }
 
 
@@ -190,18 +156,12 @@ def resolve_options(
     `engine_presets` lets an engine adjust a preset (say, its own default population).
     """
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
-    known = {f.name for f in fields(GaOptions)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"unknown GA options {unknown}; known: {sorted(known)}")
     preset = overrides.get("preset") or "default"
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
-    values: dict[str, Any] = {"preset": preset, "population": population}
-    values.update(PRESETS[preset])
-    values.update((engine_presets or {}).get(preset, {}))
-    values.update(overrides)
-    return GaOptions(**values).validate()
+    adjust = {"preset": preset, "population": population}
+    adjust.update((engine_presets or {}).get(preset, {}))
+    return resolve(GaOptions, overrides, label="GA", preset=preset, adjust=adjust).validate()
 
 
 # ----------------------------------------------------------------- operators
@@ -256,8 +216,6 @@ class PreferenceHooks(Protocol[G]):
 #: Generate over 2,000 clips, noise 0.2: 51.6 / 50.8 / 34.8 ratings (Edit: the same
 #: either way); docs/iec-core.md.
 POOL_RANDOM_SHARE = 0.75
-#: The share of pool_breeding 1 (what sessions saved with it were bred with).
-POOL_RANDOM_SHARE_V1 = 0.5
 #: Rounds of breeding to fill the pool with distinct genes.
 POOL_ROUNDS = 3
 
@@ -366,7 +324,7 @@ def breed_pool(
 
     `breed` draws each tournament with its own rng.choice; here every random number a
     batch needs is drawn at once (a tenth of the time of the pool: 160 tournaments cost
-    3-8 ms one by one). The plain GA keeps `breed`, so its sessions replay unchanged."""
+    3-8 ms one by one)."""
     out = [ops.random(rng) for _ in range(immigrants)]
     pairs = -(-(count - len(out)) // 2)
     if pairs <= 0:
@@ -536,20 +494,9 @@ class Evolution(Generic[G]):
             need = o.offspring - len(pool)
             if need <= 0:
                 break
-            if o.pool_breeding == 1:
-                batch_options = replace(
-                    o,
-                    population=need,
-                    elitism=0,
-                    immigrants=int(round(need * POOL_RANDOM_SHARE_V1)),
-                    unique_children=False,
-                )
-                batch = breed(gen.genes, fitness, self.ops, batch_options, rng)
-            else:
-                share = POOL_RANDOM_SHARE
-                batch = breed_pool(
-                    gen.genes, fitness, self.ops, o, need, int(round(need * share)), rng
-                )
+            batch = breed_pool(
+                gen.genes, fitness, self.ops, o, need, int(round(need * POOL_RANDOM_SHARE)), rng
+            )
             for child in batch:
                 key = _key(self.ops, child)
                 if key not in keys:
@@ -565,7 +512,7 @@ class Evolution(Generic[G]):
                 seen.add(key)
                 fresh.append(i)
         mine = self._shown_descriptors(gen)
-        fit = _recent(rated, gen, o.model_window)
+        fit = _recent(rated, gen, MODEL_WINDOW)
         x = np.concatenate([self._shown_descriptors(g) for g in fit])
         y = np.concatenate([hooks.utility(g.ratings or []) for g in fit])
         groups = np.concatenate([np.full(len(g.genes), g.id) for g in fit])
@@ -598,7 +545,10 @@ class Evolution(Generic[G]):
     # ---------------------------------------------------------- persistence
 
     def to_state(self) -> dict[str, Any]:
-        """Plain data: options, seed and every generation's origin, genes and ratings."""
+        """Plain data: options, seed, the current generation and every generation's
+        lineage (parent, origin, depth), genes and ratings. Nothing else is needed to go
+        on: generation g is bred by `rng_for(g)`, and the preference model is a function
+        of the stored genes and ratings (hooks.describe), rebuilt when first needed."""
         return {
             "options": self.options.to_dict(),
             "seed": int(self.seed),
@@ -608,6 +558,7 @@ class Evolution(Generic[G]):
                     "id": g.id,
                     "parent": g.parent,
                     "origin": g.origin,
+                    "depth": g.depth,
                     "ratings": g.ratings,
                     "genes": [self.ops.encode(x) for x in g.genes],
                 }
@@ -616,7 +567,7 @@ class Evolution(Generic[G]):
         }
 
     @classmethod
-    def replay(
+    def from_state(
         cls,
         ops: GeneOps[G],
         state: Mapping[str, Any],
@@ -624,30 +575,52 @@ class Evolution(Generic[G]):
         fitness: FitnessMap,
         hooks: PreferenceHooks[G] | None = None,
     ) -> Evolution[G]:
-        """Rebuild a session from its state by replaying its ratings and branches.
-
-        The stored genes are checked against the recomputed ones, so a change in the code
-        that would silently alter a saved session is caught.
-        """
-        options = replace(GaOptions(), **state["options"]).validate()
-        evo = cls(ops, options, int(state["seed"]), check_ratings, fitness, hooks=hooks)
+        """The session a state describes, from its stored genes: nothing is bred again,
+        so it restores whatever the machine's floating-point sums (another CPU, BLAS or
+        numpy), and on the machine that saved it goes on exactly as if never stopped.
+        A state that is not a consistent history is ValueError, saying what is wrong."""
+        known = set(specs(GaOptions))
+        stored = dict(state["options"])
+        unknown = sorted(set(stored) - known)
+        if unknown or known - set(stored):
+            raise ValueError(
+                f"the state's GA options {sorted(stored)} are not this version's "
+                f"{sorted(known)}; migrate it first (engines/legacy.py)"
+            )
+        options = GaOptions(**stored).validate()
         records = state["generations"]
-        for record in records[1:]:
-            parent = record["parent"]
-            if record["origin"] == "branch":
-                evo.branch(parent)
-            else:
-                evo.current = parent
-                evo.rate(parent, records[parent]["ratings"])
-        evo.current = int(state.get("current", evo.current))
-        for record, gen in zip(records, evo.generations, strict=True):
-            stored = record.get("genes")
-            if stored is not None and stored != [ops.encode(g) for g in gen.genes]:
+        if not records:
+            raise ValueError("the state has no generations")
+        generations: list[Generation[G]] = []
+        for i, record in enumerate(records):
+            gen_id, parent, origin = record["id"], record["parent"], record["origin"]
+            if gen_id != i:
+                raise ValueError(f"generation {i} of the state is numbered {gen_id}")
+            if (i == 0) != (origin == "initial") or origin not in ("initial", "bred", "branch"):
+                raise ValueError(f"generation {i} has origin {origin!r}")
+            if i > 0 and not (isinstance(parent, int) and 0 <= parent < i):
+                raise ValueError(f"generation {i} has parent {parent!r}")
+            if origin == "bred" and records[parent]["ratings"] is None:
+                raise ValueError(f"generation {i} is bred from unrated generation {parent}")
+            depth = int(record["depth"])
+            expected = 0 if parent is None else generations[parent].depth
+            if depth != expected + (origin == "bred"):
+                raise ValueError(f"generation {i} has depth {depth}, its lineage says otherwise")
+            genes = [ops.decode(x) for x in record["genes"]]
+            if len(genes) != options.population:
                 raise ValueError(
-                    f"replaying generation {gen.id} gave other genes than were saved: "
-                    "the session was saved by an incompatible version"
+                    f"generation {i} has {len(genes)} genes; the population is {options.population}"
                 )
-        return evo
+            ratings = record["ratings"]
+            if ratings is not None:
+                ratings = check_ratings(ratings, len(genes))
+            generations.append(Generation(i, parent, depth, genes, origin, ratings))
+        current = int(state["current"])
+        if not 0 <= current < len(generations):
+            raise ValueError(f"the current generation {current} does not exist")
+        return cls(
+            ops, options, int(state["seed"]), check_ratings, fitness, generations, current, hooks
+        )
 
 
 # ----------------------------------------------------------- rating scales

@@ -9,6 +9,7 @@ shown in the generation is the candidate. Decisions against the paper: docs/retr
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,6 +30,7 @@ from .laban import (
     EndNodeError,
     end_nodes,
 )
+from .options import option, resolve, specs
 from .preference import IdealPoint, utility_from_levels
 from .retrieve_index import (
     INDEX_TASK,
@@ -53,50 +55,61 @@ __all__ = [
     "level_fitness",
 ]
 
-DEFAULTS: dict[str, Any] = {
-    "results": 9,
-    # "motion": the rich descriptor (engines/descriptors.py, whitened over the searched
-    # entries); "lma": the 18 features alone, scaled by `normalisation`.
-    "descriptor": "motion",
-    # How the "motion" descriptor is scaled (engines/descriptors.py, learned from the
-    # searched entries): "blocks", each family of statistics (LMA, movement, posture)
-    # whitened on its own with an equal share of the cosine; "whiten", all together.
-    "scaling": "blocks",
-    "normalisation": "log-zscore",
-    "window_seconds": 0.0,
-    "smoothing": DEFAULT_SMOOTHING,
-    "shape_frame": "body",
+DESCRIPTORS = ("motion", "lma")
+
+
+@dataclass(frozen=True)
+class RetrieveOptions:
+    """The Retrieve engine's options (engines/options.py: validation, proto, docs)."""
+
+    results: int = option(9, "results a generation (= the GA population)", low=1, high=64)
+    descriptor: str = option(
+        "motion",
+        "what is compared: the rich motion descriptor (engines/descriptors.py, whitened "
+        "over the searched entries, each family of statistics alone) or the paper's 18 LMA "
+        "features alone, scaled by `normalisation`",
+        choices=DESCRIPTORS,
+    )
+    normalisation: str = option(
+        "log-zscore",
+        'how the `"lma"` descriptor is scaled before cosine similarity (`"raw"`: the paper)',
+        choices=NORMALISATIONS,
+    )
+    window_seconds: float = option(
+        0.0,
+        "0: whole clips; else clips indexed as windows this long (>= 0.25), half overlap",
+        low=0.0,
+        high=600.0,
+    )
+    smoothing: float = option(
+        DEFAULT_SMOOTHING,
+        "derivative filter sigma in seconds; 0: plain finite differences (the paper)",
+        low=0.0,
+        high=1.0,
+    )
+    shape_frame: str = option(
+        "body",
+        'axes of the Shape features; `"world"`: the paper\'s fixed axes',
+        choices=("body", "world"),
+    )
     # Roulette needs non-negative fitness; "bad" keeps a small chance (a quarter of an
     # unrated result), "good" four times an unrated one. bad_fitness=0 forbids bad ones.
-    "bad_fitness": 0.25,
-    "normal_fitness": 1.0,
-    "good_fitness": 4.0,
-    "entries": None,  # library ids searched; None = every entry at creation
-    # With the GA's preference model on (the default preset): "ideal-point" scores every
-    # entry as the one the person has in mind (IdealPoint, docs/retrieve.md);
-    # "gp": the GA breeds a pool and the generic GP picks from it (docs/iec-core.md).
-    "model": "ideal-point",
-    # Which shown entries the ideal-point model shows again: "rated", the last
-    # generation's top-rated ones first (every one tied there, at most half the results),
-    # then the model's best shown; "model", the model's best shown only (sessions saved
-    # before the option). docs/iec-core.md, "The best rated stays shown".
-    "keep": "rated",
-    # How many of the likeliest entries the model's discriminating picks tell apart
-    # (IdealPoint.discrimination). 6: sessions saved before the option.
-    "contenders": 10,
+    bad_fitness: float = option(
+        0.25, "fitness of a bad result (bad <= normal <= good, good > 0)", low=0.0, high=1e6
+    )
+    normal_fitness: float = option(1.0, "fitness of a normal result", low=0.0, high=1e6)
+    good_fitness: float = option(4.0, "fitness of a good result", low=0.0, high=1e6)
+    entries: list[str] | None = option(
+        None, "the library ids searched (snapshotted); automatic: every entry at creation"
+    )
+
+
+DEFAULTS: dict[str, Any] = {
+    name: spec.default for name, (spec, _) in specs(RetrieveOptions).items()
 }
-DESCRIPTORS = ("motion", "lma")
-SCALINGS = ("blocks", "whiten")
-MODELS = ("ideal-point", "gp")
-KEEPS = ("rated", "model")
-# What a session saved before an option existed was searched with.
-LEGACY_OPTIONS: dict[str, Any] = {
-    "descriptor": "lma",
-    "model": "gp",
-    "scaling": "whiten",
-    "keep": "model",
-    "contenders": 6,
-}
+#: How many of the likeliest entries the model's discriminating picks tell apart
+#: (IdealPoint.discrimination; docs/retrieve.md).
+CONTENDERS = 10
 
 
 # ----------------------------------------------------------------- the session
@@ -175,10 +188,10 @@ def build_default_index(recipe: dict[str, Any], progress: Progress) -> str:
 
 class RetrieveSession(EngineSession):
     kind = "retrieve"
+    options_class = RetrieveOptions
     rating_kind = "levels"
     per_gene = False
     default_population = DEFAULTS["results"]
-    legacy_options = LEGACY_OPTIONS
 
     def __init__(
         self,
@@ -208,57 +221,17 @@ class RetrieveSession(EngineSession):
 
     @staticmethod
     def _resolve(options: Mapping[str, Any], library: Library) -> dict[str, Any]:
-        unknown = sorted(set(options) - set(DEFAULTS))
-        if unknown:
-            raise ValueError(f"unknown retrieve options {unknown}; known: {sorted(DEFAULTS)}")
-        out = dict(DEFAULTS)
-        out.update({k: v for k, v in options.items() if v is not None})
-        results = out["results"]
-        if isinstance(results, bool) or not isinstance(results, (int, np.integer)):
-            raise ValueError(f"results must be an integer 1..64, got {results!r}")
-        if not 1 <= int(results) <= 64:
-            raise ValueError(f"results must be 1..64, got {results}")
-        out["results"] = int(results)
-        c = out["contenders"]
-        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 2 <= c <= 64:
-            raise ValueError(f"contenders must be an integer 2..64, got {c!r}")
-        out["contenders"] = int(c)
-        if out["normalisation"] not in NORMALISATIONS:
-            raise ValueError(
-                f"normalisation must be one of {NORMALISATIONS}, got {out['normalisation']!r}"
-            )
-        if out["descriptor"] not in DESCRIPTORS:
-            raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {out['descriptor']!r}")
-        if out["scaling"] not in SCALINGS:
-            raise ValueError(f"scaling must be one of {SCALINGS}, got {out['scaling']!r}")
-        if out["model"] not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {out['model']!r}")
-        if out["keep"] not in KEEPS:
-            raise ValueError(f"keep must be one of {KEEPS}, got {out['keep']!r}")
-        if out["shape_frame"] not in ("body", "world"):
-            raise ValueError(f"shape_frame must be 'body' or 'world', got {out['shape_frame']!r}")
-        for name, low, high in (("window_seconds", 0.0, 600.0), ("smoothing", 0.0, 1.0)):
-            value = _number(out[name], name)
-            if not low <= value <= high:
-                raise ValueError(f"{name} must be within {low}..{high} seconds, got {value}")
-            out[name] = value
+        out = asdict(resolve(RetrieveOptions, options, label="retrieve"))
         if 0 < out["window_seconds"] < 0.25:
             raise ValueError("window_seconds must be 0 (whole clips) or at least 0.25")
-        levels = [
-            _number(out[f"{lv}_fitness"], f"{lv}_fitness") for lv in ("bad", "normal", "good")
-        ]
+        levels = [out[f"{lv}_fitness"] for lv in ("bad", "normal", "good")]
         if min(levels) < 0 or not levels[0] <= levels[1] <= levels[2] or levels[2] <= 0:
             raise ValueError(
                 "fitness values must be non-negative with bad <= normal <= good and good > 0, "
                 f"got bad={levels[0]}, normal={levels[1]}, good={levels[2]}"
             )
-        out["bad_fitness"], out["normal_fitness"], out["good_fitness"] = levels
-        entries = out["entries"]
-        if entries is None:
-            entries = list(library.ids)
-        elif isinstance(entries, str) or not all(isinstance(e, str) for e in entries):
-            raise ValueError("entries must be a list of library ids")
-        out["entries"] = list(entries)
+        if out["entries"] is None:
+            out["entries"] = list(library.ids)
         return out
 
     # Its feature index, built in a worker after the library changes.
@@ -306,8 +279,7 @@ class RetrieveSession(EngineSession):
             )
         self.normaliser: Normaliser | Scaler
         if o["descriptor"] == "motion":
-            blocks = DIM_BLOCK if o["scaling"] == "blocks" else None
-            self.normaliser = Scaler(self.index.desc, DIM_POSITIVE, blocks=blocks)
+            self.normaliser = Scaler(self.index.desc, DIM_POSITIVE, blocks=DIM_BLOCK)
             self.entry_raw, self.clip_raw = self.index.desc, self.index.clip_desc
             self._dim_group = DIM_GROUP
         else:
@@ -405,8 +377,9 @@ class RetrieveSession(EngineSession):
     # ------------------------------------------------------------ the model
 
     #: Kept places: entries shown again unchanged, the last generation's "good" ones
-    #: first (option `keep`), then the model's best shown (a noisy rating can demote the
-    #: best for a generation; two places keep it shown).
+    #: first (every one tied at the top, at most half the results), then the model's
+    #: best shown (a noisy rating can demote the best for a generation; two places keep
+    #: it shown).
     KEEP = 2
     DISCRIMINATE = True
     SPACES = ("search", "lma")
@@ -430,8 +403,6 @@ class RetrieveSession(EngineSession):
         one the person wants, then the best rated ones so far (KEEP of them, the model's
         order), then entries not shown yet, drawn by their posterior sharpened by
         1 / exploration (Gumbel top-k; exploration 0: the most likely ones)."""
-        if self.options["model"] != "ideal-point":
-            return None
         model = self.ideal_point()
         terms, seen = [], []
         for g in generations:
@@ -446,9 +417,7 @@ class RetrieveSession(EngineSession):
         shown_any = np.unique(np.concatenate(seen))
         order: list[int] = [int(np.argmax(logp))]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
-        kept: list[int] = []
-        if self.options["keep"] == "rated":
-            kept = self._rated_best(generations, logp, max(1, population // 2))
+        kept = self._rated_best(generations, logp, max(1, population // 2))
         best_shown = shown_any[np.argsort(-logp[shown_any], kind="stable")]
         kept += [int(e) for e in best_shown if int(e) not in kept][: max(0, keep - len(kept))]
         order += [e for e in kept if e not in order]
@@ -461,7 +430,7 @@ class RetrieveSession(EngineSession):
         if split:
             # Entries that tell the likeliest targets apart: near one of them and far
             # from another, so the ratings order them differently under each.
-            disc = model.discrimination(terms, logp, int(self.options["contenders"]))
+            disc = model.discrimination(terms, logp, CONTENDERS)
             disc[~np.isfinite(keys)] = -np.inf
             fresh += [int(e) for e in np.argsort(-disc, kind="stable")[:split]]
             keys[fresh] = -np.inf
@@ -515,12 +484,3 @@ class RetrieveSession(EngineSession):
                 raise KeyError(f"{x!r} is not searched by this session")
         va, vb = self._clip_vectors[ids.index(a)], self._clip_vectors[ids.index(b)]
         return float(va @ vb)
-
-
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not np.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value

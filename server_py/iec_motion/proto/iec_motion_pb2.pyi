@@ -249,7 +249,7 @@ class EditOptions(_message.Message):
     def __init__(self, motion_id: _Optional[str] = ..., weight_min: _Optional[float] = ..., weight_max: _Optional[float] = ..., wavelet: _Optional[str] = ..., boundary: _Optional[str] = ..., representation: _Optional[str] = ..., edit_root_translation: _Optional[bool] = ..., crossover: _Optional[str] = ..., transform: _Optional[str] = ..., blend_alpha: _Optional[float] = ..., mutation_scale: _Optional[float] = ...) -> None: ...
 
 class RetrieveOptions(_message.Message):
-    __slots__ = ("results", "normalisation", "window_seconds", "smoothing", "shape_frame", "bad_fitness", "normal_fitness", "good_fitness", "entries")
+    __slots__ = ("results", "normalisation", "window_seconds", "smoothing", "shape_frame", "bad_fitness", "normal_fitness", "good_fitness", "entries", "descriptor")
     RESULTS_FIELD_NUMBER: _ClassVar[int]
     NORMALISATION_FIELD_NUMBER: _ClassVar[int]
     WINDOW_SECONDS_FIELD_NUMBER: _ClassVar[int]
@@ -259,6 +259,7 @@ class RetrieveOptions(_message.Message):
     NORMAL_FITNESS_FIELD_NUMBER: _ClassVar[int]
     GOOD_FITNESS_FIELD_NUMBER: _ClassVar[int]
     ENTRIES_FIELD_NUMBER: _ClassVar[int]
+    DESCRIPTOR_FIELD_NUMBER: _ClassVar[int]
     results: int
     normalisation: str
     window_seconds: float
@@ -268,7 +269,8 @@ class RetrieveOptions(_message.Message):
     normal_fitness: float
     good_fitness: float
     entries: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, results: _Optional[int] = ..., normalisation: _Optional[str] = ..., window_seconds: _Optional[float] = ..., smoothing: _Optional[float] = ..., shape_frame: _Optional[str] = ..., bad_fitness: _Optional[float] = ..., normal_fitness: _Optional[float] = ..., good_fitness: _Optional[float] = ..., entries: _Optional[_Iterable[str]] = ...) -> None: ...
+    descriptor: str
+    def __init__(self, results: _Optional[int] = ..., normalisation: _Optional[str] = ..., window_seconds: _Optional[float] = ..., smoothing: _Optional[float] = ..., shape_frame: _Optional[str] = ..., bad_fitness: _Optional[float] = ..., normal_fitness: _Optional[float] = ..., good_fitness: _Optional[float] = ..., entries: _Optional[_Iterable[str]] = ..., descriptor: _Optional[str] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("engine", "ga", "generate", "edit", "retrieve", "seed")

@@ -15,7 +15,9 @@ from google.protobuf.message import Message
 
 from .. import ops
 from .. import skeleton as sk
+from ..engines import options_class, proto_field, specs
 from ..engines.base import Candidate
+from ..engines.ga import GaOptions
 from ..library import Entry
 from ..motion import Motion
 from ..proto import iec_motion_pb2 as pb
@@ -370,25 +372,28 @@ def motion_info(entry: Entry) -> pb.MotionInfo:
 # ------------------------------------------------------------------ options
 
 
-def message_to_dict(message: Message) -> dict[str, Any]:
-    """Only the fields a client set (proto3: non-zero, or present for `optional`), so
-    that an absent field means "the engine's / preset's default"."""
+def message_to_dict(message: Message, declaration: type) -> dict[str, Any]:
+    """The options a client set (proto3: non-zero, or present for `optional`), by the
+    declaration's proto fields (engines/options.py), so that an absent field means "the
+    engine's / preset's default"."""
+    by_field = {proto_field(declaration, n): n for n in specs(declaration)}
     out: dict[str, Any] = {}
     for field, value in message.ListFields():
-        if field.is_repeated:
-            out[field.name] = list(value)
-        else:
-            out[field.name] = value
+        name = by_field.get(field.name)
+        if name is None:  # a field no option declares (a test keeps there being none)
+            continue
+        out[name] = list(value) if field.is_repeated else value
     return out
 
 
-def fill_message(message: Message, values: Mapping[str, Any]) -> Message:
-    """Copy the entries of `values` whose names are fields of `message` (resolved options
-    back to the client); other keys are engine internals the API does not expose."""
+def fill_message(message: Message, declaration: type, values: Mapping[str, Any]) -> Message:
+    """Resolved options back to the client: every declared option into its proto field."""
     fields = message.DESCRIPTOR.fields_by_name
-    for key, value in values.items():
-        field = fields.get(key)
-        if field is None or value is None:
+    for name in specs(declaration):
+        value = values.get(name)
+        key = proto_field(declaration, name)
+        field = fields[key]
+        if value is None:
             continue
         if field.is_repeated:
             getattr(message, key).extend(value)
@@ -398,15 +403,13 @@ def fill_message(message: Message, values: Mapping[str, Any]) -> Message:
             setattr(message, key, float(value))
         elif field.type == field.TYPE_STRING:
             setattr(message, key, str(value))
-        elif field.type == field.TYPE_MESSAGE:
-            continue
         else:
             setattr(message, key, int(value))
     return message
 
 
 def ga_overrides(ga: pb.GaOptions) -> dict[str, Any]:
-    values = message_to_dict(ga)
+    values = message_to_dict(ga, GaOptions)
     if values.get("preset") == "":
         values.pop("preset")
     return values
@@ -419,7 +422,7 @@ def engine_options(request: pb.CreateSessionRequest, kind: str) -> dict[str, Any
     if which is None:
         return {}
     message: Message = getattr(request, which)
-    return message_to_dict(message)
+    return message_to_dict(message, options_class(kind))
 
 
 def ratings(kind: str, rating_kind: str, request: pb.RateRequest) -> list[Any]:

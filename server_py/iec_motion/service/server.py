@@ -352,8 +352,8 @@ def session_state(held: Held, current_labels: list[str]) -> pb.SessionState:
         current_generation_id=view.current,
         created_at=held.row.created_at,
     )
-    convert.fill_message(state.ga, view.ga_options)
-    convert.fill_message(getattr(state, view.kind), view.options)
+    convert.fill_message(state.ga, ga.GaOptions, view.ga_options)
+    convert.fill_message(getattr(state, view.kind), engines.options_class(view.kind), view.options)
     for gen in view.generations:
         labels = current_labels if gen.id == view.current else None
         state.generations.append(generation_info(view, gen.id, labels))

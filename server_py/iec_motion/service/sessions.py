@@ -5,7 +5,7 @@ Engines run in the engine hosts (hosts.py, engine_host.py), never in this proces
 are the secrets, the store and a view of each session. Each session has an asyncio lock:
 calls about one session run one at a time. A session its host does not hold (after a
 restart of the server or of the host, or an eviction) is restored there from the store
-by replaying its ratings (engines.restore).
+from its stored genes (engines.restore).
 """
 
 from __future__ import annotations

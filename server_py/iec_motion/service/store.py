@@ -1,10 +1,14 @@
 """Durable session records in SQLite (WAL, synchronous=FULL).
 
 A session is what `EngineSession.state()` returns: its options, seed and the Evolution's
-generations (origin, parent, ratings, genes). The generations are stored one row each, so
-rating a generation writes two small rows (the rated one, the new child) in one
-transaction, committed before Rate returns. Everything else (candidates, positions,
-engine caches) is recomputed by replaying this record (`engines.restore`).
+generations (origin, parent, depth, ratings, genes), in the state format of
+engines/legacy.py. The generations are stored one row each, so rating a generation writes
+two small rows (the rated one, the new child) in one transaction, committed before Rate
+returns. Everything else (candidates, positions, engine caches) is derived from the
+stored genes (`engines.restore`); nothing is bred again.
+
+Schema 3 holds current-format states; a schema 2 store (states of format 1) has every
+state migrated once when it opens (`legacy.migrate`).
 
 The secret is never stored, only its SHA-256 (a random 256-bit secret needs no salt or
 slow hash: there is nothing to brute-force).
@@ -32,9 +36,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from .. import engines
+
 T = TypeVar("T")
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 RESERVE_BYTES = 1 << 20
 
 _SCHEMA = """
@@ -167,14 +173,15 @@ class Store:
             found = None
             if "meta" in tables:
                 found = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-            if found is not None and int(found[0]) == 1:
+            version = None if found is None else int(found[0])
+            if version == 1:
                 self._db.executescript("BEGIN;" + _MIGRATE_1_TO_2 + "COMMIT;")
-                self._db.execute(
-                    "UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),)
-                )
-            elif found is not None and int(found[0]) != SCHEMA_VERSION:
+                version = 2
+            if version == 2:
+                self._migrate_states()
+            elif version is not None and version != SCHEMA_VERSION:
                 raise StoreError(
-                    f"{self.path} has session schema {found[0]}, this server reads "
+                    f"{self.path} has session schema {version}, this server reads "
                     f"{SCHEMA_VERSION}; use another --data-dir"
                 )
             self._db.executescript(_SCHEMA + _INDEXES)
@@ -182,6 +189,31 @@ class Store:
                 self._db.execute(
                     "INSERT OR REPLACE INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),)
                 )
+
+    def _migrate_states(self) -> None:
+        """Schema 2 held states of format 1 (restored by breeding them again): every one
+        brought to the current format (engines/legacy.py), in one transaction. A state
+        that cannot be read is left as it was: restoring it says why."""
+        with _Transaction(self._db):
+            ids = [r[0] for r in self._db.execute("SELECT id FROM sessions").fetchall()]
+            for session_id in ids:
+                head = self._db.execute(
+                    "SELECT head FROM sessions WHERE id=?", (session_id,)
+                ).fetchone()[0]
+                rows = self._db.execute(
+                    "SELECT record FROM generations WHERE session_id=? ORDER BY id",
+                    (session_id,),
+                ).fetchall()
+                try:
+                    state = json.loads(head)
+                    state["generations"] = [json.loads(r[0]) for r in rows]
+                    state = engines.migrate(state)
+                except (ValueError, KeyError, TypeError):
+                    continue
+                new_head, gens = _split(state)
+                self._db.execute("UPDATE sessions SET head=? WHERE id=?", (new_head, session_id))
+                self._put_generations(session_id, gens)
+            self._db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),))
 
     # ----------------------------------------------------------- disk space
 

@@ -47,7 +47,7 @@ from ...motion import Motion
 from ...names import entry_names
 from ..base import Candidate, ScoredSession
 from .blend import Joiner
-from .options import LEGACY_OPTIONS, MUTATIONS, resolve_generate_options
+from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .table import prepared
 from .transitions import Params, TableError, TransitionTable, default_motion_ids
 
@@ -297,12 +297,12 @@ class GenerateSession(ScoredSession):
     """Sequences of sub-motions of library clips, rated 1..5."""
 
     kind = "generate"
+    options_class = GenerateOptions
     default_population = 8
     # Immigrants (ga.PRESETS) help edit and retrieve, but cost Generate ratings: with the
     # segment mutation its search is exploring enough, and a random gene of six
     # sub-motions is seldom better than a bred one (docs/iec-core.md has the figures).
     engine_presets = {"default": {"immigrants": 0}}
-    legacy_options = LEGACY_OPTIONS
 
     # Its transition table, built in a worker process, never in a request.
     preparation = "transition_table"
