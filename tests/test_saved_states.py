@@ -180,7 +180,7 @@ def test_a_session_restores_and_goes_on_under_other_numerics(
 
 _CHILD = """
 import json, sys
-from iec_motion.engines import base
+from iec_motion import engines
 from iec_motion.library import Library
 sys.path.insert(0, {tests!r})
 from mocap import MOCAP
