@@ -9,7 +9,9 @@ retrieve), streams generation 0, then for a fixed number of rounds: thinks, rate
 candidate of the current generation (random scores / levels) and streams the next
 generation in full, as the viewer does before it shows anything. The latency measured
 is what a person waits after pressing "rate": Rate sent -> last chunk of the next
-generation received.
+generation received; and, counted with it in every percentile, what they wait for the
+first candidates: CreateSession sent -> last chunk of generation 0 (all users create at
+once, so this is the burst).
 
 Think time is the pause between a generation arriving and the user's ratings, drawn
 uniformly in 0.5x..1.5x of --think (the users drift apart instead of clicking in step).
@@ -109,11 +111,15 @@ async def user(
     i: int, engine: str, stub: rpc.SessionServiceStub, args: argparse.Namespace, phase: Phase
 ) -> None:
     rng = np.random.default_rng([args.seed, i, phase.rounds, int(phase.think * 1000)])
+    t0 = time.perf_counter()
     created = await stub.CreateSession(REQUESTS[engine](1000 + i))
     sid, secret = created.session.session_id, created.secret
     gen = created.session.generations[0]
-    await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
-    for round_ in range(phase.rounds):
+    streamed = await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
+    # The wait for the first candidates counts like any other (round 0: every user
+    # creates at once, the burst).
+    record(phase, engine, 0, time.perf_counter() - t0, streamed)
+    for round_ in range(1, phase.rounds + 1):
         if phase.think > 0:
             await asyncio.sleep(phase.think * rng.uniform(0.5, 1.5))
         req = pb.RateRequest(session_id=sid, secret=secret, generation_id=gen.generation_id)
@@ -126,13 +132,16 @@ async def user(
         gen = await stub.Rate(req)
         # (Not `phase.volume += await ...`: that reads the total before the await.)
         streamed = await stream_bytes(stub, sid, secret, gen.generation_id, args.max_frame_rate)
-        seconds = time.perf_counter() - t0
-        phase.volume += streamed
-        phase.latencies.append(seconds)
-        phase.by_engine.setdefault(engine, []).append(seconds)
-        phase.by_round.setdefault(round_, []).append(seconds)
-        phase.generations += 1
+        record(phase, engine, round_, time.perf_counter() - t0, streamed)
     await stub.DeleteSession(pb.SessionRef(session_id=sid, secret=secret))
+
+
+def record(phase: Phase, engine: str, round_: int, seconds: float, streamed: int) -> None:
+    phase.volume += streamed
+    phase.latencies.append(seconds)
+    phase.by_engine.setdefault(engine, []).append(seconds)
+    phase.by_round.setdefault(round_, []).append(seconds)
+    phase.generations += 1
 
 
 def _client_cpu() -> float:
@@ -229,8 +238,8 @@ async def run_phase(
         f"{think if phase.think > 0 else 'no pause'}, wall {wall:.1f} s"
     )
     print(
-        f"  rate-to-last-candidate: p50 {np.percentile(lat, 50):.0f} ms, p99 {p99:.0f} ms, "
-        f"max {lat.max():.0f} ms{verdict}"
+        f"  to the last candidate (creation and every Rate): p50 "
+        f"{np.percentile(lat, 50):.0f} ms, p99 {p99:.0f} ms, max {lat.max():.0f} ms{verdict}"
     )
     per = ", ".join(
         "{} {:.0f}/{:.0f}".format(e, *np.percentile(np.array(v) * 1000, [50, 99]))
@@ -238,10 +247,10 @@ async def run_phase(
     )
     print(f"  per engine p50/p99 ms: {per}")
     rounds = ", ".join(
-        f"{r + 1} {np.percentile(np.array(v) * 1000, 99):.0f}"
+        f"{r or 'create'} {np.percentile(np.array(v) * 1000, 99):.0f}"
         for r, v in sorted(phase.by_round.items())
     )
-    print(f"  p99 ms by round (the first follows the burst of creations): {rounds}")
+    print(f"  p99 ms by round (create: the burst of creations, to generation 0): {rounds}")
     print(
         f"  {phase.generations / wall:.1f} generations/s, candidates streamed "
         f"{phase.volume / wall / 1e6:.1f} MB/s ({phase.volume / 1e6:.0f} MB, mean generation "

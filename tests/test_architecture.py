@@ -45,6 +45,7 @@ MAX_LINES = 600
 LAYERS: list[tuple[str, ...]] = [
     # motion data: reading, writing, geometry; and plumbing every layer may use
     (
+        "errors",  # the refusals every layer raises, with their status
         "rotations",
         "kinematics",
         "motion",

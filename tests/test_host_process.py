@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from iec_motion.service.workers import BusyError, RemoteTraceback, Worker, WorkerPool
+from iec_motion.service.workers import BusyError, RemoteTraceback, Worker, WorkerLost, WorkerPool
 
 
 def run(coro):  # type: ignore[no-untyped-def]
@@ -62,7 +62,7 @@ def test_a_worker_that_dies_is_replaced() -> None:
     async def go() -> None:
         async with a_host() as host:
             pid = await host.run(os.getpid)
-            with pytest.raises(MemoryError):
+            with pytest.raises(WorkerLost):  # UNAVAILABLE "retry": not the call's fault
                 await host.run(os._exit, 3)  # dies with the call in flight
             again = await host.run(os.getpid)
             assert again != pid

@@ -15,6 +15,7 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service_harness import MOCAP, Client, Server, pb, status_of
 
+from iec_motion.errors import InvalidArgument
 from iec_motion.service import errors
 
 WALK = MOCAP / "cmu" / "mb" / "02_01.bvh"
@@ -162,10 +163,15 @@ def test_internal_errors_carry_a_log_id_not_numpy_text() -> None:
         code, message = errors.status_of(exc)
     assert code == grpc.StatusCode.INTERNAL
     assert "log id" in message and "reshape" not in message
+    # A refusal says so by its type; a bare ValueError is a bug, whatever raised it.
+    code, message = errors.status_of(InvalidArgument("population must be at least 2"))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and message == "population must be at least 2"
     code, message = errors.status_of(ValueError("population must be at least 2"))
-    assert code == grpc.StatusCode.INVALID_ARGUMENT
-    code, message = errors.status_of(ValueError("x" * 100_000))
+    assert code == grpc.StatusCode.INTERNAL and "population" not in message
+    code, message = errors.status_of(InvalidArgument("x" * 100_000))
     assert code == grpc.StatusCode.INVALID_ARGUMENT and len(message) < 1000
+    code, message = errors.status_of(KeyError("session 'abc'"))
+    assert code == grpc.StatusCode.INTERNAL and "abc" not in message
 
 
 def test_health_answers_while_a_heavy_upload_parses(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InvalidArgument
 from .motion import POSITION_CHANNELS, ROTATION_CHANNELS, Motion
 
 __all__ = ["BvhError", "BvhWarning", "dump", "dumps", "export_text", "load", "loads", "portable"]
@@ -29,11 +30,16 @@ _CANONICAL_CHANNELS = {
 }
 _TOKEN = re.compile(r"\S+")
 # What float() would accept, minus its extras (nan, inf, underscores, surrounding space).
-_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
-_INT = re.compile(r"[+]?[0-9]+\Z")
+# Possessive quantifiers (++, *+, ?+): a token is read once, left to right, with no
+# backtracking, so refusing 30,000 digits and a stray letter costs microseconds (the
+# ambiguous `[0-9]+\.?[0-9]*` tried every split of the digits: quadratic, 21 s).
+_NUMBER = re.compile(r"[+-]?+(?:[0-9]++(?:\.[0-9]*+)?+|\.[0-9]++)(?:[eE][+-]?+[0-9]++)?+\Z")
+#: A count (frames, channels): at most 12 digits, so int() never meets a number long
+#: enough to be slow (CPython's int() of n digits is quadratic) or over its digit limit.
+_INT = re.compile(r"\+?+[0-9]{1,12}+\Z")
 
 
-class BvhError(ValueError):
+class BvhError(InvalidArgument):
     """A BVH file that cannot be read; names the file, the line and what was expected."""
 
     def __init__(
@@ -520,7 +526,9 @@ class _Reader:
         else:
             raise self.error(f"expected 'Frames:' after MOTION, found {tok!r}", pos)
         if not _INT.match(tok):
-            raise self.error(f"expected a whole number of frames, found {tok!r}", vpos)
+            raise self.error(
+                f"expected a whole number of frames (at most 12 digits), found {tok!r}", vpos
+            )
         return int(tok), vpos
 
     def frame_time_header(self) -> float:
@@ -689,6 +697,10 @@ def _bulk(body: str, num_channels: int, frames: int = 0) -> np.ndarray | None:
         return None
     if not raw.strip():
         return np.zeros((0, num_channels))
+    if len(raw.lstrip().split(b"\n", 1)[0].split()) != num_channels:
+        # A first row of the wrong width: the row scan says where. (pandas would build
+        # a column per value first: minutes for a row of 60,000 values.)
+        return None
     readers = (_read_pandas, _read_loadtxt)
     if frames < PANDAS_MIN_ROWS_PER_COLUMN * num_channels:
         readers = (_read_loadtxt, _read_pandas)

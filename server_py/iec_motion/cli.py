@@ -148,6 +148,12 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         "--max-streams", type=int, default=256, help="streams sent at once (default 256)"
     )
     p.add_argument(
+        "--max-connections",
+        type=int,
+        default=0,
+        help="open connections in all (default 0: as many as the file limit allows)",
+    )
+    p.add_argument(
         "--stream-idle-seconds",
         type=float,
         default=120.0,
@@ -169,10 +175,10 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
 
 def _config(args: argparse.Namespace) -> ServerConfig:
     from .service.limits import MotionLimits
-    from .service.server import TOKEN_ENV, ServerConfig
+    from .service.server import ADMIN_TOKEN_ENV, TOKEN_ENV, ServerConfig
 
     tokens = args.token or [t for t in [os.environ.get(TOKEN_ENV)] if t]
-    admin = args.admin_token or [t for t in [os.environ.get(TOKEN_ENV + "_ADMIN")] if t]
+    admin = args.admin_token or [t for t in [os.environ.get(ADMIN_TOKEN_ENV)] if t]
     return ServerConfig(
         host=args.host,
         port=args.port,
@@ -193,6 +199,7 @@ def _config(args: argparse.Namespace) -> ServerConfig:
         max_uploads_per_client=args.max_uploads_per_client,
         session_idle_days=args.session_idle_days,
         max_streams=args.max_streams,
+        max_connections=args.max_connections,
         stream_idle_s=args.stream_idle_seconds,
         engine_processes=args.engine_processes,
     )

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from ..errors import InvalidArgument
+
 # The state format and its migration, and the options' declarations: data the service
 # reads without naming an engine (both modules import no engine).
 from .legacy import STATE_FORMAT, migrate
@@ -52,7 +54,7 @@ def _classes() -> dict[str, type[EngineSession]]:
 def engine_class(kind: str) -> type[EngineSession]:
     classes = _classes()
     if kind not in classes:
-        raise ValueError(f"unknown engine {kind!r}; use one of {sorted(classes)}")
+        raise InvalidArgument(f"unknown engine {kind!r}; use one of {sorted(classes)}")
     return classes[kind]
 
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from ..errors import ResourceExhausted
 from ..motion import Motion
 from .ga import (
     Evolution,
@@ -86,6 +87,23 @@ class Candidate:
         return float(self.layout.frame_time)
 
 
+#: The most joint-frames (candidates x frames x joints) one generation may build: about
+#: six seconds of one core. Past it, one session's Rate holds its engine host (and every
+#: other session there) for a minute; it is refused before any work, saying what to ask
+#: for instead.
+MAX_GENERATION_JOINT_FRAMES = 32_000_000
+
+
+def check_work(joint_frames: int) -> None:
+    if joint_frames > MAX_GENERATION_JOINT_FRAMES:
+        raise ResourceExhausted(
+            f"one generation of this session would build {joint_frames:,} joint-frames "
+            f"(candidates x frames x joints); this server builds at most "
+            f"{MAX_GENERATION_JOINT_FRAMES:,}: ask for a smaller population or a shorter "
+            "motion"
+        )
+
+
 class EngineSession(ABC):
     """Base of the three engines' sessions."""
 
@@ -116,12 +134,15 @@ class EngineSession(ABC):
     ) -> None:
         self.library = library
         self.options = self.resolve(options)
-        self.prepare()
-        ops = self.gene_ops()
         if state is None:
             ga_options = resolve_options(
                 ga, population=self.default_population, engine_presets=self.engine_presets
             )
+            # Refused before any of it is done (a stored session was accepted once).
+            check_work(self.work(ga_options.population))
+        self.prepare()
+        ops = self.gene_ops()
+        if state is None:
             self.evolution: Evolution[Any] = Evolution(
                 ops, ga_options, seed, self.check_ratings, self.fitness, hooks=self.hooks()
             )
@@ -152,6 +173,11 @@ class EngineSession(ABC):
         join a session only when named, so that one client's upload never changes
         everyone's default sessions."""
         return dict(options)
+
+    def work(self, population: int) -> int:
+        """About how many joint-frames one generation of `population` candidates builds
+        (forward kinematics and the wire form cost that much); 0: small or unknown."""
+        return 0
 
     # ----------------------------------------------------- for the engines
 

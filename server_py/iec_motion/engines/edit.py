@@ -39,6 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import ops
+from ..errors import InvalidArgument
 from ..motion import Motion
 from .base import Candidate, ScoredSession
 from .edit_signal import EditLayout, build_signal, signal_to_values
@@ -97,7 +98,7 @@ class EditOptions:
 DEFAULTS: dict[str, Any] = {name: spec.default for name, (spec, _) in specs(EditOptions).items()}
 
 
-class EditOptionError(ValueError):
+class EditOptionError(InvalidArgument):
     """An Edit engine option that cannot be used; the message says what to change."""
 
 
@@ -160,7 +161,7 @@ class WeightOps:
     def decode(self, data: Any) -> Weights:
         values = tuple(float(v) for v in data)
         if len(values) != self.length:
-            raise ValueError(f"a gene needs {self.length} weights, got {len(values)}")
+            raise InvalidArgument(f"a gene needs {self.length} weights, got {len(values)}")
         return values
 
 
@@ -234,6 +235,11 @@ class EditSession(ScoredSession):
     @classmethod
     def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
         return [str(options["motion_id"])] if "motion_id" in options else []
+
+    def work(self, population: int) -> int:
+        # Every candidate is the whole motion, reshaped.
+        motion = self.library.get(self.options["motion_id"]).motion
+        return population * motion.num_frames * motion.num_joints
 
     @classmethod
     def unusable(cls, motion: Motion) -> str:

@@ -16,16 +16,22 @@ from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
+from ..errors import FailedPrecondition, InvalidArgument, NotFound
 from .options import PRESET_NAMES, check_value, option, resolve, specs
 
 G = TypeVar("G")
 
 
-class PreconditionError(Exception):
+#: Candidates a generation may have: each is built, converted and streamed, so this
+#: bounds one Rate's work (the service's outer option ranges use it too).
+MAX_POPULATION = 64
+
+
+class PreconditionError(FailedPrecondition):
     """The request is well-formed but the state does not allow it (e.g. re-rating)."""
 
 
-class UnknownGenerationError(LookupError):
+class UnknownGenerationError(NotFound):
     pass
 
 
@@ -48,7 +54,9 @@ class GaOptions:
     preset: str = option(
         "default", "the preset the other defaults come from", choices=PRESET_NAMES, paper="paper"
     )
-    population: int = option(8, "candidates a generation (engines set their own)", low=1, high=64)
+    population: int = option(
+        8, "candidates a generation (engines set their own)", low=1, high=MAX_POPULATION
+    )
     selection: str = option(
         "tournament",
         "how parents are drawn: roulette wheel (eq. 3.1) or the fittest of a tournament",
@@ -112,21 +120,21 @@ class GaOptions:
         for name, (spec, hint) in specs(GaOptions).items():
             check_value(name, getattr(self, name), spec, hint)
         if not 1 <= self.tournament_size <= self.population:
-            raise ValueError(
+            raise InvalidArgument(
                 f"tournament_size must be 1..population ({self.population}), "
                 f"got {self.tournament_size}"
             )
         if not 0 <= self.elitism < self.population:
-            raise ValueError(
+            raise InvalidArgument(
                 f"elitism must be 0..population-1 ({self.population - 1}), got {self.elitism}"
             )
         if not 0 <= self.immigrants <= self.population - self.elitism:
-            raise ValueError(
+            raise InvalidArgument(
                 f"immigrants must be 0..population - elitism "
                 f"({self.population - self.elitism}), got {self.immigrants}"
             )
         if self.preference and self.offspring < self.population:
-            raise ValueError(
+            raise InvalidArgument(
                 f"with preference, offspring ({self.offspring}) must be at least the "
                 f"population ({self.population})"
             )
@@ -158,7 +166,7 @@ def resolve_options(
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     preset = overrides.get("preset") or "default"
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
+        raise InvalidArgument(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
     adjust = {"preset": preset, "population": population}
     adjust.update((engine_presets or {}).get(preset, {}))
     return resolve(GaOptions, overrides, label="GA", preset=preset, adjust=adjust).validate()
@@ -224,7 +232,7 @@ def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -
     """Indices drawn with p_i = f_i / sum_k f_k (eq. 3.1). All zero: uniform."""
     fitness = np.asarray(fitness, dtype=np.float64)
     if np.any(fitness < 0) or not np.all(np.isfinite(fitness)):
-        raise ValueError("roulette selection needs finite, non-negative fitness values")
+        raise InvalidArgument("roulette selection needs finite, non-negative fitness values")
     total = fitness.sum()
     p = fitness / total if total > 0 else np.full(len(fitness), 1.0 / len(fitness))
     return rng.choice(len(fitness), size=count, p=p)
@@ -583,32 +591,34 @@ class Evolution(Generic[G]):
         stored = dict(state["options"])
         unknown = sorted(set(stored) - known)
         if unknown or known - set(stored):
-            raise ValueError(
+            raise InvalidArgument(
                 f"the state's GA options {sorted(stored)} are not this version's "
                 f"{sorted(known)}; migrate it first (engines/legacy.py)"
             )
         options = GaOptions(**stored).validate()
         records = state["generations"]
         if not records:
-            raise ValueError("the state has no generations")
+            raise InvalidArgument("the state has no generations")
         generations: list[Generation[G]] = []
         for i, record in enumerate(records):
             gen_id, parent, origin = record["id"], record["parent"], record["origin"]
             if gen_id != i:
-                raise ValueError(f"generation {i} of the state is numbered {gen_id}")
+                raise InvalidArgument(f"generation {i} of the state is numbered {gen_id}")
             if (i == 0) != (origin == "initial") or origin not in ("initial", "bred", "branch"):
-                raise ValueError(f"generation {i} has origin {origin!r}")
+                raise InvalidArgument(f"generation {i} has origin {origin!r}")
             if i > 0 and not (isinstance(parent, int) and 0 <= parent < i):
-                raise ValueError(f"generation {i} has parent {parent!r}")
+                raise InvalidArgument(f"generation {i} has parent {parent!r}")
             if origin == "bred" and records[parent]["ratings"] is None:
-                raise ValueError(f"generation {i} is bred from unrated generation {parent}")
+                raise InvalidArgument(f"generation {i} is bred from unrated generation {parent}")
             depth = int(record["depth"])
             expected = 0 if parent is None else generations[parent].depth
             if depth != expected + (origin == "bred"):
-                raise ValueError(f"generation {i} has depth {depth}, its lineage says otherwise")
+                raise InvalidArgument(
+                    f"generation {i} has depth {depth}, its lineage says otherwise"
+                )
             genes = [ops.decode(x) for x in record["genes"]]
             if len(genes) != options.population:
-                raise ValueError(
+                raise InvalidArgument(
                     f"generation {i} has {len(genes)} genes; the population is {options.population}"
                 )
             ratings = record["ratings"]
@@ -617,7 +627,7 @@ class Evolution(Generic[G]):
             generations.append(Generation(i, parent, depth, genes, origin, ratings))
         current = int(state["current"])
         if not 0 <= current < len(generations):
-            raise ValueError(f"the current generation {current} does not exist")
+            raise InvalidArgument(f"the current generation {current} does not exist")
         return cls(
             ops, options, int(state["seed"]), check_ratings, fitness, generations, current, hooks
         )
@@ -631,13 +641,15 @@ def check_scores(low: int, high: int) -> RatingsCheck:
 
     def check(ratings: Sequence[Any], count: int) -> list[Any]:
         if len(ratings) != count:
-            raise ValueError(f"expected {count} ratings, one per candidate, got {len(ratings)}")
+            raise InvalidArgument(
+                f"expected {count} ratings, one per candidate, got {len(ratings)}"
+            )
         out = []
         for i, r in enumerate(ratings):
             if isinstance(r, bool) or not isinstance(r, (int, np.integer)):
-                raise ValueError(f"rating {i} must be an integer {low}..{high}, got {r!r}")
+                raise InvalidArgument(f"rating {i} must be an integer {low}..{high}, got {r!r}")
             if not low <= int(r) <= high:
-                raise ValueError(f"rating {i} is {r}; ratings must be within {low}..{high}")
+                raise InvalidArgument(f"rating {i} is {r}; ratings must be within {low}..{high}")
             out.append(int(r))
         return out
 
@@ -652,13 +664,13 @@ def check_levels(ratings: Sequence[Any], count: int) -> list[Any]:
     if len(ratings) == 0:
         return ["normal"] * count
     if len(ratings) != count:
-        raise ValueError(
+        raise InvalidArgument(
             f"expected {count} ratings, one per result (or none for all normal), got {len(ratings)}"
         )
     out = []
     for i, r in enumerate(ratings):
         if r not in LEVELS:
-            raise ValueError(f"rating {i} is {r!r}; use one of {LEVELS}")
+            raise InvalidArgument(f"rating {i} is {r!r}; use one of {LEVELS}")
         out.append(str(r))
     return out
 

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.ndimage import correlate1d
 
 from .. import skeleton
+from ..errors import InvalidArgument
 from ..motion import Motion
 from ..skeleton import EndNodeError, EndNodes
 
@@ -191,13 +192,13 @@ def frame_quantities(
     up: the world up axis, found from the positions if None.
     """
     if not height > 0:
-        raise ValueError(f"body height must be positive, got {height}")
+        raise InvalidArgument(f"body height must be positive, got {height}")
     if not frame_time > 0:
-        raise ValueError(f"frame_time must be positive, got {frame_time}")
+        raise InvalidArgument(f"frame_time must be positive, got {frame_time}")
     if smoothing < 0:
-        raise ValueError(f"smoothing must be >= 0 seconds, got {smoothing}")
+        raise InvalidArgument(f"smoothing must be >= 0 seconds, got {smoothing}")
     if shape_frame not in ("body", "world"):
-        raise ValueError(f"shape_frame must be 'body' or 'world', got {shape_frame!r}")
+        raise InvalidArgument(f"shape_frame must be 'body' or 'world', got {shape_frame!r}")
     positions = np.asarray(positions, dtype=np.float64)
     keep = [*nodes.nodes, nodes.pelvis, nodes.left_hip, nodes.right_hip]
     p = positions[:, keep] / height  # (F, 8, 3)
@@ -247,7 +248,7 @@ def range_features(q: FrameQuantities, ranges: np.ndarray) -> np.ndarray:
     if len(ranges) and (
         ranges.min() < 0 or ranges.max() > f or np.any(ranges[:, 1] <= ranges[:, 0])
     ):
-        raise ValueError(f"frame ranges must be non-empty and within 0..{f}")
+        raise InvalidArgument(f"frame ranges must be non-empty and within 0..{f}")
 
     def means(x: np.ndarray) -> np.ndarray:
         c = np.concatenate([np.zeros((1, *x.shape[1:])), np.cumsum(x, axis=0)])

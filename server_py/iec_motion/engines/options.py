@@ -22,6 +22,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from ..errors import InvalidArgument
+
 T = TypeVar("T")
 
 PRESET_NAMES = ("paper", "default")
@@ -97,41 +99,41 @@ def check_value(name: str, value: Any, spec: Spec, hint: Any) -> Any:
     if value is None:
         if optional:
             return None
-        raise ValueError(f"{name} must be given, got None")
+        raise InvalidArgument(f"{name} must be given, got None")
     bounds = _range(spec)
     bounds = f" within {bounds}" if bounds else ""
     if kind is bool:
         if not isinstance(value, (bool, np.bool_)):
-            raise ValueError(f"{name} must be true or false, got {value!r}")
+            raise InvalidArgument(f"{name} must be true or false, got {value!r}")
         value = bool(value)
     elif kind is int:
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-            raise ValueError(f"{name} must be an integer{bounds}, got {value!r}")
+            raise InvalidArgument(f"{name} must be an integer{bounds}, got {value!r}")
         value = int(value)
     elif kind is float:
         if isinstance(value, (bool, np.bool_)) or not isinstance(
             value, (int, float, np.integer, np.floating)
         ):
-            raise ValueError(f"{name} must be a number{bounds}, got {value!r}")
+            raise InvalidArgument(f"{name} must be a number{bounds}, got {value!r}")
         value = float(value)
         if not math.isfinite(value):
-            raise ValueError(f"{name} must be a finite number, got {value}")
+            raise InvalidArgument(f"{name} must be a finite number, got {value}")
     elif kind is str:
         if not isinstance(value, str):
-            raise ValueError(f"{name} must be a string, got {value!r}")
+            raise InvalidArgument(f"{name} must be a string, got {value!r}")
     elif typing.get_origin(kind) is list:
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
-            raise ValueError(f"{name} must be a list of library ids, got {value!r}")
+            raise InvalidArgument(f"{name} must be a list of library ids, got {value!r}")
         if not all(isinstance(v, str) for v in value):
-            raise ValueError(f"{name} must be a list of library ids, got {list(value)!r}")
+            raise InvalidArgument(f"{name} must be a list of library ids, got {list(value)!r}")
         value = list(value)
     if spec.choices is not None and value not in spec.choices:
-        raise ValueError(f"{name} must be one of {list(spec.choices)}, got {value!r}")
+        raise InvalidArgument(f"{name} must be one of {list(spec.choices)}, got {value!r}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if (spec.low is not None and value < spec.low) or (
             spec.high is not None and value > spec.high
         ):
-            raise ValueError(f"{name} must be{bounds}, got {value}")
+            raise InvalidArgument(f"{name} must be{bounds}, got {value}")
     return value
 
 
@@ -149,7 +151,7 @@ def resolve(
     declared = specs(cls)
     unknown = sorted(set(given) - set(declared))
     if unknown:
-        raise ValueError(f"unknown {label} options {unknown}; known: {sorted(declared)}")
+        raise InvalidArgument(f"unknown {label} options {unknown}; known: {sorted(declared)}")
     values = {name: spec.default_for(preset) for name, (spec, _) in declared.items()}
     values.update(adjust or {})
     values.update(given)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import InvalidArgument, NotFound
 from ..motion import Motion
 from ..progress import Progress
 from .base import Candidate, EngineSession
@@ -154,7 +155,7 @@ class _Genes:
     def decode(self, data: Any) -> tuple[int, ...]:
         gene = tuple(int(g) for g in data)
         if len(gene) != NUM_FEATURES or not all(0 <= g < self.size for g in gene):
-            raise ValueError(
+            raise InvalidArgument(
                 f"a retrieve gene is {NUM_FEATURES} entry numbers within 0..{self.size - 1}"
             )
         return gene
@@ -208,7 +209,7 @@ class RetrieveSession(EngineSession):
             if ga.get("population") is None:
                 ga["population"] = resolved["results"]
             elif "results" in options and int(ga["population"]) != resolved["results"]:
-                raise ValueError(
+                raise InvalidArgument(
                     f"results ({resolved['results']}) and the GA population "
                     f"({ga['population']}) differ; give one of them"
                 )
@@ -223,10 +224,10 @@ class RetrieveSession(EngineSession):
     def _resolve(options: Mapping[str, Any], library: Library) -> dict[str, Any]:
         out = asdict(resolve(RetrieveOptions, options, label="retrieve"))
         if 0 < out["window_seconds"] < 0.25:
-            raise ValueError("window_seconds must be 0 (whole clips) or at least 0.25")
+            raise InvalidArgument("window_seconds must be 0 (whole clips) or at least 0.25")
         levels = [out[f"{lv}_fitness"] for lv in ("bad", "normal", "good")]
         if min(levels) < 0 or not levels[0] <= levels[1] <= levels[2] or levels[2] <= 0:
-            raise ValueError(
+            raise InvalidArgument(
                 "fitness values must be non-negative with bad <= normal <= good and good > 0, "
                 f"got bad={levels[0]}, normal={levels[1]}, good={levels[2]}"
             )
@@ -273,7 +274,7 @@ class RetrieveSession(EngineSession):
             # A small library (seven files) still gets a session: the default shows all.
             o["results"] = len(self.index)
         if len(self.index) < o["results"]:
-            raise ValueError(
+            raise InvalidArgument(
                 f"results ({o['results']}) must not exceed the {len(self.index)} searchable "
                 "library entries (results are distinct within a generation)"
             )
@@ -481,6 +482,6 @@ class RetrieveSession(EngineSession):
         ids = self.index.clip_ids
         for x in (a, b):
             if x not in ids:
-                raise KeyError(f"{x!r} is not searched by this session")
+                raise NotFound(f"{x!r} is not searched by this session")
         va, vb = self._clip_vectors[ids.index(a)], self._clip_vectors[ids.index(b)]
         return float(va @ vb)

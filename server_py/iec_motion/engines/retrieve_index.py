@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import cache
+from ..errors import InvalidArgument
 from ..progress import Progress
 from .descriptors import (
     DESCRIPTOR_VERSION,
@@ -78,7 +79,7 @@ class FeatureIndex:
         missing = [c for c in ids if c not in pos]
         if missing:
             reasons = [f"{c} ({self.skipped.get(c, 'not in the library')})" for c in missing]
-            raise ValueError(f"cannot search entries {reasons}")
+            raise InvalidArgument(f"cannot search entries {reasons}")
         rows, clips = [], []
         for new, c in enumerate(ids):
             sel = np.flatnonzero(self.clip_of == pos[c])
@@ -194,7 +195,7 @@ def _compute_index(
         clip_desc.append(d_whole[0])
         clip_ids.append(entry.id)
     if not clip_ids:
-        raise ValueError("the library has no motion the retrieve engine can index")
+        raise InvalidArgument("the library has no motion the retrieve engine can index")
     return FeatureIndex(
         clip_ids=clip_ids,
         clip_of=np.concatenate(clip_of),
@@ -258,7 +259,7 @@ class Normaliser:
 
     def __init__(self, raw: np.ndarray, method: str) -> None:
         if method not in NORMALISATIONS:
-            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {method!r}")
+            raise InvalidArgument(f"normalisation must be one of {NORMALISATIONS}, got {method!r}")
         self.method = method
         raw = np.asarray(raw, dtype=np.float64)
         # log(0) of a motionless feature: offset each feature by 1 % of its median
@@ -314,7 +315,7 @@ class CosineIndex:
         """(indices, similarities), each (Q, k), most similar first."""
         n = len(self)
         if not 1 <= k <= n:
-            raise ValueError(f"k must be 1..{n} (the index size), got {k}")
+            raise InvalidArgument(f"k must be 1..{n} (the index size), got {k}")
         sims = self.similarities(queries)
         part = _top_k(sims, k)
         top = np.take_along_axis(sims, part, axis=1)

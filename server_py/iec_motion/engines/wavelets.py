@@ -39,6 +39,8 @@ import numpy as np
 import pywt
 from scipy import fft as sfft
 
+from ..errors import InvalidArgument
+
 TRANSFORMS = ("swt", "dwt")
 DWT_BOUNDARIES = tuple(pywt.Modes.modes)
 # Padding modes we can apply ourselves before the (circular) undecimated transform.
@@ -58,7 +60,7 @@ DEFAULT_BOUNDARY = "antireflect"
 DEFAULT_TRANSFORM = "swt"
 
 
-class WaveletOptionError(ValueError):
+class WaveletOptionError(InvalidArgument):
     """A wavelet, boundary mode, transform or level that cannot be used."""
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import bvh, cache, skeleton
+from ..errors import NotFound
 from ..motion import Motion
 from ..progress import Progress
 from .entries import Change, Entry, LoadError, Support
@@ -169,7 +170,7 @@ class Library:
         try:
             return self._entries[entry_id]
         except KeyError:
-            raise KeyError(f"no motion {entry_id!r} in the library") from None
+            raise NotFound(f"no motion {entry_id!r} in the library") from None
 
     def __len__(self) -> int:
         return len(self._entries) - len(self._hidden)
@@ -248,7 +249,7 @@ class Library:
         made from it still find it by `get`; `collect` deletes it once none does."""
         entry = self.get(entry_id)
         if entry_id in self._hidden:
-            raise KeyError(f"no motion {entry_id!r} in the library (already removed)")
+            raise NotFound(f"no motion {entry_id!r} in the library (already removed)")
         if entry.source != "upload":
             del self._entries[entry_id]
             self._group()

@@ -441,6 +441,7 @@ class SessionServiceServicer:
 
     def ListSessions(self, request, context):
         """Lists the sessions whose secrets the client presents (a client sees only its own).
+        With no refs, a token client's own sessions, oldest first, a page at a time.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

@@ -4,9 +4,11 @@
   least 16 visible characters (no spaces). Without any token the server binds only
   loopback (127.0.0.0/8, ::1, localhost).
 - Identity: a caller with a token is "token:<first 16 hex of its SHA-256>" (the token
-  itself is never stored); without tokens it is "peer:<address>" (on loopback, every
-  local client is the same peer). Sessions and uploads record their creator's identity:
-  quotas count by it, and only it (or an admin) removes an upload.
+  itself is never stored). Without tokens (loopback only) it is "peer:loopback", every
+  local program alike, whichever 127.x address it comes from; a program that names
+  itself (metadata `iec-client: NAME`) is "peer:loopback/NAME", so local programs that
+  name themselves get quotas of their own. Sessions and uploads record their creator's
+  identity: quotas count by it, and only it (or an admin) removes an upload.
 - The interceptor checks the token in constant time, refuses over-long metadata, and
   wraps each handler's request decoding so a request protobuf cannot parse (invalid
   UTF-8 in a string field) is INVALID_ARGUMENT instead of gRPC's UNKNOWN.
@@ -26,6 +28,9 @@ from typing import Any
 import grpc
 
 MIN_TOKEN_CHARS = 16
+#: The metadata key a local program names itself with (no tokens: loopback only).
+CLIENT_NAME_KEY = "iec-client"
+MAX_CLIENT_NAME_CHARS = 64
 MAX_TOKEN_CHARS = 4096
 _VISIBLE = re.compile(r"[\x21-\x7e]+\Z")
 
@@ -84,13 +89,18 @@ class Tokens:
         return known, admin
 
     def caller(self, context: grpc.aio.ServicerContext) -> Caller:
-        given = _authorization(context.invocation_metadata() or ())
+        metadata = context.invocation_metadata() or ()
+        given = _authorization(metadata)
         if self.enabled:
             known, admin = self.match(given)
             if known:
                 token = given.decode("utf-8", "replace").removeprefix("Bearer ")
                 return Caller(token_identity(token), admin=admin, by_token=True)
-        return Caller("peer:" + _peer_host(context.peer() or ""))
+        host = _peer_host(context.peer() or "")
+        if is_loopback(host):
+            host = "loopback"  # 127.0.0.2 is the same machine as 127.0.0.1
+        name = _client_name(metadata)
+        return Caller(f"peer:{host}/{name}" if name else f"peer:{host}")
 
 
 def _authorization(metadata: Any) -> bytes:
@@ -98,6 +108,15 @@ def _authorization(metadata: Any) -> bytes:
         if key == "authorization":
             return value.encode() if isinstance(value, str) else bytes(value)
     return b""
+
+
+def _client_name(metadata: Any) -> str:
+    """A program's own name for itself (`iec-client`), if it is a short visible one."""
+    for key, value in metadata:
+        if key == CLIENT_NAME_KEY and isinstance(value, str):
+            if len(value) <= MAX_CLIENT_NAME_CHARS and _VISIBLE.match(value):
+                return value
+    return ""
 
 
 def _peer_host(peer: str) -> str:

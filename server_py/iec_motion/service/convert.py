@@ -18,6 +18,7 @@ from .. import skeleton as sk
 from ..engines import options_class, proto_field, specs
 from ..engines.base import Candidate
 from ..engines.ga import GaOptions
+from ..errors import InvalidArgument
 from ..library import Entry
 from ..motion import Motion
 from ..proto import iec_motion_pb2 as pb
@@ -93,7 +94,7 @@ def encoded(wire: WireMotion, encoding: int) -> WireMotion:
     if encoding == wire.encoding:
         return wire
     if wire.encoding != FLOAT32 or encoding != INT16:
-        raise ValueError(f"cannot re-encode positions from {wire.encoding} to {encoding}")
+        raise RuntimeError(f"cannot re-encode positions from {wire.encoding} to {encoding}")
     points = np.frombuffer(wire.positions, dtype="<f4").reshape(-1, 3)
     if len(points):
         # Column by column: numpy reduces a (N, 3) array along its long axis 10x slower.
@@ -418,7 +419,7 @@ def ga_overrides(ga: pb.GaOptions) -> dict[str, Any]:
 def engine_options(request: pb.CreateSessionRequest, kind: str) -> dict[str, Any]:
     which = request.WhichOneof("options")
     if which is not None and which != kind:
-        raise ValueError(f"options for {which!r} given to a {kind!r} session")
+        raise InvalidArgument(f"options for {which!r} given to a {kind!r} session")
     if which is None:
         return {}
     message: Message = getattr(request, which)
@@ -428,13 +429,15 @@ def engine_options(request: pb.CreateSessionRequest, kind: str) -> dict[str, Any
 def ratings(kind: str, rating_kind: str, request: pb.RateRequest) -> list[Any]:
     if rating_kind == "levels":
         if request.scores:
-            raise ValueError(f"a {kind} session takes levels (bad / normal / good), not scores")
+            raise InvalidArgument(
+                f"a {kind} session takes levels (bad / normal / good), not scores"
+            )
         names = []
         for i, level in enumerate(request.levels):
             if level not in LEVEL_NAMES:
-                raise ValueError(f"level {i} is {level}, not one of LEVEL_BAD/NORMAL/GOOD")
+                raise InvalidArgument(f"level {i} is {level}, not one of LEVEL_BAD/NORMAL/GOOD")
             names.append(LEVEL_NAMES[level])
         return names
     if request.levels:
-        raise ValueError(f"a {kind} session takes scores 1..5, not levels")
+        raise InvalidArgument(f"a {kind} session takes scores 1..5, not levels")
     return [int(s) for s in request.scores]

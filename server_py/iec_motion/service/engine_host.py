@@ -32,9 +32,9 @@ from typing import Any
 from .. import bvh, engines
 from ..engines import ga
 from ..engines.base import Candidate, EngineSession
+from ..errors import ClientError, NotFound
 from ..library import Change, Library
 from . import convert, limits, wire_spool
-from .blame import from_a_library
 from .wire_spool import SpooledWire, spool
 
 log = logging.getLogger("iec_motion.service.engine_host")
@@ -263,7 +263,7 @@ class Host:
     def restore(self, session_id: str, kind: str, state: dict[str, Any]) -> None:
         try:
             engine = engines.restore(kind, self.library, state)
-        except (ValueError, KeyError) as exc:
+        except ClientError as exc:
             raise ga.PreconditionError(
                 f"session {limits.excerpt(session_id)} cannot be restored: {exc}"
             ) from exc
@@ -302,7 +302,7 @@ class Host:
         loaded = self._get(session_id)
         try:
             new_id = change(loaded.engine)
-        except (ValueError, LookupError, ga.PreconditionError):
+        except ClientError:
             raise  # refused before anything changed
         except BaseException:
             self.forget(session_id)
@@ -324,7 +324,7 @@ class Host:
     def export(self, session_id: str, gen_id: int, index: int) -> str:
         cands = self._get(session_id).build(gen_id)
         if not 0 <= index < len(cands):
-            raise KeyError(f"generation {gen_id} has candidates 0..{len(cands) - 1}, not {index}")
+            raise NotFound(f"generation {gen_id} has candidates 0..{len(cands) - 1}, not {index}")
         return bvh.export_text(cands[index].motion)
 
     # ------------------------------------------------------------ library motions
@@ -350,15 +350,9 @@ class Host:
 
 _HOST: Host | None = None
 
-#: Errors that are the client's doing (or a limit), sent back as they are.
-_CLIENT_ERRORS: tuple[type[BaseException], ...] = (
-    NotHosted,
-    ValueError,
-    LookupError,
-    ga.PreconditionError,
-    MemoryError,
-    limits.CostError,
-)
+#: Errors sent back as they are: refusals (the client's doing, or a limit), and the
+#: host's own "not held here" signal. Anything else is a bug, logged here with a log id.
+_PASSED_BACK: tuple[type[BaseException], ...] = (NotHosted, ClientError, MemoryError)
 
 
 def start(recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None) -> None:
@@ -377,10 +371,8 @@ def call(changes: Sequence[tuple[int, Change]], method: str, args: tuple[Any, ..
         _HOST.sync(changes)
         fn: Callable[..., Any] = getattr(_HOST, method)
         return fn(*args)
-    except _CLIENT_ERRORS as exc:
-        if isinstance(exc, ValueError) and from_a_library(exc):
-            raise _internal(exc) from None
-        raise exc.with_traceback(None) from None
+    except _PASSED_BACK:
+        raise
     except Exception as exc:  # noqa: BLE001 - logged here, where the traceback is
         raise _internal(exc) from None
 

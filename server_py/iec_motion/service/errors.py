@@ -1,9 +1,10 @@
 """Exceptions -> gRPC statuses, and the handler wrappers that apply them.
 
-Every error a handler raises gets a real status and a short message: client mistakes
-say what to change, quoting at most an excerpt of the input; a full disk says what to
-do; anything unexpected is INTERNAL with a log id (the traceback is in the server's log
-under that id), never the exception's own text, which can be a numpy internal.
+What an error is decides its status, not where it was raised: a refusal is an
+`iec_motion.errors.ClientError` and carries its status and the message a user reads
+(what to change, quoting at most an excerpt of the input). Anything else is a bug: it
+is logged with its traceback under a log id, and the client gets INTERNAL with that id
+only, never the exception's own text (which can be a numpy internal).
 """
 
 from __future__ import annotations
@@ -11,37 +12,19 @@ from __future__ import annotations
 import functools
 import logging
 import secrets
-import sqlite3
 from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
 import grpc
 
 from .. import bvh
-from ..engines import ga
+from ..errors import ClientError
 from . import limits
-from .blame import from_a_library
 from .engine_host import HostInternalError
-from .preparation import Unavailable
-from .sessions import (
-    DeadlineError,
-    NotFoundError,
-    PermissionDeniedError,
-    ResourceExhaustedError,
-)
-from .store import DiskFullError
-from .streams import ClientGoneError, StalledError
-from .workers import BusyError
 
 log = logging.getLogger("iec_motion.service")
 
 R = TypeVar("R")
-
-
-class ClientError(Exception):
-    def __init__(self, code: grpc.StatusCode, message: str) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 def status_of(exc: BaseException) -> tuple[grpc.StatusCode, str]:
@@ -51,32 +34,15 @@ def status_of(exc: BaseException) -> tuple[grpc.StatusCode, str]:
 
 def _classify(exc: BaseException) -> tuple[grpc.StatusCode, str]:
     if isinstance(exc, ClientError):
-        return exc.code, str(exc)
+        return grpc.StatusCode[exc.status], str(exc)
     if isinstance(exc, HostInternalError):
         return grpc.StatusCode.INTERNAL, str(exc)  # logged in the host, with its id
-    if isinstance(exc, Unavailable):  # being prepared: the message says how far
-        return grpc.StatusCode.UNAVAILABLE, str(exc)
-    if isinstance(exc, ClientGoneError):
-        return grpc.StatusCode.CANCELLED, str(exc)
-    if isinstance(exc, (DeadlineError, StalledError)):
-        return grpc.StatusCode.DEADLINE_EXCEEDED, str(exc)
-    if isinstance(exc, ga.PreconditionError):
-        return grpc.StatusCode.FAILED_PRECONDITION, str(exc)
-    if isinstance(exc, PermissionDeniedError):
-        return grpc.StatusCode.PERMISSION_DENIED, str(exc)
-    if isinstance(exc, (ResourceExhaustedError, limits.CostError, BusyError, DiskFullError)):
-        return grpc.StatusCode.RESOURCE_EXHAUSTED, str(exc)
     if isinstance(exc, MemoryError):
+        # A worker's capped address space refused this request's allocation.
         return (
             grpc.StatusCode.RESOURCE_EXHAUSTED,
             "the request needs more memory than this server gives one request; ask for less",
         )
-    if isinstance(exc, (NotFoundError, ga.UnknownGenerationError, KeyError)):
-        return grpc.StatusCode.NOT_FOUND, str(exc.args[0] if exc.args else exc)
-    if isinstance(exc, sqlite3.Error):
-        return _internal(exc, "the session store failed")
-    if isinstance(exc, ValueError) and not from_a_library(exc):
-        return grpc.StatusCode.INVALID_ARGUMENT, str(exc)
     return _internal(exc, "internal error")
 
 

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from ..engines import ga
+from ..errors import InvalidArgument, ResourceExhausted
 from ..motion import Motion
 from ..proto import iec_motion_pb2 as pb
 
@@ -32,11 +34,11 @@ MAX_LIST = 4096
 MAX_MESSAGE_CHARS = 600
 
 
-class CostError(Exception):
+class CostError(ResourceExhausted):
     """A request too big to look at (RESOURCE_EXHAUSTED)."""
 
 
-class MotionLimitError(ValueError):
+class MotionLimitError(InvalidArgument):
     """A motion over this server's cost limits (INVALID_ARGUMENT, like a bad file)."""
 
 
@@ -141,7 +143,7 @@ def check_frame_time(frame_time: float, limits: MotionLimits) -> None:
     if not (
         math.isfinite(frame_time) and limits.min_frame_time <= frame_time <= limits.max_frame_time
     ):
-        raise ValueError(
+        raise InvalidArgument(
             f"Frame Time is {excerpt(frame_time, 24)} s; it must lie in "
             f"{limits.min_frame_time:g}..{limits.max_frame_time:g} s "
             f"({1 / limits.max_frame_time:g} to {1 / limits.min_frame_time:g} frames a second)"
@@ -150,7 +152,7 @@ def check_frame_time(frame_time: float, limits: MotionLimits) -> None:
 
 def check_frames(frames: int, channels: int, joints: int, limits: MotionLimits) -> None:
     if frames < 1:
-        raise ValueError("the upload has no frames (Frames: 0): a motion needs at least one")
+        raise InvalidArgument("the upload has no frames (Frames: 0): a motion needs at least one")
     if frames > limits.max_frames:
         raise MotionLimitError(
             f"the upload has {frames} frames; this server takes at most {limits.max_frames} "
@@ -183,7 +185,7 @@ def check_motion(motion: Motion, limits: MotionLimits) -> None:
             continue
         worst = float(np.max(np.abs(a)))
         if not worst <= bound:  # catches NaN too
-            raise ValueError(
+            raise InvalidArgument(
                 f"{what} is {excerpt(worst, 24)}; values must be finite and within "
                 f"+-{bound:g} (positions in file units, angles in degrees)"
             )
@@ -195,12 +197,12 @@ def check_motion(motion: Motion, limits: MotionLimits) -> None:
 # (elitism < population, weight_min <= weight_max); these only keep a request from
 # asking for 32 GiB or 1e308. (message, field) -> (low, high).
 OPTION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
-    ("GaOptions", "population"): (0, 512),
+    ("GaOptions", "population"): (0, ga.MAX_POPULATION),
     ("GaOptions", "crossover_rate"): (0.0, 1.0),
     ("GaOptions", "mutation_rate"): (0.0, 1.0),
-    ("GaOptions", "elitism"): (0, 512),
-    ("GaOptions", "tournament_size"): (0, 512),
-    ("GaOptions", "immigrants"): (0, 512),
+    ("GaOptions", "elitism"): (0, ga.MAX_POPULATION),
+    ("GaOptions", "tournament_size"): (0, ga.MAX_POPULATION),
+    ("GaOptions", "immigrants"): (0, ga.MAX_POPULATION),
     ("GaOptions", "mutation_steps"): (0, 64),
     ("GaOptions", "offspring"): (0, 1000),
     ("GaOptions", "exploration"): (0.0, 10.0),
@@ -214,7 +216,7 @@ OPTION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("EditOptions", "weight_max"): (-100.0, 100.0),
     ("EditOptions", "blend_alpha"): (0.0, 2.0),
     ("EditOptions", "mutation_scale"): (0.0, 10.0),
-    ("RetrieveOptions", "results"): (0, 256),
+    ("RetrieveOptions", "results"): (0, ga.MAX_POPULATION),
     ("RetrieveOptions", "window_seconds"): (0.0, 3600.0),
     ("RetrieveOptions", "smoothing"): (0.0, 10.0),
     ("RetrieveOptions", "bad_fitness"): (0.0, 1e6),
@@ -239,26 +241,31 @@ def check_options(message_name: str, values: Mapping[str, Any]) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError(f"{key} is {value}; give a finite number")
+            raise InvalidArgument(f"{key} is {value}; give a finite number")
         bounds = OPTION_RANGES.get((message_name, key))
         if bounds is not None and not bounds[0] <= value <= bounds[1]:
-            raise ValueError(
+            raise InvalidArgument(
                 f"{key} is {excerpt(value, 24)}; this server takes {bounds[0]:g}..{bounds[1]:g}"
             )
 
 
 def check_text(field: str, value: object) -> None:
     if isinstance(value, str) and len(value) > MAX_TEXT_CHARS:
-        raise ValueError(
+        raise InvalidArgument(
             f"{field} is {len(value)} characters long; at most {MAX_TEXT_CHARS}: {excerpt(value)}"
         )
 
 
+#: The slowest stream rate asked for: one frame every ten seconds. Below it a step
+#: between sent frames is no longer a count any motion has.
+MIN_FRAME_RATE = 0.1
+
+
 def check_frame_rate(value: float) -> float:
-    if not (math.isfinite(value) and 0 <= value <= 10_000):
-        raise ValueError(
-            f"max_frame_rate is {excerpt(value, 24)}; give frames per second (0 < rate <= "
-            "10000), or 0 for every frame"
+    if not (math.isfinite(value) and (value == 0 or MIN_FRAME_RATE <= value <= 10_000)):
+        raise InvalidArgument(
+            f"max_frame_rate is {excerpt(value, 24)}; give frames per second "
+            f"({MIN_FRAME_RATE:g} <= rate <= 10000), or 0 for every frame"
         )
     return float(value)
 
@@ -268,7 +275,7 @@ def check_encoding(value: int) -> int:
     from .convert import POINT_BYTES  # the encodings convert.encoded writes
 
     if value not in POINT_BYTES:
-        raise ValueError(
+        raise InvalidArgument(
             f"position_encoding is {excerpt(value, 24)}; this server writes "
             + ", ".join(f"{v} ({pb.PositionEncoding.Name(v)})" for v in POINT_BYTES)
         )

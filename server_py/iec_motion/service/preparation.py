@@ -18,6 +18,7 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+from .. import errors
 from ..engines.generate import table as prepare
 from ..engines.generate import transitions as tr
 from ..engines.generate.options import resolve_generate_options
@@ -41,7 +42,7 @@ AWAIT_ENV = "IEC_MOTION_AWAIT_TABLE_WINDOWS"
 TASK = "transitions"
 
 
-class Unavailable(Exception):
+class Unavailable(errors.Unavailable):
     """The table a session needs is being prepared (UNAVAILABLE; try again)."""
 
 
@@ -154,6 +155,14 @@ class TablePreparer:
             await self.pool.run(
                 _build, self.library.recipe(), o, timeout_s=BUILD_TIMEOUT_S, progress=self._reported
             )
+        except errors.ClientError as exc:
+            # Clips this table cannot be built from: the request's to fix (its caller is
+            # told why); the library's own preparation did not fail for anyone else.
+            log.info("a transition table was refused: %s", exc)
+            self._building.pop(key, None)
+            if not self._building:
+                self.progress.finish(TASK)
+            raise
         except Exception as exc:
             log.error("preparing a transition table failed: %s", exc)
             self.progress.fail(TASK, f"failed: {type(exc).__name__}")
@@ -201,8 +210,8 @@ class TablePreparer:
             task = self.progress.get(TASK)
             if task is not None and task.total:
                 self.progress.advance(TASK, rest[0], rest[1] or task.message)
-        elif method == "fail":
-            self.progress.fail(TASK, f"{name}: {rest[0]}")
+        # A sub-step's "fail" is not passed on: whether the build failed, and for whom,
+        # is said when it ends (a refused request fails nobody else).
 
     def close(self) -> None:
         self._closed = True

@@ -10,8 +10,10 @@ errors mapped in errors.py, callers identified in auth.py.
 from __future__ import annotations
 
 import asyncio
+import errno
 import json
 import logging
+import math
 import os
 import socket
 import ssl
@@ -29,6 +31,7 @@ from grpc_reflection.v1alpha import reflection
 
 from .. import engines
 from ..engines import ga
+from ..errors import InvalidArgument
 from ..library import Entry, Library
 from ..names import entry_names
 from ..progress import Progress
@@ -55,12 +58,21 @@ from .workers import WorkerPool
 log = logging.getLogger("iec_motion.service")
 
 TOKEN_ENV = "IEC_MOTION_TOKEN"
+ADMIN_TOKEN_ENV = "IEC_MOTION_ADMIN_TOKEN"
 MiB = 1 << 20
 DAY = 86400.0
 #: Refs one ListSessions call may present (each can cost a session replay).
 MAX_LIST_REFS = 100
 
-__all__ = ["TOKEN_ENV", "Running", "ServerConfig", "StartError", "is_loopback", "start"]
+__all__ = [
+    "ADMIN_TOKEN_ENV",
+    "TOKEN_ENV",
+    "Running",
+    "ServerConfig",
+    "StartError",
+    "is_loopback",
+    "start",
+]
 
 
 class StartError(Exception):
@@ -86,7 +98,13 @@ class ServerConfig:
     cache_sessions: int = 1024  # engines kept in the hosts, in all (engine_host.py)
     max_streams: int = 256
     max_streams_per_client: int = 128
-    max_connections: int = 1024
+    #: Open connections in all; 0 = as many as this process's file limit allows (raised
+    #: to its hard limit at start), less a reserve for the store, caches and workers.
+    max_connections: int = 0
+    #: A connection must finish its handshake (TLS, then HTTP/2 SETTINGS) within this.
+    handshake_timeout_s: float = 5.0
+    #: A connection with no call for this long is closed (the client reconnects).
+    connection_idle_s: float = 120.0
     stream_idle_s: float = 120.0
     upload_workers: int = 1
     engine_processes: int = 0  # 0 = one per core (hosts.py)
@@ -113,6 +131,12 @@ class ServerConfig:
             raise ValueError("limits must be positive")
         if self.max_sessions_per_client <= 0 or not self.session_idle_days > 0:
             raise ValueError("--max-sessions-per-client and --session-idle-days must be positive")
+        if self.max_streams <= 0 or self.max_streams_per_client <= 0:
+            raise ValueError("--max-streams must be positive (streams sent at once)")
+        if self.max_connections < 0:
+            raise ValueError("--max-connections must be positive (0: from the file limit)")
+        if not (self.handshake_timeout_s > 0 and self.connection_idle_s > 0):
+            raise ValueError("the handshake and idle timeouts must be positive")
 
 
 def _max_frame_rate(value: float) -> float:
@@ -232,17 +256,26 @@ class LibraryServicer(rpc.LibraryServiceServicer):
                 "(--max-upload-mb)"
             )
         if not request.bvh.strip():
-            raise ValueError("the upload is empty: send the BVH file's bytes in 'bvh'")
+            raise InvalidArgument("the upload is empty: send the BVH file's bytes in 'bvh'")
         limits.check_text("name", request.name)
         await self.readiness.need_library()
         caller = self.tokens.caller(context)
-        held = sum(
-            1 for e in self.library.entries if e.source == "upload" and e.owner == caller.identity
-        )
-        if held >= self.config.max_uploads_per_client:
+        # Every upload kept on disk counts, removed ones that sessions still use included
+        # (they are deleted when the last such session is).
+        listed = [e for e in self.library.entries if e.source == "upload"]
+        kept = [self.library.get(i) for i in self.library.removed]
+        held = sum(1 for e in listed if e.owner == caller.identity)
+        pinned = sum(1 for e in kept if e.owner == caller.identity)
+        if held + pinned >= self.config.max_uploads_per_client:
+            extra = (
+                f"; {pinned} of them are removed but still used by sessions, and count "
+                "until those sessions are deleted"
+                if pinned
+                else ""
+            )
             raise ResourceExhaustedError(
-                f"this client holds its limit of {self.config.max_uploads_per_client} uploads; "
-                "remove some (RemoveMotion) first"
+                f"this client holds its limit of {self.config.max_uploads_per_client} uploads"
+                f"{extra}; remove some (RemoveMotion) first"
             )
         name = request.name or "upload"
         data = bytes(request.bvh)
@@ -253,9 +286,17 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         )
         async with self._lock:
             known = set(self.library.ids)
-            entry = await self.sessions.run(
-                self.library.add_parsed, name, data, motion, flags, caller.identity
-            )
+            try:
+                entry = await self.sessions.run(
+                    self.library.add_parsed, name, data, motion, flags, caller.identity
+                )
+            except OSError as exc:
+                if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+                    raise
+                raise ResourceExhaustedError(
+                    "the server's disk is full: the upload was not stored; free space "
+                    "(remove uploads or sessions) and retry"
+                ) from None
         if entry.id not in known:
             self.readiness.library_changed()
         return self._info(entry, caller)
@@ -377,6 +418,24 @@ class _LibraryOnly:
         self.get = library.get
 
 
+def _page_start(token: str) -> tuple[float, str] | None:
+    """A next_page_token back: (created_at, id) of the last session listed."""
+    if not token:
+        return None
+    limits.check_text("page_token", token)
+    when, _, session_id = token.partition("/")
+    try:
+        since = float(when)
+    except ValueError:
+        since = math.nan
+    if not (math.isfinite(since) and session_id):
+        raise InvalidArgument(
+            f"page_token {limits.excerpt(token)} is not one this server gave; pass a "
+            "ListSessions answer's next_page_token"
+        )
+    return since, session_id
+
+
 def _check_ref(session_id: str, secret: str) -> None:
     if len(session_id) > limits.MAX_TEXT_CHARS:
         raise NotFoundError(f"no session {limits.excerpt(session_id)}")
@@ -412,7 +471,7 @@ class SessionServicer(rpc.SessionServiceServicer):
     ) -> pb.CreateSessionResponse:
         kind = convert.ENGINE_KINDS.get(request.engine)
         if kind is None:
-            raise ValueError("engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE")
+            raise InvalidArgument("engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE")
         options = convert.engine_options(request, kind)
         limits.check_options(type(getattr(request, kind)).__name__, options)
         overrides = convert.ga_overrides(request.ga)
@@ -461,10 +520,13 @@ class SessionServicer(rpc.SessionServiceServicer):
                 "(ask again for the rest)"
             )
         if not request.sessions:
-            # No refs: a token client's own sessions (ids and options, no secrets).
+            # No refs: a token client's own sessions (ids and options, no secrets), a
+            # page at a time.
             caller = self.tokens.caller(context)
             if caller.by_token:
-                for row in await self.sessions.owned(caller.identity, MAX_LIST_REFS):
+                after = _page_start(request.page_token)
+                rows = await self.sessions.owned(caller.identity, MAX_LIST_REFS + 1, after)
+                for row in rows[:MAX_LIST_REFS]:
                     out.sessions.append(
                         pb.SessionState(
                             session_id=row.id,
@@ -473,12 +535,15 @@ class SessionServicer(rpc.SessionServiceServicer):
                             created_at=row.created_at,
                         )
                     )
+                if len(rows) > MAX_LIST_REFS:
+                    last = rows[MAX_LIST_REFS - 1]
+                    out.next_page_token = f"{last.created_at!r}/{last.id}"
             return out
         for ref in request.sessions:
             try:
                 _check_ref(ref.session_id, ref.secret)
                 held, labels = await self.sessions.get(ref.session_id, ref.secret)
-            except (NotFoundError, PermissionDeniedError, ValueError):
+            except (NotFoundError, PermissionDeniedError, InvalidArgument):
                 continue  # a client sees only sessions it holds the secret of
             out.sessions.append(session_state(held, labels))
         return out
@@ -662,6 +727,32 @@ def _check_port(host: str, port: int, address: str) -> None:
                 ) from None
 
 
+#: File descriptors kept for everything but connections: the store, library files,
+#: worker pipes, the spool.
+FD_RESERVE = 512
+
+
+def connection_limit(configured: int) -> int:
+    """The open-connection cap: `configured`, or what the file limit allows.
+
+    The soft limit on open files is raised to the hard one first (often 1,024 -> 524,288):
+    each connection is a descriptor, and one program should not be able to take the
+    last of a small soft limit. Connections also end on their own (handshake and idle
+    timeouts above), so holding many takes a steady stream of new ones."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        want = hard if hard != resource.RLIM_INFINITY else 1 << 20
+        if soft != resource.RLIM_INFINITY and soft < want:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+            soft = want
+    except (ImportError, ValueError, OSError):  # pragma: no cover - not POSIX
+        soft = 1024
+    available = max(64, min(soft, 1 << 20) - FD_RESERVE)
+    return min(configured, available) if configured > 0 else min(available, 65536)
+
+
 async def _expire_loop(sessions: Sessions, library: Library, idle_s: float) -> None:
     while True:
         try:
@@ -727,8 +818,13 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # clear status first); a client bursting past it before SETTINGS arrive would
         # get REFUSED_STREAM (UNAVAILABLE) instead.
         ("grpc.max_concurrent_streams", 1000),
-        ("grpc.max_allowed_incoming_connections", config.max_connections),
-        ("grpc.max_connection_idle_ms", 10 * 60 * 1000),
+        # A connection that opens and then says nothing (or only the HTTP/2 preface)
+        # holds a slot until its handshake times out: gRPC's default is 120 s, time
+        # enough for one program to hold every slot. A real client's SETTINGS arrive
+        # within milliseconds.
+        ("grpc.max_allowed_incoming_connections", connection_limit(config.max_connections)),
+        ("grpc.server_handshake_timeout_ms", int(config.handshake_timeout_s * 1000)),
+        ("grpc.max_connection_idle_ms", int(config.connection_idle_s * 1000)),
         ("grpc.http2.max_pings_without_data", 0),
     ]
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])

@@ -22,6 +22,14 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from .. import engines
+from ..errors import (
+    AlreadyExists,
+    DeadlineExceeded,
+    InvalidArgument,
+    NotFound,
+    PermissionDenied,
+    ResourceExhausted,
+)
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
 from .engine_host import LibraryWire, NotHosted, SessionView, Shown
@@ -35,20 +43,26 @@ T = TypeVar("T")
 Prepare = Callable[[dict[str, Any], bool], Awaitable[dict[str, Any]]]
 
 
-class NotFoundError(LookupError):
+class NotFoundError(NotFound):
     """Unknown session / candidate (NOT_FOUND)."""
 
 
-class PermissionDeniedError(Exception):
+class PermissionDeniedError(PermissionDenied):
     """A session's secret is missing or wrong (PERMISSION_DENIED)."""
 
 
-class ResourceExhaustedError(Exception):
+class ResourceExhaustedError(ResourceExhausted):
     """A configured limit was reached (RESOURCE_EXHAUSTED)."""
 
 
-class DeadlineError(Exception):
+class DeadlineError(DeadlineExceeded):
     """The client's deadline passed before the work was stored (DEADLINE_EXCEEDED)."""
+
+
+#: The last 1/RESERVE_SHARE of the server's sessions go only to clients holding fewer
+#: than 1/LIGHT_SHARE of the per-client quota (10 of 250; docs/service.md, "Quotas").
+RESERVE_SHARE = 10
+LIGHT_SHARE = 25
 
 
 def secret_hash(secret: str) -> bytes:
@@ -89,6 +103,7 @@ class Sessions:
         self.max_sessions = max_sessions
         self.max_sessions_per_client = max_sessions_per_client
         self._touched: dict[str, float] = {}
+        self._touch_every = 3600.0  # set from the idle limit by expire()
         self._create_waiting = 0
         # Creations between their host's engine and their store row: the motions they
         # use are not in the store yet, so uploads are not collected meanwhile.
@@ -126,7 +141,7 @@ class Sessions:
         """The session's row if `secret` is its secret. `owner`: an identity allowed in
         without the secret (a token client's own session, or an admin's "*")."""
         if not session_id:
-            raise ValueError("session_id is empty")
+            raise InvalidArgument("session_id is empty")
         # Ids this server issues are 22 characters: a longer one is unknown without a
         # lookup, and is never quoted back whole.
         if len(session_id) > limits.MAX_TEXT_CHARS or len(secret) > limits.MAX_TEXT_CHARS:
@@ -149,9 +164,11 @@ class Sessions:
         return row
 
     def _touch(self, session_id: str) -> None:
-        """Note a use for idle expiry; stored at most once an hour a session."""
+        """Note a use for idle expiry (a stream is a use); stored at most once an hour a
+        session, or ten times per idle period when that is shorter than ten hours, so
+        that a session in use is never older than its idle limit in the store."""
         now = time.time()
-        if now - self._touched.get(session_id, 0.0) < 3600:
+        if now - self._touched.get(session_id, 0.0) < self._touch_every:
             return
         self._touched[session_id] = now
         if len(self._touched) > 100_000:
@@ -160,14 +177,17 @@ class Sessions:
 
     async def expire(self, idle_seconds: float) -> list[str]:
         """Delete sessions idle longer than `idle_seconds` (not those in use now)."""
+        self._touch_every = min(3600.0, idle_seconds / 10)
         gone = await self.run(self.store.expire, time.time() - idle_seconds)
         for session_id in gone:
             await self.forget(session_id)
             self._locks.pop(session_id, None)
         return gone
 
-    async def owned(self, owner: str, limit: int) -> list[SessionRow]:
-        return await self.run(self.store.owned, owner, limit)
+    async def owned(
+        self, owner: str, limit: int, after: tuple[float, str] | None = None
+    ) -> list[SessionRow]:
+        return await self.run(self.store.owned, owner, limit, after)
 
     def referenced_motions(self) -> set[str]:
         """Library ids any stored session was made from (blocking: the executor)."""
@@ -227,7 +247,7 @@ class Sessions:
         if prepare is not None:
             try:
                 await prepare(dict(state.get("engine_options", {})), True)
-            except ValueError:
+            except InvalidArgument:
                 pass  # options this library cannot resolve now: restore says why
         await self.hosts.session(row.id, "restore", row.kind, state)
         return await self.hosts.session(row.id, method, *args)
@@ -272,13 +292,22 @@ class Sessions:
                     "delete some (DeleteSession; ListSessions with no refs lists a token "
                     "client's own) or wait for idle ones to expire"
                 )
-            if await self.run(self.store.count) + sum(self._reserved.values()) >= (
-                self.max_sessions
-            ):
+            total = await self.run(self.store.count) + sum(self._reserved.values())
+            if total >= self.max_sessions:
                 raise ResourceExhaustedError(
                     f"this server holds its limit of {self.max_sessions} sessions; delete "
                     "some (DeleteSession), wait for idle ones to expire, or start it with a "
                     "larger --max-sessions"
+                )
+            reserve = self.max_sessions // RESERVE_SHARE
+            light = max(1, self.max_sessions_per_client // LIGHT_SHARE)
+            if held >= light and total >= self.max_sessions - reserve:
+                # The last tenth is for clients that hold few: a handful of heavy
+                # clients cannot fill the server and lock a newcomer out.
+                raise ResourceExhaustedError(
+                    f"this server is nearly full ({total} of {self.max_sessions}); its last "
+                    f"{reserve} sessions are kept for clients holding fewer than {light}, "
+                    f"and this one holds {held}: delete some first"
                 )
             self._reserved[owner] += 1
         # A new session goes to the host with the fewest sessions in use: its id is
@@ -388,11 +417,20 @@ class Sessions:
                 if done is not None:
                     rated, produced = done
                     if rated != generation_id:
-                        raise ValueError(
+                        raise AlreadyExists(
                             f"request_id {limits.excerpt(request_id)} was used to rate "
                             f"generation {rated}, not {generation_id}; use a new id per Rate"
                         )
                     view, _ = await self._hosted(row, "view")
+                    # A retry repeats the first answer only for the same ratings: other
+                    # ratings under a used id are a client bug, never dropped silently.
+                    # The rated generation keeps its ratings, in the store too.
+                    kept = view.generation(rated).ratings
+                    if kept is not None and [str(r) for r in kept] != [str(r) for r in ratings]:
+                        raise AlreadyExists(
+                            f"request_id {limits.excerpt(request_id)} was used to rate "
+                            f"generation {rated} with other ratings; use a new id per Rate"
+                        )
                     labels = await self._hosted(row, "labels", produced)
                     return self._remember(row, view), produced, labels
             new_id, state, view, labels, shown = await self._hosted(

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from .. import engines
+from ..errors import ResourceExhausted
 
 T = TypeVar("T")
 
@@ -88,7 +89,7 @@ class StoreError(Exception):
     """The store cannot be opened as it is; the message says what to do."""
 
 
-class DiskFullError(Exception):
+class DiskFullError(ResourceExhausted):
     """A write failed because the disk is full; nothing of it was stored."""
 
 
@@ -394,12 +395,18 @@ class Store:
             ).fetchone()
         return None if r is None else (int(r[0]), int(r[1]))
 
-    def owned(self, owner: str, limit: int) -> list[SessionRow]:
+    def owned(
+        self, owner: str, limit: int, after: tuple[float, str] | None = None
+    ) -> list[SessionRow]:
+        """`owner`'s sessions, oldest first (ties by id), from just after `after`
+        (created_at, id): a page that later creations and deletions do not shift."""
+        since, last = after if after is not None else (float("-inf"), "")
         with self._lock:
             rows = self._db.execute(
                 "SELECT id, kind, secret_sha256, created_at, seed, owner, last_used "
-                "FROM sessions WHERE owner=? ORDER BY created_at LIMIT ?",
-                (owner, limit),
+                "FROM sessions WHERE owner=? AND (created_at > ? OR (created_at = ? AND "
+                "id > ?)) ORDER BY created_at, id LIMIT ?",
+                (owner, since, since, last, limit),
             ).fetchall()
         return [
             SessionRow(r[0], r[1], bytes(r[2]), float(r[3]), int(r[4]), r[5], float(r[6]))

@@ -24,15 +24,16 @@ from typing import Any
 
 import grpc
 
+from ..errors import Cancelled, DeadlineExceeded
 from .auth import Caller
 from .sessions import ResourceExhaustedError
 
 
-class StalledError(Exception):
+class StalledError(DeadlineExceeded):
     """The client stopped reading its stream (DEADLINE_EXCEEDED)."""
 
 
-class ClientGoneError(Exception):
+class ClientGoneError(Cancelled):
     """The stream was cancelled or reset under a write (CANCELLED; nothing to report)."""
 
 

@@ -8,13 +8,16 @@ Rate wait behind them, so all of it runs in worker processes, each one a `Worker
   dies, even by SIGKILL (`die_with_parent`), so no orphan keeps its memory;
 - its address space capped (RLIMIT_AS): a job that would take the machine's memory gets
   MemoryError in its own process; a worker that dies takes only its calls down
-  (MemoryError to their callers) and is replaced on the next call;
+  (WorkerLost, UNAVAILABLE "retry", to their callers) and is replaced on the next call;
 - at a niceness, and optionally SCHED_IDLE (background preparation: it runs only on CPU
   time no session wants);
 - each call with a time limit: past it the process is replaced and the caller gets
   BusyError;
 - a bounded queue: the next call past it is refused at once (BusyError, "retry") rather
   than queued without end;
+- recycled before it grows (a pool's workers: after `max_jobs` calls, or once its
+  resident memory passes `recycle_bytes`, while idle): a worker's heap keeps what its
+  largest job took (a 16 MB upload peaks at gigabytes; glibc returns little of it);
 - a progress channel: a job may report progress (`channel_progress()`, a Progress whose
   changes reach the caller's `progress` callback while the call runs).
 
@@ -41,6 +44,7 @@ import traceback
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from ..errors import ResourceExhausted, Unavailable
 from ..progress import Progress
 
 log = logging.getLogger("iec_motion.service.workers")
@@ -54,7 +58,7 @@ ProgressEvent = tuple[str, tuple[Any, ...]]
 OnProgress = Callable[[str, tuple[Any, ...]], None]
 
 
-class BusyError(Exception):
+class BusyError(ResourceExhausted):
     """The worker's queue is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
 
 
@@ -63,6 +67,18 @@ class RemoteTraceback(Exception):
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else ""
+
+
+class WorkerLost(Unavailable):
+    """The worker process ended (killed, or the machine out of memory) with the call in
+    flight. Not the request's fault: the worker is replaced, and the same request again
+    is answered (a request too big for a worker gets MemoryError inside it instead)."""
+
+    def __init__(self, what: str = "the request") -> None:
+        super().__init__(
+            f"the worker process running {what} stopped (killed, or the machine ran out "
+            "of memory) and was replaced; retry the request"
+        )
 
 
 class WorkerDiedError(Exception):
@@ -300,11 +316,11 @@ class Worker:
         if proc is self._proc:
             self._replace("the worker died")
 
-    def _replace(self, why: str) -> None:
+    def _replace(self, why: str, *, quiet: bool = False) -> None:
         """Kill the process; the next call starts a fresh one. Calls in flight fail."""
         if self._proc is None:
             return
-        log.warning("worker process replaced: %s", why)
+        (log.info if quiet else log.warning)("worker process replaced: %s", why)
         self.epoch += 1
         pending, self._pending = self._pending, {}
         for future in pending.values():
@@ -363,16 +379,18 @@ class Worker:
                 ) from None
             except (WorkerDiedError, ConnectionError):
                 self._replace("the worker died")
-                raise MemoryError("the worker ran out of memory or died") from None
+                raise WorkerLost() from None
             finally:
                 self._pending.pop(call_id, None)
                 self._progress.pop(call_id, None)
             if tag == "ok":
                 return value
-            # The job's own error, raised again here: its traceback then ends on a
-            # `raise` (errors.py reads that as a deliberate refusal); the worker's
-            # traceback stays in __cause__ for the log.
+            # The job's own error; the worker's traceback stays in __cause__ for the log.
             raise value from RemoteTraceback(tb)
+
+    def recycle(self, why: str) -> None:
+        """Replace the (idle) process: the next call starts a fresh one."""
+        self._replace(f"recycled ({why})", quiet=True)
 
     def close(self) -> None:
         if self._reading is not None:
@@ -397,7 +415,13 @@ class WorkerPool:
         setup_args: tuple[Any, ...] = (),
         busy_message: str = "the server is busy with other heavy requests (uploads); retry "
         "in a few seconds",
+        max_jobs: int = 16,
+        recycle_bytes: int = 1 * GiB,
     ) -> None:
+        self.max_jobs = max_jobs
+        self.recycle_bytes = recycle_bytes
+        self._jobs: dict[int, int] = {}  # per worker (its index): calls since it started
+        self._warming: set[asyncio.Task[None]] = set()
         self.workers = [
             Worker(
                 0,
@@ -439,8 +463,38 @@ class WorkerPool:
             try:
                 return await worker.run(fn, *args, timeout_s=timeout_s, progress=progress)
             finally:
+                self._recycle(worker)
                 self._idle.put_nowait(worker)
+
+    def _recycle(self, worker: Worker) -> None:
+        """Replace an idle worker's process once it did `max_jobs` calls or holds more
+        than `recycle_bytes`; the new one is warmed now, not by the next upload."""
+        key = self.workers.index(worker)
+        self._jobs[key] = self._jobs.get(key, 0) + 1
+        pid = worker.pid
+        if worker.busy or pid is None:
+            return
+        if self._jobs[key] >= self.max_jobs:
+            why = f"after {self._jobs[key]} jobs"
+        elif resident_bytes(pid) > self.recycle_bytes:
+            why = "its memory had grown"
+        else:
+            return
+        self._jobs[key] = 0
+        worker.recycle(why)
+        task = asyncio.get_running_loop().create_task(worker.warm())
+        self._warming.add(task)
+        task.add_done_callback(self._warming.discard)
 
     def close(self) -> None:
         for worker in self.workers:
             worker.close()
+
+
+def resident_bytes(pid: int) -> int:
+    """A process's resident memory (Linux; 0 where it cannot be read)."""
+    try:
+        with open(f"/proc/{pid}/statm", encoding="ascii") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0

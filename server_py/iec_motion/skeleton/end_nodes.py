@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidArgument
 from ..motion import Motion
 from .bones import bones, lengths_from_positions, sample_positions
 from .memo import recall, remember
@@ -17,7 +18,7 @@ from .memo import recall, remember
 MINOR_REACH = 0.11
 
 
-class EndNodeError(ValueError):
+class EndNodeError(InvalidArgument):
     """The skeleton does not have the five chains of a humanoid."""
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from ... import ops, skeleton
 from ... import rotations as rot
+from ...errors import InvalidArgument
 from ...motion import Motion
 from .distance import optimal_floor_transform
 from .transitions import TransitionTable, cloud_joints
@@ -49,7 +50,7 @@ ALIGNMENTS = ("point_cloud", "root")
 def blend_weights(frames: int) -> np.ndarray:
     """a(x) of eq. 4.2 for x = 1..F: a smooth step from near 1 down to near 0."""
     if frames < 1:
-        raise ValueError(f"blend frames must be at least 1, got {frames}")
+        raise InvalidArgument(f"blend frames must be at least 1, got {frames}")
     u = np.arange(1, frames + 1, dtype=np.float64) / (frames + 1)
     return 2.0 * u**3 - 3.0 * u**2 + 1.0
 
@@ -156,22 +157,22 @@ class Joiner:
         blend_frames: int | None = None,
     ) -> None:
         if blend not in BLENDS:
-            raise ValueError(f"blend must be one of {BLENDS}, got {blend!r}")
+            raise InvalidArgument(f"blend must be one of {BLENDS}, got {blend!r}")
         if alignment not in ALIGNMENTS:
-            raise ValueError(f"alignment must be one of {ALIGNMENTS}, got {alignment!r}")
+            raise InvalidArgument(f"alignment must be one of {ALIGNMENTS}, got {alignment!r}")
         self.table = table
         self.clips = list(clips)
         if not self.clips:
-            raise ValueError("a Joiner needs at least one clip")
+            raise InvalidArgument("a Joiner needs at least one clip")
         self.blend = blend
         self.alignment = alignment
         self.template = self.clips[0]
         roots = np.flatnonzero(self.template.parents < 0)
         if len(roots) != 1:
-            raise ValueError(f"joining needs one root joint, the skeleton has {len(roots)}")
+            raise InvalidArgument(f"joining needs one root joint, the skeleton has {len(roots)}")
         self.root = int(roots[0])
         if len(self.template.rotation_order(self.root)) != 3:
-            raise ValueError("joining needs a root with three rotation channels")
+            raise InvalidArgument("joining needs a root with three rotation channels")
         self.root_rot_cols = np.array(self.template.rotation_columns(self.root))
         self.root_pos_cols = self.template.position_columns(self.root)
         self.rot_cols = np.array(
@@ -181,7 +182,7 @@ class Joiner:
         self.order = self.template.rotation_order(self.root)
         if blend_frames is None:
             if table is None:
-                raise ValueError("a Joiner needs a table or blend_frames")
+                raise InvalidArgument("a Joiner needs a table or blend_frames")
             blend_frames = table.blend_frames
         self.blend_frames = int(blend_frames)
         self.weights = blend_weights(self.blend_frames)
@@ -206,7 +207,7 @@ class Joiner:
     @property
     def _table(self) -> TransitionTable:
         if self.table is None:
-            raise ValueError("this Joiner has no transition table")
+            raise InvalidArgument("this Joiner has no transition table")
         return self.table
 
     def block(self, a: int, b: int) -> _Block:
@@ -239,7 +240,7 @@ class Joiner:
         wa = ma.slice_frames(i, i + f)
         wb = mb.slice_frames(j, j + f)
         if len(wa.values) != f or len(wb.values) != f:
-            raise ValueError(
+            raise InvalidArgument(
                 f"a transition at frames {i} -> {j} has fewer than {f} frames to blend"
             )
         qa, qb = self._q[ca][i : i + f], self._q[cb][j : j + f]
@@ -322,7 +323,7 @@ class Joiner:
             if pos + 1 < len(gene):
                 nxt = int(gene[pos + 1])
                 if not t.follows[s, nxt]:
-                    raise ValueError(f"sub-motion {nxt} may not follow {s}")
+                    raise InvalidArgument(f"sub-motion {nxt} may not follow {s}")
                 if not t.is_continuation(s, nxt):
                     pending = self.block(s, nxt)
         return parts, seams, pieces
@@ -464,7 +465,7 @@ def source_acceleration_p99(clips: Sequence[Motion], step: int) -> float:
         if m.num_frames > 2 * step
     ]
     if not per_frame:
-        raise ValueError("the clips are too short to measure accelerations")
+        raise InvalidArgument("the clips are too short to measure accelerations")
     return float(np.percentile(np.concatenate(per_frame), 99))
 
 

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from ...errors import InvalidArgument
 from ...motion import Motion
 from ...names import entry_names
 from ..base import Candidate, ScoredSession
@@ -61,9 +62,9 @@ class GenerateOps:
 
     def __init__(self, table: TransitionTable, length: int, mutation: str = "segment") -> None:
         if length < 1:
-            raise ValueError(f"gene_length must be at least 1, got {length}")
+            raise InvalidArgument(f"gene_length must be at least 1, got {length}")
         if mutation not in MUTATIONS:
-            raise ValueError(f"mutation must be one of {list(MUTATIONS)}, got {mutation!r}")
+            raise InvalidArgument(f"mutation must be one of {list(MUTATIONS)}, got {mutation!r}")
         self.table = table
         self.length = length
         self.mutation = mutation
@@ -213,15 +214,15 @@ class GenerateOps:
 
     def decode(self, data: Any) -> Gene:
         if not isinstance(data, Sequence) or isinstance(data, (str, bytes)):
-            raise ValueError(f"a generate gene is a list of sub-motion indices, got {data!r}")
+            raise InvalidArgument(f"a generate gene is a list of sub-motion indices, got {data!r}")
         if len(data) != self.length:
-            raise ValueError(f"a gene has {self.length} sub-motions, got {len(data)}")
+            raise InvalidArgument(f"a gene has {self.length} sub-motions, got {len(data)}")
         if any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) for s in data):
-            raise ValueError(f"sub-motion indices must be integers, got {list(data)!r}")
+            raise InvalidArgument(f"sub-motion indices must be integers, got {list(data)!r}")
         gene = tuple(int(s) for s in data)
         why = self.check(gene)
         if why is not None:
-            raise ValueError(f"invalid gene {list(gene)}: {why}")
+            raise InvalidArgument(f"invalid gene {list(gene)}: {why}")
         return gene
 
     def check(self, gene: Gene) -> str | None:

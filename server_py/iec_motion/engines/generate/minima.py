@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import minimum_filter
 
+from ...errors import InvalidArgument
 from .distance import clip_index, cloud_block, paper_distance_matrix, windows_of
 
 __all__ = ["METRICS", "QUANTILE_LEVELS", "Candidates", "find_minima"]
@@ -58,7 +59,7 @@ def find_minima(
     O(rows x windows); the loop runs over blocks, never over frames.
     """
     if metric not in METRICS:
-        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+        raise InvalidArgument(f"metric must be one of {METRICS}, got {metric!r}")
     k = window if metric == "point_cloud" else 1
     lengths = [len(t) for t in tracks]
     clip, local, valid = clip_index(lengths, k)

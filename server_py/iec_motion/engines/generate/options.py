@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from ...errors import InvalidArgument
 from ..options import option, resolve, specs
 from .blend import ALIGNMENTS, BLENDS
 from .transitions import (
@@ -94,16 +95,16 @@ def resolve_generate_options(library: Any, options: Mapping[str, Any]) -> dict[s
     if ids is None:
         ids = default_motion_ids(library)
     if not ids:
-        raise ValueError(f"motion_ids must be a non-empty list of library ids, got {ids!r}")
+        raise InvalidArgument(f"motion_ids must be a non-empty list of library ids, got {ids!r}")
     missing = [i for i in ids if i not in library]
     if missing:
-        raise ValueError(f"motion_ids names clips the library lacks: {missing}")
+        raise InvalidArgument(f"motion_ids names clips the library lacks: {missing}")
     if len(set(ids)) != len(ids):
-        raise ValueError(f"motion_ids lists a clip twice: {ids}")
+        raise InvalidArgument(f"motion_ids lists a clip twice: {ids}")
     out["motion_ids"] = list(ids)
     if out["blend_frames"] is None:
         out["blend_frames"] = int(default_blend_frames(library.get(ids[0]).frame_time))
     for name in ("threshold", "pair_threshold"):
         if out[name] is not None and not out[name] > 0:
-            raise ValueError(f"{name} must be a positive number, got {out[name]!r}")
+            raise InvalidArgument(f"{name} must be a positive number, got {out[name]!r}")
     return out

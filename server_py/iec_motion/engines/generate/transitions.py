@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ... import ops, skeleton
+from ...errors import InvalidArgument
 from ...motion import Motion
 from . import transition_index
 from .cutting import Accept, Measure, TransitionTable, cut_clips
@@ -102,11 +103,11 @@ MapBlocks = Callable[
 ]
 
 
-class SkeletonMismatch(ValueError):
+class SkeletonMismatch(InvalidArgument):
     """Clips that cannot share one reference skeleton."""
 
 
-class TableError(ValueError):
+class TableError(InvalidArgument):
     """A transition table that cannot serve the request (e.g. no gene of length L)."""
 
 
@@ -247,7 +248,7 @@ class Params:
         stride = coarse_stride(frame_time)
         bf = default_blend_frames(frame_time) if blend_frames is None else int(blend_frames)
         if bf < 2:
-            raise ValueError(f"blend_frames must be at least 2, got {bf}")
+            raise InvalidArgument(f"blend_frames must be at least 2, got {bf}")
         window = max(2, int(round(bf / stride)))
         # Two blends must fit in a sub-motion: one entering it, one leaving it.
         min_segment = 2 * bf
@@ -267,7 +268,7 @@ def resolve_search(search: str, metric: str, windows: int) -> str:
     """ "index" or "exhaustive" for a search option ("auto": the exhaustive search for
     the paper's metric and for small libraries, where it is exact and no slower)."""
     if search not in SEARCHES:
-        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+        raise InvalidArgument(f"search must be one of {SEARCHES}, got {search!r}")
     if metric != "point_cloud":
         return "exhaustive"
     if search == "auto":
@@ -401,9 +402,9 @@ def build_table(
     threshold) are taken first; 0 = the global threshold only.
     """
     if pair_transitions < 0:
-        raise ValueError(f"pair_transitions must be 0 or more, got {pair_transitions}")
+        raise InvalidArgument(f"pair_transitions must be 0 or more, got {pair_transitions}")
     if metric not in METRICS:
-        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+        raise InvalidArgument(f"metric must be one of {METRICS}, got {metric!r}")
     if not motions:
         raise TableError("no clips to build a transition table from")
     frame_time = motions[0].frame_time
@@ -486,6 +487,6 @@ def reference_clips(library: Library, clip_ids: Sequence[str]) -> list[Motion]:
         raise TableError("motion_ids is empty: name at least one library clip")
     missing = [c for c in clip_ids if c not in library]
     if missing:
-        raise ValueError(f"motion_ids names clips the library lacks: {missing}")
+        raise InvalidArgument(f"motion_ids names clips the library lacks: {missing}")
     reference = library.get(clip_ids[0]).motion
     return [onto_reference(library.get(c).motion, reference, name=c) for c in clip_ids]

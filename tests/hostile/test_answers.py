@@ -1,0 +1,121 @@
+"""Answers that say whose fault it is: a reused request_id with other ratings is an
+error (also after a restart), an upload Generate cannot use is the client's to fix and
+fails nobody else, absurd stream rates and server flags are refused."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import pytest
+from probes import chain_bvh, code_of, timed
+from service_harness import SERVER_PY, Client, Server, pb
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    with Server(tmp_path_factory.mktemp("data")) as s:
+        yield s
+
+
+@pytest.fixture()
+def client(server: Server) -> Iterator[Client]:
+    with Client(server.address) as c:
+        yield c
+
+
+def rate(client: Client, sid: str, secret: str, scores: list[int]) -> object:
+    req = pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=scores)
+    req.request_id = "one-id"
+    return timed(lambda: client.sessions.Rate(req, timeout=120), 120.0)[0]
+
+
+def test_a_request_id_reused_with_other_ratings_is_refused(server: Server) -> None:
+    with Client(server.address) as client:
+        info = client.library.UploadMotion(
+            pb.UploadMotionRequest(name="edit-me", bvh=chain_bvh(4, 120)), timeout=120
+        )
+        created = client.create(pb.ENGINE_EDIT, edit=pb.EditOptions(motion_id=info.id))
+        sid, secret = created.session.session_id, created.secret
+        n = created.session.generations[0].candidate_count
+        first = rate(client, sid, secret, [5] + [1] * (n - 1))
+        assert code_of(first) == grpc.StatusCode.OK
+        again = rate(client, sid, secret, [5] + [1] * (n - 1))  # a true retry
+        assert code_of(again) == grpc.StatusCode.OK and again == first
+        other = rate(client, sid, secret, [1] * (n - 1) + [5])
+        assert code_of(other) == grpc.StatusCode.ALREADY_EXISTS
+        assert isinstance(other, grpc.RpcError) and "other ratings" in (other.details() or "")
+    server.restart()
+    with Client(server.address) as client:
+        other = rate(client, sid, secret, [1] * (n - 1) + [5])
+        assert code_of(other) == grpc.StatusCode.ALREADY_EXISTS
+
+
+def test_generate_on_an_unusable_upload_is_the_clients_to_fix(client: Client) -> None:
+    """A skeleton Generate cannot join (one joint, positions only): FAILED_PRECONDITION
+    or INVALID_ARGUMENT saying so, never INTERNAL; the library stays ready for others."""
+    data = (
+        b"HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Xposition\nEnd Site\n{\n"
+        b"OFFSET 0 1 0\n}\n}\nMOTION\nFrames: 300\nFrame Time: 0.0083333\n"
+        + b"".join(f"{i % 10}\n".encode() for i in range(300))
+    )
+    info = client.library.UploadMotion(pb.UploadMotionRequest(name="dot", bvh=data), timeout=120)
+    for _ in range(2):
+        req = pb.GenerateOptions()
+        req.motion_ids.append(info.id)
+        answer, _ = timed(lambda req=req: client.create(pb.ENGINE_GENERATE, generate=req), 120.0)
+        assert code_of(answer) in (
+            grpc.StatusCode.FAILED_PRECONDITION,
+            grpc.StatusCode.INVALID_ARGUMENT,
+        ), answer
+    status = client.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
+    assert not any("fail" in t.message for t in status.tasks), status
+
+
+@pytest.mark.parametrize("rate_", [1e-9, 0.05, -1.0, 1e6])
+def test_absurd_stream_rates_are_invalid_argument(client: Client, rate_: float) -> None:
+    motion = client.library.ListMotions(pb.ListMotionsRequest()).motions[0]
+    req = pb.StreamMotionRequest(motion_id=motion.id, max_frame_rate=rate_)
+    answer, _ = timed(lambda: list(client.library.StreamMotion(req, timeout=120)), 60.0)
+    assert code_of(answer) == grpc.StatusCode.INVALID_ARGUMENT
+
+
+@pytest.mark.parametrize(
+    "flags", [["--max-streams", "0"], ["--max-connections", "-1"], ["--max-sessions", "0"]]
+)
+def test_server_flags_that_cannot_serve_are_refused(tmp_path: Path, flags: list[str]) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "iec_motion", "serve", "--port", "0", "--data-dir", str(tmp_path)]
+        + flags,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PYTHONPATH": str(SERVER_PY), "PATH": "/usr/bin:/bin"},
+    )
+    assert proc.returncode == 2 and "must be positive" in proc.stderr, proc.stderr
+
+
+def test_the_admin_token_variable_is_the_one_help_names(tmp_path: Path) -> None:
+    help_text = subprocess.run(
+        [sys.executable, "-m", "iec_motion", "serve", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PYTHONPATH": str(SERVER_PY), "PATH": "/usr/bin:/bin", "COLUMNS": "200"},
+    ).stdout
+    assert "$IEC_MOTION_ADMIN_TOKEN" in help_text
+    admin = "admin-token-0123456789-abcdef"
+    user = "user-token-0123456789-abcdef"
+    with (
+        Server(tmp_path, "--token", user, env={"IEC_MOTION_ADMIN_TOKEN": admin}) as s,
+        Client(s.address, token=user) as owner,
+        Client(s.address, token=admin) as root,
+    ):
+        info = owner.library.UploadMotion(
+            pb.UploadMotionRequest(name="mine", bvh=chain_bvh(4, 120)), metadata=owner.metadata
+        )
+        # Only the uploader or an admin may remove it: the variable made this an admin.
+        root.library.RemoveMotion(pb.RemoveMotionRequest(motion_id=info.id), metadata=root.metadata)

@@ -1,0 +1,48 @@
+"""UploadMotion on a full disk says so (RESOURCE_EXHAUSTED, what to do), not INTERNAL.
+Needs a small tmpfs (root in CI); skipped where mounting is not permitted."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import pytest
+from probes import chain_bvh, code_of, timed
+from service_harness import Client, Server, pb
+
+
+@pytest.fixture()
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    try:
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
+            capture_output=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        done = None
+    if done is None or done.returncode != 0:
+        pytest.skip("mounting a small tmpfs is not permitted here")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True, timeout=120)
+
+
+def test_an_upload_on_a_full_disk_says_the_disk_is_full(small_disk: Path, tmp_path: Path) -> None:
+    with Server(small_disk / "data", cache_dir=tmp_path / "cache") as s, Client(s.address) as c:
+        with open(small_disk / "filler", "wb") as f:
+            try:
+                while True:
+                    f.write(b"\0" * 65536)
+                    f.flush()
+            except OSError:
+                pass
+        req = pb.UploadMotionRequest(name="late", bvh=chain_bvh(4, 2000))
+        answer, _ = timed(lambda: c.library.UploadMotion(req, timeout=120), 60.0)
+        assert code_of(answer) == grpc.StatusCode.RESOURCE_EXHAUSTED, answer
+        assert isinstance(answer, grpc.RpcError) and "disk is full" in (answer.details() or "")
