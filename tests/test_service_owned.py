@@ -180,9 +180,10 @@ def test_idle_sessions_expire(tmp_path: Path) -> None:
         c.sessions.GetSession(ref)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
+            # Every call is a use: look less often than the idle time, or it never idles.
+            time.sleep(3.0)
             if status_of_or_none(lambda: c.sessions.GetSession(ref)) == grpc.StatusCode.NOT_FOUND:
                 break
-            time.sleep(0.5)
         assert status_of(lambda: c.sessions.GetSession(ref)) == grpc.StatusCode.NOT_FOUND
         c.close()
 

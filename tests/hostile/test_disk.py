@@ -35,13 +35,13 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
 
 def test_an_upload_on_a_full_disk_says_the_disk_is_full(small_disk: Path, tmp_path: Path) -> None:
     with Server(small_disk / "data", cache_dir=tmp_path / "cache") as s, Client(s.address) as c:
-        with open(small_disk / "filler", "wb") as f:
-            try:
-                while True:
-                    f.write(b"\0" * 65536)
-                    f.flush()
-            except OSError:
-                pass
+        with open(small_disk / "filler", "wb", buffering=0) as f:
+            for size in (65536, 4096, 1):  # to the last byte
+                try:
+                    while True:
+                        f.write(b"\0" * size)
+                except OSError:
+                    pass
         req = pb.UploadMotionRequest(name="late", bvh=chain_bvh(4, 2000))
         answer, _ = timed(lambda: c.library.UploadMotion(req, timeout=120), 60.0)
         assert code_of(answer) == grpc.StatusCode.RESOURCE_EXHAUSTED, answer

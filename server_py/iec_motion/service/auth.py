@@ -24,6 +24,7 @@ import re
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
+from urllib.parse import unquote
 
 import grpc
 
@@ -120,8 +121,9 @@ def _client_name(metadata: Any) -> str:
 
 
 def _peer_host(peer: str) -> str:
-    """'ipv4:127.0.0.1:5555' -> '127.0.0.1'; 'ipv6:[::1]:5555' -> '::1'."""
-    kind, _, rest = peer.partition(":")
+    """'ipv4:127.0.0.1:5555' -> '127.0.0.1'; 'ipv6:[::1]:5555' (or gRPC's URI form,
+    'ipv6:%5B::1%5D:5555') -> '::1'."""
+    kind, _, rest = unquote(peer).partition(":")
     if kind == "ipv6":
         return rest.rsplit(":", 1)[0].strip("[]")
     if kind == "ipv4":
