@@ -37,7 +37,7 @@ def quirk_truth() -> dict[str, float]:
         cells = [c.strip().strip("`") for c in line.split("|")[1:-1]]
         if len(cells) != 4 or not cells[0].endswith(".bvh") and "*" not in cells[0]:
             continue
-        # "168.6 cm (168.8 over all 688)", "168.6 (...) / 166.7 / 164.0 cm": the first
+        # "164.6 cm", "159.2 / 149.5 / 150.4 cm (...)": the first
         # number of each "/"-separated part
         heights = [float(re.findall(r"\d+(?:\.\d+)?", part)[0]) for part in cells[3].split(" / ")]
         if cells[0].startswith("zero-offsets/*"):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import rotations as rot
+from .. import skeleton
 from ..motion import Motion
 
 __all__ = [
@@ -91,9 +92,13 @@ def build_signal(
     """The motion's channels in the representation to filter, and how to undo it."""
     full = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) == 3]
     partial = [j for j in range(motion.num_joints) if len(motion.rotation_order(j)) in (1, 2)]
+    # The body's root turns like a root even below a static reference root (a studio's
+    # joint_Root above the hips); the still joints above it are roots too.
+    carriers = {*skeleton.reference_joints(motion), skeleton.bones(motion).root}
+    carriers |= {j for j in range(motion.num_joints) if motion.parents[j] < 0}
     # Sorted by Euler order, so that each order's signal columns are one contiguous block.
-    roots = sorted((j for j in full if motion.parents[j] < 0), key=motion.rotation_order)
-    others = sorted((j for j in full if motion.parents[j] >= 0), key=motion.rotation_order)
+    roots = sorted((j for j in full if j in carriers), key=motion.rotation_order)
+    others = sorted((j for j in full if j not in carriers), key=motion.rotation_order)
     columns: list[np.ndarray] = []
     width = 0
 
@@ -157,7 +162,7 @@ def build_signal(
             [
                 c
                 for j in range(motion.num_joints)
-                if motion.parents[j] < 0
+                if j in carriers
                 for c, _ in motion.position_columns(j)
             ],
             dtype=np.int64,

@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 #: Bump when any feature definition changes: cached library indexes are keyed on it.
-FEATURE_VERSION = 3
+FEATURE_VERSION = 4  # 4: Space in the clip's heading axes
 
 NODE_ORDER = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
 FEATURE_NAMES: tuple[str, ...] = (
@@ -89,8 +89,9 @@ class FrameQuantities:
     """Per-frame terms whose means over a frame range are the features."""
 
     speed: np.ndarray  # (F, 5) |v|, heights per second
-    velocity: np.ndarray  # (F, 5, 3)
-    outer: np.ndarray  # (F, 5, 3, 3) v v^T
+    velocity: np.ndarray  # (F, 5, 3) world axes
+    heading_velocity: np.ndarray  # (F, 5, 3) in the clip's axes (heading_axes)
+    outer: np.ndarray  # (F, 5, 3, 3) v v^T of heading_velocity
     jerk: np.ndarray  # (F, 5) |da/dt|, heights per second cubed
     shape: np.ndarray  # (F, 3) sideways, vertical, depth RMS distances of the end nodes
     frame_time: float
@@ -173,6 +174,29 @@ def hip_frame(
     return s, d
 
 
+def heading_axes(left_hip: np.ndarray, right_hip: np.ndarray, up_i: int) -> np.ndarray:
+    """(3, 3) rows: the clip's sideways axis (the principal horizontal direction of its
+    hip line over the frames), up, and the horizontal axis across them. Space's
+    covariance is measured in these axes, so that its 1-norm does not depend on which
+    way in the world the performer faced. The eigenvector is found up to sign, which
+    no absolute value of the covariance sees; a hip line that turns evenly through every
+    direction leaves the axes to the eigen solver (and Space then hardly depends on them)."""
+    hips = np.asarray(left_hip - right_hip, dtype=np.float64).copy()
+    hips[:, up_i] = 0.0
+    _, vecs = np.linalg.eigh(hips.T @ hips)
+    side = vecs[:, -1]
+    side[up_i] = 0.0
+    norm = float(np.linalg.norm(side))
+    if not norm > 1e-12:  # no hip line at all: the world's first horizontal axis
+        side = np.zeros(3)
+        side[[k for k in range(3) if k != up_i][0]] = 1.0
+    else:
+        side = side / norm
+    u = np.zeros(3)
+    u[up_i] = 1.0
+    return np.stack([side, u, np.cross(side, u)])
+
+
 def frame_quantities(
     positions: np.ndarray,
     frame_time: float,
@@ -188,7 +212,8 @@ def frame_quantities(
     smoothing: Gaussian sigma in seconds (at least one frame) of the derivative filters;
     0 = the paper's plain finite differences (np.gradient, second order at the ends).
     shape_frame: "body" measures sideways and depth across and along the body's facing
-    (the horizontal hip line), "world" uses the world axes (the paper's literal x and z).
+    (the horizontal hip line) and Space's covariance in the clip's heading axes
+    (heading_axes), "world" uses the world axes for both (the paper's literal x and z).
     up: the world up axis, found from the positions if None.
     """
     if not height > 0:
@@ -227,10 +252,13 @@ def frame_quantities(
         side = np.einsum("fnk,fk->fn", rel, s)
         depth = np.einsum("fnk,fk->fn", rel, d)
     shape = np.sqrt((np.stack([side, vertical, depth], axis=-1) ** 2).mean(axis=1))
+    # Space: the world's axes as the paper writes it ("world"), else the clip's own.
+    hv = v if shape_frame == "world" else v @ heading_axes(p[:, 6], p[:, 7], up_i).T
     return FrameQuantities(
         speed=np.linalg.norm(v, axis=-1),
         velocity=v,
-        outer=v[..., :, None] * v[..., None, :],
+        heading_velocity=hv,
+        outer=hv[..., :, None] * hv[..., None, :],
         jerk=np.linalg.norm(j, axis=-1),
         shape=shape,
         frame_time=float(frame_time),
@@ -256,7 +284,7 @@ def range_features(q: FrameQuantities, ranges: np.ndarray) -> np.ndarray:
         return (c[ranges[:, 1]] - c[ranges[:, 0]]) / count.reshape(-1, *([1] * (x.ndim - 1)))
 
     weight = means(q.speed)  # (R, 5)
-    mv = means(q.velocity)  # (R, 5, 3)
+    mv = means(q.heading_velocity)  # (R, 5, 3)
     cov = means(q.outer) - mv[..., :, None] * mv[..., None, :]
     space = np.abs(cov).sum(axis=-2).max(axis=-1)  # matrix 1-norm: max column sum
     time = means(q.jerk)

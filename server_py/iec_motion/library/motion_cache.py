@@ -16,7 +16,7 @@ from ..motion import Motion
 __all__ = ["PREPROCESS_VERSION", "MotionCache", "cache_key"]
 
 #: Bump when preprocessing changes, so old cache files are not reused.
-PREPROCESS_VERSION = 3
+PREPROCESS_VERSION = 4  # 4: the body measured without static reference joints
 
 
 def cache_key(digest: str, force_tpose: object, stated: skeleton.Stated) -> str:

@@ -239,7 +239,13 @@ def _convert(motion: Motion, step: int) -> WireMotion:
 
 def _wire_of(layout: Motion, positions: np.ndarray, step: int) -> WireMotion:
     """The wire form of (F, J, 3) wire-space positions of every step-th frame of a motion
-    with `layout`'s skeleton, frame time and facts."""
+    with `layout`'s skeleton, frame time and facts. The still reference joints above the
+    body (a static root at the origin while the actor walks away) are sent where the
+    body's root is, so that no client draws a bone from the origin to the hips."""
+    above = sk.reference_joints(layout)
+    if above and positions.shape[0]:
+        positions = positions.copy()
+        positions[:, above] = positions[:, sk.bones(layout).root, None]
     return WireMotion(
         skeleton=skeleton(layout),
         frame_time=float(layout.frame_time) * step,

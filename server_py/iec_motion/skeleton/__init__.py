@@ -27,6 +27,7 @@ from .bones import (
     character_joints,
     effective_root,
     lengths_from_positions,
+    reference_joints,
     sample_indices,
     sample_positions,
 )
@@ -40,7 +41,9 @@ from .end_nodes import (
     end_nodes,
     end_nodes_from_positions,
     motion_body_size,
+    moving_root,
     name_side,
+    unit_vectors,
 )
 from .facts import Facts, Stated, analyse, facts, facts_meta, restamp, stamp, stamped
 from .retarget import frame_changes, retarget
@@ -73,10 +76,12 @@ __all__ = [
     "Facts",
     "Stated",
     "analyse",
+    "body_positions",
     "body_size",
     "bones",
     "character_joints",
     "compatible",
+    "diameters",
     "effective_root",
     "end_nodes",
     "end_nodes_from_positions",
@@ -88,8 +93,10 @@ __all__ = [
     "guess_unit",
     "lengths_from_positions",
     "motion_body_size",
+    "moving_root",
     "name_side",
     "parse_axis",
+    "reference_joints",
     "restamp",
     "retarget",
     "sample_indices",
@@ -97,5 +104,6 @@ __all__ = [
     "stamp",
     "stamped",
     "standing_height",
+    "unit_vectors",
     "up_from_nodes",
 ]

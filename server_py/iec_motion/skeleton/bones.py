@@ -80,19 +80,41 @@ def _rotation_constant(motion: Motion, joint: int) -> bool:
     return bool(np.all(block.max(axis=0) - block.min(axis=0) <= 1e-9 * (np.abs(block).max() + 1)))
 
 
+def _still(motion: Motion) -> np.ndarray:
+    """(J,) whether each joint's own channels never change over the frames (a joint
+    without channels is still)."""
+    _median, fixed = _translation_columns(motion)
+    return np.array(
+        [bool(fixed[j]) and _rotation_constant(motion, j) for j in range(motion.num_joints)]
+    )
+
+
 def effective_root(motion: Motion) -> int:
-    """The joint that carries the character: the root, or below it, past roots that never
-    move and have a single child (a "Reference" node above the hips)."""
+    """The joint that carries the character: the root, or below it, past joints that
+    never move (a static "Reference" or "joint_Root" node above the hips, at the origin
+    or anywhere). From a still joint the walk goes on into its only child, or, when it
+    has several, into the only one whose subtree moves (the others are static props).
+    A one-frame motion shows no movement, so there only single children are followed."""
     roots = np.flatnonzero(motion.parents < 0)
     if len(roots) == 0:
         return 0
+    still = _still(motion)
+    moves = ~still
+    for j in range(motion.num_joints - 1, -1, -1):  # parents come before children
+        p = int(motion.parents[j])
+        if p >= 0 and moves[j]:
+            moves[p] = True
     j = int(roots[0])
-    _median, fixed = _translation_columns(motion)
-    while True:
+    while still[j]:
         kids = [c for c in motion.children(j) if not motion.is_end_site[c]]
-        if len(kids) != 1 or not fixed[j] or not _rotation_constant(motion, j):
-            return j
-        j = kids[0]
+        live = [c for c in kids if moves[c]]
+        if len(kids) == 1:
+            j = kids[0]
+        elif len(live) == 1 and motion.num_frames >= 2:
+            j = live[0]
+        else:
+            break
+    return j
 
 
 def bones(motion: Motion) -> Bones:
@@ -133,3 +155,38 @@ def character_joints(motion: Motion) -> list[int]:
         p = int(motion.parents[j])
         keep[j] = p >= 0 and bool(keep[p])
     return [int(j) for j in np.flatnonzero(keep)]
+
+
+def body_positions(motion: Motion) -> np.ndarray:
+    """(S, Jc, 3) world positions of the character's joints (character_joints) over the
+    sampled frames, file units: what every size, extent and height is measured on, so a
+    static reference joint above the hips (at the origin while the actor walks 40 m
+    away) never counts."""
+    return sample_positions(motion)[:, character_joints(motion)]
+
+
+def diameters(positions: np.ndarray) -> np.ndarray:
+    """(S,) per frame, the largest distance between two of the given joints (S, J, 3):
+    the body's size in that frame, whichever way it faces and wherever it stands."""
+    p = np.asarray(positions, dtype=np.float64)
+    if p.shape[0] == 0 or p.shape[1] == 0:
+        return np.zeros(p.shape[0])
+    out = np.empty(p.shape[0])
+    step = max(1, 2_000_000 // max(p.shape[1] ** 2, 1))  # bounded memory per block
+    for a in range(0, p.shape[0], step):
+        block = p[a : a + step] - p[a : a + step].mean(axis=1, keepdims=True)
+        sq = np.sum(block**2, axis=-1)
+        d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.einsum("sik,sjk->sij", block, block)
+        out[a : a + step] = np.sqrt(np.maximum(d2.max(axis=(1, 2)), 0.0))
+    return out
+
+
+def reference_joints(motion: Motion) -> list[int]:
+    """The still joints above the effective root (root first): they place the character
+    in the world and are no part of its body."""
+    j = int(motion.parents[bones(motion).root]) if motion.num_joints else -1
+    out = []
+    while j >= 0:
+        out.append(j)
+        j = int(motion.parents[j])
+    return out[::-1]

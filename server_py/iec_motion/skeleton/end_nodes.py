@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import InvalidArgument
 from ..motion import Motion
-from .bones import bones, lengths_from_positions, sample_positions
+from .bones import bones, diameters, lengths_from_positions, sample_positions
 from .memo import recall, remember
 
 #: A child subtree that reaches less than this fraction of the body size from its parent
@@ -84,7 +84,7 @@ class _Tree:
     lengths: np.ndarray  # (J,) bone lengths
     children: list[list[int]]
     subtree: list[list[int]]  # each joint and all below it
-    size: float  # median over frames of the largest extent: the body's size
+    size: float  # median over frames of the character's diameter: the body's size
 
     @classmethod
     def of(
@@ -94,7 +94,10 @@ class _Tree:
         is_end_site: np.ndarray,
         positions: np.ndarray,
         lengths: np.ndarray,
+        root: int,
     ) -> _Tree:
+        """The tree, its size measured over `root` and the joints below it (the
+        character: joints above it, static references, are no part of the body)."""
         parents = np.asarray(parents, dtype=np.int64)
         n = len(parents)
         children: list[list[int]] = [[] for _ in range(n)]
@@ -105,16 +108,17 @@ class _Tree:
         for j in range(n - 1, -1, -1):  # parents come before children
             for c in children[j]:
                 subtree[j].extend(subtree[c])
-        extent = np.ptp(positions, axis=1).max(axis=1) if len(positions) else np.zeros(1)
+        positions = np.asarray(positions, dtype=np.float64)
+        body = diameters(positions[:, subtree[root]]) if len(positions) else np.zeros(1)
         return cls(
             list(names),
             parents,
             np.asarray(is_end_site, dtype=bool),
-            np.asarray(positions, dtype=np.float64),
+            positions,
             np.asarray(lengths, dtype=np.float64),
             children,
             subtree,
-            float(np.median(extent)),
+            float(np.median(body)),
         )
 
     def path(self, j: int) -> list[int]:
@@ -291,6 +295,32 @@ def _left_right(
     return (a, b) if float(np.median(side[valid])) > 0 else (b, a)
 
 
+def moving_root(parents: np.ndarray, is_end_site: np.ndarray, positions: np.ndarray) -> int:
+    """The effective root as world positions (S, J, 3) alone show it (a client that has
+    no channels): from the root down, past joints that stay in one place while a child's
+    subtree moves (their only child, or the only moving one), as bones.effective_root
+    does with channels."""
+    parents = np.asarray(parents, dtype=np.int64)
+    p = np.asarray(positions, dtype=np.float64)
+    roots = np.flatnonzero(parents < 0)
+    if len(roots) == 0 or len(p) < 2:
+        return int(roots[0]) if len(roots) else 0
+    scale = float(np.abs(p).max()) + 1.0
+    still = np.ptp(p, axis=0).max(axis=1) <= 1e-6 * scale
+    moves = ~still
+    for j in range(len(parents) - 1, -1, -1):
+        if parents[j] >= 0 and moves[j]:
+            moves[parents[j]] = True
+    j = int(roots[0])
+    while still[j]:
+        kids = [int(c) for c in np.flatnonzero(parents == j) if not is_end_site[c]]
+        live = [c for c in kids if moves[c]]
+        if len(live) != 1:
+            break
+        j = live[0]
+    return j
+
+
 def end_nodes_from_positions(
     names: list[str],
     parents: np.ndarray,
@@ -312,7 +342,8 @@ def end_nodes_from_positions(
     pelvis to the head and forward from heel to toe, frame by frame. Hands are the chain
     tips (a joint named hand/wrist wins); a foot is the ankle (see _ankle).
     positions: (S, J, 3) over some frames; lengths: bone lengths (median distances from
-    the positions if None).
+    the positions if None); root: the effective root (moving_root if None): sizes are
+    measured over it and the joints below it.
     """
     parents = np.asarray(parents, dtype=np.int64)
     n = len(parents)
@@ -321,13 +352,15 @@ def end_nodes_from_positions(
     positions = np.asarray(positions, dtype=np.float64)
     if lengths is None:
         lengths = lengths_from_positions(parents, positions)
-    tree = _Tree.of(names, parents, is_end_site, positions, lengths)
-    if not tree.size > 0:
-        raise EndNodeError(f"{what} has no extent: every joint sits in one place")
     roots = np.flatnonzero(parents < 0)
     if len(roots) != 1:
         raise EndNodeError(f"{what} has {len(roots)} root joints; use one skeleton")
-    leaves = _limb_leaves(tree, int(roots[0]) if root is None else int(root))
+    if root is None:
+        root = moving_root(parents, is_end_site, positions)
+    tree = _Tree.of(names, parents, is_end_site, positions, lengths, int(root))
+    if not tree.size > 0:
+        raise EndNodeError(f"{what} has no extent: every joint sits in one place")
+    leaves = _limb_leaves(tree, int(root))
     if len(leaves) != 5:
         found = [tree.names[j] for j in leaves]
         raise EndNodeError(

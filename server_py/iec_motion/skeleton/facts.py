@@ -10,7 +10,7 @@ import numpy as np
 
 from ..motion import Motion
 from .axes import axis_name, forward_axis, parse_axis, standing_height, up_from_nodes
-from .bones import sample_positions
+from .bones import character_joints, sample_positions
 from .end_nodes import EndNodeError, EndNodes, end_nodes
 from .memo import recall, remember
 from .units import UNITS, guess_unit
@@ -59,6 +59,9 @@ def analyse(motion: Motion, stated: Stated | None = None) -> Facts:
     stated unit or up axis wins over the guess (the reason says which is which)."""
     stated = stated or Stated()
     positions = sample_positions(motion)
+    # Extents and heights over the character only: a static reference joint above the
+    # hips stays where the capture began while the actor walks away from it.
+    body = positions[:, character_joints(motion)]
     nodes: EndNodes | None
     try:
         nodes = end_nodes(motion)
@@ -71,7 +74,7 @@ def analyse(motion: Motion, stated: Stated | None = None) -> Facts:
         guessed_up, upright = up_from_nodes(positions, nodes)
         why_up = f"head above feet along {guessed_up} in {upright:.0%} of frames"
     else:
-        extent = np.median(np.ptp(positions, axis=1), axis=0) if len(positions) else np.ones(3)
+        extent = np.median(np.ptp(body, axis=1), axis=0) if len(body) else np.ones(3)
         guessed_up = "+Z" if extent[2] > extent[1] else "+Y"
         why_up = f"not a humanoid ({node_error}); up is the longer of the Y and Z extents"
     if stated.up_axis:
@@ -86,7 +89,7 @@ def analyse(motion: Motion, stated: Stated | None = None) -> Facts:
     else:
         up = guessed_up
         why_up = f"up {up}: {why_up}"
-    height = standing_height(positions, up)
+    height = standing_height(body, up)
     forward = forward_axis(positions, nodes, up) if nodes is not None else ""
     unit, mpu, why_unit = guess_unit(height)
     if stated.unit or stated.metres_per_unit:

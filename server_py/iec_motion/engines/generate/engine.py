@@ -242,39 +242,53 @@ _SEGMENT_FEATURES: dict[int, tuple[np.ndarray, Any]] = {}
 _SEGMENT_FEATURES_MAX = 8  # as many as table.prepared keeps tables
 
 
+def trivial_features(clip: Motion, ranges: np.ndarray) -> np.ndarray:
+    """(R, 2 Jc) per frame range: each character joint's mean speed and mean distance
+    from the body's root (skeleton.character_joints; the root first), the description
+    of a skeleton that is no humanoid. Relative to the body's root and by lengths only,
+    so no place or heading in the world changes it."""
+    from ... import skeleton
+
+    joints = skeleton.character_joints(clip)
+    p = clip.positions()[:, joints]
+    p = p - p[:, :1]
+    speed = np.linalg.norm(np.gradient(p, clip.frame_time, axis=0), axis=-1)
+    reach = np.linalg.norm(p, axis=-1)
+    return np.array([np.r_[speed[a:b].mean(0), reach[a:b].mean(0)] for a, b in ranges])
+
+
 def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.ndarray, Any]:
-    """(raw (N, 18) LMA features of every sub-motion, a raw -> scaled function), once
-    per table. A skeleton the features cannot read (not a humanoid) gets the trivial
-    description instead: mean joint speed and mean pose from the root."""
+    """(raw (N, D) features of every sub-motion, a raw -> scaled function), once per
+    table. The clips share one skeleton (the table's reference), so one set of end nodes
+    serves them all: the nodes most clips' animation shows, and the 18 LMA features of
+    every clip with them (some clips of a humanoid rig, lying down or with the arms held
+    in, show fewer than five chains on their own). A skeleton no clip shows as a humanoid
+    gets the trivial description for every clip instead: each joint's mean speed and
+    mean distance from the body's root, which no place or heading in the world changes.
+    Either way every row has one width."""
     key = id(table)
     if key in _SEGMENT_FEATURES:
         return _SEGMENT_FEATURES[key]
-    from ..laban import EndNodeError, motion_quantities, range_features
+    from .. import laban
 
-    rows = np.zeros((len(table), 0))
+    found: dict[Any, int] = {}
+    for clip in clips:
+        try:
+            n = laban.end_nodes(clip)
+        except laban.EndNodeError:
+            continue
+        found[n] = found.get(n, 0) + 1
+    nodes = max(found, key=lambda n: found[n]) if found else None
     parts = []
     for c, clip in enumerate(clips):
         sel = np.flatnonzero(table.seg_clip == c)
         ranges = np.stack([table.seg_start[sel], table.seg_stop[sel]], axis=1)
-        try:
-            q = motion_quantities(clip)
-            parts.append((sel, range_features(q, ranges)))
-        except EndNodeError:
-            p = clip.positions()
-            p = p - p[:, :1]
-            speed = np.linalg.norm(np.gradient(p, clip.frame_time, axis=0), axis=-1)
-            parts.append(
-                (
-                    sel,
-                    np.array(
-                        [
-                            np.r_[speed[a:b].mean(0), np.abs(p[a:b]).mean(0).ravel()]
-                            for a, b in ranges
-                        ]
-                    ),
-                )
-            )
-    rows = np.zeros((len(table), parts[0][1].shape[1]))
+        if nodes is not None:
+            q = laban.motion_quantities(clip, nodes=nodes)
+            parts.append((sel, laban.range_features(q, ranges)))
+            continue
+        parts.append((sel, trivial_features(clip, ranges)))
+    rows = np.zeros((len(table), parts[0][1].shape[1] if parts else 0))
     for sel, values in parts:
         rows[sel] = values
     offset = np.maximum(0.01 * np.median(rows, axis=0), 1e-9)

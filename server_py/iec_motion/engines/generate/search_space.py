@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ... import rotations as rot
+from ... import skeleton
 from ...motion import Motion
 from .distance import clip_index, windows_of
 
@@ -37,8 +38,11 @@ FEATURE_FRAMES = (0.0, 0.5, 1.0)
 
 def lateral_axis(reference: Motion) -> np.ndarray:
     """The rest pose's left-right axis in the root's frame: the horizontal direction of
-    its widest spread (arms or hips), which stays horizontal when the body bends."""
-    rest = reference.rest_positions()
+    its widest spread (arms or hips), which stays horizontal when the body bends. Over
+    the character's joints: a static reference joint above the hips is no part of it.
+    (In the rest pose every joint's frame is the world's, so this is also the axis in
+    the body root's frame.)"""
+    rest = reference.rest_positions()[skeleton.character_joints(reference)]
     xz = rest[:, [0, 2]] - rest[:, [0, 2]].mean(axis=0)
     _, vecs = np.linalg.eigh(xz.T @ xz)
     v = vecs[:, -1]
@@ -46,9 +50,14 @@ def lateral_axis(reference: Motion) -> np.ndarray:
 
 
 def clip_headings(motion: Motion, stride: int, axis: np.ndarray) -> np.ndarray:
-    """(F,) per coarse frame, the angle about +Y of the root's left-right axis."""
-    root = int(np.flatnonzero(motion.parents < 0)[0])
-    q = motion.local_rotations()[::stride, root]
+    """(F,) per coarse frame, the angle about +Y of the body root's left-right axis: its
+    world rotation (the still reference joints above it included, so a turned
+    reference root turns the headings with it)."""
+    q_all = motion.local_rotations()[::stride]
+    chain = [*skeleton.reference_joints(motion), skeleton.bones(motion).root]
+    q = q_all[:, chain[0]]
+    for j in chain[1:]:
+        q = rot.quat_mul(q, q_all[:, j])
     v = rot.quat_rotate(q, np.broadcast_to(axis, q.shape[:-1] + (3,)))
     return np.arctan2(-v[:, 2], v[:, 0])
 
