@@ -38,8 +38,8 @@ from service_harness import Client, Server, json_lines, pb, run_rate
 from iec_motion import bvh, ops, skeleton
 from iec_motion import rotations as rot
 from iec_motion.engines import descriptors, laban
-from iec_motion.engines import transitions as tr
-from iec_motion.engines.generate import trivial_features
+from iec_motion.engines.generate import transitions as tr
+from iec_motion.engines.generate.engine import trivial_features
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 

@@ -46,7 +46,7 @@ from .end_nodes import (
     unit_vectors,
 )
 from .facts import Facts, Stated, analyse, facts, facts_meta, restamp, stamp, stamped
-from .retarget import frame_changes, retarget
+from .retarget import frame_changes, retarget, without_reference
 from .units import (
     ADULT_BAND_M,
     CMU_UNIT_METRES,
@@ -106,4 +106,5 @@ __all__ = [
     "standing_height",
     "unit_vectors",
     "up_from_nodes",
+    "without_reference",
 ]

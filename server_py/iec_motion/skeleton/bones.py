@@ -114,6 +114,8 @@ def effective_root(motion: Motion) -> int:
             j = live[0]
         else:
             break
+    if not [c for c in motion.children(j) if not motion.is_end_site[c]]:
+        return int(roots[0])  # a chain that never branches or moves: no body below a root
     return j
 
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from .. import rotations as rot
 from ..motion import Motion
-from .bones import bones, character_joints
+from .bones import bones, character_joints, reference_joints
 
 # ---------------------------------------------------------------------- retargeting
 
@@ -118,3 +118,62 @@ def _world_transform(
         pos = pos + rot.quat_rotate(world, t[:, j])
         world = rot.quat_mul(world, q[:, j])
     return world, pos
+
+
+def without_reference(motion: Motion) -> Motion:
+    """The motion without the still reference joints above its body (a static
+    joint_Root above the hips), their constant placement put into the body root's own
+    channels (the first frame's: they never change), so the world positions of every
+    other joint stay as they were. The motion itself where there are none, or where the
+    body's root has no channels to take a turned placement."""
+    above = reference_joints(motion)
+    if not above or motion.num_frames == 0:
+        return motion
+    r = bones(motion).root
+    q_all, t_all = motion.local_rotations(), motion.local_translations()
+    q_base, p_base = q_all[0, above[0]], t_all[0, above[0]]
+    for j in above[1:]:
+        p_base = p_base + rot.quat_rotate(q_base, t_all[0, j])
+        q_base = rot.quat_mul(q_base, q_all[0, j])
+    turned = not np.allclose(np.abs(q_base[3]), 1.0, atol=1e-12)
+    if turned and len(motion.rotation_order(r)) != 3:
+        return motion
+    keep = [j for j in range(motion.num_joints) if j not in set(above)]
+    index = {old: new for new, old in enumerate(keep)}
+    cols = [
+        c
+        for j in keep
+        for c in range(
+            int(motion.channel_start[j]), int(motion.channel_start[j]) + len(motion.channels[j])
+        )
+    ]
+    body = Motion(
+        name=motion.name,
+        joint_names=[motion.joint_names[j] for j in keep],
+        parents=np.array([index.get(int(motion.parents[j]), -1) for j in keep]),
+        offsets=motion.offsets[keep],
+        is_end_site=motion.is_end_site[keep],
+        channels=[motion.channels[j] for j in keep],
+        frame_time=motion.frame_time,
+        values=motion.values[:, cols],
+        meta=dict(motion.meta),
+    )
+    root = index[r]
+    if not turned:  # a shift only: add it where the root's translation is written
+        out = body.with_values(body.values.copy())
+        out.offsets = body.offsets.copy()
+        out.offsets[root] += p_base  # the components no position channel replaces
+        for col, axis in body.position_columns(root):
+            out.values[:, col] += p_base[axis]
+            out.offsets[root, axis] = body.offsets[root, axis]
+    else:
+        frames = motion.num_frames
+        q, t = body.local_rotations(), body.local_translations()
+        base = np.broadcast_to(q_base, (frames, 4))
+        q[:, root] = rot.quat_mul(base, q[:, root])
+        t[:, root] = p_base + rot.quat_rotate(base, t[:, root])
+        out = body.with_pose(q, t)
+        out.offsets = body.offsets.copy()
+        out.offsets[root] = t[0, root]  # the components no position channel replaces
+    out.meta = dict(motion.meta)
+    return out

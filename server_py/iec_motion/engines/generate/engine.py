@@ -269,13 +269,13 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     key = id(table)
     if key in _SEGMENT_FEATURES:
         return _SEGMENT_FEATURES[key]
-    from .. import laban
+    from ..laban import EndNodeError, end_nodes, motion_quantities, range_features
 
     found: dict[Any, int] = {}
     for clip in clips:
         try:
-            n = laban.end_nodes(clip)
-        except laban.EndNodeError:
+            n = end_nodes(clip)
+        except EndNodeError:
             continue
         found[n] = found.get(n, 0) + 1
     nodes = max(found, key=lambda n: found[n]) if found else None
@@ -284,8 +284,8 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
         sel = np.flatnonzero(table.seg_clip == c)
         ranges = np.stack([table.seg_start[sel], table.seg_stop[sel]], axis=1)
         if nodes is not None:
-            q = laban.motion_quantities(clip, nodes=nodes)
-            parts.append((sel, laban.range_features(q, ranges)))
+            q = motion_quantities(clip, nodes=nodes)
+            parts.append((sel, range_features(q, ranges)))
             continue
         parts.append((sel, trivial_features(clip, ranges)))
     rows = np.zeros((len(table), parts[0][1].shape[1] if parts else 0))

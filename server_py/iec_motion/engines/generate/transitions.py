@@ -74,7 +74,7 @@ EXHAUSTIVE_MAX_WINDOWS = 8000
 #: threshold (transition_index.py).
 FOLLOW_OF_THRESHOLD = 1.5
 #: Bump when anything that changes the cached candidates changes.
-TABLE_VERSION = 2
+TABLE_VERSION = 3  # 3: the reference skeleton is the body (skeleton.without_reference)
 #: Coarse sampling rate of the distance computation (Kovar et al. sample at 30 Hz too).
 DISTANCE_RATE_HZ = 30.0
 #: Automatic threshold: the quantile of the distances between windows (excluding a
@@ -482,11 +482,13 @@ def build_table(
 
 
 def reference_clips(library: Library, clip_ids: Sequence[str]) -> list[Motion]:
-    """The clips on the first clip's skeleton (the reference)."""
+    """The clips on the first clip's skeleton (the reference), without the still
+    reference joints above its body (skeleton.without_reference): joining moves the
+    body's root, which a static joint_Root without channels would not let it do."""
     if not clip_ids:
         raise TableError("motion_ids is empty: name at least one library clip")
     missing = [c for c in clip_ids if c not in library]
     if missing:
         raise InvalidArgument(f"motion_ids names clips the library lacks: {missing}")
-    reference = library.get(clip_ids[0]).motion
+    reference = skeleton.without_reference(library.get(clip_ids[0]).motion)
     return [onto_reference(library.get(c).motion, reference, name=c) for c in clip_ids]
