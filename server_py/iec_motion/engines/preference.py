@@ -97,6 +97,17 @@ class Posterior:
         v = _solve_lower(self.chol, ks)
         return mu, self.kernel(xs, xs) - v.T @ v
 
+    def marginals(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean (M,), standard deviation (M,)) of f at each row of xs alone: what
+        predict gives without the (M, M) covariance, for many rows at once."""
+        xs = np.asarray(xs, dtype=np.float64)
+        if len(self.x) == 0:
+            return np.full(len(xs), self.mean), np.full(len(xs), np.sqrt(self.signal))
+        ks = self.kernel(self.x, xs)
+        v = _solve_lower(self.chol, ks)
+        var = self.signal - (v**2).sum(axis=0)
+        return self.mean + ks.T @ self.alpha, np.sqrt(np.maximum(var, 0.0))
+
 
 def _solve_lower(chol: np.ndarray, b: np.ndarray) -> np.ndarray:
     from scipy.linalg import solve_triangular

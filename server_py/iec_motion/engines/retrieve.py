@@ -32,7 +32,7 @@ from .laban import (
     end_nodes,
 )
 from .options import option, resolve, specs
-from .preference import IdealPoint, utility_from_levels
+from .preference import IdealPoint, fit, lengthscale, select, utility_from_levels
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
@@ -383,6 +383,15 @@ class RetrieveSession(EngineSession):
     #: it shown).
     KEEP = 2
     DISCRIMINATE = True
+    #: The share of the places left after the kept ones that follow the ratings
+    #: (_near_rated); the rest discriminate and explore. docs/retrieve.md, "Following
+    #: the person".
+    FOLLOW = 0.5
+    #: Its GP's lengthscale, as a share of preference.lengthscale (half the median
+    #: distance between entries): small enough to tell styles of one content apart.
+    FOLLOW_SCALE = 0.2
+    #: The fewest results with which places follow the ratings.
+    FOLLOW_FROM = 6
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -419,15 +428,30 @@ class RetrieveSession(EngineSession):
         order: list[int] = [int(np.argmax(logp))]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
         kept = self._rated_best(generations, logp, max(1, population // 2))
-        best_shown = shown_any[np.argsort(-logp[shown_any], kind="stable")]
+        # Only what was rated good at some point is worth its place again: re-showing
+        # an entry rated normal tells a person who wants a kind of motion nothing new.
+        good_any = np.unique(
+            np.concatenate(
+                [self._shown[g.id][self.utility(g.ratings) >= 1.0] for g in generations if g.rated]
+            )
+        ).astype(np.int64)
+        best_shown = good_any[np.argsort(-logp[good_any], kind="stable")]
         kept += [int(e) for e in best_shown if int(e) not in kept][: max(0, keep - len(kept))]
         order += [e for e in kept if e not in order]
         keys = logp + float(exploration) * rng.gumbel(size=len(logp))
         keys[shown_any] = -np.inf
         keys[order] = -np.inf
         need = population - len(order)
-        split = need // 2 if self.DISCRIMINATE else 0
         fresh: list[int] = []
+        # What was rated good brings what is near it: a share of the places goes to the
+        # entries not shown yet that a GP over the search space, fitted on every rating
+        # so far, rates highest (batch UCB, `exploration` its beta). With few places
+        # (4 results) they go to telling the likeliest apart.
+        near = int(round(self.FOLLOW * need)) if population >= self.FOLLOW_FROM else 0
+        if near:
+            fresh += self._near_rated(generations, near, shown_any, order, float(exploration))
+            keys[fresh] = -np.inf
+        split = (need - len(fresh)) // 2 if self.DISCRIMINATE else 0
         if split:
             # Entries that tell the likeliest targets apart: near one of them and far
             # from another, so the ratings order them differently under each.
@@ -447,6 +471,41 @@ class RetrieveSession(EngineSession):
             # More results than entries (a tiny library): repeats, as the GA would show.
             order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
+
+    def _near_rated(
+        self,
+        generations: Sequence[Any],
+        count: int,
+        shown: np.ndarray,
+        order: Sequence[int],
+        beta: float,
+    ) -> list[int]:
+        """`count` entries not shown yet (nor in `order`) with the largest upper confidence
+        bound of a GP regression of the levels on the search vectors (preference.fit: a
+        level shared within each generation, as people rate relatively), picked as a
+        batch (preference.select: each pick's neighbours lose their bonus). A person who
+        wants a kind of motion, not one clip, sees more of what they rated good; one who
+        has rated nothing good yet, what lies near the normal ones and far from the bad."""
+        rated = [g for g in generations if g.rated]
+        x = np.concatenate([self.vectors[self._shown[g.id]] for g in rated]).astype(np.float64)
+        y = np.concatenate([self.utility(g.ratings) for g in rated])
+        groups = np.concatenate([np.full(len(g.ratings), k) for k, g in enumerate(rated)])
+        if getattr(self, "_scale", None) is None:
+            # lengthscale() is half the median distance; kinds of motion lie closer.
+            self._scale = self.FOLLOW_SCALE * lengthscale(self.vectors)
+        post = fit(x, y, groups, scale=self._scale)
+        allx = np.asarray(self.vectors, dtype=np.float64)
+        mu, sd = post.marginals(allx)
+        ucb = mu + beta * sd
+        ucb[shown] = -np.inf
+        ucb[list(order)] = -np.inf
+        pool = np.argsort(-ucb, kind="stable")[: 8 * count]
+        pool = pool[np.isfinite(ucb[pool])]
+        if not len(pool):
+            return []
+        mu_p, cov_p = post.predict(allx[pool])
+        picks = select(mu_p, cov_p, min(count, len(pool)), beta=beta)
+        return [int(pool[i]) for i in picks]
 
     def _rated_best(self, generations: Sequence[Any], logp: np.ndarray, cap: int) -> list[int]:
         """The entries rated highest in the last rated generation (every one tied at the
