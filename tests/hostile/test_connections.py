@@ -46,8 +46,8 @@ def served_within(server: Server, seconds: float) -> float:
         health = health_pb2_grpc.HealthStub(client.channel)
         reply = health.Check(health_pb2.HealthCheckRequest(), timeout=seconds)
         assert reply.status == health_pb2.HealthCheckResponse.SERVING
-        status = client.library.GetLibraryStatus(pb.GetLibraryStatusRequest(), timeout=seconds)
-        assert status.motion_count > 0
+        # Answered (the library may still be loading: the server listens before it is).
+        client.library.GetLibraryStatus(pb.GetLibraryStatusRequest(), timeout=seconds)
     return time.monotonic() - start
 
 
