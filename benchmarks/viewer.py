@@ -6,6 +6,10 @@ skeleton under lavapipe on the 2-core machine, with motion trails off and on (ru
 alternate, so both see the same load), and Evolve-to-first-frame at most 150 ms.
 
     python benchmarks/viewer.py [--frames 600] [--evolves 10] [--size 1280x720]
+                                [--library-entries 1000,10000]
+
+With the library panel open the frame must hold 60 fps at 10,000 entries (issue 21): the
+panel lays out only the rows in view and filters once per change of the filter.
 
 The viewer is IEC_MOTION_VIEWER or the shared release build. Its frame loop keeps one
 frame in flight (as a swapchain does) and includes the whole interface: egui layout,
@@ -55,25 +59,35 @@ def main() -> None:
     ap.add_argument("--evolves", type=int, default=10)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--runs", type=int, default=3, help="frame runs; the best is reported")
+    ap.add_argument(
+        "--library-entries",
+        default="1000,10000",
+        help="library panel open with these many entries (comma-separated; empty: none)",
+    )
     args = ap.parse_args()
     binary = Path(os.environ.get("IEC_MOTION_VIEWER", str(DEFAULT_BINARY)))
     if not binary.is_file():
         raise SystemExit(f"no viewer at {binary}: cargo build --release -p iec-motion-viewer")
+    # Each configuration's flags. The library ones list the server's entries repeated
+    # under distinct names (--bench-library): the panel's cost at archive scale, without
+    # a server that must first prepare 10,000 files.
+    configs: dict[str, list[str]] = {"trails off": [], "trails on": ["--trails"]}
+    for n in [int(x) for x in args.library_entries.split(",") if x.strip()]:
+        configs[f"library panel {n:,}"] = ["--panel", "library", "--bench-library", str(n)]
     with tempfile.TemporaryDirectory() as tmp:
         server, address = start_server(Path(tmp) / "data")
         try:
             env = dict(os.environ, IEC_MOTION_VIEWER_DATA=str(Path(tmp) / "viewer"))
-            fps: dict[bool, list[float]] = {False: [], True: []}
-            headers: dict[bool, str] = {}
-            cpu: dict[bool, list[float]] = {False: [], True: []}
+            fps: dict[str, list[float]] = {k: [] for k in configs}
+            cpu: dict[str, list[float]] = {k: [] for k in configs}
+            headers: dict[str, str] = {}
             evolve = ""
-            # Trails off and on alternate, so both see the same machine load.
-            for run in range(2 * args.runs):
-                trails = run % 2 == 1
+            renderer = ""
+            # The configurations take turns, so all see the same machine load.
+            for run in range(len(configs) * args.runs):
+                name = list(configs)[run % len(configs)]
                 cmd = [str(binary), "--server", f"http://{address}", "--size", args.size]
-                cmd += ["--bench-frames", str(args.frames)]
-                if trails:
-                    cmd += ["--trails"]
+                cmd += ["--bench-frames", str(args.frames), *configs[name]]
                 if run == 0:
                     cmd += ["--bench-evolve", str(args.evolves)]
                 t0 = time.perf_counter()
@@ -82,11 +96,11 @@ def main() -> None:
                     raise SystemExit(f"viewer failed:\n{out.stderr}")
                 m = re.search(r"^fps: ([0-9.]+)", out.stdout, re.M)
                 assert m, out.stdout
-                fps[trails].append(float(m.group(1)))
+                fps[name].append(float(m.group(1)))
                 c = re.search(r"^cpu_ms_per_frame: ([0-9.]+)", out.stdout, re.M)
                 if c:
-                    cpu[trails].append(float(c.group(1)))
-                headers[trails] = next(
+                    cpu[name].append(float(c.group(1)))
+                headers[name] = next(
                     ln for ln in out.stdout.splitlines() if ln.startswith("frames:")
                 )
                 e = re.search(r"^evolve_to_first_frame_ms: .*$", out.stdout, re.M)
@@ -96,7 +110,7 @@ def main() -> None:
                     (ln for ln in out.stderr.splitlines() if ln.startswith("renderer:")), ""
                 )
                 print(
-                    f"run {run + 1} (trails {'on' if trails else 'off'}): {fps[trails][-1]:.1f} fps"
+                    f"run {run + 1} ({name}): {fps[name][-1]:.1f} fps"
                     f" ({time.perf_counter() - t0:.1f} s wall)",
                     file=sys.stderr,
                 )
@@ -104,19 +118,16 @@ def main() -> None:
             server.terminate()
             server.wait(15)
     print(renderer)
-    for trails in (False, True):
-        best = max(fps[trails])
-        runs = ", ".join(f"{f:.1f}" for f in fps[trails])
-        print(headers[trails] + "  (joints include End Sites)")
-        print(
-            f"fps trails {'on' if trails else 'off'}: {best:.1f}  (best of {len(fps[trails])}:"
-            f" {runs}); vs target 60: {best / 60:.2f}x"
-        )
-    print(f"trails on / off: {max(fps[True]) / max(fps[False]):.2f}")
-    if cpu[False] and cpu[True]:
-        # CPU time per frame (lavapipe's threads included): less disturbed by other load.
-        off, on = min(cpu[False]), min(cpu[True])
-        print(f"cpu ms per frame: trails off {off:.2f}, on {on:.2f} (on / off {on / off:.2f})")
+    for name in configs:
+        best = max(fps[name])
+        runs = ", ".join(f"{f:.1f}" for f in fps[name])
+        print(headers[name] + "  (joints include End Sites)")
+        line = f"fps {name}: {best:.1f}  (best of {len(fps[name])}: {runs}); vs target 60:"
+        print(f"{line} {best / 60:.2f}x")
+        if cpu[name]:
+            # CPU time per frame (lavapipe's threads included): less disturbed by load.
+            print(f"cpu ms per frame {name}: {min(cpu[name]):.2f}")
+    print(f"trails on / off: {max(fps['trails on']) / max(fps['trails off']):.2f}")
     print(evolve)
     m = re.search(r"median ([0-9.]+)", evolve)
     if m:

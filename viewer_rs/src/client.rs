@@ -46,6 +46,9 @@ pub enum Target {
 pub enum Command {
     ListMotions,
     LibraryStatus,
+    /// Learns the server's identity (`LibraryStatus.server_id`) and which of these
+    /// saved sessions (entries without an identity yet) it holds: `Event::Identity`.
+    Identify(Vec<pb::SessionRef>),
     Create(Box<pb::CreateSessionRequest>),
     Resume {
         session_id: String,
@@ -80,7 +83,60 @@ pub enum Command {
     },
 }
 
+/// Which command a failure came from, so the UI undoes what that command began (an
+/// upload's count, a session's busy state) without reading the error's words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Op {
+    ListMotions,
+    LibraryStatus,
+    Identify,
+    Create,
+    Resume,
+    ListSaved,
+    View,
+    FetchBest,
+    Preview,
+    Rate,
+    Branch,
+    Export,
+    Upload,
+    RemoveMotion,
+    Delete,
+    /// The network thread itself (it could not start).
+    Network,
+}
+
+impl Op {
+    /// The commands that make the session busy until they are answered.
+    pub fn is_session_change(self) -> bool {
+        matches!(
+            self,
+            Op::Create | Op::Resume | Op::Rate | Op::Branch | Op::View
+        )
+    }
+}
+
 impl Command {
+    pub fn op(&self) -> Op {
+        match self {
+            Command::ListMotions => Op::ListMotions,
+            Command::LibraryStatus => Op::LibraryStatus,
+            Command::Identify(_) => Op::Identify,
+            Command::Create(_) => Op::Create,
+            Command::Resume { .. } => Op::Resume,
+            Command::ListSaved(_) => Op::ListSaved,
+            Command::View(_) => Op::View,
+            Command::FetchBest(_) => Op::FetchBest,
+            Command::Preview(_) => Op::Preview,
+            Command::Rate { .. } => Op::Rate,
+            Command::Branch(_) => Op::Branch,
+            Command::Export { .. } => Op::Export,
+            Command::Upload(_) => Op::Upload,
+            Command::RemoveMotion(_) => Op::RemoveMotion,
+            Command::Delete { .. } => Op::Delete,
+        }
+    }
+
     /// Calls about the library alone: they run on their own queue beside the session's,
     /// so a preview or an upload never waits behind a session call (a CreateSession may
     /// wait for a transition table for a long while).
@@ -118,6 +174,12 @@ pub enum Event {
         created: bool,
     },
     Saved(Vec<pb::SessionState>),
+    /// The server's identity (None: it has none; saved sessions are keyed by its URL)
+    /// and the states of the identity-less saved sessions it holds.
+    Identity {
+        server_id: Option<String>,
+        known: Vec<pb::SessionState>,
+    },
     /// A generation was rated (or branched from) and `next` is the session's current one.
     Advanced {
         rated: u32,
@@ -130,7 +192,8 @@ pub enum Event {
     Uploaded(Box<pb::MotionInfo>),
     Removed(String),
     Deleted(String),
-    Error(ViewerError),
+    /// A command failed; `op` says which.
+    Error(Op, ViewerError),
 }
 
 /// Files for a TLS connection: the CA that signed the server's certificate, and
@@ -239,10 +302,10 @@ pub fn spawn(cfg: Config, wake: Option<Wake>) -> Result<Handle, String> {
             {
                 Ok(rt) => rt,
                 Err(e) => {
-                    let _ = etx.send(Event::Error(ViewerError::local(
-                        "Starting the network thread",
-                        e.to_string(),
-                    )));
+                    let _ = etx.send(Event::Error(
+                        Op::Network,
+                        ViewerError::local("Starting the network thread", e.to_string()),
+                    ));
                     return;
                 }
             };
@@ -421,9 +484,11 @@ impl Worker {
     }
 
     async fn handle(&mut self, cmd: Command) {
+        let op = cmd.op();
         let result = match cmd {
             Command::ListMotions => self.list_motions().await,
             Command::LibraryStatus => self.library_status().await,
+            Command::Identify(legacy) => self.identify(legacy).await,
             Command::Create(req) => self.create(*req).await,
             Command::Resume { session_id, secret } => {
                 self.current = Some(pb::SessionRef {
@@ -488,8 +553,60 @@ impl Worker {
             }
         };
         if let Err(e) = result {
-            self.emit(Event::Error(e));
+            self.emit(Event::Error(op, e));
         }
+    }
+
+    /// The server's identity, then which of `legacy` it holds. Waits (with the usual
+    /// retries) for a server that is not up yet; a server without GetLibraryStatus has
+    /// no identity.
+    async fn identify(&mut self, mut legacy: Vec<pb::SessionRef>) -> Result<(), ViewerError> {
+        let status = self
+            .call("Connecting to the server", |mut c| async move {
+                c.library
+                    .get_library_status(pb::GetLibraryStatusRequest::default())
+                    .await
+            })
+            .await;
+        let server_id = match status {
+            Ok(st) => {
+                self.library_status = if st.ready {
+                    LibraryPoll::Ready
+                } else {
+                    LibraryPoll::Wanted
+                };
+                let id = st.server_id.clone();
+                self.emit(Event::LibraryStatus(Some(st)));
+                Some(id).filter(|id| !id.is_empty())
+            }
+            Err(e) if e.code() == Some(Code::Unimplemented) => {
+                self.library_status = LibraryPoll::Unimplemented;
+                self.emit(Event::LibraryStatus(None));
+                None
+            }
+            Err(e) => return Err(e),
+        };
+        let mut known = Vec::new();
+        if server_id.is_some() && !legacy.is_empty() {
+            // The server's limit on refs a call; the newest come first.
+            legacy.truncate(100);
+            let req = pb::ListSessionsRequest {
+                sessions: legacy,
+                ..Default::default()
+            };
+            // Best effort: without the answer, only the entries saved at this URL move.
+            if let Ok(resp) = self
+                .call("Listing saved sessions", |mut c| {
+                    let req = req.clone();
+                    async move { c.sessions.list_sessions(req).await }
+                })
+                .await
+            {
+                known = resp.sessions;
+            }
+        }
+        self.emit(Event::Identity { server_id, known });
+        Ok(())
     }
 
     async fn heartbeat(&mut self) {
@@ -808,24 +925,27 @@ impl Worker {
             if let Ok(meta) = std::fs::metadata(&path)
                 && meta.len() > MAX_MESSAGE as u64
             {
-                self.emit(Event::Error(ViewerError::local(
-                    &action,
-                    format!(
-                        "{} is {} MiB, more than the {} MiB one upload may be",
-                        path.display(),
-                        meta.len() >> 20,
-                        MAX_MESSAGE >> 20
+                self.emit(Event::Error(
+                    Op::Upload,
+                    ViewerError::local(
+                        &action,
+                        format!(
+                            "{} is {} MiB, more than the {} MiB one upload may be",
+                            path.display(),
+                            meta.len() >> 20,
+                            MAX_MESSAGE >> 20
+                        ),
                     ),
-                )));
+                ));
                 continue;
             }
             let bvh = match std::fs::read(&path) {
                 Ok(b) => b,
                 Err(e) => {
-                    self.emit(Event::Error(ViewerError::local(
-                        &action,
-                        format!("cannot read {}: {e}", path.display()),
-                    )));
+                    self.emit(Event::Error(
+                        Op::Upload,
+                        ViewerError::local(&action, format!("cannot read {}: {e}", path.display())),
+                    ));
                     continue;
                 }
             };
@@ -842,7 +962,7 @@ impl Worker {
                 .await
             {
                 Ok(info) => self.emit(Event::Uploaded(Box::new(info))),
-                Err(e) => self.emit(Event::Error(e)),
+                Err(e) => self.emit(Event::Error(Op::Upload, e)),
             }
         }
         self.library_status = LibraryPoll::Wanted;

@@ -34,6 +34,8 @@ usage: iec-motion-viewer [--server URL] [--token T] [--tls-ca FILE] [--resume ID
   --at SECONDS       playback time of the screenshot (default 1.0)
   --bench-frames N   no window, but a running server: render N frames, print `fps: N`
   --bench-evolve K   with --bench-frames: also time K Evolve-to-first-frame round trips
+  --bench-library N  with --bench-frames: list N library entries in the panel (the
+                     server's, repeated under distinct names; use with --panel library)
   --size WxH         offscreen size (default 1280x720)
   --engine E         offscreen session engine: generate (default), edit, retrieve
   --seed S           offscreen session seed (default 7)
@@ -55,6 +57,7 @@ struct Args {
     at: f64,
     bench_frames: Option<u32>,
     bench_evolve: u32,
+    bench_library: usize,
     size: [u32; 2],
     engine: EngineKind,
     seed: u64,
@@ -79,6 +82,7 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
         at: 1.0,
         bench_frames: None,
         bench_evolve: 0,
+        bench_library: 0,
         size: [1280, 720],
         engine: EngineKind::Generate,
         seed: 7,
@@ -128,6 +132,7 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
             "--at" => a.at = num(v(&mut it)?, "--at")?,
             "--bench-frames" => a.bench_frames = Some(num(v(&mut it)?, "--bench-frames")?),
             "--bench-evolve" => a.bench_evolve = num(v(&mut it)?, "--bench-evolve")?,
+            "--bench-library" => a.bench_library = num(v(&mut it)?, "--bench-library")?,
             "--size" => {
                 let s = v(&mut it)?;
                 let (w, h) = s
@@ -310,9 +315,9 @@ fn headless(args: &Args) -> Result<(), String> {
     app.form.seed = args.seed.to_string();
     app.form.population = args.population;
     app.form.results = args.population;
-    if args.engine == EngineKind::Edit || args.panel == Panel::Library {
+    if args.engine == EngineKind::Edit || args.panel == Panel::Library || args.bench_library > 0 {
         wait_until(&mut app, "the motion library", |a| {
-            !a.library.motions.is_empty()
+            !a.library.motions().is_empty()
         })?;
         if let Some(m) = &args.motion {
             app.form.edit_motion = m.clone();
@@ -324,6 +329,18 @@ fn headless(args: &Args) -> Result<(), String> {
         "the generation's candidates",
         app::App::generation_ready,
     )?;
+    if args.bench_library > 0 {
+        let real = app.library.motions().to_vec();
+        let padded = (0..args.bench_library)
+            .map(|i| {
+                let mut m = real[i % real.len()].clone();
+                m.id = format!("{}#{i}", m.id);
+                m.name = format!("{} {i}", m.name);
+                m
+            })
+            .collect();
+        app.library.set_motions(padded);
+    }
     app.view.play.time = args.at;
     // Two passes: egui lays out text on the first and settles on the second.
     off.frame(&mut app, Vec::new(), 0.0);
@@ -425,12 +442,18 @@ fn bench(
     let cpu = process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
     off.pipelined = false;
     println!(
-        "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {} trails: {} trail_vertices: {}",
+        "frames: {n} size: {}x{} candidates: {cells} joints: {joints} triangles: {} trails: {} trail_vertices: {} panel: {} library_entries: {}",
         off.size[0],
         off.size[1],
         app.frame.triangles,
         if app.view.trails { "on" } else { "off" },
-        app.frame.trail_vertices
+        app.frame.trail_vertices,
+        match app.view.panel {
+            Panel::Hidden => "none",
+            Panel::Sessions => "sessions",
+            Panel::Library => "library",
+        },
+        app.library.motions().len()
     );
     println!("fps: {:.1}", n as f64 / secs);
     if let Some(c) = cpu {

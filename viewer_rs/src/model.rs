@@ -21,6 +21,15 @@ pub struct Candidate {
     pub floor_y: f32,
     /// Standing height of the skeleton (first frame), which sets the camera distance.
     pub height: f32,
+    /// The root's only child, when the root has exactly one (a possible static
+    /// reference root above the body).
+    root_child: Option<usize>,
+    /// The root's position in the first frame, and whether every frame since left it
+    /// there.
+    root_first: Option<[f32; 3]>,
+    root_static: bool,
+    /// The shortest and longest distance from the root to its only child so far.
+    root_span: (f32, f32),
 }
 
 /// Raised when a stream message contradicts what came before it.
@@ -61,6 +70,11 @@ impl Candidate {
         } else {
             1.0 / 30.0
         };
+        let root_children: Vec<usize> = (0..n).filter(|&j| sk.parents[j] == 0).collect();
+        let root_child = match (sk.parents.first(), root_children.as_slice()) {
+            (Some(-1), [only]) => Some(*only),
+            _ => None,
+        };
         Ok(Self {
             parents: sk.parents.clone(),
             is_end_site,
@@ -72,7 +86,52 @@ impl Candidate {
             frames_received: 0,
             floor_y: f32::INFINITY,
             height: 0.0,
+            root_child,
+            root_first: None,
+            root_static: true,
+            root_span: (f32::INFINITY, 0.0),
         })
+    }
+
+    /// True when the root is a static reference joint above the body (a `joint_Root`
+    /// left at the world origin while the actor walks away): it never moves, has one
+    /// child, and the "bone" to that child stretches (real bones are rigid) or starts at
+    /// the origin itself. Such a root is not drawn, nor its bone, and the cell's camera
+    /// follows its child: no line to the origin, whatever the server sends.
+    pub fn reference_root(&self) -> bool {
+        let Some(first) = self.root_first else {
+            return false;
+        };
+        let at_origin = first.iter().all(|v| v.abs() < 1e-6);
+        let stretches = self.root_span.1 - self.root_span.0 > 0.01;
+        self.root_child.is_some() && self.root_static && (stretches || at_origin)
+    }
+
+    /// The joint the body hangs from: the root, or its child under a reference root.
+    pub fn body_root(&self) -> usize {
+        match self.root_child {
+            Some(c) if self.reference_root() => c,
+            _ => 0,
+        }
+    }
+
+    /// Tracks the root's facts over the frames from `start` (a float index).
+    fn track_root(&mut self, start: usize) {
+        let (nj, Some(child)) = (self.num_joints(), self.root_child) else {
+            return;
+        };
+        for f in self.positions[start..].chunks_exact(nj * 3) {
+            let root = [f[0], f[1], f[2]];
+            let c = &f[child * 3..child * 3 + 3];
+            let first = *self.root_first.get_or_insert(root);
+            if root.iter().zip(first).any(|(a, b)| (a - b).abs() > 1e-4) {
+                self.root_static = false;
+            }
+            let d =
+                ((c[0] - root[0]).powi(2) + (c[1] - root[1]).powi(2) + (c[2] - root[2]).powi(2))
+                    .sqrt();
+            self.root_span = (self.root_span.0.min(d), self.root_span.1.max(d));
+        }
     }
 
     pub fn num_joints(&self) -> usize {
@@ -122,6 +181,7 @@ impl Candidate {
         for p in self.positions[start..].chunks_exact(3) {
             self.floor_y = self.floor_y.min(p[1]);
         }
+        self.track_root(start);
         if self.frames_received == 0 && nj > 0 {
             let first = &self.positions[..nj * 3];
             let (lo, hi) = first
@@ -168,7 +228,8 @@ impl Candidate {
         }
         let last = (self.frames_received - 1) as f64;
         let i = (t.max(0.0) / self.frame_time).min(last).round() as usize;
-        let p = &self.positions[i * nj * 3..i * nj * 3 + 3];
+        let at = (i * nj + self.body_root()) * 3;
+        let p = &self.positions[at..at + 3];
         Some([p[0], p[1], p[2]])
     }
 }
@@ -380,5 +441,39 @@ mod tests {
     fn frames_before_header_are_an_error() {
         let mut g = Generation::new(3);
         assert!(g.apply(&frames(0, &[0.0; 3], 1)).is_err());
+    }
+
+    #[test]
+    fn a_static_reference_root_is_told_apart_from_the_body() {
+        // Root at the origin, still; "hips" walks 4 m; a rigid bone above the hips.
+        let mut g = Generation::new(3);
+        g.apply(&header(3, 2)).unwrap();
+        #[rustfmt::skip]
+        let walk = [
+            0.0, 0.0, 0.0,  0.0, 1.0, 0.0,  0.0, 1.5, 0.0,
+            0.0, 0.0, 0.0,  4.0, 1.0, 0.0,  4.0, 1.5, 0.0,
+        ];
+        g.apply(&frames(0, &walk, 3)).unwrap();
+        let c = g.candidates[0].as_ref().unwrap();
+        assert!(c.reference_root());
+        assert_eq!(c.body_root(), 1);
+        assert_eq!(
+            c.root_at(0.5),
+            Some([4.0, 1.0, 0.0]),
+            "the camera follows the body"
+        );
+
+        // The same chain standing still away from the origin: a real root and bone.
+        let mut g = Generation::new(3);
+        g.apply(&header(3, 2)).unwrap();
+        #[rustfmt::skip]
+        let still = [
+            1.0, 0.9, 0.0,  1.0, 1.0, 0.0,  1.0, 1.5, 0.0,
+            1.0, 0.9, 0.0,  1.0, 1.0, 0.0,  1.0, 1.5, 0.0,
+        ];
+        g.apply(&frames(0, &still, 3)).unwrap();
+        let c = g.candidates[0].as_ref().unwrap();
+        assert!(!c.reference_root());
+        assert_eq!(c.body_root(), 0);
     }
 }

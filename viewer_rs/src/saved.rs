@@ -2,6 +2,12 @@
 //! ($XDG_DATA_HOME/iec-motion/sessions.json, else ~/.local/share/...), so a session can be
 //! resumed after the viewer or the server restarts. The secret is the session's only key,
 //! so the file is written owner-only.
+//!
+//! A session belongs to the server's data dir, not to its address: `iec-motion run`
+//! picks a new port each time. Entries are keyed by the server's identity
+//! (`LibraryStatus.server_id`, the same on every run on one data dir); the URL is kept
+//! only for servers without one and for entries written before identities existed,
+//! which `App` migrates once the server proves it holds them (`ServerKey`).
 
 use std::path::{Path, PathBuf};
 
@@ -9,11 +15,21 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct SavedSession {
+    /// The URL the session was last used at.
     pub server: String,
+    /// The server's identity; None for servers without one and for entries written
+    /// before identities existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub server_id: Option<String>,
     pub session_id: String,
     pub secret: String,
     pub engine: String,
     pub created_at: f64,
+    /// retrieve: the result pinned as "the one", [generation, candidate]. A choice of
+    /// the person at this viewer that changes nothing the server breeds, so it lives
+    /// here beside the secret (whoever resumes the session has this file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pinned: Option<[u32; 2]>,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -77,21 +93,59 @@ fn write_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::write(path, bytes)
 }
 
+/// Which saved sessions belong to the server the viewer talks to.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ServerKey {
+    /// The server's identity: its entries, wherever they were saved.
+    Id(String),
+    /// A server without an identity: the entries without one saved at this URL.
+    Url(String),
+}
+
+impl ServerKey {
+    pub fn holds(&self, s: &SavedSession) -> bool {
+        match self {
+            Self::Id(id) => s.server_id.as_deref() == Some(id),
+            Self::Url(url) => s.server_id.is_none() && s.server == *url,
+        }
+    }
+}
+
 impl SavedFile {
-    /// Adds or replaces (same server and id) a session, newest first.
+    /// Adds or replaces (same id: session ids are random, unique across servers) a
+    /// session, newest first.
     pub fn upsert(&mut self, s: SavedSession) {
-        self.sessions
-            .retain(|o| !(o.server == s.server && o.session_id == s.session_id));
+        self.sessions.retain(|o| o.session_id != s.session_id);
         self.sessions.insert(0, s);
     }
 
-    pub fn remove(&mut self, server: &str, session_id: &str) {
-        self.sessions
-            .retain(|o| !(o.server == server && o.session_id == session_id));
+    pub fn remove(&mut self, session_id: &str) {
+        self.sessions.retain(|o| o.session_id != session_id);
     }
 
-    pub fn for_server<'a>(&'a self, server: &'a str) -> impl Iterator<Item = &'a SavedSession> {
-        self.sessions.iter().filter(move |s| s.server == server)
+    pub fn for_server<'a>(&'a self, key: &'a ServerKey) -> impl Iterator<Item = &'a SavedSession> {
+        self.sessions.iter().filter(move |s| key.holds(s))
+    }
+
+    /// Entries written without a server identity (older viewers, older servers).
+    pub fn legacy(&self) -> impl Iterator<Item = &SavedSession> {
+        self.sessions.iter().filter(|s| s.server_id.is_none())
+    }
+
+    /// Gives the server identity `id` to the entries without one that it holds: those
+    /// saved at `url` (what the old URL key meant) and those whose ids are in
+    /// `known` (the server proved it has them, whatever port they were saved at).
+    /// Returns how many changed.
+    pub fn adopt(&mut self, id: &str, url: &str, known: &[String]) -> usize {
+        let mut n = 0;
+        for s in &mut self.sessions {
+            if s.server_id.is_none() && (s.server == url || known.contains(&s.session_id)) {
+                s.server_id = Some(id.to_string());
+                s.server = url.to_string();
+                n += 1;
+            }
+        }
+        n
     }
 }
 
@@ -102,6 +156,8 @@ mod tests {
     fn s(id: &str) -> SavedSession {
         SavedSession {
             server: "http://a".into(),
+            server_id: None,
+            pinned: None,
             session_id: id.into(),
             secret: "k".into(),
             engine: "generate".into(),
@@ -127,10 +183,44 @@ mod tests {
         );
         store(&path, &f).unwrap();
         assert_eq!(load(&path).unwrap(), f);
-        f.remove("http://a", "a");
-        assert_eq!(f.for_server("http://a").count(), 1);
+        f.remove("a");
+        assert_eq!(f.for_server(&ServerKey::Url("http://a".into())).count(), 1);
         std::fs::write(&path, "not json").unwrap();
         assert!(load(&path).unwrap_err().contains("move it away"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn old_url_keyed_entries_move_to_the_server_that_holds_them() {
+        // Written by an older viewer: no server_id field at all.
+        let old = r#"{"sessions": [
+            {"server": "http://127.0.0.1:4001", "session_id": "a", "secret": "k",
+             "engine": "generate", "created_at": 1.0},
+            {"server": "http://127.0.0.1:4002", "session_id": "b", "secret": "k",
+             "engine": "edit", "created_at": 2.0},
+            {"server": "http://127.0.0.1:4003", "session_id": "c", "secret": "k",
+             "engine": "edit", "created_at": 3.0}]}"#;
+        let mut f: SavedFile = serde_json::from_str(old).unwrap();
+        assert_eq!(f.legacy().count(), 3);
+        let url = ServerKey::Url("http://127.0.0.1:4001".into());
+        assert_eq!(f.for_server(&url).count(), 1);
+        // A new run at port 4005: it holds "b" (saved at 4002), not "c"; "a" was saved
+        // at another URL and is not claimed.
+        assert_eq!(f.adopt("X", "http://127.0.0.1:4005", &["b".into()]), 1);
+        let x = ServerKey::Id("X".into());
+        let ids: Vec<&str> = f.for_server(&x).map(|s| s.session_id.as_str()).collect();
+        assert_eq!(ids, ["b"]);
+        assert_eq!(f.sessions[1].server, "http://127.0.0.1:4005");
+        // The URL key no longer sees an entry that has an identity.
+        assert_eq!(
+            f.for_server(&ServerKey::Url("http://127.0.0.1:4002".into()))
+                .count(),
+            0
+        );
+        // Same URL as the old key: adopted without proof, as the URL key did.
+        assert_eq!(f.adopt("Y", "http://127.0.0.1:4003", &[]), 1);
+        assert_eq!(f.for_server(&ServerKey::Id("Y".into())).count(), 1);
+        let text = serde_json::to_string(&f).unwrap();
+        assert_eq!(serde_json::from_str::<SavedFile>(&text).unwrap(), f);
     }
 }

@@ -387,6 +387,34 @@ fn retrieve_clicks_reach_the_server_as_levels() {
     let mut got = first.levels.clone();
     got.resize(n, pb::Level::Normal as i32);
     assert_eq!(got, want);
+
+    // Issue 23: the count of good ratings, and a result pinned as "the one", which a
+    // later start of the viewer shows again.
+    h.run_steps(2);
+    h.get_by_label_contains("2 rated good so far");
+    assert!(!h.state().best.as_ref().unwrap().pinned);
+    h.get_all_by_label("pin").nth(3).unwrap().click();
+    h.run_steps(2);
+    let b = h.state().best.clone().unwrap();
+    assert_eq!((b.generation_id, b.index, b.pinned), (1, 3, true));
+    h.get_by_label_contains("the one (pinned)");
+    drop(h);
+    let mut h = harness(&server, &dir);
+    h.state_mut().start(None);
+    wait_ready(&mut h, 1);
+    assert_eq!(ids(&h).0, id);
+    let b = h
+        .state()
+        .best
+        .clone()
+        .expect("the pinned result after a restart");
+    assert_eq!((b.generation_id, b.index, b.pinned), (1, 3, true));
+    // Unpinned, the newest good one takes the cell again.
+    h.run_steps(2);
+    h.get_by_label("unpin").click();
+    h.run_steps(2);
+    let b = h.state().best.clone().unwrap();
+    assert_eq!((b.generation_id, b.index, b.pinned), (0, 0, false));
 }
 
 #[test]
@@ -540,17 +568,26 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
     h.get_by_label("Library").click();
     h.run_steps(2);
     assert_eq!(h.state().view.panel, Panel::Library);
-    wait(&mut h, "the motion list", |a| !a.library.motions.is_empty());
+    wait(&mut h, "the motion list", |a| {
+        !a.library.motions().is_empty()
+    });
     h.run_steps(2);
     let motions = server.motions();
     assert!(!motions.is_empty());
+    // Only the rows in view are drawn: each motion is found through the filter (by
+    // its id, which is unique), as a person looks for one in a large library.
     for m in &motions {
+        h.state_mut().library.filter = m.id.to_uppercase();
+        h.run_steps(2);
         assert!(
             h.query_all_by_label(&m.name).next().is_some(),
-            "{} is not in the library panel",
-            m.name
+            "{} is not in the library panel filtered by {}",
+            m.name,
+            m.id
         );
     }
+    h.state_mut().library.filter.clear();
+    h.run_steps(2);
     let facts = iec_motion_viewer::app::motion_facts(&motions[0]);
     assert!(
         h.query_all_by_label(&facts).next().is_some(),
@@ -606,7 +643,7 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
     h.state_mut().messages.errors.clear();
     drop_file(&mut h, &good);
     wait(&mut h, "the upload", |a| {
-        a.library.uploading == 0 && a.library.motions.iter().any(|m| m.name == "tiny_wave")
+        a.library.uploading == 0 && a.library.motions().iter().any(|m| m.name == "tiny_wave")
     });
     h.run_steps(2);
     h.get_by_label("tiny_wave");
@@ -622,7 +659,7 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
         h.get_by_label("Remove").click();
         h.run_steps(2);
         wait(&mut h, "the removal", |a| {
-            !a.library.motions.iter().any(|m| m.name == "tiny_wave")
+            !a.library.motions().iter().any(|m| m.name == "tiny_wave")
         });
         assert!(!server.motions().iter().any(|m| m.name == "tiny_wave"));
     } else {
@@ -646,4 +683,60 @@ fn a_rating_survives_a_server_restart_before_evolve() {
     let st = server.session(&id, &secret);
     assert!(st.generations[0].rated);
     assert_eq!(st.generations[0].scores[0], 5);
+}
+
+/// Issue 26: `iec-motion run` picks a free port each time; the second run on the same
+/// data dir must resume the first run's session at its generation. Then an entry saved
+/// by an older viewer (keyed by an old URL, no server identity) is still found.
+#[test]
+fn a_second_run_on_another_port_resumes_the_first_runs_session() {
+    let dir = scratch("two-runs");
+    let (id, first_url) = {
+        let server = Server::start(&dir);
+        let mut h = harness(&server, &dir);
+        h.state_mut().start(None);
+        wait_ready(&mut h, 0);
+        press_on_cell(&mut h, 0, Key::Num5);
+        h.key_press(Key::Enter);
+        wait_ready(&mut h, 1);
+        (ids(&h).0, server.url())
+    };
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sessions.json")).unwrap()).unwrap();
+    assert!(
+        saved["sessions"][0]["server_id"]
+            .as_str()
+            .is_some_and(|s| !s.is_empty()),
+        "saved without the server's identity: {saved}"
+    );
+
+    let second = Server::start(&dir);
+    assert_ne!(
+        second.url(),
+        first_url,
+        "the second run must be on another port"
+    );
+    let mut h = harness(&second, &dir);
+    h.state_mut().start(None);
+    wait_ready(&mut h, 1);
+    assert_eq!(
+        ids(&h).0,
+        id,
+        "the second run did not resume the first run's session"
+    );
+    assert!(h.state().messages.notice.is_none());
+    drop(h);
+
+    // The same entry as an older viewer wrote it: keyed by a URL no server has now.
+    let mut old = saved.clone();
+    let entry = old["sessions"][0].as_object_mut().unwrap();
+    entry.remove("server_id");
+    entry.insert("server".into(), "http://127.0.0.1:1".into());
+    std::fs::write(dir.join("sessions.json"), old.to_string()).unwrap();
+    let mut h = harness(&second, &dir);
+    h.state_mut().start(None);
+    wait_ready(&mut h, 1);
+    assert_eq!(ids(&h).0, id, "the old URL-keyed entry was not migrated");
+    let migrated = std::fs::read_to_string(dir.join("sessions.json")).unwrap();
+    assert!(migrated.contains("server_id"), "{migrated}");
 }

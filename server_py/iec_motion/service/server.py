@@ -37,7 +37,7 @@ from ..names import entry_names
 from ..progress import Progress
 from ..proto import iec_motion_pb2 as pb
 from ..proto import iec_motion_pb2_grpc as rpc
-from . import convert, limits, uploads, wire_spool
+from . import convert, identity, limits, uploads, wire_spool
 from .auth import Caller, GuardInterceptor, Tokens, check_token, is_loopback
 from .engine_host import SessionView
 from .errors import unary
@@ -330,6 +330,9 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         text = await hosts.call(hosts.any(), "export_motion", entry.id)
         return pb.ExportCandidateResponse(filename=f"{entry.name}.bvh", bvh=text)
 
+    # Set by start(): the data dir's identity (service/identity.py).
+    server_id: str = ""
+
     @unary
     async def GetLibraryStatus(
         self, request: pb.GetLibraryStatusRequest, context: grpc.aio.ServicerContext
@@ -345,6 +348,7 @@ class LibraryServicer(rpc.LibraryServiceServicer):
                 for t in tasks
             ],
             ready=ready,
+            server_id=self.server_id,
         )
 
 
@@ -775,6 +779,10 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # (health checks, streams, token checks) then waits up to that per step.
         sys.setswitchinterval(config.switch_interval_s)
     _check_data_dir(config.data_dir)
+    try:
+        server_id = identity.server_id(config.data_dir)
+    except (OSError, UnicodeError) as exc:
+        raise StartError(f"cannot read or write the server id in {config.data_dir}: {exc}") from None
     creds = _tls_credentials(config)
     try:
         store = Store(config.data_dir / "sessions.sqlite3")
@@ -830,6 +838,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     server = grpc.aio.server(options=options, interceptors=[GuardInterceptor(tokens)])
     library_servicer = LibraryServicer(library, sessions, config, tokens, pool, gate, readiness)
     session_servicer = SessionServicer(sessions, library, tokens, gate, readiness)
+    library_servicer.server_id = server_id
 
     # What each engine's sessions wait for, by the name the engine gives
     # (EngineSession.preparation): built in the background pool, never in a host.

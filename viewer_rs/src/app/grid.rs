@@ -43,10 +43,17 @@ impl App {
             Vec::new()
         };
         if kinds.is_empty() {
-            let text = if self.session.busy {
-                "waiting for the server…"
-            } else {
-                "Create a session (or resume one) to see candidates here."
+            let preparing = self
+                .library
+                .status
+                .as_ref()
+                .and_then(super::preparation_line);
+            let text = match preparing {
+                Some(line) if self.session.busy => {
+                    format!("{line}\nthe session starts when it is ready")
+                }
+                _ if self.session.busy => "waiting for the server…".to_string(),
+                _ => "Create a session (or resume one) to see candidates here.".to_string(),
             };
             ui.painter().text(
                 area.center(),
@@ -327,7 +334,12 @@ impl App {
             (Kind::Candidate(i), None) => format!("{} waiting…", i + 1),
             (Kind::Best, _) => match &self.best {
                 Some(b) => format!(
-                    "best so far · generation {} #{}",
+                    "{} · generation {} #{}",
+                    if b.pinned {
+                        "the one (pinned)"
+                    } else {
+                        "best so far"
+                    },
                     b.generation_id,
                     b.index + 1
                 ),
@@ -357,6 +369,7 @@ impl App {
         );
         let can_rate = self.can_rate();
         let mut export = None;
+        let mut pin = None;
         match kind {
             Kind::Candidate(i) if engine == EngineKind::Retrieve => {
                 let (t, col) = match self
@@ -371,6 +384,17 @@ impl App {
                     pb::Level::Normal => ("normal", Color32::from_gray(150)),
                 };
                 child.colored_label(col, t);
+                if let Some(g) = &self.session.generation {
+                    let here = (g.generation_id, i as u32);
+                    let pinned = self.session.pin == Some(here);
+                    if child
+                        .add(egui::Button::selectable(pinned, "pin"))
+                        .on_hover_text("Pin this result as the one you were looking for")
+                        .clicked()
+                    {
+                        pin = Some(if pinned { None } else { Some(here) });
+                    }
+                }
             }
             Kind::Candidate(i) => {
                 for s in 1..=5u32 {
@@ -386,12 +410,15 @@ impl App {
             }
             Kind::Best => {
                 if let Some(b) = &self.best {
-                    let what = if engine == EngineKind::Retrieve {
-                        "rated good".to_string()
-                    } else {
-                        format!("rated {}", b.score)
+                    let what = match (engine, b.score) {
+                        (EngineKind::Retrieve, 1) => "rated good".to_string(),
+                        (EngineKind::Retrieve, _) => "not rated good".to_string(),
+                        _ => format!("rated {}", b.score),
                     };
                     child.weak(what);
+                    if b.pinned && child.small_button("unpin").clicked() {
+                        pin = Some(None);
+                    }
                 }
             }
             Kind::Preview => {
@@ -426,6 +453,9 @@ impl App {
         }
         if let Some((g, i)) = export {
             self.export(g, i);
+        }
+        if let Some(p) = pin {
+            self.pin(p);
         }
     }
 

@@ -10,6 +10,7 @@
 
 mod form;
 mod grid;
+mod library;
 mod panels;
 mod scene;
 
@@ -19,16 +20,17 @@ use std::time::{Duration, Instant};
 
 use eframe::egui::{self, Color32, Rect};
 
-use crate::client::{self, Command, Connection, Event, Handle, Target};
+use crate::client::{self, Command, Connection, Event, Handle, Op, Target};
 use crate::error::ViewerError;
 use crate::model::{Candidate, Generation};
 use crate::pb;
 use crate::render::Orbit;
-use crate::saved::{self, SavedFile, SavedSession};
+use crate::saved::{self, SavedFile, SavedSession, ServerKey};
 
 pub use form::{EngineKind, NewSession};
 pub use grid::{grid_shape, layout_cells};
-pub use panels::{engine_lines, motion_facts};
+pub use library::{LibraryView, Preview};
+pub use panels::{engine_lines, motion_facts, preparation_line};
 pub use scene::TRAIL_COLORS;
 
 pub const BONE_COLOR: [f32; 3] = [0.93, 0.55, 0.17];
@@ -40,6 +42,11 @@ pub const CELL_BG: Color32 = Color32::from_rgb(34, 37, 44);
 pub struct Net {
     pub client: Handle,
     pub server: String,
+    /// Whose saved sessions are shown: the server's identity once it is known (the
+    /// URL until then, and for servers without one).
+    pub key: ServerKey,
+    /// True once the server's identity is settled (`Event::Identity`).
+    pub identified: bool,
     pub connection: Connection,
 }
 
@@ -63,6 +70,9 @@ pub struct SessionView {
     /// The ratings of the Rate in flight, shown as the rated generation's until the
     /// server's state arrives.
     pending_rate: Option<(u32, Vec<u32>, Vec<i32>)>,
+    /// retrieve: the result the person pinned as "the one" (generation, candidate); it
+    /// takes the best-so-far cell. Kept in the saved-sessions file beside the secret.
+    pub pin: Option<(u32, u32)>,
 }
 
 /// The best-rated candidate of the session so far, pinned beside the generation.
@@ -72,30 +82,11 @@ pub struct Best {
     pub index: u32,
     /// generate / edit: its score; retrieve: 1 for good.
     pub score: u32,
+    /// The person pinned it ("the one"), rather than it being the best rated.
+    pub pinned: bool,
     /// None until its frames are here (streamed when it is not in memory).
     pub candidate: Option<Candidate>,
     loading: Option<Generation>,
-}
-
-/// A library motion shown in the grid instead of the generation.
-#[derive(Clone, Debug)]
-pub struct Preview {
-    pub motion_id: String,
-    pub name: String,
-    pub generation: Option<Generation>,
-}
-
-#[derive(Default)]
-pub struct LibraryView {
-    pub motions: Vec<pb::MotionInfo>,
-    /// The latest preparation progress; None before the first answer.
-    pub status: Option<pb::LibraryStatus>,
-    /// False once the server said it has no GetLibraryStatus.
-    pub status_supported: bool,
-    pub preview: Option<Preview>,
-    /// Uploads sent and not yet answered.
-    pub uploading: usize,
-    pub filter: String,
 }
 
 pub struct SavedSessions {
@@ -189,6 +180,9 @@ pub struct App {
     /// Set while the first start resumes the newest saved session: if the server no
     /// longer has it (expired, deleted), a new session is started instead.
     start_fallback: bool,
+    /// The first start asked for before the server's identity was known (which saved
+    /// sessions are this server's depends on it): run when it arrives.
+    pending_start: Option<Option<String>>,
 }
 
 impl App {
@@ -209,6 +203,8 @@ impl App {
             net: Net {
                 client,
                 server: opts.server.clone(),
+                key: ServerKey::Url(opts.server.clone()),
+                identified: false,
                 connection: Connection::Connecting,
             },
             session: SessionView::default(),
@@ -241,29 +237,38 @@ impl App {
             last_tick: None,
             scene: scene::SceneCache::default(),
             start_fallback: false,
+            pending_start: None,
         };
         app.send(Command::ListMotions);
-        app.send(Command::LibraryStatus);
-        let refs = app.saved_refs();
-        if !refs.is_empty() {
-            app.send(Command::ListSaved(refs));
-        }
+        // The server's identity (and its library's progress) first: which saved
+        // sessions are its own depends on it.
+        let legacy = app
+            .saved
+            .file
+            .legacy()
+            .map(|s| pb::SessionRef {
+                session_id: s.session_id.clone(),
+                secret: s.secret.clone(),
+                ..Default::default()
+            })
+            .collect();
+        app.send(Command::Identify(legacy));
         app
     }
 
     /// The window's first start: the session asked for, else the newest saved one of
     /// this server, else a new generate session on the default library with a hint
-    /// saying what to do, so a first start lands in a session without a click.
+    /// saying what to do, so a first start lands in a session without a click. Waits
+    /// for the server's identity (the grid shows the library's preparation meanwhile).
     pub fn start(&mut self, resume: Option<&str>) {
+        if !self.net.identified {
+            self.pending_start = Some(resume.map(str::to_string));
+            self.session.busy = true;
+            return;
+        }
         match resume {
             Some(r) => self.resume_saved(r),
-            None if self
-                .saved
-                .file
-                .for_server(&self.net.server)
-                .next()
-                .is_some() =>
-            {
+            None if self.saved.file.for_server(&self.net.key).next().is_some() => {
                 self.start_fallback = true;
                 self.resume_saved("last")
             }
@@ -289,7 +294,7 @@ impl App {
     fn saved_refs(&self) -> Vec<pb::SessionRef> {
         self.saved
             .file
-            .for_server(&self.net.server)
+            .for_server(&self.net.key)
             .map(|s| pb::SessionRef {
                 session_id: s.session_id.clone(),
                 secret: s.secret.clone(),
@@ -359,7 +364,7 @@ impl App {
                 {
                     self.form.edit_motion = first.id.clone();
                 }
-                self.library.motions = m;
+                self.library.set_motions(m);
             }
             Event::LibraryStatus(s) => match s {
                 Some(s) => self.library.status = Some(s),
@@ -371,8 +376,14 @@ impl App {
                 created,
             } => {
                 if created && self.persist {
+                    let server_id = match &self.net.key {
+                        ServerKey::Id(id) => Some(id.clone()),
+                        ServerKey::Url(_) => None,
+                    };
                     self.saved.file.upsert(SavedSession {
                         server: self.net.server.clone(),
+                        server_id,
+                        pinned: None,
                         session_id: state.session_id.clone(),
                         secret: secret.clone(),
                         engine: EngineKind::from_pb(state.engine).name().into(),
@@ -390,6 +401,14 @@ impl App {
                 if other_session {
                     self.best = None;
                     self.session.previous = None;
+                    self.session.pin = self
+                        .saved
+                        .file
+                        .sessions
+                        .iter()
+                        .find(|s| s.session_id == state.session_id)
+                        .and_then(|s| s.pinned)
+                        .map(|[g, i]| (g, i));
                 }
                 self.saved
                     .states
@@ -406,6 +425,7 @@ impl App {
                     self.saved.states.insert(s.session_id.clone(), s);
                 }
             }
+            Event::Identity { server_id, known } => self.identified(server_id, known),
             Event::Advanced { rated, next } => {
                 let pending = self.session.pending_rate.clone();
                 if let Some(s) = &mut self.session.state {
@@ -470,7 +490,7 @@ impl App {
                 }
             }
             Event::Deleted(id) => {
-                self.saved.file.remove(&self.net.server, &id);
+                self.saved.file.remove(&id);
                 self.saved.states.remove(&id);
                 if let Err(e) = saved::store(&self.saved.path, &self.saved.file) {
                     self.error(ViewerError::local("Saving the session list", e));
@@ -485,7 +505,7 @@ impl App {
                     self.best = None;
                 }
             }
-            Event::Error(e) => {
+            Event::Error(op, e) => {
                 let gone = matches!(
                     e.code(),
                     Some(
@@ -504,14 +524,49 @@ impl App {
                     self.create_session();
                     return;
                 }
-                if e.action.starts_with("Uploading") {
+                if op == Op::Upload {
                     self.library.uploading = self.library.uploading.saturating_sub(1);
-                } else {
+                } else if op.is_session_change() {
                     self.session.busy = false;
                     self.session.evolving_since = None;
                 }
                 self.error(e);
+                if op == Op::Identify {
+                    // No identity to be had (e.g. a missing token): go on by the URL,
+                    // so the start says what is wrong in its own words too.
+                    self.identified(None, Vec::new());
+                }
             }
+        }
+    }
+
+    /// The server's identity is known: its saved sessions are those it holds, the old
+    /// URL-keyed ones it proved it has move to it, and a waiting first start goes on.
+    fn identified(&mut self, server_id: Option<String>, known: Vec<pb::SessionState>) {
+        self.net.key = match server_id {
+            Some(id) => {
+                let ids: Vec<String> = known.iter().map(|s| s.session_id.clone()).collect();
+                if self.saved.file.adopt(&id, &self.net.server, &ids) > 0
+                    && self.persist
+                    && let Err(e) = saved::store(&self.saved.path, &self.saved.file)
+                {
+                    self.error(ViewerError::local("Saving the session list", e));
+                }
+                ServerKey::Id(id)
+            }
+            None => ServerKey::Url(self.net.server.clone()),
+        };
+        for s in known {
+            self.saved.states.insert(s.session_id.clone(), s);
+        }
+        self.net.identified = true;
+        let refs = self.saved_refs();
+        if !refs.is_empty() {
+            self.send(Command::ListSaved(refs));
+        }
+        if let Some(resume) = self.pending_start.take() {
+            self.session.busy = false;
+            self.start(resume.as_deref());
         }
     }
 
@@ -613,14 +668,27 @@ impl App {
         let Some(state) = &self.session.state else {
             return;
         };
-        let Some((generation_id, index, score)) = best_rated(state) else {
+        let pinned = self.session.pin.map(|(g, i)| {
+            let good = state
+                .generations
+                .iter()
+                .find(|x| x.generation_id == g)
+                .and_then(|x| x.levels.get(i as usize))
+                .is_some_and(|l| *l == pb::Level::Good as i32);
+            (g, i, u32::from(good))
+        });
+        let Some((generation_id, index, score)) = pinned.or_else(|| best_rated(state)) else {
+            if self.best.as_ref().is_some_and(|b| b.pinned) {
+                self.best = None;
+            }
             return;
         };
-        if self
-            .best
-            .as_ref()
-            .is_some_and(|b| b.generation_id == generation_id && b.index == index)
+        if let Some(b) = &mut self.best
+            && b.generation_id == generation_id
+            && b.index == index
         {
+            b.pinned = pinned.is_some();
+            b.score = score;
             return;
         }
         let in_memory = [&self.session.generation, &self.session.previous]
@@ -633,11 +701,37 @@ impl App {
             generation_id,
             index,
             score,
+            pinned: pinned.is_some(),
             candidate: in_memory,
             loading: None,
         });
         if fetch {
             self.send(Command::FetchBest(generation_id));
+        }
+    }
+
+    /// retrieve: pins candidate `index` of generation `generation_id` as "the one"
+    /// (None: unpins, and the best rated takes the cell again). Saved with the session,
+    /// so a resume shows it again.
+    pub fn pin(&mut self, pin: Option<(u32, u32)>) {
+        self.session.pin = pin;
+        self.update_best();
+        let Some(id) = self.session.state.as_ref().map(|s| s.session_id.clone()) else {
+            return;
+        };
+        if let Some(s) = self
+            .saved
+            .file
+            .sessions
+            .iter_mut()
+            .find(|s| s.session_id == id)
+        {
+            s.pinned = pin.map(|(g, i)| [g, i]);
+            if self.persist
+                && let Err(e) = saved::store(&self.saved.path, &self.saved.file)
+            {
+                self.error(ViewerError::local("Saving the pinned result", e));
+            }
         }
     }
 
@@ -647,7 +741,7 @@ impl App {
         let found = self
             .saved
             .file
-            .for_server(&self.net.server)
+            .for_server(&self.net.key)
             .find(|s| which == "last" || s.session_id.starts_with(which))
             .cloned();
         match found {
@@ -847,11 +941,12 @@ impl App {
             egui::Panel::left("side")
                 .default_size(280.0)
                 .resizable(true)
-                .show(ui, |ui| {
-                    egui::ScrollArea::vertical().show(ui, |ui| match self.view.panel {
-                        Panel::Library => self.library_panel(ui),
-                        _ => self.sessions_panel(ui),
-                    });
+                .show(ui, |ui| match self.view.panel {
+                    // Its list scrolls on its own, drawing only the rows in view.
+                    Panel::Library => self.library_panel(ui),
+                    _ => {
+                        egui::ScrollArea::vertical().show(ui, |ui| self.sessions_panel(ui));
+                    }
                 });
         }
         egui::CentralPanel::default()
@@ -965,6 +1060,17 @@ pub fn best_rated(state: &pb::SessionState) -> Option<(u32, u32, u32)> {
         }
     }
     best
+}
+
+/// retrieve: how many results the session's rated generations marked good.
+pub fn good_so_far(state: &pb::SessionState) -> usize {
+    state
+        .generations
+        .iter()
+        .filter(|g| g.rated)
+        .flat_map(|g| &g.levels)
+        .filter(|l| **l == pb::Level::Good as i32)
+        .count()
 }
 
 /// Short form of a session id.

@@ -62,6 +62,9 @@ impl App {
                     s.current_generation_id,
                     s.seed
                 ));
+                if EngineKind::from_pb(s.engine) == EngineKind::Retrieve {
+                    ui.label(format!("· {} rated good so far", super::good_so_far(s)));
+                }
                 if let Some(g) = &self.session.generation
                     && g.generation_id != s.current_generation_id
                 {
@@ -75,22 +78,9 @@ impl App {
             } else {
                 ui.label("no session: create one or resume one in the sessions panel");
             }
-            if let Some(st) = &self.library.status
-                && !st.ready
-            {
-                let (done, total) = st
-                    .tasks
-                    .iter()
-                    .fold((0, 0), |(d, t), k| (d + k.done, t + k.total));
+            if let Some(line) = self.library.status.as_ref().and_then(preparation_line) {
                 ui.separator();
-                ui.weak(if total > 0 {
-                    format!(
-                        "preparing the library {:.0}%",
-                        100.0 * done as f64 / total as f64
-                    )
-                } else {
-                    "preparing the library…".to_string()
-                });
+                ui.weak(line);
             }
             ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                 let b = ui
@@ -208,7 +198,7 @@ impl App {
 
     pub(super) fn sessions_panel(&mut self, ui: &mut egui::Ui) {
         ui.heading("New session");
-        self.form.ui(ui, &self.library.motions);
+        self.form.ui(ui, self.library.motions());
         if ui
             .add_enabled(!self.session.busy, egui::Button::new("Create session"))
             .clicked()
@@ -230,7 +220,7 @@ impl App {
         });
         let mut resume = None;
         let mut delete = None;
-        for s in self.saved.file.for_server(&self.net.server) {
+        for s in self.saved.file.for_server(&self.net.key) {
             let state = self.saved.states.get(&s.session_id);
             ui.horizontal(|ui| {
                 let current = self
@@ -378,46 +368,29 @@ impl App {
             });
         }
         ui.separator();
-        let filter = self.library.filter.to_lowercase();
+        if self.library.motions().is_empty() {
+            ui.weak("no motions yet");
+        }
         let mut preview = None;
         let mut remove = None;
         let previewing = self.library.preview.as_ref().map(|p| p.motion_id.clone());
-        for m in &self.library.motions {
-            if !filter.is_empty()
-                && !m.name.to_lowercase().contains(&filter)
-                && !m.id.to_lowercase().contains(&filter)
-            {
-                continue;
-            }
-            ui.horizontal(|ui| {
-                if ui
-                    .selectable_label(previewing.as_deref() == Some(m.id.as_str()), &m.name)
-                    .on_hover_text(motion_details(m))
-                    .clicked()
-                {
-                    preview = Some(m.clone());
-                }
-                if m.uploaded {
-                    ui.weak("upload");
-                }
-                if m.owned_by_caller
-                    && ui
-                        .small_button("Remove")
-                        .on_hover_text("Remove this upload from the library")
-                        .clicked()
-                {
-                    remove = Some(m.id.clone());
+        // Every row is the same height (name, facts, engines: one line each, cut to the
+        // panel's width, whole on hover), so only the rows in view are laid out.
+        let line = ui.text_style_height(&egui::TextStyle::Body);
+        let spacing = ui.spacing().item_spacing.y;
+        let row_height = ui.spacing().interact_size.y.max(line) + 2.0 * (line + spacing) + 4.0;
+        let (rows, motions) = self.library.rows();
+        egui::ScrollArea::vertical()
+            .auto_shrink([false, false])
+            .show_rows(ui, row_height, rows.len(), |ui, range| {
+                for &i in &rows[range] {
+                    let m = &motions[i];
+                    ui.allocate_ui(egui::vec2(ui.available_width(), row_height), |ui| {
+                        ui.set_height(row_height);
+                        library_row(ui, m, previewing.as_deref(), &mut preview, &mut remove);
+                    });
                 }
             });
-            ui.weak(motion_facts(m));
-            for line in engine_lines(m) {
-                ui.weak(line);
-            }
-            ui.add_space(4.0);
-        }
-        if self.library.motions.is_empty() {
-            ui.weak("no motions yet");
-        }
         if let Some(m) = preview {
             self.preview(&m);
         }
@@ -425,6 +398,60 @@ impl App {
             self.remove_motion(&id);
         }
     }
+}
+
+/// One motion of the library panel: its name (a click previews it), its facts and which
+/// engines can use it, one line each.
+fn library_row(
+    ui: &mut egui::Ui,
+    m: &pb::MotionInfo,
+    previewing: Option<&str>,
+    preview: &mut Option<pb::MotionInfo>,
+    remove: &mut Option<String>,
+) {
+    ui.horizontal(|ui| {
+        if ui
+            .selectable_label(previewing == Some(m.id.as_str()), &m.name)
+            .on_hover_text(motion_details(m))
+            .clicked()
+        {
+            *preview = Some(m.clone());
+        }
+        if m.uploaded {
+            ui.weak("upload");
+        }
+        if m.owned_by_caller
+            && ui
+                .small_button("Remove")
+                .on_hover_text("Remove this upload from the library")
+                .clicked()
+        {
+            *remove = Some(m.id.clone());
+        }
+    });
+    ui.add(egui::Label::new(RichText::new(motion_facts(m)).weak()).truncate());
+    let engines = engine_lines(m);
+    ui.add(egui::Label::new(RichText::new(engines.join(" · ")).weak()).truncate())
+        .on_hover_text(engines.join("\n"));
+}
+
+/// What the library's preparation is doing, for a person waiting on it ("preparing the
+/// library: load 8 of 15 · clips"): the first task not ready yet. None once ready.
+pub fn preparation_line(st: &pb::LibraryStatus) -> Option<String> {
+    if st.ready {
+        return None;
+    }
+    let Some(t) = st.tasks.iter().find(|t| !t.ready) else {
+        return Some("preparing the library…".into());
+    };
+    let mut line = format!("preparing the library: {}", t.name);
+    if t.total > 0 {
+        line.push_str(&format!(" {} of {}", t.done.min(t.total), t.total));
+    }
+    if !t.message.is_empty() {
+        line.push_str(&format!(" · {}", t.message));
+    }
+    Some(line)
 }
 
 /// Duration, frame rate, skeleton group and height in one line; facts an older server
@@ -503,6 +530,37 @@ pub fn engine_lines(m: &pb::MotionInfo) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn preparation_line_names_the_task_and_how_far_it_is() {
+        let task = |name: &str, done, total, ready, message: &str| pb::PreparationTask {
+            name: name.into(),
+            done,
+            total,
+            ready,
+            message: message.into(),
+        };
+        let mut st = pb::LibraryStatus {
+            motion_count: 15,
+            tasks: vec![
+                task("load", 15, 15, true, ""),
+                task("transitions", 8, 15, false, "clips"),
+            ],
+            ready: false,
+            ..Default::default()
+        };
+        assert_eq!(
+            preparation_line(&st).as_deref(),
+            Some("preparing the library: transitions 8 of 15 · clips")
+        );
+        st.tasks[1] = task("features", 0, 0, false, "");
+        assert_eq!(
+            preparation_line(&st).as_deref(),
+            Some("preparing the library: features")
+        );
+        st.ready = true;
+        assert_eq!(preparation_line(&st), None);
+    }
 
     #[test]
     fn library_lines_show_facts_and_reasons() {

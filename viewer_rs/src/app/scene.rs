@@ -149,8 +149,7 @@ pub fn build(
             if let Some(r) = c.root_at(t) {
                 focus = [r[0], lift, r[2]];
             }
-            push_skeleton(&mut scene, c, &cache.pose, i as u32);
-            joints_start = bones_start + c.parents.iter().filter(|&&p| p >= 0).count() as u32;
+            joints_start = bones_start + push_skeleton(&mut scene, c, &cache.pose, i as u32);
         }
         let end = scene.instances.len() as u32;
         let aspect = cell.view.width() / cell.view.height().max(1.0);
@@ -183,13 +182,17 @@ pub fn build(
     scene
 }
 
-/// Bones (every joint but the root, to its parent), then joints.
-fn push_skeleton(scene: &mut Scene, c: &Candidate, pose: &[[f32; 3]], cell: u32) {
+/// Bones (every joint but the root, to its parent), then joints; a static reference
+/// root (`Candidate::reference_root`) and its bone are left out. Returns the bones.
+fn push_skeleton(scene: &mut Scene, c: &Candidate, pose: &[[f32; 3]], cell: u32) -> u32 {
     let r = c.height * 0.02;
+    let reference = c.reference_root();
+    let mut bones = 0;
     for (j, &p) in c.parents.iter().enumerate() {
-        if p < 0 {
+        if p < 0 || (reference && p == 0) {
             continue;
         }
+        bones += 1;
         let (a, b) = (pose[p as usize], pose[j]);
         let end = c.is_end_site[j];
         scene.instances.push(Instance {
@@ -200,6 +203,9 @@ fn push_skeleton(scene: &mut Scene, c: &Candidate, pose: &[[f32; 3]], cell: u32)
         });
     }
     for (j, p) in pose.iter().enumerate() {
+        if reference && j == 0 {
+            continue;
+        }
         let rad = if c.is_end_site[j] { r * 0.9 } else { r * 1.45 };
         scene.instances.push(Instance {
             a: [p[0], p[1], p[2], rad],
@@ -207,5 +213,81 @@ fn push_skeleton(scene: &mut Scene, c: &Candidate, pose: &[[f32; 3]], cell: u32)
             color: [JOINT_COLOR[0], JOINT_COLOR[1], JOINT_COLOR[2], 1.0],
             meta: [cell, 1, 0, 0],
         });
+    }
+    bones
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Generation;
+    use crate::pb;
+    use eframe::egui::{Pos2, Vec2};
+
+    /// A walk under a static reference root at the origin, as a real archive has it.
+    fn walker() -> Candidate {
+        let nj = 4;
+        let mut g = Generation::new(0);
+        let mut chunk = |part| {
+            g.apply(&pb::MotionChunk {
+                candidate_index: 0,
+                candidate_count: 1,
+                generation_id: 0,
+                part: Some(part),
+            })
+            .unwrap()
+        };
+        chunk(pb::motion_chunk::Part::Header(pb::CandidateHeader {
+            skeleton: Some(pb::Skeleton {
+                joint_names: (0..nj).map(|j| format!("j{j}")).collect(),
+                parents: vec![-1, 0, 1, 1],
+                is_end_site: vec![false; nj],
+                rest_offsets: vec![0; nj * 12],
+            }),
+            frame_time: 0.1,
+            num_frames: 20,
+            ..Default::default()
+        }));
+        let mut pos = Vec::new();
+        for f in 0..20 {
+            let x = 2.0 + 0.2 * f as f32;
+            pos.extend([0.0, 0.0, 0.0]);
+            pos.extend([x, 1.0, 0.0, x, 1.6, 0.0, x, 0.0, 0.1]);
+        }
+        chunk(pb::motion_chunk::Part::Frames(pb::FrameChunk {
+            first_frame: 0,
+            num_frames: 20,
+            num_joints: nj as u32,
+            positions: pos.iter().flat_map(|v: &f32| v.to_le_bytes()).collect(),
+            ..Default::default()
+        }));
+        g.candidates[0].take().unwrap()
+    }
+
+    #[test]
+    fn nothing_is_drawn_at_the_origin_for_a_static_reference_root() {
+        let c = walker();
+        let mut cache = SceneCache::default();
+        let cells = [CellContent {
+            view: Rect::from_min_size(Pos2::ZERO, Vec2::new(320.0, 240.0)),
+            candidate: Some(&c),
+            bg: CELL_BG,
+            key: "walker".into(),
+        }];
+        for t in [0.0, 0.7, 1.9] {
+            let scene = build(&mut cache, &cells, t, &Orbit::default(), false);
+            let near_origin = |p: &[f32; 4]| p[0].abs() + p[1].abs() + p[2].abs() < 0.5;
+            assert!(
+                !scene
+                    .instances
+                    .iter()
+                    .any(|i| near_origin(&i.a) || near_origin(&i.b)),
+                "an instance reaches the origin at t={t}"
+            );
+            // Two bones (hips-head, hips-foot) and three joints: the root is gone.
+            assert_eq!(scene.instances.len(), 5);
+            let focus = scene.cells[0].uniform.floor;
+            assert!(focus[0] > 1.9, "the camera stays on the body: {focus:?}");
+        }
     }
 }
