@@ -182,6 +182,8 @@ def test_screenshot_has_one_skeleton_in_each_of_eight_cells(
         server, "--screenshot", str(png), "--at", "1.0", "--print-session", env=viewer_env
     )
     info = session_json(proc)
+    # The secret is the session's only key: not printed unless asked for (issue 24).
+    assert "secret" not in info and "session_id" in info
     img = read_png(png)
     assert img.shape == (720, 1280, 4)
     cells = info["cells"]
@@ -240,10 +242,13 @@ def test_trails_are_drawn_in_every_cell_only_when_on(
             "--at",
             "1.0",
             "--print-session",
+            "--print-secret",
             *flags,
             env=viewer_env,
         )
         info = session_json(proc)
+        # Asked for, the secret is the session's: the server answers with it.
+        assert state(server, info).session_id == info["session_id"]
         masks[trails] = (trail_mask(read_png(png)), info)
     off, info_off = masks[False]
     on, info = masks[True]

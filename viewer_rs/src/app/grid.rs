@@ -6,7 +6,7 @@ use eframe::egui::{self, Color32, Key, Pos2, Rect, Sense, Stroke, Vec2};
 use eframe::egui_wgpu;
 
 use super::scene::{self, CellContent};
-use super::{App, CELL_BG, EngineKind, FrameInfo};
+use super::{CELL_BG, FrameInfo, RatingScale, State};
 use crate::model::Candidate;
 use crate::pb;
 use crate::render::{MAX_CELLS, Orbit, SkeletonCallback};
@@ -24,7 +24,7 @@ enum Kind {
     Preview,
 }
 
-impl App {
+impl State {
     pub(super) fn grid(&mut self, ui: &mut egui::Ui) {
         let area = ui.available_rect_before_wrap();
         let resp = ui.allocate_rect(area, Sense::click_and_drag());
@@ -75,16 +75,16 @@ impl App {
                 )
             })
             .collect();
-        let engine = self.engine().unwrap_or(EngineKind::Generate);
+        let scale = self.scale();
         let hover = resp.hover_pos().or_else(|| ui.ctx().pointer_hover_pos());
         let hovered = hover.and_then(|p| cells.iter().position(|c| c.contains(p)));
         self.camera_input(ui, &resp, &views);
-        self.rating_input(ui, &resp, &kinds, &views, hovered, engine);
+        self.rating_input(ui, &resp, &kinds, &views, hovered, scale);
 
         // Backgrounds first, then the one 3D callback, then text on top.
         let painter = ui.painter_at(area);
         paint_gaps(&painter, area, &cells, ui.visuals().panel_fill);
-        let colors: Vec<Color32> = kinds.iter().map(|k| self.cell_color(engine, *k)).collect();
+        let colors: Vec<Color32> = kinds.iter().map(|k| self.cell_color(scale, *k)).collect();
         for (i, c) in cells.iter().enumerate() {
             // The view itself is painted by the floor pass; only the strips need egui.
             let top = Rect::from_min_max(c.min, Pos2::new(c.max.x, views[i].min.y));
@@ -162,7 +162,7 @@ impl App {
             SkeletonCallback { scene },
         ));
         for (i, c) in cells.iter().enumerate() {
-            self.cell_strips(ui, &painter, *c, kinds[i], engine);
+            self.cell_strips(ui, &painter, *c, kinds[i], scale);
         }
         self.overlays(ui, area);
     }
@@ -243,7 +243,7 @@ impl App {
         kinds: &[Kind],
         views: &[Rect],
         hovered: Option<usize>,
-        engine: EngineKind,
+        scale: RatingScale,
     ) {
         if !self.can_rate() {
             return;
@@ -251,7 +251,7 @@ impl App {
         let Some((h, Kind::Candidate(c))) = hovered.map(|h| (h, kinds[h])) else {
             return;
         };
-        if engine == EngineKind::Retrieve {
+        if scale == RatingScale::Levels {
             let in_view = resp
                 .interact_pointer_pos()
                 .is_some_and(|p| views[h].contains(p));
@@ -277,13 +277,13 @@ impl App {
         }
     }
 
-    fn cell_color(&self, engine: EngineKind, k: Kind) -> Color32 {
+    fn cell_color(&self, scale: RatingScale, k: Kind) -> Color32 {
         let i = match k {
             Kind::Candidate(i) => i,
             Kind::Best => return BEST_BG,
             Kind::Preview => return CELL_BG,
         };
-        if engine == EngineKind::Retrieve {
+        if scale == RatingScale::Levels {
             return match self
                 .session
                 .levels
@@ -312,7 +312,7 @@ impl App {
         painter: &egui::Painter,
         c: Rect,
         kind: Kind,
-        engine: EngineKind,
+        scale: RatingScale,
     ) {
         let cand = self.candidate(kind);
         let name = |c: &Candidate| {
@@ -371,7 +371,7 @@ impl App {
         let mut export = None;
         let mut pin = None;
         match kind {
-            Kind::Candidate(i) if engine == EngineKind::Retrieve => {
+            Kind::Candidate(i) if scale == RatingScale::Levels => {
                 let (t, col) = match self
                     .session
                     .levels
@@ -410,9 +410,9 @@ impl App {
             }
             Kind::Best => {
                 if let Some(b) = &self.best {
-                    let what = match (engine, b.score) {
-                        (EngineKind::Retrieve, 1) => "rated good".to_string(),
-                        (EngineKind::Retrieve, _) => "not rated good".to_string(),
+                    let what = match (scale, b.score) {
+                        (RatingScale::Levels, 1) => "rated good".to_string(),
+                        (RatingScale::Levels, _) => "not rated good".to_string(),
                         _ => format!("rated {}", b.score),
                     };
                     child.weak(what);
@@ -476,7 +476,7 @@ impl App {
         if !(self.messages.hint && self.can_rate()) {
             return;
         }
-        let text = if self.engine() == Some(EngineKind::Retrieve) {
+        let text = if self.scale() == RatingScale::Levels {
             "Click a cell: good · right click: bad · then Enter to evolve"
         } else {
             "Rate the cells 1-5 (keys over a cell, or its buttons) · then Enter to evolve"

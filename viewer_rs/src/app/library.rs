@@ -1,8 +1,12 @@
-//! The library as the panel lists it: the server's motions, the name filter, and the
-//! preview. At archive scale (10,000 entries) the panel draws only the rows in view
+//! The library: the server's motions, the name filter, the preview, and the panel that
+//! lists them. At archive scale (10,000 entries) the panel draws only the rows in view
 //! (`ScrollArea::show_rows`), and the filter's matches are computed once per change of
 //! the filter or the list, never per frame.
 
+use eframe::egui::{self, Color32, RichText};
+
+use super::{EngineKind, State};
+use crate::client::Command;
 use crate::model::Generation;
 use crate::pb;
 
@@ -65,6 +69,213 @@ impl LibraryView {
     }
 }
 
+impl State {
+    pub(super) fn library_panel(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            ui.heading("Library");
+            if ui
+                .small_button("⟳")
+                .on_hover_text("List the motions again")
+                .clicked()
+            {
+                self.send(Command::ListMotions);
+                self.send(Command::LibraryStatus);
+            }
+        });
+        if let Some(st) = &self.library.status {
+            if st.ready {
+                ui.weak(format!("ready · {} motions", st.motion_count));
+            } else {
+                for t in &st.tasks {
+                    let frac = if t.total > 0 {
+                        t.done as f32 / t.total as f32
+                    } else {
+                        0.0
+                    };
+                    let text = if t.message.is_empty() {
+                        format!("{}: {}/{}", t.name, t.done, t.total)
+                    } else {
+                        format!("{}: {}", t.name, t.message)
+                    };
+                    ui.add(
+                        egui::ProgressBar::new(if t.ready { 1.0 } else { frac })
+                            .text(text)
+                            .animate(!t.ready && t.total == 0),
+                    );
+                }
+            }
+        }
+        ui.horizontal(|ui| {
+            if ui
+                .button("Upload BVH…")
+                .on_hover_text("Add BVH files to the library (or drop them on the window)")
+                .clicked()
+            {
+                self.pick_and_upload();
+            }
+            if self.library.uploading > 0 {
+                ui.spinner();
+                ui.weak(format!("uploading {}", self.library.uploading));
+            }
+        });
+        ui.add(
+            egui::TextEdit::singleline(&mut self.library.filter)
+                .hint_text("filter by name")
+                .desired_width(f32::INFINITY),
+        );
+        if let Some(p) = &self.library.preview {
+            let name = p.name.clone();
+            ui.horizontal(|ui| {
+                ui.colored_label(
+                    Color32::from_rgb(230, 190, 90),
+                    format!("previewing {name}"),
+                );
+                if ui.small_button("back to the session").clicked() {
+                    self.library.preview = None;
+                }
+            });
+        }
+        ui.separator();
+        if self.library.motions().is_empty() {
+            ui.weak("no motions yet");
+        }
+        let mut preview = None;
+        let mut remove = None;
+        let previewing = self.library.preview.as_ref().map(|p| p.motion_id.clone());
+        // Every row is the same height (name, facts, engines: one line each, cut to the
+        // panel's width, whole on hover), so only the rows in view are laid out.
+        let line = ui.text_style_height(&egui::TextStyle::Body);
+        let spacing = ui.spacing().item_spacing.y;
+        let row_height = ui.spacing().interact_size.y.max(line) + 2.0 * (line + spacing) + 4.0;
+        let (rows, motions) = self.library.rows();
+        egui::ScrollArea::vertical()
+            .auto_shrink([false, false])
+            .show_rows(ui, row_height, rows.len(), |ui, range| {
+                for &i in &rows[range] {
+                    let m = &motions[i];
+                    ui.allocate_ui(egui::vec2(ui.available_width(), row_height), |ui| {
+                        ui.set_height(row_height);
+                        library_row(ui, m, previewing.as_deref(), &mut preview, &mut remove);
+                    });
+                }
+            });
+        if let Some(m) = preview {
+            self.preview(&m);
+        }
+        if let Some(id) = remove {
+            self.remove_motion(&id);
+        }
+    }
+}
+
+/// One motion of the library panel: its name (a click previews it), its facts and which
+/// engines can use it, one line each.
+fn library_row(
+    ui: &mut egui::Ui,
+    m: &pb::MotionInfo,
+    previewing: Option<&str>,
+    preview: &mut Option<pb::MotionInfo>,
+    remove: &mut Option<String>,
+) {
+    ui.horizontal(|ui| {
+        if ui
+            .selectable_label(previewing == Some(m.id.as_str()), &m.name)
+            .on_hover_text(motion_details(m))
+            .clicked()
+        {
+            *preview = Some(m.clone());
+        }
+        if m.uploaded {
+            ui.weak("upload");
+        }
+        if m.owned_by_caller
+            && ui
+                .small_button("Remove")
+                .on_hover_text("Remove this upload from the library")
+                .clicked()
+        {
+            *remove = Some(m.id.clone());
+        }
+    });
+    ui.add(egui::Label::new(RichText::new(motion_facts(m)).weak()).truncate());
+    let engines = engine_lines(m);
+    ui.add(egui::Label::new(RichText::new(engines.join(" · ")).weak()).truncate())
+        .on_hover_text(engines.join("\n"));
+}
+
+/// Duration, frame rate, skeleton group and height in one line; facts an older server
+/// does not fill show as "?".
+pub fn motion_facts(m: &pb::MotionInfo) -> String {
+    let group = if m.skeleton_group.is_empty() {
+        "?".to_string()
+    } else {
+        m.skeleton_group.clone()
+    };
+    let height = if m.standing_height > 0.0 {
+        format!("{:.2} m", m.standing_height)
+    } else {
+        "?".to_string()
+    };
+    format!(
+        "{:.1} s · {:.0} fps · {} joints · group {group} · height {height}",
+        m.duration, m.frame_rate, m.num_joints
+    )
+}
+
+/// The hover text of a motion: its id, where it comes from, and how its units and up
+/// axis were decided.
+pub fn motion_details(m: &pb::MotionInfo) -> String {
+    let mut lines = vec![m.id.clone()];
+    if !m.source.is_empty() {
+        lines.push(format!("source: {}", m.source));
+    }
+    if !m.licence.is_empty() {
+        lines.push(format!("licence: {}", m.licence));
+    }
+    if !m.unit.is_empty() || !m.up_axis.is_empty() {
+        let how = if m.units_stated { "stated" } else { "guessed" };
+        let mut l = format!("unit {} · up {} ({how})", m.unit, m.up_axis);
+        if !m.units_reason.is_empty() {
+            l.push_str(&format!(": {}", m.units_reason));
+        }
+        lines.push(l);
+    }
+    if !m.description.is_empty() {
+        lines.push(m.description.clone());
+    }
+    lines.push("click to preview it in the grid".into());
+    lines.join("\n")
+}
+
+/// Which engines can use the motion, with the reason for those that cannot.
+pub fn engine_lines(m: &pb::MotionInfo) -> Vec<String> {
+    if m.engines.is_empty() {
+        return vec!["engines: not reported by this server".into()];
+    }
+    let usable: Vec<&str> = m
+        .engines
+        .iter()
+        .filter(|e| e.usable)
+        .map(|e| EngineKind::from_pb(e.engine).name())
+        .collect();
+    let mut lines = Vec::new();
+    if !usable.is_empty() {
+        lines.push(format!("usable by {}", usable.join(", ")));
+    }
+    for e in m.engines.iter().filter(|e| !e.usable) {
+        let reason = if e.reason.is_empty() {
+            "no reason given"
+        } else {
+            e.reason.as_str()
+        };
+        lines.push(format!(
+            "not by {}: {reason}",
+            EngineKind::from_pb(e.engine).name()
+        ));
+    }
+    lines
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,5 +303,48 @@ mod tests {
         assert_eq!(lib.matching(), [1]);
         lib.set_motions(vec![motion("fair/a", "a"), motion("cmu/b", "b")]);
         assert_eq!(lib.matching(), [0], "a new list is filtered again");
+    }
+
+    #[test]
+    fn library_lines_show_facts_and_reasons() {
+        let mut m = pb::MotionInfo {
+            name: "walk".into(),
+            duration: 2.5,
+            frame_rate: 120.0,
+            num_joints: 38,
+            ..Default::default()
+        };
+        assert!(motion_facts(&m).contains("group ? · height ?"));
+        assert_eq!(engine_lines(&m), ["engines: not reported by this server"]);
+        m.skeleton_group = "cmu".into();
+        m.standing_height = 1.712;
+        m.engines = vec![
+            pb::EngineSupport {
+                engine: pb::Engine::Generate as i32,
+                usable: true,
+                ..Default::default()
+            },
+            pb::EngineSupport {
+                engine: pb::Engine::Edit as i32,
+                usable: true,
+                ..Default::default()
+            },
+            pb::EngineSupport {
+                engine: pb::Engine::Retrieve as i32,
+                usable: false,
+                reason: "shorter than the window".into(),
+            },
+        ];
+        assert_eq!(
+            motion_facts(&m),
+            "2.5 s · 120 fps · 38 joints · group cmu · height 1.71 m"
+        );
+        assert_eq!(
+            engine_lines(&m),
+            [
+                "usable by generate, edit",
+                "not by retrieve: shorter than the window"
+            ]
+        );
     }
 }
