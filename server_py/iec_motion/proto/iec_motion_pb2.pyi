@@ -109,14 +109,16 @@ class PreparationTask(_message.Message):
     def __init__(self, name: _Optional[str] = ..., done: _Optional[int] = ..., total: _Optional[int] = ..., ready: _Optional[bool] = ..., message: _Optional[str] = ...) -> None: ...
 
 class LibraryStatus(_message.Message):
-    __slots__ = ("motion_count", "tasks", "ready")
+    __slots__ = ("motion_count", "tasks", "ready", "server_id")
     MOTION_COUNT_FIELD_NUMBER: _ClassVar[int]
     TASKS_FIELD_NUMBER: _ClassVar[int]
     READY_FIELD_NUMBER: _ClassVar[int]
+    SERVER_ID_FIELD_NUMBER: _ClassVar[int]
     motion_count: int
     tasks: _containers.RepeatedCompositeFieldContainer[PreparationTask]
     ready: bool
-    def __init__(self, motion_count: _Optional[int] = ..., tasks: _Optional[_Iterable[_Union[PreparationTask, _Mapping]]] = ..., ready: _Optional[bool] = ...) -> None: ...
+    server_id: str
+    def __init__(self, motion_count: _Optional[int] = ..., tasks: _Optional[_Iterable[_Union[PreparationTask, _Mapping]]] = ..., ready: _Optional[bool] = ..., server_id: _Optional[str] = ...) -> None: ...
 
 class ListMotionsRequest(_message.Message):
     __slots__ = ()

@@ -782,7 +782,9 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     try:
         server_id = identity.server_id(config.data_dir)
     except (OSError, UnicodeError) as exc:
-        raise StartError(f"cannot read or write the server id in {config.data_dir}: {exc}") from None
+        raise StartError(
+            f"cannot read or write the server id in {config.data_dir}: {exc}"
+        ) from None
     creds = _tls_credentials(config)
     try:
         store = Store(config.data_dir / "sessions.sqlite3")

@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use super::library::Preview;
-use super::rating::RatingScale;
 use super::state::State;
 use crate::client::{self, Command};
 use crate::error::ViewerError;
@@ -186,7 +185,7 @@ impl State {
     }
 
     /// The loop length: the longest of what is on screen.
-    fn duration(&self) -> f64 {
+    pub(super) fn duration(&self) -> f64 {
         if let Some(p) = &self.library.preview {
             return p
                 .generation

@@ -326,7 +326,7 @@ impl State {
 
     /// Finds the best-rated candidate of the session in its state and pins it; its
     /// frames come from memory when it was on screen, else from a stream.
-    fn update_best(&mut self) {
+    pub(super) fn update_best(&mut self) {
         let Some(state) = &self.session.state else {
             return;
         };

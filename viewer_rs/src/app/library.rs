@@ -37,6 +37,13 @@ pub struct LibraryView {
 }
 
 impl LibraryView {
+    pub fn new() -> Self {
+        Self {
+            status_supported: true,
+            ..Default::default()
+        }
+    }
+
     pub fn motions(&self) -> &[pb::MotionInfo] {
         &self.motions
     }

@@ -197,10 +197,7 @@ impl State {
             },
             session: SessionView::default(),
             best: None,
-            library: LibraryView {
-                status_supported: true,
-                ..Default::default()
-            },
+            library: LibraryView::new(),
             saved: SavedSessions {
                 file,
                 path: opts.saved_path.clone(),
