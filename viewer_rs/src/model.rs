@@ -23,13 +23,13 @@ pub struct Candidate {
     pub height: f32,
     /// The root's only child, when the root has exactly one (a possible static
     /// reference root above the body).
-    root_child: Option<usize>,
+    pub(crate) root_child: Option<usize>,
     /// The root's position in the first frame, and whether every frame since left it
     /// there.
-    root_first: Option<[f32; 3]>,
-    root_static: bool,
+    pub(crate) root_first: Option<[f32; 3]>,
+    pub(crate) root_static: bool,
     /// The shortest and longest distance from the root to its only child so far.
-    root_span: (f32, f32),
+    pub(crate) root_span: (f32, f32),
 }
 
 /// Raised when a stream message contradicts what came before it.

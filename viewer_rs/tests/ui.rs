@@ -397,7 +397,7 @@ fn retrieve_clicks_reach_the_server_as_levels() {
     h.run_steps(2);
     let b = h.state().best.clone().unwrap();
     assert_eq!((b.generation_id, b.index, b.pinned), (1, 3, true));
-    h.get_by_label_contains("the one (pinned)");
+    h.get_by_label("unpin");
     drop(h);
     let mut h = harness(&server, &dir);
     h.state_mut().start(None);
@@ -645,6 +645,8 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
     wait(&mut h, "the upload", |a| {
         a.library.uploading == 0 && a.library.motions().iter().any(|m| m.name == "tiny_wave")
     });
+    // It is listed (found through the filter: only the rows in view are drawn).
+    h.state_mut().library.filter = "tiny".into();
     h.run_steps(2);
     h.get_by_label("tiny_wave");
     let up = server
