@@ -468,7 +468,10 @@ def figures(
         shutil.rmtree(data, ignore_errors=True)
         fig = Figures(n, frames)
         _run(folder, data, cores, fig, True, limit_s)
-        _run(folder, data, cores, fig, False, 120.0)
+        try:
+            _run(folder, data, cores, fig, False, 120.0)
+        except RuntimeError as exc:  # the cold start's figures still count
+            print(f"restart: {exc}", flush=True)
         out.append(fig)
         _print([fig])
     return out

@@ -111,17 +111,26 @@ class Library:
         if snap is not None:
             for e in snap.entries:
                 entry = _make_entry(e.id, e.path, e.motion, e.digest, "library", e.info, e.flags)
+                entry.skeleton_group = e.group
+                recorded = e.engines is not None and self.support is not None
+                entry.engines = dict(e.engines or {}) if recorded else self._support(entry)
                 self._entries[e.id] = entry
             self.errors.extend(snap.errors)
+            progress.finish(LOAD_TASK, f"{len(self._entries)} files read")
         else:
             self.read_files(files, progress)
+            progress.finish(LOAD_TASK, f"{len(self._entries)} files read")
+            progress.start(GROUP_TASK, len(self._entries), "motions grouped by skeleton")
+            self._group()
             if self.use_cache:
                 self._write_snapshot(key)
-        progress.finish(LOAD_TASK, f"{len(self._entries)} files read")
+        # Uploads after the folder's files: each joins the first group it fits, as
+        # grouping them all together would.
         self._uploads.read()
         self._load_uploads()
-        progress.start(GROUP_TASK, len(self._entries), "motions grouped by skeleton")
-        self._group()
+        for entry in self._entries.values():
+            if entry.source == "upload":
+                self._group_one(entry)
         self.loaded = True
         progress.finish(GROUP_TASK, f"{len(self.skeleton_groups())} skeleton groups")
 
@@ -145,6 +154,8 @@ class Library:
                 e.motion,
                 {"tpose_dropped": e.tpose_dropped, "facts": _facts_json(e)},
                 {"description": e.description, "licence": e.licence, "source": e.provenance},
+                e.skeleton_group,
+                dict(e.engines) if self.support is not None else None,
             )
             for e in self._entries.values()
             if e.source == "library"

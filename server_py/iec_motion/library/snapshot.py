@@ -7,15 +7,18 @@ hashes, skeleton facts, channel layouts, where each one's arrays start) and the 
 of all motions concatenated in .npy files, which every process maps read-only
 (copy-on-write): the pages of the channel values are shared between processes.
 
-It is keyed by the folder's listing (every file's path, size and modification time,
-the manifest and settings files included) and the preprocessing version: any change to
-the folder, or to how files are read, makes another key, and the library is then read
+It also holds each entry's skeleton group and which engines can use it (computing them
+costs about as much again as reading the motions). It is keyed by the folder's listing
+(every file's path, size and modification time, the manifest and settings files
+included), the preprocessing version and the package's code: any change to the folder,
+or to the code, makes another key, and the library is then read
 file by file (each from its motion cache where the bytes are unchanged) and a new
 snapshot written. Only the folder's own files are in it, never uploads.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -48,6 +51,8 @@ class SnapshotEntry:
     motion: Motion
     flags: dict[str, Any]
     info: dict[str, Any]
+    group: str  # its skeleton group (the id of the group's first entry)
+    engines: dict[str, str] | None  # which engines can use it; None: not recorded
 
 
 @dataclass
@@ -60,6 +65,7 @@ def listing_key(folder: Path, files: list[Path]) -> str:
     """What the folder's snapshot is keyed on: every file's path, size and modification
     time (the .bvh files, the manifest, every settings file) and the versions."""
     h = hashlib.sha256(f"snapshot-v{SNAPSHOT_VERSION}-p{PREPROCESS_VERSION}".encode())
+    h.update(_code_version().encode())
     extra = [folder / MANIFEST_NAME]
     extra += [p for name in SETTINGS_NAMES for p in folder.rglob(name)]
     for path in [*files, *sorted(extra)]:
@@ -71,6 +77,19 @@ def listing_key(folder: Path, files: list[Path]) -> str:
             f"\0{path.relative_to(folder).as_posix()}\0{st.st_size}\0{st.st_mtime_ns}".encode()
         )
     return h.hexdigest()[:32]
+
+
+@functools.cache
+def _code_version() -> str:
+    """A hash of the package's source: the skeleton groups and which engines can use
+    each entry are kept in the snapshot, so any change to the code that decides them
+    (skeleton analysis, an engine's `unusable`) must make another snapshot. A new
+    snapshot only re-reads the motion cache, it parses nothing."""
+    package = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        h.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _home(cache_dir: Path, folder: Path) -> Path:
@@ -115,7 +134,14 @@ def _entry(folder: Path, row: dict[str, Any], arrays: dict[str, np.ndarray]) -> 
         values=arrays["values"][v0 : v0 + frames * columns].reshape(frames, columns),
     )
     return SnapshotEntry(
-        row["id"], folder / row["file"], row["digest"], motion, row["flags"], row["info"]
+        row["id"],
+        folder / row["file"],
+        row["digest"],
+        motion,
+        row["flags"],
+        row["info"],
+        row["group"],
+        row["engines"],
     )
 
 
@@ -146,6 +172,8 @@ def write_snapshot(
                 "joints": [j0, m.num_joints],
                 "flags": e.flags,
                 "info": e.info,
+                "group": e.group,
+                "engines": e.engines,
             }
         )
         values.append(np.ascontiguousarray(m.values, dtype=np.float64).ravel())

@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from .. import engines
 from ..engines.retrieve import INDEX_TASK, build_default_index, default_index_ready
 from ..library import GROUP_TASK, LOAD_TASK, Library, loading, snapshot
 from ..progress import Progress
@@ -77,8 +78,9 @@ def read_files(recipe: dict[str, Any], paths: list[str]) -> int:
 
 
 def load_and_snapshot(recipe: dict[str, Any]) -> int:
-    """Load the library (every motion cached by now), group it, write its snapshot."""
-    library = Library(**recipe, load=False)
+    """Load the library (every motion cached by now), group it, say which engines can
+    use each entry, and write its snapshot (which records both)."""
+    library = Library(**recipe, support=engines.support, load=False)
     library.load(channel_progress())
     return len(library)
 
