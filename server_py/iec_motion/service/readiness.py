@@ -105,6 +105,9 @@ class Readiness:
         self.small = int(env) if env.strip().isdigit() else SMALL_ENTRIES
         self.files = 0  # in the folder, once listed
         self.loaded = asyncio.Event()
+        # Set once the engine hosts have started on the loaded library (server.py): a
+        # session made before would wait for a host's start (seconds, more under load).
+        self.hosts_up = asyncio.Event()
         self._loading: asyncio.Task[None] | None = None
         self.index = IndexPreparer(self)
 
@@ -166,17 +169,31 @@ class Readiness:
     def is_small(self) -> bool:
         return 0 < self.files <= self.small or (self.files == 0 and self.small > 0)
 
-    async def need_library(self) -> None:
-        """Return once the library is loaded, or raise Unavailable at once with how far
-        its loading is (a small library is awaited)."""
+    async def library_loaded(self) -> None:
+        """need_library without the hosts (what a host's start waits for)."""
+        await self.need_library(hosts=False)
+
+    async def need_library(self, hosts: bool = True) -> None:
+        """Return once the library is loaded (and, with `hosts`, the engine hosts have
+        started on it), or raise Unavailable at once with how far that is (a small
+        library is awaited)."""
         if self.loaded.is_set():
-            return
+            if not hosts or self.hosts_up.is_set():
+                return
+            if self.is_small():
+                await self.hosts_up.wait()
+                return
+            raise Unavailable(
+                "the engine processes are starting (each loads the library); try again in "
+                "a few seconds"
+            )
         if self._loading is not None and self._loading.done():
             task = self.progress.get(LOAD_TASK)
             why = task.message if task is not None else "failed"
             raise Unavailable(f"the motion library could not be loaded ({why}); see the server log")
         if self.is_small():
             await self.loaded.wait()
+            await self.need_library(hosts)
             return
         raise Unavailable(
             f"the motion library is being loaded ({self.progress.summary()}); try again in a few "

@@ -804,7 +804,7 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     readiness = Readiness(library, background, tables.progress)
     hosts = EngineHosts(library, config.engine_processes, config.cache_sessions)
     # No host starts (loading its copy of the library) before the library is loaded.
-    hosts.gate = readiness.need_library
+    hosts.gate = readiness.library_loaded
     sessions = Sessions(
         store,
         executor,
@@ -902,7 +902,11 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
 
     async def after_load() -> None:
         await readiness.loaded.wait()
-        await hosts.warm()
+        try:
+            await hosts.warm()
+        except Exception:  # noqa: BLE001 - a host that failed starts again on its next call
+            log.warning("starting the engine hosts failed", exc_info=True)
+        readiness.hosts_up.set()
         # The default generate table (the server's own clips): loaded if prepared
         # (iec-motion index), else a large one is built in the background.
         await tables.start_default(_LibraryOnly(library))
