@@ -184,8 +184,8 @@ class Readiness:
                 await self.hosts_up.wait()
                 return
             raise Unavailable(
-                "the engine processes are starting (each loads the library); try again in "
-                "a few seconds"
+                "the engine processes are being started (each loads the library); try again "
+                "in a few seconds"
             )
         if self._loading is not None and self._loading.done():
             task = self.progress.get(LOAD_TASK)
