@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import ops
-from ..errors import InvalidArgument
+from ..errors import FailedPrecondition, InvalidArgument
 from ..motion import Motion
 from .base import Candidate, ScoredSession
 from .edit_signal import EditLayout, build_signal, signal_to_values
@@ -100,6 +100,11 @@ DEFAULTS: dict[str, Any] = {name: spec.default for name, (spec, _) in specs(Edit
 
 class EditOptionError(InvalidArgument):
     """An Edit engine option that cannot be used; the message says what to change."""
+
+
+class EditMotionError(FailedPrecondition):
+    """The chosen library motion cannot be edited (as it is, or with these options): a
+    fact of the library, not of the request alone, so FAILED_PRECONDITION."""
 
 
 # ------------------------------------------------------------------ the genes
@@ -288,12 +293,16 @@ class EditSession(ScoredSession):
     def prepare(self) -> None:
         entry = self.library.get(self.options["motion_id"])
         self.motion: Motion = entry.motion
+        # The same reason the library lists for the entry (MotionInfo.engines).
+        why = self.unusable(self.motion)
+        if why:
+            raise EditMotionError(f"motion {entry.id!r} cannot be edited: {why}")
         try:
             self.prepared = prepare_motion(
                 self.motion, self.options, key=(entry.id, entry.content_hash)
             )
         except WaveletOptionError as exc:
-            raise EditOptionError(f"motion {entry.id!r}: {exc}") from None
+            raise EditMotionError(f"motion {entry.id!r}: {exc}") from None
 
     @property
     def decomposition(self) -> Decomposition:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import cache
-from ..errors import InvalidArgument
+from ..errors import FailedPrecondition, InvalidArgument
 from ..progress import Progress
 from .descriptors import (
     DESCRIPTOR_VERSION,
@@ -195,7 +195,11 @@ def _compute_index(
         clip_desc.append(d_whole[0])
         clip_ids.append(entry.id)
     if not clip_ids:
-        raise InvalidArgument("the library has no motion the retrieve engine can index")
+        # A fact of the library, not of the request: FAILED_PRECONDITION.
+        raise FailedPrecondition(
+            "the library has no motion the Retrieve engine can index (it needs humanoid "
+            "clips; ListMotions says for each motion why not)"
+        )
     return FeatureIndex(
         clip_ids=clip_ids,
         clip_of=np.concatenate(clip_of),

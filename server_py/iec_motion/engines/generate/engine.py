@@ -50,7 +50,7 @@ from ..base import Candidate, ScoredSession
 from .blend import Joiner
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .table import prepared
-from .transitions import Params, TableError, TransitionTable, default_motion_ids
+from .transitions import Params, TooFewTransitions, TransitionTable, default_motion_ids
 
 __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
@@ -76,7 +76,7 @@ class GenerateOps:
         self._reach: dict[tuple[int, int], list[np.ndarray]] = {}
         self._sparse: Any = None
         if len(self.starts) == 0:
-            raise TableError(
+            raise TooFewTransitions(
                 f"the transition table ({len(table)} sub-motions) has no sequence of "
                 f"{length} sub-motions: lower gene_length, add clips or raise threshold"
             )

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ... import ops, skeleton
-from ...errors import InvalidArgument
+from ...errors import FailedPrecondition, InvalidArgument
 from ...motion import Motion
 from . import transition_index
 from .cutting import Accept, Measure, TransitionTable, cut_clips
@@ -52,6 +52,7 @@ __all__ = [
     "SkeletonMismatch",
     "TransitionTable",
     "TableError",
+    "TooFewTransitions",
     "auto_pair_limit",
     "auto_threshold",
     "build_table",
@@ -109,6 +110,11 @@ class SkeletonMismatch(InvalidArgument):
 
 class TableError(InvalidArgument):
     """A transition table that cannot serve the request (e.g. no gene of length L)."""
+
+
+class TooFewTransitions(FailedPrecondition, TableError):
+    """The library's clips join into no gene of the asked length: a fact of the library
+    (FAILED_PRECONDITION), though a smaller gene_length may do (still a TableError)."""
 
 
 # -------------------------------------------------------------- skeleton groups
