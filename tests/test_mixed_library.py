@@ -12,6 +12,7 @@ links to them, so an example costs one server start and its preparation only.
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Callable
@@ -147,6 +148,8 @@ def _streams(client: Client, made: pb.CreateSessionResponse) -> None:
     max_examples=3,
     deadline=None,
     phases=[Phase.explicit, Phase.reuse, Phase.generate],
+    # The same libraries every run (IEC_FUZZ_RANDOM=1 draws new ones), as test_bvh_fuzz.
+    derandomize=not os.environ.get("IEC_FUZZ_RANDOM"),
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 @example(names=sorted(VARIANTS))  # everything at once, always tried
