@@ -11,6 +11,7 @@ import pytest
 from mocap import MOCAP
 
 from iec_motion import bvh, engines, library, ops
+from iec_motion.errors import NotFound
 from iec_motion.library import Library
 
 
@@ -35,7 +36,7 @@ def test_default_library(default_lib: Library) -> None:
         assert e.facts is not None and e.facts.standing_height_m > 0.9
         assert set(e.engines) == {"generate", "edit", "retrieve"}
     assert default_lib.get("fair/dab").licence.startswith("MIT")
-    with pytest.raises(KeyError):
+    with pytest.raises(NotFound):
         default_lib.get("nope")
 
 
@@ -148,7 +149,7 @@ def test_uploads_are_owned_content_addressed_and_pinned(tmp_path: Path) -> None:
     again.remove(e.id)
     assert again.ids == [e2.id] and again.get(e.id).frames == e.frames
     assert again.is_removed(e.id)
-    with pytest.raises(KeyError):
+    with pytest.raises(NotFound):
         again.remove(e.id)
     third = Library(folder, uploads_dir=uploads, cache_dir=tmp_path / "cache")
     assert third.ids == [e2.id] and third.get(e.id).content_hash == digest
