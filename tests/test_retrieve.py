@@ -195,7 +195,7 @@ def test_similarity_and_search(lib: Library) -> None:
         for b in ids
         if "walk" not in b[-20:] and b != "cmu/mb/02_01"
     )
-    with pytest.raises(KeyError, match="not searched"):
+    with pytest.raises(LookupError, match="not searched"):
         s.similarity("cmu/mb/02_01", "nope")
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -54,6 +55,21 @@ def test_a_request_id_reused_with_other_ratings_is_refused(server: Server) -> No
         assert code_of(other) == grpc.StatusCode.ALREADY_EXISTS
 
 
+def upload_retrying(client: Client, req: pb.UploadMotionRequest) -> pb.MotionInfo:
+    """UploadMotion, retried (for at most a minute) while the server says it is busy and
+    to retry, as a client told so would: on a loaded machine the upload worker may still
+    be busy with an earlier test's work or being replaced."""
+    give_up = time.monotonic() + 60.0
+    while True:
+        try:
+            return client.library.UploadMotion(req, timeout=120)
+        except grpc.RpcError as exc:
+            busy = exc.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+            if not busy or "retry" not in (exc.details() or "") or time.monotonic() > give_up:
+                raise
+            time.sleep(1.0)
+
+
 def test_generate_on_an_unusable_upload_is_the_clients_to_fix(client: Client) -> None:
     """A skeleton Generate cannot join (one joint, positions only): FAILED_PRECONDITION
     or INVALID_ARGUMENT saying so, never INTERNAL; the library stays ready for others."""
@@ -62,7 +78,7 @@ def test_generate_on_an_unusable_upload_is_the_clients_to_fix(client: Client) ->
         b"OFFSET 0 1 0\n}\n}\nMOTION\nFrames: 300\nFrame Time: 0.0083333\n"
         + b"".join(f"{i % 10}\n".encode() for i in range(300))
     )
-    info = client.library.UploadMotion(pb.UploadMotionRequest(name="dot", bvh=data), timeout=120)
+    info = upload_retrying(client, pb.UploadMotionRequest(name="dot", bvh=data))
     for _ in range(2):
         req = pb.GenerateOptions()
         req.motion_ids.append(info.id)
