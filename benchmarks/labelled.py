@@ -271,7 +271,8 @@ STYLES: dict[str, tuple[float, float, float, float, float, float, float]] = {
 STYLE_SECONDS = 8.0
 
 
-def _subtree(parents: np.ndarray, joint: int) -> np.ndarray:
+def subtree(parents: np.ndarray, joint: int) -> np.ndarray:
+    """`joint` and every joint below it."""
     inside = np.zeros(len(parents), bool)
     inside[joint] = True
     for j in range(len(parents)):  # parents come before children
@@ -345,13 +346,13 @@ def styled(c: Clip, style: str, take: float = 0.0) -> Clip:
     if np.mean(np.sum(np.cross(side, up) * facing, axis=1)) < 0:
         side = -side
     spine = _child_towards(par, n.pelvis, n.chest)
-    _turn(p, _subtree(par, spine), n.pelvis, side, lean)
+    _turn(p, subtree(par, spine), n.pelvis, side, lean)
     neck = _child_towards(par, n.chest, n.head)
-    _turn(p, _subtree(par, neck), n.chest, side, head)
+    _turn(p, subtree(par, neck), n.chest, side, head)
     hips = 0.5 * (p[:, n.left_hip] + p[:, n.right_hip])
     for hand in (n.left_hand, n.right_hand):
         shoulder = _child_towards(par, n.chest, hand)
-        arm = _subtree(par, shoulder)
+        arm = subtree(par, shoulder)
         # The arms keep hanging, as a person's do when the spine leans.
         _turn(p, arm, shoulder, side, -lean)
         # Out: about the facing axis, the hand away from the body's midline.
@@ -367,7 +368,7 @@ def styled(c: Clip, style: str, take: float = 0.0) -> Clip:
         _turn(p, arm, shoulder, side, -forward)
     for foot in (n.left_foot, n.right_foot):
         hip = _child_towards(par, n.pelvis, foot)
-        _swing(p, _subtree(par, hip), hip, foot, side, up, facing, stride)
+        _swing(p, subtree(par, hip), hip, foot, side, up, facing, stride)
     keep = min(len(p), int(round(STYLE_SECONDS / c.frame_time)))
     out_clip = replace(c, variant=style, style=style, positions=p[:keep])
     return warped(out_clip, tempo) if abs(tempo - 1.0) > 1e-9 else out_clip
@@ -406,7 +407,7 @@ def build_styles(
 # ------------------------------------------------------------ one skeleton's proportions
 
 
-def _chain(parents: np.ndarray, top: int, joint: int) -> list[int]:
+def chain(parents: np.ndarray, top: int, joint: int) -> list[int]:
     """The joints below `top` down to `joint` (each names the bone from its parent)."""
     out = []
     j = joint
@@ -421,11 +422,11 @@ def _chain(parents: np.ndarray, top: int, joint: int) -> list[int]:
 def _chains(c: Clip) -> dict[str, list[int]]:
     n, par = c.nodes, c.parents
     return {
-        "trunk": _chain(par, n.pelvis, n.head),
-        "left_arm": _chain(par, n.chest, n.left_hand),
-        "right_arm": _chain(par, n.chest, n.right_hand),
-        "left_leg": _chain(par, n.pelvis, n.left_foot),
-        "right_leg": _chain(par, n.pelvis, n.right_foot),
+        "trunk": chain(par, n.pelvis, n.head),
+        "left_arm": chain(par, n.chest, n.left_hand),
+        "right_arm": chain(par, n.chest, n.right_hand),
+        "left_leg": chain(par, n.pelvis, n.left_foot),
+        "right_leg": chain(par, n.pelvis, n.right_foot),
     }
 
 

@@ -84,27 +84,6 @@ COMBOS = (
 # ------------------------------------------------------------------ body parts
 
 
-def _subtree(parents: np.ndarray, joint: int) -> np.ndarray:
-    inside = np.zeros(len(parents), bool)
-    inside[joint] = True
-    for j in range(len(parents)):  # parents come before children
-        if parents[j] >= 0 and inside[parents[j]]:
-            inside[j] = True
-    return np.flatnonzero(inside)
-
-
-def _chain(parents: np.ndarray, top: int, joint: int) -> list[int]:
-    """The joints below `top` down to `joint`, top-down."""
-    out = []
-    j = joint
-    while j != top:
-        if j < 0:
-            raise ValueError(f"joint {joint} is not below {top}")
-        out.append(j)
-        j = int(parents[j])
-    return out[::-1]
-
-
 def _world_rotations(q: np.ndarray, parents: np.ndarray) -> np.ndarray:
     out = q.copy()
     for j, p in enumerate(parents):
@@ -183,11 +162,13 @@ def styled(motion: Motion, style: str, nodes: laban.EndNodes | None = None) -> M
                     )
                 )
                 base = nodes.chest if name == "arms" else nodes.pelvis
-                joints = np.concatenate([_subtree(par, _chain(par, base, k)[0]) for k in tops])
+                joints = np.concatenate(
+                    [labelled.subtree(par, labelled.chain(par, base, k)[0]) for k in tops]
+                )
             motion = motion.with_pose(_amplify(q, joints, amount), t)
         elif name == "lean":
             side = _sideways(motion, nodes)
-            spine = _chain(par, nodes.pelvis, nodes.chest)[0]
+            spine = labelled.chain(par, nodes.pelvis, nodes.chest)[0]
             sign = _forward_sign(motion, spine, nodes.head, side)
             motion = motion.with_pose(_turn_about_hip_line(q, par, spine, sign * amount, side), t)
         elif name == "crouch":
@@ -207,7 +188,7 @@ def _crouch(motion: Motion, nodes: laban.EndNodes, deg: float) -> Motion:
     q = motion.local_rotations()
     t = motion.local_translations()
     for foot in (nodes.left_foot, nodes.right_foot):
-        chain = _chain(par, nodes.pelvis, foot)
+        chain = labelled.chain(par, nodes.pelvis, foot)
         if len(chain) < 3:
             continue
         hip, knee, ankle = chain[-3], chain[-2], chain[-1]
