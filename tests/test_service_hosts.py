@@ -180,9 +180,16 @@ def test_a_restored_sessions_table_is_built_by_the_preparer(tmp_path: Path) -> N
                 raise AssertionError("the table was never ready")
             assert codes, "the first call must not wait for (or build) the table"
             assert state.current_generation_id == 1
-            status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
-            assert any(t.name == "transitions" and t.ready for t in status.tasks)
             assert digest(c, made) == before
+            # The default table builds beside the session's: the one task is ready once
+            # both are on disk, never before.
+            while time.monotonic() < deadline:
+                status = c.library.GetLibraryStatus(pb.GetLibraryStatusRequest())
+                task = next(t for t in status.tasks if t.name == "transitions")
+                if task.ready:
+                    break
+                time.sleep(0.2)
+            assert task.ready, task
 
 
 def test_new_sessions_spread_evenly_over_the_hosts(tmp_path: Path) -> None:

@@ -170,7 +170,9 @@ class TablePreparer:
         finally:
             self._building.pop(key, None)
         self._last[family] = ids
-        self.progress.finish(TASK)
+        # Every build reports under the one task: it is ready when none is left running.
+        if not self._building:
+            self.progress.finish(TASK)
         return key
 
     async def start_default(self, clips: Any = None) -> None:
