@@ -77,7 +77,6 @@ ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion
 OVER_LIMIT_LEFT = {
     "bvh.py",
     "engines/ga.py",
-    "service/server.py",
 }
 
 WIRE_ENUMS = {"ENGINE_GENERATE", "ENGINE_EDIT", "ENGINE_RETRIEVE"}
