@@ -76,7 +76,6 @@ ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion
 #: from here once it is under; a file not listed must stay under.
 OVER_LIMIT_LEFT = {
     "bvh.py",
-    "engines/ga.py",
 }
 
 WIRE_ENUMS = {"ENGINE_GENERATE", "ENGINE_EDIT", "ENGINE_RETRIEVE"}

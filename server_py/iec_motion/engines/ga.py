@@ -1,7 +1,10 @@
 """The IEC core: a genetic algorithm whose fitness is a person's ratings.
 
 Shared by the three engines. An engine supplies its gene operators (GeneOps) and the map
-from ratings to fitness; this module does selection, breeding, history and persistence.
+from ratings to fitness; this module keeps the history (generations, ratings,
+branches), breeds through the preference model, and persists it. The options are in
+ga_options.py, selection and breeding in breeding.py, the rating scales in
+rating_scales.py; all are importable from here.
 
 Determinism: generation g of a session is bred with numpy's Generator seeded by
 (session seed, g). A session is restored from its stored genes (`Evolution.from_state`),
@@ -10,21 +13,58 @@ never bred again: what it goes on with depends only on what is stored.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any, Generic, Protocol, TypeVar
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Generic, Protocol
 
 import numpy as np
 
 from ..errors import FailedPrecondition, InvalidArgument, NotFound
-from .options import PRESET_NAMES, check_value, option, resolve, specs
+from .breeding import (
+    G,
+    GeneOps,
+    breed,
+    breed_pool,
+    elite_indices,
+    gene_key,
+    roulette_select,
+    tournament_select,
+)
+from .ga_options import MAX_POPULATION, PRESETS, GaOptions, resolve_options
+from .options import specs
+from .rating_scales import (
+    LEVELS,
+    FitnessMap,
+    RatingsCheck,
+    check_levels,
+    check_scores,
+    score_fitness,
+)
 
-G = TypeVar("G")
-
-
-#: Candidates a generation may have: each is built, converted and streamed, so this
-#: bounds one Rate's work (the service's outer option ranges use it too).
-MAX_POPULATION = 64
+__all__ = [
+    "LEVELS",
+    "MAX_POPULATION",
+    "MODEL_WINDOW",
+    "PRESETS",
+    "Evolution",
+    "FitnessMap",
+    "GaOptions",
+    "GeneOps",
+    "Generation",
+    "PreconditionError",
+    "PreferenceHooks",
+    "RatingsCheck",
+    "UnknownGenerationError",
+    "breed",
+    "breed_pool",
+    "check_levels",
+    "check_scores",
+    "elite_indices",
+    "resolve_options",
+    "roulette_select",
+    "score_fitness",
+    "tournament_select",
+]
 
 
 class PreconditionError(FailedPrecondition):
@@ -35,160 +75,12 @@ class UnknownGenerationError(NotFound):
     pass
 
 
-# ------------------------------------------------------------------- options
-
-
 #: The model learns from the ratings of the most recent generations, at most this many
 #: ratings (whole generations, the one just rated always): the GP's cost grows with the
 #: cube of what it learns from (65 ms a generation at 150 generations of 8). 60
 #: generations of 8 is above every convergence run (at most 20 generations), so the
 #: model's choices there are the same as with every rating.
 MODEL_WINDOW = 480
-
-
-@dataclass(frozen=True)
-class GaOptions:
-    """The GA's options: one declaration (engines/options.py) gives the validation, the
-    presets (the paper's GA and ours), the proto GaOptions mapping and the docs' table."""
-
-    preset: str = option(
-        "default", "the preset the other defaults come from", choices=PRESET_NAMES, paper="paper"
-    )
-    population: int = option(
-        8, "candidates a generation (engines set their own)", low=1, high=MAX_POPULATION
-    )
-    selection: str = option(
-        "tournament",
-        "how parents are drawn: roulette wheel (eq. 3.1) or the fittest of a tournament",
-        choices=("roulette", "tournament"),
-        paper="roulette",
-    )
-    tournament_size: int = option(3, "entrants of a tournament (<= population)", low=1, high=64)
-    crossover_rate: float = option(
-        0.9, "probability that two parents are crossed", low=0.0, high=1.0, paper=1.0
-    )
-    mutation_rate: float = option(
-        0.2, "probability that a child is mutated", low=0.0, high=1.0, paper=0.1
-    )
-    elitism: int = option(
-        1, "the k best of a generation kept unchanged (< population)", low=0, high=63, paper=0
-    )
-    unique_children: bool = option(
-        True,
-        "refuse exact duplicate children (a person learns nothing from rating one twice)",
-        paper=False,
-    )
-    immigrants: int = option(
-        1,
-        "fresh random genes in every bred generation (<= population - elitism; Generate: 0)",
-        low=0,
-        high=64,
-        paper=0,
-    )
-    mutation_steps: int = option(1, "a mutated child is mutated 1..k times", low=1, high=16)
-    preference: bool = option(
-        True,
-        "a model of the person's taste picks what is shown from `offspring` bred genes",
-        paper=False,
-    )
-    offspring: int = option(
-        160,
-        "genes bred a generation for the model to choose from (>= population with preference)",
-        low=0,
-        high=1000,
-        paper=0,
-    )
-    exploration: float = option(
-        1.0,
-        "the model's beta: how far it looks beyond its best guess (Edit: 2)",
-        low=0.0,
-        high=10.0,
-    )
-
-    def kept_places(self, all_alike: bool = False) -> int:
-        """The most top-rated candidates a bred generation keeps: every one tied at the
-        top, one place always left for something new. A generation rated all alike says
-        nothing of which is best: half of it stays."""
-        share = 0.5 if all_alike else 1.0
-        return max(1, min(int(share * self.population), self.population - 1))
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    def validate(self) -> GaOptions:
-        """Every option within its declared range, then the checks that tie them together."""
-        for name, (spec, hint) in specs(GaOptions).items():
-            check_value(name, getattr(self, name), spec, hint)
-        if not 1 <= self.tournament_size <= self.population:
-            raise InvalidArgument(
-                f"tournament_size must be 1..population ({self.population}), "
-                f"got {self.tournament_size}"
-            )
-        if not 0 <= self.elitism < self.population:
-            raise InvalidArgument(
-                f"elitism must be 0..population-1 ({self.population - 1}), got {self.elitism}"
-            )
-        if not 0 <= self.immigrants <= self.population - self.elitism:
-            raise InvalidArgument(
-                f"immigrants must be 0..population - elitism "
-                f"({self.population - self.elitism}), got {self.immigrants}"
-            )
-        if self.preference and self.offspring < self.population:
-            raise InvalidArgument(
-                f"with preference, offspring ({self.offspring}) must be at least the "
-                f"population ({self.population})"
-            )
-        return self
-
-
-#: The paper's GA (roulette wheel, eq. 3.1, one-point crossover, no elitism; it names no
-#: mutation rate beyond "small") and ours (docs/iec-core.md): the declaration's values.
-PRESETS: dict[str, dict[str, Any]] = {
-    p: {
-        name: spec.default_for(p)
-        for name, (spec, _) in specs(GaOptions).items()
-        if name not in ("preset", "population")
-    }
-    for p in PRESET_NAMES
-}
-
-
-def resolve_options(
-    overrides: Mapping[str, Any] | None = None,
-    *,
-    population: int = 8,
-    engine_presets: Mapping[str, Mapping[str, Any]] | None = None,
-) -> GaOptions:
-    """GaOptions from a preset name plus explicit overrides (None / missing = preset's).
-
-    `engine_presets` lets an engine adjust a preset (say, its own default population).
-    """
-    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
-    preset = overrides.get("preset") or "default"
-    if preset not in PRESETS:
-        raise InvalidArgument(f"unknown preset {preset!r}; use one of {sorted(PRESETS)}")
-    adjust = {"preset": preset, "population": population}
-    adjust.update((engine_presets or {}).get(preset, {}))
-    return resolve(GaOptions, overrides, label="GA", preset=preset, adjust=adjust).validate()
-
-
-# ----------------------------------------------------------------- operators
-
-
-class GeneOps(Protocol[G]):
-    """What an engine knows about its genes."""
-
-    def random(self, rng: np.random.Generator) -> G: ...
-
-    def crossover(self, a: G, b: G, rng: np.random.Generator) -> tuple[G, G]: ...
-
-    def mutate(self, gene: G, rng: np.random.Generator) -> G: ...
-
-    def encode(self, gene: G) -> Any:
-        """The gene as plain JSON data."""
-        ...
-
-    def decode(self, data: Any) -> G: ...
 
 
 class PreferenceHooks(Protocol[G]):
@@ -228,147 +120,6 @@ POOL_RANDOM_SHARE = 0.75
 POOL_ROUNDS = 3
 
 
-def roulette_select(fitness: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices drawn with p_i = f_i / sum_k f_k (eq. 3.1). All zero: uniform."""
-    fitness = np.asarray(fitness, dtype=np.float64)
-    if np.any(fitness < 0) or not np.all(np.isfinite(fitness)):
-        raise InvalidArgument("roulette selection needs finite, non-negative fitness values")
-    total = fitness.sum()
-    p = fitness / total if total > 0 else np.full(len(fitness), 1.0 / len(fitness))
-    return rng.choice(len(fitness), size=count, p=p)
-
-
-def tournament_select(
-    fitness: np.ndarray, count: int, size: int, rng: np.random.Generator
-) -> np.ndarray:
-    """Each pick is the fittest of `size` drawn without replacement (ties: random)."""
-    fitness = np.asarray(fitness, dtype=np.float64)
-    n = len(fitness)
-    size = min(size, n)
-    picks = np.empty(count, dtype=np.int64)
-    for i in range(count):
-        entrants = rng.choice(n, size=size, replace=False)
-        best = fitness[entrants].max()
-        winners = entrants[fitness[entrants] == best]
-        picks[i] = winners[rng.integers(len(winners))]
-    return picks
-
-
-def elite_indices(fitness: np.ndarray, k: int) -> list[int]:
-    """The k fittest, earliest first among equals."""
-    order = np.argsort(-np.asarray(fitness, dtype=np.float64), kind="stable")
-    return [int(i) for i in order[:k]]
-
-
-def breed(
-    genes: Sequence[G],
-    fitness: np.ndarray,
-    ops: GeneOps[G],
-    options: GaOptions,
-    rng: np.random.Generator,
-) -> list[G]:
-    """The next generation: elites, immigrants (fresh random genes), then children of
-    selected parents."""
-    population = options.population
-    fitness = np.asarray(fitness, dtype=np.float64)
-    children: list[G] = [genes[i] for i in elite_indices(fitness, options.elitism)]
-    seen = {_key(ops, g) for g in children}
-    for _ in range(options.immigrants):
-        # Fresh genes keep exploring where the rated ones have not been; a few tries
-        # for one that is not already there.
-        for _try in range(8):
-            immigrant = ops.random(rng)
-            key = _key(ops, immigrant)
-            if key not in seen or not options.unique_children:
-                break
-        children.append(immigrant)
-        seen.add(key)
-    attempts = 0
-    while len(children) < population:
-        attempts += 1
-        if options.selection == "roulette":
-            pa, pb = roulette_select(fitness, 2, rng)
-        else:
-            pa, pb = tournament_select(fitness, 2, options.tournament_size, rng)
-        a, b = genes[int(pa)], genes[int(pb)]
-        if rng.random() < options.crossover_rate:
-            a, b = ops.crossover(a, b, rng)
-        for child in (a, b):
-            if rng.random() < options.mutation_rate:
-                steps = 1
-                if options.mutation_steps > 1:
-                    steps = int(rng.integers(1, options.mutation_steps + 1))
-                for _ in range(steps):
-                    child = ops.mutate(child, rng)
-            key = _key(ops, child)
-            if options.unique_children and key in seen:
-                # Too many repeats means the population has collapsed: a fresh mutant
-                # (or, failing that, a random gene) restores some diversity.
-                if attempts < 20 * population:
-                    continue
-                child = ops.mutate(child, rng)
-                key = _key(ops, child)
-                if key in seen:
-                    child = ops.random(rng)
-                    key = _key(ops, child)
-            if len(children) < population:
-                children.append(child)
-                seen.add(key)
-    return children
-
-
-def breed_pool(
-    genes: Sequence[G],
-    fitness: np.ndarray,
-    ops: GeneOps[G],
-    options: GaOptions,
-    count: int,
-    immigrants: int,
-    rng: np.random.Generator,
-) -> list[G]:
-    """`count` offspring for the preference model to choose from: `immigrants` fresh
-    random genes, then children of tournament (or roulette) parents with the GA's
-    crossover and mutation, duplicates allowed (the caller drops them).
-
-    `breed` draws each tournament with its own rng.choice; here every random number a
-    batch needs is drawn at once (a tenth of the time of the pool: 160 tournaments cost
-    3-8 ms one by one)."""
-    out = [ops.random(rng) for _ in range(immigrants)]
-    pairs = -(-(count - len(out)) // 2)
-    if pairs <= 0:
-        return out[:count]
-    fitness = np.asarray(fitness, dtype=np.float64)
-    n = len(fitness)
-    if options.selection == "roulette":
-        total = fitness.sum()
-        p = fitness / total if total > 0 else np.full(n, 1.0 / n)
-        parents = rng.choice(n, size=2 * pairs, p=p)
-    else:
-        size = min(options.tournament_size, n)
-        # Entrants without replacement: the first `size` of a random permutation per
-        # tournament; the fittest wins, ties broken by a random key.
-        entrants = np.argsort(rng.random((2 * pairs, n)), axis=1)[:, :size]
-        keys = np.lexsort((rng.random(entrants.shape), fitness[entrants]), axis=1)[:, -1]
-        parents = entrants[np.arange(2 * pairs), keys]
-    cross = rng.random(pairs) < options.crossover_rate
-    mutate = rng.random(2 * pairs) < options.mutation_rate
-    steps = (
-        rng.integers(1, options.mutation_steps + 1, size=2 * pairs)
-        if options.mutation_steps > 1
-        else np.ones(2 * pairs, dtype=np.int64)
-    )
-    for k in range(pairs):
-        a, b = genes[int(parents[2 * k])], genes[int(parents[2 * k + 1])]
-        if cross[k]:
-            a, b = ops.crossover(a, b, rng)
-        for j, child in ((2 * k, a), (2 * k + 1, b)):
-            if mutate[j]:
-                for _ in range(int(steps[j])):
-                    child = ops.mutate(child, rng)
-            out.append(child)
-    return out[:count]
-
-
 def _recent(rated: list[Generation[G]], last: Generation[G], window: int) -> list[Generation[G]]:
     """The rated generations the model learns from: all (window 0, or all fit), else the
     most recent ones holding at most `window` ratings, `last` (just rated) always."""
@@ -386,10 +137,6 @@ def _recent(rated: list[Generation[G]], last: Generation[G], window: int) -> lis
     return kept[::-1]
 
 
-def _key(ops: GeneOps[Any], gene: Any) -> str:
-    return repr(ops.encode(gene))
-
-
 # ------------------------------------------------------------------- history
 
 
@@ -405,10 +152,6 @@ class Generation(Generic[G]):
     @property
     def rated(self) -> bool:
         return self.ratings is not None
-
-
-RatingsCheck = Callable[[Sequence[Any], int], list[Any]]
-FitnessMap = Callable[[Sequence[Any], GaOptions], np.ndarray]
 
 
 @dataclass
@@ -506,7 +249,7 @@ class Evolution(Generic[G]):
                 gen.genes, fitness, self.ops, o, need, int(round(need * POOL_RANDOM_SHARE)), rng
             )
             for child in batch:
-                key = _key(self.ops, child)
+                key = gene_key(self.ops, child)
                 if key not in keys:
                     keys.add(key)
                     pool.append(child)
@@ -631,55 +374,3 @@ class Evolution(Generic[G]):
         return cls(
             ops, options, int(state["seed"]), check_ratings, fitness, generations, current, hooks
         )
-
-
-# ----------------------------------------------------------- rating scales
-
-
-def check_scores(low: int, high: int) -> RatingsCheck:
-    """Ratings that are integers within low..high, one per candidate."""
-
-    def check(ratings: Sequence[Any], count: int) -> list[Any]:
-        if len(ratings) != count:
-            raise InvalidArgument(
-                f"expected {count} ratings, one per candidate, got {len(ratings)}"
-            )
-        out = []
-        for i, r in enumerate(ratings):
-            if isinstance(r, bool) or not isinstance(r, (int, np.integer)):
-                raise InvalidArgument(f"rating {i} must be an integer {low}..{high}, got {r!r}")
-            if not low <= int(r) <= high:
-                raise InvalidArgument(f"rating {i} is {r}; ratings must be within {low}..{high}")
-            out.append(int(r))
-        return out
-
-    return check
-
-
-LEVELS = ("bad", "normal", "good")
-
-
-def check_levels(ratings: Sequence[Any], count: int) -> list[Any]:
-    """Ratings bad / normal / good; an empty list means all normal (nothing clicked)."""
-    if len(ratings) == 0:
-        return ["normal"] * count
-    if len(ratings) != count:
-        raise InvalidArgument(
-            f"expected {count} ratings, one per result (or none for all normal), got {len(ratings)}"
-        )
-    out = []
-    for i, r in enumerate(ratings):
-        if r not in LEVELS:
-            raise InvalidArgument(f"rating {i} is {r!r}; use one of {LEVELS}")
-        out.append(str(r))
-    return out
-
-
-def score_fitness(ratings: Sequence[Any], options: GaOptions) -> np.ndarray:
-    """Scores 1..5 to fitness. The paper uses the score itself in eq. 3.1; our default
-    squares (score - 1) so a 5 counts 16 times a 2 and a 1 is never chosen while
-    anything better is rated (a flat 1..5 roulette barely prefers the best)."""
-    scores = np.asarray(ratings, dtype=np.float64)
-    if options.preset == "paper":
-        return scores
-    return (scores - 1.0) ** 2
