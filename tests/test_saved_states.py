@@ -6,12 +6,20 @@ default preset saved after four rated generations on tests/data/mocap (made with
 commit's code, state format 1). engines/legacy.migrate brings them to the current format
 (the store runs it when it opens); restoring takes the stored genes as they are, so none
 of this depends on how a generation is bred today, nor on the CPU or BLAS that bred it.
+
+A format-1 Generate gene is indices into the transition table it was saved against, and
+this release cuts 7275b52's table otherwise (quirk files under a static reference root
+are read as the body alone since issue 21). tests/data/states/7275b52-tables/ holds what
+that release left in its library cache, the table it cut (made with its code): the
+restore finds it there (legacy.saved_table_key), so it knows what the indices named, and
+maps them onto today's table (engines/generate/records.py).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -25,34 +33,37 @@ from mocap import MOCAP
 from iec_motion import engines
 from iec_motion.engines import legacy
 from iec_motion.engines.base import EngineSession
+from iec_motion.errors import FailedPrecondition
 from iec_motion.library import Library
+from iec_motion.service import store as store_module
 from iec_motion.service.store import Store
 
-STATES = sorted((Path(__file__).parent / "data" / "states").glob("*.json"))
+DATA = Path(__file__).parent / "data" / "states"
+STATES = sorted(DATA.glob("*.json"))
 KINDS = ["generate", "edit", "retrieve"]
-#: Saved sessions whose stored genes no longer fit this release. A Generate gene indexes
-#: the sub-motions of its transition table, and 7275b52's table was cut from quirk files
-#: under a static reference root, which this release reads as the body alone (issue 21):
-#: the table is cut differently, so the indices name other sub-motions. The fix is to
-#: store each sub-motion's clip and frames with the session (issue 22, open).
+#: Saved Generate sessions whose table this release cuts otherwise.
 TABLE_CHANGED = {("generate", "7275b52")}
 
 
 def cases() -> list[Any]:
-    """(path, kind) for every saved state; those in TABLE_CHANGED are expected to fail."""
+    """(path, kind) for every saved state."""
+    return [pytest.param(path, kind, id=f"{kind}-{path.stem}") for kind in KINDS for path in STATES]
+
+
+def saved_tables(cache: Path) -> list[Path]:
+    """The tables earlier releases left in a library's cache, put into `cache`."""
+    (cache / "tables").mkdir(parents=True, exist_ok=True)
     out = []
-    for kind in KINDS:
-        for path in STATES:
-            marks = []
-            if (kind, path.stem) in TABLE_CHANGED:
-                marks = [pytest.mark.xfail(strict=True, reason="its table is cut anew")]
-            out.append(pytest.param(path, kind, id=f"{kind}-{path.stem}", marks=marks))
+    for found in sorted(DATA.glob("*-tables/*.npz")):
+        out.append(Path(shutil.copy(found, cache / "tables" / found.name)))
     return out
 
 
 @pytest.fixture(scope="module")
 def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
-    return Library(MOCAP, cache_dir=tmp_path_factory.mktemp("cache"))
+    cache = tmp_path_factory.mktemp("cache")
+    saved_tables(cache)
+    return Library(MOCAP, cache_dir=cache)
 
 
 def saved(path: Path, kind: str) -> dict[str, Any]:
@@ -97,14 +108,63 @@ def test_an_earlier_releases_session_restores_and_goes_on(
     engine = engines.restore(kind, library, migrated)
     assert engine.evolution.current == state["current"]
     restored = engine.state()["generations"]
-    # The genes, ratings and lineage are what was stored, generation by generation.
+    # The genes, ratings and lineage are what was stored, generation by generation; a
+    # Generate session whose table is cut anew shows what its genes named then.
     for old, new in zip(state["generations"], restored, strict=True):
+        if (kind, path.stem) in TABLE_CHANGED:
+            assert new["genes"] != old["genes"]
+            assert shown_sub_motions(new) == was_shown(library, state, new["id"])
+            old = {k: v for k, v in old.items() if k != "genes"}
         assert {k: new[k] for k in old} == old
     assert [g["depth"] for g in restored] == [0, 1, 2, 3, 4]
     go_on(engine)
     # And what it became restores equal to itself.
     again = engines.restore(kind, library, json.loads(json.dumps(engine.state())))
     assert again.state() == engine.state()
+
+
+def shown_sub_motions(record: dict[str, Any]) -> list[list[tuple[str, int, int]]]:
+    """A stored Generate generation's genes as the sub-motions it showed."""
+    shown = record.get("shown")
+    if shown is not None:
+        subs = [(str(c), int(a), int(b)) for c, a, b in shown["sub_motions"]]
+        return [[subs[i] for i in g] for g in shown["genes"]]
+    named = {i: (str(c), int(a), int(b)) for i, c, a, b in record["sub_motions"]}
+    return [[named[i] for i in g] for g in record["genes"]]
+
+
+def was_shown(
+    library: Library, state: dict[str, Any], generation: int
+) -> list[list[tuple[str, int, int]]]:
+    """What a format-1 Generate generation's indices named on the table the release that
+    saved it cut: the table it left in the library's cache (read here directly)."""
+    from iec_motion.engines.generate.table import load_table, table_path
+
+    o = state["engine_options"]
+    hashes = [library.get(c).content_hash for c in o["motion_ids"]]
+    table = load_table(table_path(library, legacy.saved_table_key(o, hashes, 2)))
+    assert table is not None
+    return [
+        [
+            (o["motion_ids"][table.seg_clip[s]], int(table.seg_start[s]), int(table.seg_stop[s]))
+            for s in g
+        ]
+        for g in state["generations"][generation]["genes"]
+    ]
+
+
+def test_a_changed_table_without_the_saved_one_is_refused_saying_why(library: Library) -> None:
+    """The old table gone from the cache, what the old indices named is not known: the
+    restore says so (FAILED_PRECONDITION), it never shows other sub-motions instead."""
+    state = legacy.migrate(saved(DATA / "7275b52.json", "generate"))
+    tables = saved_tables(Path(library.cache_dir))
+    for path in tables:
+        path.unlink()
+    try:
+        with pytest.raises(FailedPrecondition, match="cuts otherwise"):
+            engines.restore("generate", library, state)
+    finally:
+        saved_tables(Path(library.cache_dir))
 
 
 def test_migration_keeps_what_the_genes_mean_and_drops_replay_switches() -> None:
@@ -143,7 +203,8 @@ def test_the_store_migrates_an_earlier_releases_sessions_when_it_opens(
         go_on(engine, 1)
     store.close()
     with sqlite3.connect(path) as db:
-        assert db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()[0] == "3"
+        found = db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()[0]
+        assert found == str(store_module.SCHEMA_VERSION)
 
 
 # ------------------------------------------------------------ other numerics
@@ -188,9 +249,12 @@ def test_a_session_restores_and_goes_on_under_other_numerics(
 ) -> None:
     migrated = legacy.migrate(saved(path, kind))
     engine = engines.restore(kind, library, migrated)
-    assert [g["genes"] for g in engine.state()["generations"]] == [
-        g["genes"] for g in migrated["generations"]
-    ]
+    restored = engine.state()["generations"]
+    if (kind, path.stem) in TABLE_CHANGED:
+        for g in restored:
+            assert shown_sub_motions(g) == was_shown(library, migrated, g["id"])
+    else:
+        assert [g["genes"] for g in restored] == [g["genes"] for g in migrated["generations"]]
     go_on(engine)
 
 

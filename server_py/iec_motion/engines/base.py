@@ -153,7 +153,7 @@ class EngineSession(ABC):
                     f"{STATE_FORMAT}; migrate it first (engines/legacy.migrate)"
                 )
             self.evolution = Evolution.from_state(
-                ops, state, self.check_ratings, self.fitness, hooks=self.hooks()
+                ops, self.loaded_state(state), self.check_ratings, self.fitness, hooks=self.hooks()
             )
         # Candidates of recently shown generations, with the gene key of each.
         self._built: OrderedDict[int, list[tuple[bytes, Candidate]]] = OrderedDict()
@@ -214,6 +214,21 @@ class EngineSession(ABC):
         """Engine facts a client needs (e.g. edit: band_count)."""
         return {}
 
+    # A stored state in the engine's own terms (Generate: what its genes' indices are).
+
+    def loaded_state(self, state: Mapping[str, Any]) -> Mapping[str, Any]:
+        """A stored state as Evolution.from_state reads it (called after `prepare`)."""
+        return state
+
+    def stored_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The state as stored: `Evolution.to_state`'s, with what the engine adds."""
+        return state
+
+    def shown_genes(self, generation_id: int) -> list[Any]:
+        """What `build_candidates` builds for a generation: its genes, unless the engine
+        keeps another record of what it showed."""
+        return list(self.evolution.get(generation_id).genes)
+
     # The preference model (GA option `preference`, engines/preference.py) needs these.
 
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray | None:
@@ -259,7 +274,7 @@ class EngineSession(ABC):
         if found is not None:
             self._built.move_to_end(generation_id)
             return [c for _, c in found]
-        genes = self.evolution.get(generation_id).genes
+        genes = self.shown_genes(generation_id)
         keys = [_gene_key(g) for g in genes]
         if self.per_gene:
             known = {k: c for built in self._built.values() for k, c in built}
@@ -292,12 +307,14 @@ class EngineSession(ABC):
         """Everything needed to restore this session exactly (plain JSON data): the state
         format (engines/legacy.py migrates older ones), the engine's options and the
         Evolution's history."""
-        return {
-            "format": STATE_FORMAT,
-            "kind": self.kind,
-            "engine_options": self.options,
-            **self.evolution.to_state(),
-        }
+        return self.stored_state(
+            {
+                "format": STATE_FORMAT,
+                "kind": self.kind,
+                "engine_options": self.options,
+                **self.evolution.to_state(),
+            }
+        )
 
 
 class ScoredSession(EngineSession):

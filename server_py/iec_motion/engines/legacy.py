@@ -12,16 +12,26 @@ generation again from the ratings, so it stored only what changed how a generati
 bred, and options a session was saved without meant "the rule before the option". That
 replay is gone (a different CPU's floating-point sums bred other genes and refused the
 session), and so are the options that only kept old rules alive.
+
+Format 2 (3e09827 up to format 3) stored a Generate gene as indices into the session's
+transition table, and nothing of what the indices named: a release that cuts the table
+otherwise (or an edited library file) made them name other sub-motions. Format 3 stores
+each Generate generation's sub-motions by clip, content and frames
+(engines/generate/records.py). What the indices of an older state named needs the
+library, so this step only says which tables the saving release may have cut
+(`saved_tables`); the engine recovers the sub-motions when it restores the session.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 #: The layout of the states this version writes.
-STATE_FORMAT = 2
+STATE_FORMAT = 3
 
 # Format 1: a session saved before an engine option existed was made with this value
 # (it decides what the genes mean: Generate's transition table, Retrieve's search space).
@@ -71,6 +81,8 @@ def migrate(state: Mapping[str, Any]) -> dict[str, Any]:
         )
     if found == 1:
         out = _from_1(out)
+    if out["format"] == 2:
+        out = _from_2(out, found)
     return out
 
 
@@ -106,3 +118,39 @@ def _from_1(state: dict[str, Any]) -> dict[str, Any]:
         "options": ga,
         "generations": generations,
     }
+
+
+# Format 2 -> 3: the Generate tables a release of each format may have cut, newest first,
+# by their TABLE_VERSION (engines/generate/transitions.py): format 1 was written while it
+# was 1 or 2, format 2 while it was 2 or 3.
+_SAVED_TABLES = {1: [2, 1], 2: [3, 2]}
+# How those releases keyed a cached table (engines/generate/table.py as it was): the table
+# they cut may still be in the library's cache, under this key.
+_V2_TABLE_OPTIONS = (
+    "metric",
+    "blend_frames",
+    "threshold",
+    "seam_limit",
+    "alignment",
+    "pair_transitions",
+    "pair_threshold",
+)
+
+
+def _from_2(state: dict[str, Any], saved_as: int) -> dict[str, Any]:
+    out = {**state, "format": 3}
+    if state.get("kind") == "generate":
+        out["saved_tables"] = list(_SAVED_TABLES[saved_as])
+    return out
+
+
+def saved_table_key(options: Mapping[str, Any], hashes: Sequence[str], version: int) -> str:
+    """The cache key (tables/<key>.npz under the library's cache) under which a release
+    of format 1 or 2 stored the Generate table of `options` cut with TABLE_VERSION
+    `version`, given the content hashes of options["motion_ids"]."""
+    search = str(options.get("search", "auto"))
+    h = hashlib.sha256(f"table-v1-{version}-{search}".encode())
+    h.update(json.dumps({k: options[k] for k in _V2_TABLE_OPTIONS}, sort_keys=True).encode())
+    for cid, digest in zip(options["motion_ids"], hashes, strict=True):
+        h.update(b"\0" + str(cid).encode() + b"\0" + digest.encode())
+    return h.hexdigest()[:32]

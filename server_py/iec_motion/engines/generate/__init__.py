@@ -13,6 +13,8 @@ The modules, each importing only those before it:
 - table: the one owner of a table's build and its caches (per clip, per query block,
   the candidates, per table, and the tables in use in memory), for the engine, the
   server's background builder and `iec-motion index`;
+- records: what a stored generation's sub-motions are (clip, content, frames), and a
+  stored gene mapped onto a table cut otherwise;
 - engine: the IEC engine (genes, operators, candidates).
 
 This file imports nothing, so that importing one module does not import them all.

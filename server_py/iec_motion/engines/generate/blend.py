@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -35,6 +36,7 @@ __all__ = [
     "FloorTransform",
     "Joined",
     "Joiner",
+    "Piece",
     "blend_weights",
     "blend_euler",
     "blend_rotations",
@@ -110,6 +112,18 @@ def heading(q_root: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ joiner
+
+
+#: (clip, first frame, one past the last): a sub-motion by what it is, not by the index a
+#: table gives it.
+Piece = tuple[int, int, int]
+
+
+def pieces_or(joiner: Joiner, gene: Sequence[int] | Sequence[Piece]) -> list[Piece]:
+    """The gene's pieces: given as such, or looked up in the joiner's table."""
+    if len(gene) and not isinstance(gene[0], (int, np.integer)):
+        return [(int(c), int(a), int(b)) for c, a, b in cast(Sequence[Piece], gene)]
+    return joiner.pieces_of(cast(Sequence[int], gene))
 
 
 @dataclass
@@ -193,7 +207,7 @@ class Joiner:
         self._q = [m.local_rotations() for m in self.clips]
         self._root_q = [q[:, self.root] for q in self._q]
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
-        self._blocks: dict[tuple[int, int], _Block] = {}
+        self._blocks: dict[tuple[int, int, int, int], _Block] = {}
         self._clouds: dict[int, np.ndarray] = {}
         self._clip_pos: OrderedDict[int, np.ndarray] = OrderedDict()
         self._clip_pos_bytes = 0
@@ -212,13 +226,19 @@ class Joiner:
 
     def block(self, a: int, b: int) -> _Block:
         """The blend of the transition from sub-motion a to b (computed once, kept)."""
-        key = (a, b)
-        if key not in self._blocks:
-            t = self._table
-            self._blocks[key] = self.block_at(
-                int(t.seg_clip[a]), int(t.seg_stop[a]), int(t.seg_clip[b]), int(t.seg_start[b])
-            )
-        return self._blocks[key]
+        t = self._table
+        return self._block(
+            int(t.seg_clip[a]), int(t.seg_stop[a]), int(t.seg_clip[b]), int(t.seg_start[b])
+        )
+
+    def _block(self, ca: int, i: int, cb: int, j: int) -> _Block:
+        # Kept by where it leaves and enters, not by table index: a generation stored
+        # with another table's cut (engines/generate/records.py) shares the blends.
+        key = (ca, i, cb, j)
+        found = self._blocks.get(key)
+        if found is None:
+            found = self._blocks[key] = self.block_at(ca, i, cb, j)
+        return found
 
     def warm(self) -> None:
         for a, b in self._table.edge_distance:
@@ -285,29 +305,35 @@ class Joiner:
 
     # ---------------------------------------------------------------- genes
 
+    def pieces_of(self, gene: Sequence[int]) -> list[Piece]:
+        """A gene of table sub-motions as what it joins: (clip, start, stop) each,
+        every step checked against the table."""
+        t = self._table
+        for s, nxt in zip(gene[:-1], gene[1:], strict=True):
+            if not t.follows[int(s), int(nxt)]:
+                raise InvalidArgument(f"sub-motion {int(nxt)} may not follow {int(s)}")
+        return [(int(t.seg_clip[s]), int(t.seg_start[s]), int(t.seg_stop[s])) for s in gene]
+
     def _parts(
-        self, gene: Sequence[int]
+        self, gene: Sequence[int] | Sequence[Piece]
     ) -> tuple[list[_Part], list[tuple[int, int]], list[tuple[int, int]]]:
         """A gene's motion as its parts in order, each under its floor placement: each
         sub-motion in turn, blended into the next where it is a transition (a
         continuation in the same clip needs no blend); then the output frame ranges of the
-        blends (seams) and of each gene element (pieces)."""
-        t = self._table
+        blends (seams) and of each gene element (pieces). The gene is table indices or
+        the pieces themselves ((clip, start, stop): what a stored generation showed)."""
+        steps = pieces_or(self, gene)
         f = self.blend_frames
         parts: list[_Part] = []
         seams: list[tuple[int, int]] = []
         pieces: list[tuple[int, int]] = []
-        first = int(gene[0])
-        c0 = int(t.seg_clip[first])
-        p0 = self._root_p[c0][int(t.seg_start[first])]
+        c0, s0, _ = steps[0]
+        p0 = self._root_p[c0][s0]
         # The result starts with its root over the floor origin, heading as captured.
         place = FloorTransform(0.0, -float(p0[0]), -float(p0[2]))
         pending: _Block | None = None
         length = 0
-        for pos, s in enumerate(gene):
-            s = int(s)
-            c = int(t.seg_clip[s])
-            start, stop = int(t.seg_start[s]), int(t.seg_stop[s])
+        for pos, (c, start, stop) in enumerate(steps):
             piece_start = length
             if pending is not None:
                 # The blend lies in the previous clip's coordinates, under `place`.
@@ -320,15 +346,13 @@ class Joiner:
             parts.append(_Part(place, clip=c, start=start, stop=stop))
             length += stop - start
             pieces.append((piece_start, length))
-            if pos + 1 < len(gene):
-                nxt = int(gene[pos + 1])
-                if not t.follows[s, nxt]:
-                    raise InvalidArgument(f"sub-motion {nxt} may not follow {s}")
-                if not t.is_continuation(s, nxt):
-                    pending = self.block(s, nxt)
+            if pos + 1 < len(steps):
+                cn, sn, _ = steps[pos + 1]
+                if not (cn == c and sn == stop):  # a transition, not a continuation
+                    pending = self._block(c, stop, cn, sn)
         return parts, seams, pieces
 
-    def build(self, gene: Sequence[int], name: str = "generated") -> Joined:
+    def build(self, gene: Sequence[int] | Sequence[Piece], name: str = "generated") -> Joined:
         """The motion of a gene (its seams and pieces beside it)."""
         parts, seams, pieces = self._parts(gene)
         values, root_q, root_p = [], [], []
@@ -354,7 +378,7 @@ class Joiner:
         motion = self.template.with_values(out, name=name, meta=self.layout.meta)
         return Joined(motion, seams, pieces)
 
-    def positions(self, gene: Sequence[int], step: int = 1) -> np.ndarray:
+    def positions(self, gene: Sequence[int] | Sequence[Piece], step: int = 1) -> np.ndarray:
         """(F', J, 3) file-space world positions of every step-th frame of the gene's
         motion, without building it: a turn about the vertical axis and a floor shift of
         the root move the whole pose rigidly, so each piece is its clip's own positions

@@ -39,18 +39,29 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ...errors import InvalidArgument
+from ...errors import FailedPrecondition, InvalidArgument
 from ...motion import Motion
 from ...names import entry_names
 from ..base import Candidate, ScoredSession
-from .blend import Joiner
+from ..legacy import saved_table_key
+from . import records
+from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
-from .table import prepared
-from .transitions import Params, TooFewTransitions, TransitionTable, default_motion_ids
+from .table import load_table, prepared, table_path
+from .transitions import (
+    TABLE_VERSION,
+    Params,
+    TooFewTransitions,
+    TransitionTable,
+    default_motion_ids,
+)
+
+if TYPE_CHECKING:
+    from ...library import Library
 
 __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
@@ -304,8 +315,16 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     return rows, scaled
 
 
-def _built(joiner: Joiner, gene: tuple[int, ...], name: str) -> Motion:
+def _built(joiner: Joiner, gene: tuple[Any, ...], name: str) -> Motion:
     return joiner.build(gene, name=name).motion
+
+
+def _differ(a: records.Shown, b: records.Shown) -> bool:
+    """Whether two records name other sub-motions or other contents of their clips."""
+    if a.genes != b.genes:
+        return True
+    used = {s[0] for g in a.genes for s in g}
+    return any(a.clips.get(c) != b.clips.get(c) for c in used)
 
 
 class GenerateSession(ScoredSession):
@@ -321,6 +340,22 @@ class GenerateSession(ScoredSession):
 
     # Its transition table, built in a worker process, never in a request.
     preparation = "transition_table"
+
+    def __init__(
+        self,
+        library: Library,
+        options: Mapping[str, Any],
+        ga: Mapping[str, Any] | None,
+        seed: int,
+        state: Mapping[str, Any] | None = None,
+    ) -> None:
+        # Generations restored with what they showed where today's table names it
+        # otherwise (records.py): generation id -> what it showed.
+        self._shown: dict[int, records.Shown] = {}
+        self._saved_tables: list[int] | None = None
+        if state is not None:
+            records.check_clips([str(c) for c in options.get("motion_ids") or []], library)
+        super().__init__(library, options, ga, seed, state)
 
     @classmethod
     def named_motions(cls, options: Mapping[str, Any]) -> list[str]:
@@ -356,12 +391,20 @@ class GenerateSession(ScoredSession):
     def gene_ops(self) -> GenerateOps:
         return self.ops
 
-    def label(self, gene: Gene) -> str:
-        return " > ".join(self.table.label(s, self.names) for s in gene)
+    def label(self, gene: Sequence[int] | Sequence[Piece]) -> str:
+        t = self.table
+        out = []
+        for c, start, stop in pieces_or(self.joiner, gene):
+            clip = t.clip_ids[int(c)]
+            name = self.names.get(clip, clip.rsplit("/", 1)[-1])
+            out.append(f"{name} {start * t.frame_time:.1f}-{stop * t.frame_time:.1f}s")
+        return " > ".join(out)
 
     def build_candidates(self, genes: list[Any]) -> list[Candidate]:
-        # Built on demand (an export): the stream takes the positions straight from the
-        # clips' (blend.Joiner.positions), a fraction of building and posing the motion.
+        """Candidates of table genes, or of what a restored generation showed (tuples of
+        blend.Piece, `shown_genes`). Built on demand (an export): the stream takes the
+        positions straight from the clips' (blend.Joiner.positions), a fraction of
+        building and posing the motion."""
         joiner = self.joiner
         return [
             Candidate(
@@ -372,6 +415,118 @@ class GenerateSession(ScoredSession):
             )
             for i, gene in enumerate(genes)
         ]
+
+    # ------------------------------------------------ what the genes are (records.py)
+
+    def _hashes(self) -> dict[str, str]:
+        return {c: self.library.get(c).content_hash for c in self.options["motion_ids"]}
+
+    def loaded_state(self, state: Mapping[str, Any]) -> Mapping[str, Any]:
+        """Each stored generation's genes on today's table: the stored indices where
+        they still name what the record says, else each gene mapped (records.map_gene);
+        what it showed kept where that differs from what its genes are now."""
+        hashes = self._hashes()
+        self._saved_tables = state.get("saved_tables")
+        subs = records.sub_motions(self.table)
+        index = {s: i for i, s in enumerate(subs)}
+        saved: TransitionTable | None = None
+        out = []
+        for record in state["generations"]:
+            if "sub_motions" in record:
+                was = records.read_record(record)
+            else:  # format 2 and older: indices into the table it was saved against
+                if saved is None:
+                    saved = self._saved_table(state, hashes)
+                then = records.sub_motions(saved)
+                was = records.Shown(
+                    tuple(tuple(then[int(i)] for i in g) for g in record["genes"]), hashes
+                )
+            shown = records.Shown.from_json(record["shown"]) if "shown" in record else was
+            genes = []
+            for gene in was.genes:
+                found = tuple(index.get(s, -1) for s in gene)
+                if -1 in found or self.ops.check(found) is not None:
+                    found = records.map_gene(self.table, gene)
+                genes.append(found)
+            now = records.Shown(tuple(tuple(subs[i] for i in g) for g in genes), hashes)
+            if _differ(shown, now):
+                self._shown[int(record["id"])] = shown
+            out.append({**record, "genes": [list(g) for g in genes]})
+        return {**state, "generations": out}
+
+    def _saved_table(self, state: Mapping[str, Any], hashes: Mapping[str, str]) -> TransitionTable:
+        """The table a state of format 2 or older was saved against: the one a release
+        of its time cut, if the library's cache still holds it (legacy.saved_table_key),
+        or today's where it is cut with the same TABLE_VERSION; failing those, today's
+        if every stored gene fits it (a cut otherwise leaves genes that break it)."""
+        o = state["engine_options"]
+        ids = list(o["motion_ids"])
+        genes = [tuple(int(s) for s in g) for r in state["generations"] for g in r["genes"]]
+
+        def fits(table: TransitionTable) -> bool:
+            return table.clip_ids == ids and all(
+                len(g) == self.ops.length and table.check_gene(g) is None for g in genes
+            )
+
+        for version in state.get("saved_tables") or [TABLE_VERSION]:
+            table: TransitionTable | None = self.table
+            if version != TABLE_VERSION:
+                key = saved_table_key(o, [hashes[c] for c in ids], int(version))
+                table = load_table(table_path(self.library, key))
+            if table is not None and fits(table):
+                return table
+        if fits(self.table):
+            return self.table
+        raise FailedPrecondition(
+            "this session was saved by an earlier release, before sessions recorded what "
+            "their sub-motions are, against a transition table this release cuts "
+            "otherwise, and the library's cache no longer holds that table: what it "
+            "showed is not known; start a new session"
+        )
+
+    def stored_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Each generation with what its genes' indices are and, where it differs, what
+        it showed (records.py)."""
+        hashes = self._hashes()
+        gens = []
+        for record in state["generations"]:
+            out = {**record, **records.describe(self.table, record["genes"], hashes)}
+            shown = self._shown.get(int(record["id"]))
+            if shown is not None:
+                out["shown"] = shown.to_json()
+            gens.append(out)
+        state = {**state, "generations": gens}
+        if self._saved_tables is not None:  # older generations may still be stored so
+            state["saved_tables"] = list(self._saved_tables)
+        return state
+
+    def shown_genes(self, generation_id: int) -> list[Any]:
+        """A restored generation's genes as what it showed (blend.Piece tuples) where its
+        genes now name other sub-motions and the clips still hold those frames."""
+        genes = super().shown_genes(generation_id)
+        shown = self._shown.get(generation_id)
+        if shown is None:
+            return genes
+        out: list[Any] = []
+        clip_of = {c: i for i, c in enumerate(self.table.clip_ids)}
+        for gene, was in zip(genes, shown.genes, strict=True):
+            pieces = [(clip_of.get(c, -1), a, b) for c, a, b in was]
+            out.append(tuple(pieces) if self._joinable(pieces) else gene)
+        return out
+
+    def _joinable(self, pieces: Sequence[Piece]) -> bool:
+        """Whether the clips as they are now hold every frame the pieces join."""
+        frames = self.table.clip_frames
+        f = self.joiner.blend_frames
+        for p, (c, a, b) in enumerate(pieces):
+            if c < 0 or not 0 <= a < b <= frames[c]:
+                return False
+            if p + 1 < len(pieces):
+                cn, an, bn = pieces[p + 1]
+                joined = cn == c and an == b
+                if not joined and (b + f > frames[c] or cn < 0 or an + f >= bn):
+                    return False
+        return True
 
     def describe_genes(self, genes: Sequence[Any], shown: bool) -> np.ndarray:
         """The LMA features of a gene's sub-motions, averaged by their durations (the
