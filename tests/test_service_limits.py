@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import grpc
@@ -20,18 +19,6 @@ from iec_motion.service import errors
 
 WALK = MOCAP / "cmu" / "mb" / "02_01.bvh"
 TOKEN = "limits-test-token-0123456789"
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data")) as s:
-        yield s
-
-
-@pytest.fixture()
-def client(server: Server) -> Iterator[Client]:
-    with Client(server.address) as c:
-        yield c
 
 
 def one_joint(frames: int, frame_time: str = "0.0083333", value: str = "0") -> bytes:
@@ -148,8 +135,8 @@ def test_undecodable_requests_are_invalid_argument(server: Server) -> None:
         channel.close()
 
 
-def test_a_huge_token_is_unauthenticated(tmp_path: Path) -> None:
-    with Server(tmp_path, "--token", TOKEN) as s:
+def test_a_huge_token_is_unauthenticated(tmp_path: Path, prepared_cache: Path) -> None:
+    with Server(tmp_path, "--token", TOKEN, cache_dir=prepared_cache) as s:
         c = Client(s.address, token="x" * 17_000)
         code = status_of(lambda: c.library.ListMotions(pb.ListMotionsRequest()))
         assert code == grpc.StatusCode.UNAUTHENTICATED
@@ -174,10 +161,10 @@ def test_internal_errors_carry_a_log_id_not_numpy_text() -> None:
     assert code == grpc.StatusCode.INTERNAL and "abc" not in message
 
 
-def test_health_answers_while_a_heavy_upload_parses(tmp_path: Path) -> None:
+def test_health_answers_while_a_heavy_upload_parses(tmp_path: Path, prepared_cache: Path) -> None:
     """3 million one-channel frames (6 MB): seconds of parsing, in a worker process; the
     event loop keeps answering health checks meanwhile (before: an 8 s stall)."""
-    with Server(tmp_path, "--max-upload-frames", "4000000") as s:
+    with Server(tmp_path, "--max-upload-frames", "4000000", cache_dir=prepared_cache) as s:
         c = Client(s.address)
         health = health_pb2_grpc.HealthStub(c.channel)
         health.Check(health_pb2.HealthCheckRequest())

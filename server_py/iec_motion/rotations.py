@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 _AXES = "XYZ"
 
@@ -82,15 +81,23 @@ def quat_to_euler(q: np.ndarray, order: str) -> np.ndarray:
     return np.rad2deg(np.stack(angles, axis=-1))
 
 
+def _rotation() -> Any:
+    """scipy's Rotation, imported when first used: importing scipy.spatial takes most
+    of a worker's start (an upload worker, which parses BVH text, never needs it)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     flat, lead = _flat(q, 4)
-    return Rotation.from_quat(flat).as_matrix().reshape(lead + (3, 3))
+    return _rotation().from_quat(flat).as_matrix().reshape(lead + (3, 3))
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=np.float64)
     lead = m.shape[:-2]
-    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
+    return _rotation().from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -154,7 +161,7 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndar
 def quat_log(q: np.ndarray) -> np.ndarray:
     """Unit quaternions -> rotation vectors (axis * angle, radians), shape (..., 3)."""
     flat, lead = _flat(q, 4)
-    return Rotation.from_quat(flat).as_rotvec().reshape(lead + (3,))
+    return _rotation().from_quat(flat).as_rotvec().reshape(lead + (3,))
 
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:

@@ -11,6 +11,11 @@ import grpc
 
 T = TypeVar("T")
 
+#: The shared token server's client token and admin token (conftest.token_server; the
+#: admin one is given by the variable `serve --help` names).
+USER_TOKEN = "hostile-user-token-0123456789-abcdef"
+ADMIN_TOKEN = "hostile-admin-token-0123456789-abcdef"
+
 
 def chain_bvh(joints: int, frames: int, frame_time: float = 1 / 120) -> bytes:
     """A legal chain of `joints` joints (the root with 6 channels, the rest 3 rotations)

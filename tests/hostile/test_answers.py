@@ -7,25 +7,11 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import grpc
 import pytest
-from probes import chain_bvh, code_of, timed
+from probes import ADMIN_TOKEN, USER_TOKEN, chain_bvh, code_of, timed
 from service_harness import SERVER_PY, Client, Server, pb
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data")) as s:
-        yield s
-
-
-@pytest.fixture()
-def client(server: Server) -> Iterator[Client]:
-    with Client(server.address) as c:
-        yield c
 
 
 def rate(client: Client, sid: str, secret: str, scores: list[int]) -> object:
@@ -99,22 +85,52 @@ def test_absurd_stream_rates_are_invalid_argument(client: Client, rate_: float) 
     assert code_of(answer) == grpc.StatusCode.INVALID_ARGUMENT
 
 
-@pytest.mark.parametrize(
-    "flags", [["--max-streams", "0"], ["--max-connections", "-1"], ["--max-sessions", "0"]]
-)
-def test_server_flags_that_cannot_serve_are_refused(tmp_path: Path, flags: list[str]) -> None:
-    proc = subprocess.run(
-        [sys.executable, "-m", "iec_motion", "serve", "--port", "0", "--data-dir", str(tmp_path)]
-        + flags,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={"PYTHONPATH": str(SERVER_PY), "PATH": "/usr/bin:/bin"},
-    )
-    assert proc.returncode == 2 and "must be positive" in proc.stderr, proc.stderr
+#: Server flags no server can serve with: each must be refused at start.
+UNSERVABLE = [["--max-streams", "0"], ["--max-connections", "-1"], ["--max-sessions", "0"]]
 
 
-def test_the_admin_token_variable_is_the_one_help_names(tmp_path: Path) -> None:
+def serve_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "iec_motion", "serve", "--port", "0", *args]
+
+
+@pytest.fixture(scope="module")
+def refusals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, str]]:
+    """(exit status, stderr) of `serve` with each of UNSERVABLE, all started at once (a
+    start is mostly Python's imports: one at a time they took 7 s each under load)."""
+    env = {"PYTHONPATH": str(SERVER_PY), "PATH": "/usr/bin:/bin"}
+    procs = {}
+    for flags in UNSERVABLE:
+        data = tmp_path_factory.mktemp("refused")
+        procs[" ".join(flags)] = subprocess.Popen(
+            serve_command("--data-dir", str(data), *flags),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+    out = {}
+    try:
+        for key, proc in procs.items():
+            _, err = proc.communicate(timeout=60)
+            out[key] = (proc.returncode, err)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return out
+
+
+@pytest.mark.parametrize("flags", UNSERVABLE)
+def test_server_flags_that_cannot_serve_are_refused(
+    refusals: dict[str, tuple[int, str]], flags: list[str]
+) -> None:
+    returncode, stderr = refusals[" ".join(flags)]
+    assert returncode == 2 and "must be positive" in stderr, stderr
+
+
+def test_the_admin_token_variable_is_the_one_help_names(token_server: Server) -> None:
+    """The shared token server is started with $IEC_MOTION_ADMIN_TOKEN set (conftest)."""
     help_text = subprocess.run(
         [sys.executable, "-m", "iec_motion", "serve", "--help"],
         capture_output=True,
@@ -123,12 +139,9 @@ def test_the_admin_token_variable_is_the_one_help_names(tmp_path: Path) -> None:
         env={"PYTHONPATH": str(SERVER_PY), "PATH": "/usr/bin:/bin", "COLUMNS": "200"},
     ).stdout
     assert "$IEC_MOTION_ADMIN_TOKEN" in help_text
-    admin = "admin-token-0123456789-abcdef"
-    user = "user-token-0123456789-abcdef"
     with (
-        Server(tmp_path, "--token", user, env={"IEC_MOTION_ADMIN_TOKEN": admin}) as s,
-        Client(s.address, token=user) as owner,
-        Client(s.address, token=admin) as root,
+        Client(token_server.address, token=USER_TOKEN) as owner,
+        Client(token_server.address, token=ADMIN_TOKEN) as root,
     ):
         info = owner.library.UploadMotion(
             pb.UploadMotionRequest(name="mine", bvh=chain_bvh(4, 120)), metadata=owner.metadata

@@ -8,10 +8,7 @@ from __future__ import annotations
 import resource
 import socket
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
-import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service_harness import Client, Server, pb
 
@@ -19,12 +16,6 @@ PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n"
 #: More than the old fixed cap of 1,024, which this many locked everyone out for a minute.
 CONNECTIONS = 1100
 HANDSHAKE_S = 5.0  # ServerConfig.handshake_timeout_s
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data")) as s:
-        yield s
 
 
 def open_prefaces(port: int, count: int) -> list[socket.socket]:
@@ -51,7 +42,7 @@ def served_within(server: Server, seconds: float) -> float:
     return time.monotonic() - start
 
 
-def test_preface_only_connections_lock_nobody_out(server: Server, tmp_path: Path) -> None:
+def test_preface_only_connections_lock_nobody_out(server: Server) -> None:
     socks = open_prefaces(server.port, CONNECTIONS)
     try:
         assert served_within(server, 3.0) < 3.0

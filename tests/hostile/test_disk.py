@@ -33,8 +33,15 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True, timeout=120)
 
 
-def test_an_upload_on_a_full_disk_says_the_disk_is_full(small_disk: Path, tmp_path: Path) -> None:
-    with Server(small_disk / "data", cache_dir=tmp_path / "cache") as s, Client(s.address) as c:
+def test_an_upload_on_a_full_disk_says_the_disk_is_full(
+    small_disk: Path, prepared_cache: Path
+) -> None:
+    # The cache off the small disk: only the data dir is full.
+    data = small_disk / "data"
+    with (
+        Server(data, "--engine-processes", "1", cache_dir=prepared_cache) as s,
+        Client(s.address) as c,
+    ):
         with open(small_disk / "filler", "wb", buffering=0) as f:
             for size in (65536, 4096, 1):  # to the last byte
                 try:

@@ -5,28 +5,10 @@ generation is too much work is refused at creation, with what to ask for instead
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
 
 import grpc
-import pytest
 from probes import chain_bvh, code_of, timed
-from service_harness import Client, Server, pb
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data")) as s, Client(s.address) as c:
-        # Warm: the upload worker started, the retrieve index of the grown library built
-        # (a retrieve session waits for it), so the probes below time only themselves.
-        c.library.UploadMotion(pb.UploadMotionRequest(name="warm", bvh=chain_bvh(4, 40)))
-        c.create(pb.ENGINE_RETRIEVE)
-        yield s
-
-
-@pytest.fixture()
-def client(server: Server) -> Iterator[Client]:
-    with Client(server.address) as c:
-        yield c
+from service_harness import Client, pb
 
 
 def test_a_long_digit_run_is_refused_at_once_and_others_upload_meanwhile(

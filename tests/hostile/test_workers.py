@@ -8,7 +8,6 @@ import asyncio
 import os
 import signal
 import time
-from collections.abc import Iterator
 
 import grpc
 import pytest
@@ -45,40 +44,62 @@ def test_upload_workers_are_recycled_after_their_jobs() -> None:
     assert pids[0] == pids[1] != pids[2]
 
 
-def workers_of(pid: int) -> list[int]:
-    """The server's worker processes (engine hosts, upload workers): its spawned
-    children, not multiprocessing's resource tracker."""
+def test_a_call_while_the_pool_warms_or_recycles_waits_for_it() -> None:
+    """A server's first upload came while its one upload worker was still starting (or
+    being replaced after its jobs) and was refused "busy, retry"; it waits instead."""
+
+    async def probe() -> list[int]:
+        pool = WorkerPool(workers=1, queue=0, max_jobs=1)
+        try:
+            warming = asyncio.ensure_future(pool.warm())
+            await asyncio.sleep(0.05)  # the warm call has taken the worker (a start: ~1 s)
+            first = await pool.run(os.getpid)  # the worker is recycled after it
+            second = await pool.run(os.getpid)  # ... and warmed meanwhile
+            await warming
+            return [first, second]
+        finally:
+            pool.close()
+
+    first, second = asyncio.run(probe())
+    assert first != second  # recycled between them, and neither call was refused
+
+
+def niceness(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[16])  # field 19, "nice"
+
+
+def hosts_of(pid: int) -> list[int]:
+    """The server's engine hosts: its spawned children (not multiprocessing's resource
+    tracker) at the server's own niceness; upload and background workers run nicer (5,
+    10), and are left alone so that a shared server's other work goes on."""
     out = []
     for task in os.listdir(f"/proc/{pid}/task"):
         with open(f"/proc/{pid}/task/{task}/children") as f:
             for child in (int(x) for x in f.read().split()):
                 with open(f"/proc/{child}/cmdline", "rb") as g:
                     cmdline = g.read()
-                if b"spawn_main" in cmdline and b"resource_tracker" not in cmdline:
+                spawned = b"spawn_main" in cmdline and b"resource_tracker" not in cmdline
+                if spawned and niceness(child) == niceness(pid):
                     out.append(child)
     return out
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data"), "--engine-processes", "1") as s:
-        yield s
 
 
 def test_a_rate_after_its_host_died_is_served_or_told_to_retry(server: Server) -> None:
     assert server.proc is not None
     with Client(server.address) as client:
-        created = client.create(pb.ENGINE_RETRIEVE)
+        # An Edit of a library clip: it waits for no preparation (Retrieve's index of a
+        # library that the other probes grew is rebuilt at idle priority).
+        created = client.create(pb.ENGINE_EDIT, edit=pb.EditOptions(motion_id="cmu/mb/02_01"))
         sid, secret = created.session.session_id, created.secret
         count = created.session.generations[0].candidate_count
-        workers = workers_of(server.proc.pid)
-        assert workers
-        for pid in workers:
+        hosts = hosts_of(server.proc.pid)
+        assert hosts
+        for pid in hosts:
             os.kill(pid, signal.SIGKILL)
         time.sleep(0.2)
-        req = pb.RateRequest(
-            session_id=sid, secret=secret, generation_id=0, levels=[pb.LEVEL_GOOD] * count
-        )
+        scores = [5] + [1] * (count - 1)
+        req = pb.RateRequest(session_id=sid, secret=secret, generation_id=0, scores=scores)
         req.request_id = "after-the-kill"
         try:
             answer = client.sessions.Rate(req, timeout=120)

@@ -447,7 +447,16 @@ class WorkerPool:
         return sum(w.epoch for w in self.workers)
 
     async def warm(self) -> None:
-        await asyncio.gather(*(w.warm() for w in self.workers))
+        await asyncio.gather(*(self._warm_one() for _ in self.workers))
+
+    async def _warm_one(self) -> None:
+        """Warm an idle worker, out of the idle queue meanwhile: a call that comes then
+        waits for it (in the pool's queue) instead of finding it busy and refused."""
+        worker = await self._idle.get()
+        try:
+            await worker.warm()
+        finally:
+            self._idle.put_nowait(worker)
 
     async def run(
         self,
@@ -463,28 +472,38 @@ class WorkerPool:
             try:
                 return await worker.run(fn, *args, timeout_s=timeout_s, progress=progress)
             finally:
-                self._recycle(worker)
-                self._idle.put_nowait(worker)
+                if self._recycle(worker):
+                    # Back in the idle queue once warm (the next call waits for it).
+                    task = asyncio.get_running_loop().create_task(self._rewarm(worker))
+                    self._warming.add(task)
+                    task.add_done_callback(self._warming.discard)
+                else:
+                    self._idle.put_nowait(worker)
 
-    def _recycle(self, worker: Worker) -> None:
+    def _recycle(self, worker: Worker) -> bool:
         """Replace an idle worker's process once it did `max_jobs` calls or holds more
-        than `recycle_bytes`; the new one is warmed now, not by the next upload."""
+        than `recycle_bytes` (True: replaced; the new one is to be warmed now, not by the
+        next upload)."""
         key = self.workers.index(worker)
         self._jobs[key] = self._jobs.get(key, 0) + 1
         pid = worker.pid
         if worker.busy or pid is None:
-            return
+            return False
         if self._jobs[key] >= self.max_jobs:
             why = f"after {self._jobs[key]} jobs"
         elif resident_bytes(pid) > self.recycle_bytes:
             why = "its memory had grown"
         else:
-            return
+            return False
         self._jobs[key] = 0
         worker.recycle(why)
-        task = asyncio.get_running_loop().create_task(worker.warm())
-        self._warming.add(task)
-        task.add_done_callback(self._warming.discard)
+        return True
+
+    async def _rewarm(self, worker: Worker) -> None:
+        try:
+            await worker.warm()
+        finally:
+            self._idle.put_nowait(worker)
 
     def close(self) -> None:
         for worker in self.workers:
