@@ -11,8 +11,9 @@ from google.protobuf.descriptor import FieldDescriptor
 
 from iec_motion import engines
 from iec_motion.engines import ga, option_docs, options
+from iec_motion.errors import InvalidArgument
 from iec_motion.proto import iec_motion_pb2 as pb
-from iec_motion.service import convert
+from iec_motion.service import convert, limits
 
 ROOT = Path(__file__).resolve().parents[1]
 DECLARATIONS = option_docs.DECLARATIONS
@@ -83,3 +84,20 @@ def test_options_round_trip_through_the_proto() -> None:
 def test_a_bad_option_is_refused_by_name(values: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         ga.resolve_options(values)
+
+
+@pytest.mark.parametrize(("page", "cls", "message"), DECLARATIONS, ids=lambda x: str(x)[:40])
+def test_the_services_option_ranges_are_the_declarations(
+    page: str, cls: type, message: str
+) -> None:
+    """What CreateSession refuses at the door (service/limits.py) is what each option
+    declares: every bound, from the one declaration, and nothing else."""
+    ranges = limits.option_ranges()
+    declared = {n: s for n, (s, _) in options.specs(cls).items() if (s.low, s.high) != (None, None)}
+    assert {n for m, n in ranges if m == message} == set(declared)
+    for name, spec in declared.items():
+        low, high = ranges[(message, name)]
+        assert (low, high) == (spec.low, spec.high)
+        limits.check_options(message, {name: high})  # the bound itself is taken
+        with pytest.raises(InvalidArgument, match=f"{name} is .*; this server takes"):
+            limits.check_options(message, {name: high + 1})

@@ -11,6 +11,7 @@ excerpt of what the client sent (`excerpt`), so a megabyte of garbage never come
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Mapping
@@ -19,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from ..engines import ga
+from .. import engines
+from ..engines.ga import GaOptions
 from ..errors import InvalidArgument, ResourceExhausted
 from ..motion import Motion
 from ..proto import iec_motion_pb2 as pb
@@ -193,36 +195,27 @@ def check_motion(motion: Motion, limits: MotionLimits) -> None:
 
 # ------------------------------------------------------------------ options
 
-# Outer bounds of every numeric option the API names: engines judge finer rules
-# (elitism < population, weight_min <= weight_max); these only keep a request from
-# asking for 32 GiB or 1e308. (message, field) -> (low, high).
-OPTION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
-    ("GaOptions", "population"): (0, ga.MAX_POPULATION),
-    ("GaOptions", "crossover_rate"): (0.0, 1.0),
-    ("GaOptions", "mutation_rate"): (0.0, 1.0),
-    ("GaOptions", "elitism"): (0, ga.MAX_POPULATION),
-    ("GaOptions", "tournament_size"): (0, ga.MAX_POPULATION),
-    ("GaOptions", "immigrants"): (0, ga.MAX_POPULATION),
-    ("GaOptions", "mutation_steps"): (0, 64),
-    ("GaOptions", "offspring"): (0, 1000),
-    ("GaOptions", "exploration"): (0.0, 10.0),
-    ("GenerateOptions", "gene_length"): (0, 64),
-    ("GenerateOptions", "blend_frames"): (0, 600),
-    ("GenerateOptions", "threshold"): (0.0, 1e4),
-    ("GenerateOptions", "seam_limit"): (0.0, 1e3),
-    ("GenerateOptions", "pair_transitions"): (0, 64),
-    ("GenerateOptions", "pair_threshold"): (0.0, 1e4),
-    ("EditOptions", "weight_min"): (-100.0, 100.0),
-    ("EditOptions", "weight_max"): (-100.0, 100.0),
-    ("EditOptions", "blend_alpha"): (0.0, 2.0),
-    ("EditOptions", "mutation_scale"): (0.0, 10.0),
-    ("RetrieveOptions", "results"): (0, ga.MAX_POPULATION),
-    ("RetrieveOptions", "window_seconds"): (0.0, 3600.0),
-    ("RetrieveOptions", "smoothing"): (0.0, 10.0),
-    ("RetrieveOptions", "bad_fitness"): (0.0, 1e6),
-    ("RetrieveOptions", "normal_fitness"): (0.0, 1e6),
-    ("RetrieveOptions", "good_fitness"): (0.0, 1e6),
-}
+
+@functools.cache
+def option_ranges() -> dict[tuple[str, str], tuple[float, float]]:
+    """(proto message, option) -> (low, high) of every bounded numeric option the API
+    names, from the options' one declaration (engines/options.py: the GA's and each
+    engine's): checked here at the door, before the library or an engine is asked, and
+    by the engine again with the finer rules (elitism < population, weight_min <
+    weight_max). Computed when first asked for: it imports every engine."""
+    request = pb.CreateSessionRequest()
+    # Keyed by message name as CreateSession checks them (session_service.py).
+    declarations: dict[str, type] = {pb.GaOptions.__name__: GaOptions}
+    for kind in engines.KINDS:
+        declarations[type(getattr(request, kind)).__name__] = engines.options_class(kind)
+    out: dict[tuple[str, str], tuple[float, float]] = {}
+    for message, declaration in declarations.items():
+        for name, (spec, _) in engines.specs(declaration).items():
+            if spec.low is not None or spec.high is not None:
+                low = -math.inf if spec.low is None else spec.low
+                high = math.inf if spec.high is None else spec.high
+                out[(message, name)] = (low, high)
+    return out
 
 
 def check_options(message_name: str, values: Mapping[str, Any]) -> None:
@@ -242,7 +235,7 @@ def check_options(message_name: str, values: Mapping[str, Any]) -> None:
             continue
         if isinstance(value, float) and not math.isfinite(value):
             raise InvalidArgument(f"{key} is {value}; give a finite number")
-        bounds = OPTION_RANGES.get((message_name, key))
+        bounds = option_ranges().get((message_name, key))
         if bounds is not None and not bounds[0] <= value <= bounds[1]:
             raise InvalidArgument(
                 f"{key} is {excerpt(value, 24)}; this server takes {bounds[0]:g}..{bounds[1]:g}"
