@@ -73,10 +73,9 @@ ENGINE_IMPORTS_LEFT = {
 ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion.engines.ga"}
 
 #: Files still over MAX_LINES, each being split by concern (issue 24): remove a file
-#: from here once it is under; a file not listed must stay under.
-OVER_LIMIT_LEFT = {
-    "bvh.py",
-}
+#: from here once it is under; a file not listed must stay under. None is left: keep
+#: it so (split a module that grows past the limit by concern).
+OVER_LIMIT_LEFT: set[str] = set()
 
 WIRE_ENUMS = {"ENGINE_GENERATE", "ENGINE_EDIT", "ENGINE_RETRIEVE"}
 

@@ -10,7 +10,7 @@ import pytest
 from mocap import FILES, MANIFEST, MOCAP, rel
 
 from iec_motion import bvh
-from iec_motion.bvh import BvhError, BvhWarning
+from iec_motion.bvh import BvhError, BvhWarning, header, reader, rows
 
 # ------------------------------------------------------------- an independent reference
 
@@ -480,9 +480,9 @@ def test_writer_reorders_columns_to_the_tree_order() -> None:
 def test_both_bulk_readers_give_identical_values(path: Path) -> None:
     raw = path.read_bytes().replace(b"\r\n", b"\n")
     block = raw[raw.index(b"\n", raw.index(b"Frame Time")) + 1 :]
-    fast = bvh._read_pandas(block)
+    fast = rows.read_pandas(block)
     assert fast is not None, "pandas is a dependency: the fast path must read real files"
-    assert np.array_equal(fast, bvh._read_loadtxt(block))
+    assert np.array_equal(fast, rows.read_loadtxt(block))
 
 
 @pytest.mark.parametrize(
@@ -490,7 +490,7 @@ def test_both_bulk_readers_give_identical_values(path: Path) -> None:
     [b"1 2 3\n4 5\n", b"1 2 3\n4 5 6 7\n", b"1 nan 3\n", b"1 x 3\n", b"1_0 2 3\n", b"0x1 2 3\n"],
 )
 def test_the_fast_reader_leaves_anything_odd_to_the_checks(block: bytes) -> None:
-    assert bvh._read_pandas(block) is None
+    assert rows.read_pandas(block) is None
 
 
 # ------------------------------------------------- the one-statement-a-line fast path
@@ -508,9 +508,9 @@ def test_fast_header_reads_every_file_as_the_token_reader(
     path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     data = path.read_bytes()
-    assert bvh._fast_header(bvh._decode(data)) is not None  # exporters' layout
+    assert header.fast_header(reader.decode(data)) is not None  # exporters' layout
     fast = bvh.loads(data)
-    monkeypatch.setattr(bvh, "_fast_header", lambda text: None)
+    monkeypatch.setattr(reader, "fast_header", lambda text: None)
     _same(fast, bvh.loads(data))
 
 
@@ -551,6 +551,6 @@ Frame Time: 0.0083333
     old, new, fast = _ODD[case]
     assert old in base
     odd = base.replace(old, new)
-    assert bvh._fast_header(base) is not None
-    assert (bvh._fast_header(odd) is not None) == fast
+    assert header.fast_header(base) is not None
+    assert (header.fast_header(odd) is not None) == fast
     _same(bvh.loads(odd), bvh.loads(base))
