@@ -169,3 +169,26 @@ def test_an_edited_library_file_and_a_clip_gone(tmp_path: Path) -> None:
     gone = Library(tmp_path / "lib", cache_dir=tmp_path / "cache")
     with pytest.raises(FailedPrecondition, match=clips[1]):
         engines.restore("generate", gone, state)
+
+
+def test_a_host_hands_back_what_a_restore_recovered(library: Library) -> None:
+    """What a restore changes (a format-2 session's records, recovered from its table)
+    comes back from the engine host, for the server to store once; an unchanged
+    restore hands back nothing."""
+    from iec_motion.engines import legacy
+    from iec_motion.service.engine_host import Host
+
+    host = Host(library.recipe(), cache_size=2)
+    engine = rated(engines.create("generate", library, _options(library), {}, 11))
+    state = json.loads(json.dumps(engine.state()))
+    assert host.restore("now", "generate", state) is None
+    old = {**state, "format": 2}  # as format 2 stored it: indices only
+    old["generations"] = [
+        {k: v for k, v in g.items() if k not in ("sub_motions", "clips")}
+        for g in state["generations"]
+    ]
+    changed = host.restore("old", "generate", legacy.migrate(old))
+    assert changed is not None
+    assert [
+        {k: v for k, v in g.items() if k != "saved_tables"} for g in changed["generations"]
+    ] == state["generations"]

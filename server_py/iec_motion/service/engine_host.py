@@ -260,7 +260,10 @@ class Host:
         loaded = self._keep(session_id, engine)
         return engine.state(), loaded.view(), loaded.labels(engine.evolution.current)
 
-    def restore(self, session_id: str, kind: str, state: dict[str, Any]) -> None:
+    def restore(self, session_id: str, kind: str, state: dict[str, Any]) -> dict[str, Any] | None:
+        """Restore a stored session here; its state if the restore changed what is to be
+        stored (a migrated layout, Generate genes mapped onto a table cut otherwise), so
+        that the server stores it once, else None."""
         try:
             engine = engines.restore(kind, self.library, state)
         except ClientError as exc:
@@ -268,6 +271,8 @@ class Host:
                 f"session {limits.excerpt(session_id)} cannot be restored: {exc}"
             ) from exc
         self._keep(session_id, engine)
+        now = engine.state()
+        return None if now == state else now
 
     def forget(self, session_id: str) -> None:
         self.sessions.pop(session_id, None)

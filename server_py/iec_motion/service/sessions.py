@@ -35,7 +35,7 @@ from . import convert, limits
 from .engine_host import LibraryWire, NotHosted, SessionView, Shown
 from .hosts import EngineHosts
 from .library_wires import LibraryWires
-from .store import SessionRow, Store
+from .store import DiskFullError, SessionRow, Store
 
 T = TypeVar("T")
 #: prepare(options, named): the options once what a session needs is built (a preparer's
@@ -249,7 +249,16 @@ class Sessions:
                 await prepare(dict(state.get("engine_options", {})), True)
             except InvalidArgument:
                 pass  # options this library cannot resolve now: restore says why
-        await self.hosts.session(row.id, "restore", row.kind, state)
+        changed = await self.hosts.session(row.id, "restore", row.kind, state)
+        if changed is not None:
+            # Stored once, every generation: what a restore recovered (a Generate
+            # generation's sub-motions, recovered from a table an earlier release cut)
+            # need not be recovered again, from a cache that may be gone by then.
+            ids = [int(g["id"]) for g in changed["generations"]]
+            try:
+                await self.run(self.store.update, row.id, changed, ids)
+            except DiskFullError:
+                pass  # recovered again at the next restore; the call itself goes on
         return await self.hosts.session(row.id, method, *args)
 
     # ------------------------------------------------------------ operations
