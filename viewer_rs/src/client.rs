@@ -23,6 +23,9 @@ use crate::pb;
 use crate::pb::library_service_client::LibraryServiceClient;
 use crate::pb::session_service_client::SessionServiceClient;
 
+pub mod retry;
+use retry::Tries;
+
 /// Long motions come in chunks, but a whole BVH export is one message.
 const MAX_MESSAGE: usize = 256 * 1024 * 1024;
 
@@ -159,6 +162,9 @@ pub enum Connection {
     /// The server answers but is not ready (UNAVAILABLE from the server itself, e.g.
     /// while it prepares the library): the call is retried.
     Waiting(String),
+    /// The server answers that it is busy with other requests (RESOURCE_EXHAUSTED): the
+    /// call is tried again a few times (`retry::BUSY_RETRIES`) before its error shows.
+    Busy(String),
 }
 
 #[derive(Debug)]
@@ -377,12 +383,6 @@ struct Worker {
     library_status: LibraryPoll,
 }
 
-/// True for failures that a reconnect can cure.
-fn transient(s: &Status) -> bool {
-    matches!(s.code(), Code::Unavailable)
-        || (s.code() == Code::Unknown && s.message().contains("transport"))
-}
-
 type Chunks = Result<tonic::Response<Streaming<pb::MotionChunk>>, Status>;
 
 impl Worker {
@@ -419,18 +419,14 @@ impl Worker {
         Fut: Future<Output = Result<tonic::Response<T>, Status>>,
     {
         let start = Instant::now();
-        let mut backoff = Duration::from_millis(100);
+        let mut tries = Tries::default();
         loop {
             match op(self.clients.clone()).await {
                 Ok(v) => {
                     self.set_connection(Connection::Connected);
                     return Ok(v.into_inner());
                 }
-                Err(s) if transient(&s) => self.back_off(action, &s, start, &mut backoff).await?,
-                Err(s) => {
-                    self.set_connection(Connection::Connected);
-                    return Err(self.error(action, &s));
-                }
+                Err(s) => self.back_off(action, &s, start, &mut tries).await?,
             }
         }
     }
@@ -454,32 +450,46 @@ impl Worker {
         self.call(action, |c| op(c.sessions, req.clone())).await
     }
 
-    /// After a failure a retry may cure: say so and wait before the next try, or give
-    /// up once `give_up_after` has passed.
+    /// After a failure: say what is retried and wait before the next try, or return the
+    /// error when no retry can cure it (`retry::kind`), the server stayed busy, or
+    /// `give_up_after` has passed.
     async fn back_off(
         &mut self,
         action: &str,
         status: &Status,
         start: Instant,
-        backoff: &mut Duration,
+        tries: &mut Tries,
     ) -> Result<(), ViewerError> {
         let err = self.error(action, status);
+        let Some(kind) = retry::kind(status) else {
+            // The server answered: it is up, whatever it said.
+            self.set_connection(Connection::Connected);
+            return Err(err);
+        };
         if let Some(limit) = self.cfg.give_up_after
             && start.elapsed() > limit
         {
             return Err(err);
         }
-        self.set_connection(if err.reached() {
-            Connection::Waiting(err.words())
-        } else {
-            Connection::Reconnecting(err.words())
+        let Some(wait) = tries.next(kind) else {
+            self.set_connection(Connection::Connected);
+            return Err(err);
+        };
+        self.set_connection(match kind {
+            retry::Kind::Reconnect => Connection::Reconnecting(err.words()),
+            retry::Kind::Wait => Connection::Waiting(err.words()),
+            retry::Kind::Busy => Connection::Busy(format!(
+                "{} (try {} of {})",
+                err.words(),
+                tries.busy + 1,
+                retry::BUSY_RETRIES + 1
+            )),
         });
-        if err.reached() && self.library_status != LibraryPoll::Unimplemented {
+        if kind == retry::Kind::Wait && self.library_status != LibraryPoll::Unimplemented {
             // Its progress, for the top bar, while we wait.
             let _ = self.library_status().await;
         }
-        tokio::time::sleep(*backoff).await;
-        *backoff = (*backoff * 2).min(Duration::from_secs(2));
+        tokio::time::sleep(wait).await;
         Ok(())
     }
 
@@ -612,7 +622,7 @@ impl Worker {
     async fn heartbeat(&mut self) {
         let was_down = matches!(
             self.connection,
-            Connection::Reconnecting(_) | Connection::Waiting(_)
+            Connection::Reconnecting(_) | Connection::Waiting(_) | Connection::Busy(_)
         );
         let probe = match &self.current {
             Some(r) => {
@@ -643,11 +653,15 @@ impl Worker {
                     let _ = self.library_status().await;
                 }
             }
-            Err(s) if transient(&s) => {
+            Err(s) => {
                 let words = self.error("Checking the server", &s).words();
-                self.set_connection(Connection::Reconnecting(words));
+                self.set_connection(match retry::kind(&s) {
+                    Some(retry::Kind::Reconnect) => Connection::Reconnecting(words),
+                    Some(retry::Kind::Wait) => Connection::Waiting(words),
+                    // Busy with other requests, or said no: it is up.
+                    _ => Connection::Connected,
+                });
             }
-            Err(_) => self.set_connection(Connection::Connected),
         }
     }
 
@@ -745,7 +759,7 @@ impl Worker {
         Fut: Future<Output = Chunks>,
     {
         let start = Instant::now();
-        let mut backoff = Duration::from_millis(100);
+        let mut tries = Tries::default();
         loop {
             let clients = self.clients.clone();
             let attempt: Result<(), Status> = async {
@@ -770,8 +784,7 @@ impl Worker {
             .await;
             match attempt {
                 Ok(()) => return Ok(()),
-                Err(s) if transient(&s) => self.back_off(action, &s, start, &mut backoff).await?,
-                Err(s) => return Err(self.error(action, &s)),
+                Err(s) => self.back_off(action, &s, start, &mut tries).await?,
             }
         }
     }

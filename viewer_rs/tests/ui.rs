@@ -72,14 +72,21 @@ struct Server {
     child: Option<Child>,
     port: u16,
     dir: PathBuf,
+    /// More `serve` options.
+    args: Vec<String>,
 }
 
 impl Server {
     fn start(dir: &Path) -> Self {
+        Self::start_with(dir, &[])
+    }
+
+    fn start_with(dir: &Path, args: &[&str]) -> Self {
         let mut s = Self {
             child: None,
             port: 0,
             dir: dir.to_path_buf(),
+            args: args.iter().map(|a| a.to_string()).collect(),
         };
         s.spawn();
         s
@@ -94,6 +101,7 @@ impl Server {
             .arg(self.dir.join("data"))
             .arg("--cache-dir")
             .arg(shared_cache())
+            .args(&self.args)
             .env("PYTHONPATH", Path::new(REPO).join("server_py"))
             .stdout(Stdio::piped())
             .stderr(log)
@@ -238,7 +246,9 @@ fn wait(h: &mut Harness<'_, App>, what: &str, done: impl Fn(&App) -> bool) {
         }
         assert!(
             start.elapsed() < Duration::from_secs(90),
-            "timed out waiting for {what}"
+            "timed out waiting for {what}; the connection: {:?}; the library: {:?}",
+            h.state().net.connection,
+            h.state().library.status
         );
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -668,6 +678,55 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
         // A server from before owned uploads: nothing to remove from here.
         assert!(h.query_by_label("Remove").is_none());
     }
+}
+
+/// RESOURCE_EXHAUSTED (the server's answer when its queue for uploads is full) is tried
+/// again a few times with "server busy, retrying" in the status line, and its error
+/// shows only then. Made certain here with a server that takes no upload at all.
+#[test]
+fn a_busy_answer_is_retried_a_few_times_before_its_error_shows() {
+    let dir = scratch("busy");
+    let server = Server::start_with(&dir, &["--max-uploads-per-client", "0"]);
+    let mut h = harness(&server, &dir);
+    // The library loaded: what follows is the upload's own answer.
+    wait(&mut h, "the motion list", |a| {
+        !a.library.motions().is_empty()
+    });
+    let file = dir.join("tiny_wave.bvh");
+    write(&file, BVH);
+    drop_file(&mut h, &file);
+    let start = Instant::now();
+    let mut retrying = false;
+    while h.state().messages.errors.is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(60), "no upload error");
+        h.step();
+        if matches!(h.state().net.connection, client::Connection::Busy(_)) {
+            retrying = retrying
+                || h.query_all_by_label_contains("server busy, retrying")
+                    .next()
+                    .is_some();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(retrying, "the status line never said it retries");
+    let e = h.state().messages.errors[0].clone();
+    assert_eq!(e.code(), Some(tonic::Code::ResourceExhausted), "{e:?}");
+    // The waits between the tries, at the least.
+    let mut tries = client::retry::Tries::default();
+    let waits: Duration = std::iter::from_fn(|| tries.next(client::retry::Kind::Busy)).sum();
+    assert!(
+        start.elapsed() >= waits,
+        "{:?} < {waits:?}",
+        start.elapsed()
+    );
+    assert!(!server.motions().iter().any(|m| m.name == "tiny_wave"));
+    h.run_steps(2);
+    h.get_by_label_contains("Uploading tiny_wave.bvh");
+    assert!(
+        h.query_all_by_label_contains("server busy, retrying")
+            .next()
+            .is_none()
+    );
 }
 
 #[test]
