@@ -10,15 +10,15 @@ What is checked:
 - layers: a module imports only modules of its own layer or of those below it (LAYERS);
 - the service names no engine. Precisely, no module under iec_motion/service/
   (a) imports a module under iec_motion/engines/ other than the registry
-      (iec_motion.engines), the engine interface (engines.base) and the IEC core
-      (engines.ga); the modules that still do are listed in ENGINE_IMPORTS_LEFT, and
-      each entry must still need its place (the list only shrinks);
+      (iec_motion.engines), the engine interface (engines.base), the shapes of an
+      engine's preparation (engines.preparation) and the IEC core (engines.ga);
   (b) compares a value with an engine's kind or wire enum: no `==`, `!=`, `in`,
       `not in`, `is` or `match` case with "generate", "edit", "retrieve" (any kind in
       engines.KINDS) or pb.ENGINE_GENERATE / ENGINE_EDIT / ENGINE_RETRIEVE as an operand,
       alone or in a tuple, list or set literal. Tables that translate the wire's enums
       into kinds (convert.ENGINE_KINDS) are data, not branches, and are allowed;
-- every engine's background preparation has a preparer of that name in the service;
+- every engine's background preparation has a preparer of that name in the service,
+  and the registry gives the work of that name in the shape its preparer runs;
 - no file of the package is over MAX_LINES lines, generated protobuf code aside, but
   those in OVER_LIMIT_LEFT, each of which must still be over (the list only shrinks).
 """
@@ -62,15 +62,13 @@ LAYERS: list[tuple[str, ...]] = [
     ("client", "rate", "cli", "__main__"),  # what people and programs run
 ]
 
-#: Service modules that still import an engine's own modules: Generate's table
-#: preparer and Retrieve's index preparer (readiness.py), which run on the one worker
-#: mechanism (workers.py) but still call the engines' build functions by name.
-ENGINE_IMPORTS_LEFT = {
-    "iec_motion.service.preparation",
-    "iec_motion.service.readiness",
-}
 #: Service modules may import these of the engines.
-ENGINE_INTERFACE = {"iec_motion.engines", "iec_motion.engines.base", "iec_motion.engines.ga"}
+ENGINE_INTERFACE = {
+    "iec_motion.engines",
+    "iec_motion.engines.base",
+    "iec_motion.engines.ga",
+    "iec_motion.engines.preparation",
+}
 
 #: Files still over MAX_LINES, each being split by concern (issue 24): remove a file
 #: from here once it is under; a file not listed must stay under. None is left: keep
@@ -130,8 +128,7 @@ def test_the_service_imports_no_engine_module(graph: dict[str, set[str]]) -> Non
         for m in _service_modules(graph)
     }
     importing = {m: ts for m, ts in importing.items() if ts}
-    assert set(importing) - ENGINE_IMPORTS_LEFT == set(), importing
-    assert ENGINE_IMPORTS_LEFT - set(importing) == set(), "no longer imports one: unlist it"
+    assert importing == {}
 
 
 def _names_an_engine(node: ast.expr, kinds: set[str]) -> bool:
@@ -175,6 +172,7 @@ def test_the_service_branches_on_no_engine() -> None:
 
 
 def test_every_engine_preparation_has_its_preparer() -> None:
+    from iec_motion.engines.preparation import PerLibrary, PerOptions
     from iec_motion.service.preparation import TablePreparer
     from iec_motion.service.readiness import IndexPreparer
 
@@ -182,6 +180,10 @@ def test_every_engine_preparation_has_its_preparer() -> None:
     assert [c.kind for c in classes] == list(engines.KINDS)
     wanted = {c.preparation for c in classes if c.preparation}
     assert wanted == {TablePreparer.name, IndexPreparer.name}
+    # What each preparer runs, found by name through the registry, in its shape.
+    assert isinstance(engines.preparation_work(TablePreparer.name), PerOptions)
+    assert isinstance(engines.preparation_work(IndexPreparer.name), PerLibrary)
+    assert all((c.preparation_work() is None) == (not c.preparation) for c in classes)
 
 
 def test_no_file_over_the_line_limit() -> None:

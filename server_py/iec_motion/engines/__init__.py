@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from ..library import Library
     from ..motion import Motion
     from .base import EngineSession
+    from .preparation import Preparation
 
 __all__ = [
     "KINDS",
@@ -32,6 +33,7 @@ __all__ = [
     "engine_class",
     "migrate",
     "options_class",
+    "preparation_work",
     "proto_field",
     "rating_kind",
     "restore",
@@ -88,3 +90,15 @@ def support(motion: Motion) -> dict[str, str]:
     """Per engine kind, "" if it can use the motion, else why not in plain words (what a
     Library lists per entry when it is given this function)."""
     return {kind: engine_class(kind).unusable(motion) for kind in KINDS}
+
+
+def preparation_work(name: str) -> Preparation:
+    """The work an engine's sessions wait for, by the name the engine gives it
+    (EngineSession.preparation; engines/preparation.py): what the service's preparers
+    run, without naming the engine."""
+    for kind in KINDS:
+        cls = engine_class(kind)
+        work = cls.preparation_work() if cls.preparation == name else None
+        if work is not None:
+            return work
+    raise InvalidArgument(f"no engine prepares {name!r}")

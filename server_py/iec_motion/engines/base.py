@@ -35,6 +35,7 @@ from .preference import utility_from_scores
 
 if TYPE_CHECKING:
     from ..library import Library
+    from .preparation import Preparation
 
 
 class Candidate:
@@ -123,6 +124,12 @@ class EngineSession(ABC):
     preparation: ClassVar[str] = ""
     # The engine's options: a dataclass declared with engines/options.option.
     options_class: ClassVar[type]
+
+    @classmethod
+    def preparation_work(cls) -> Preparation | None:
+        """The work behind `preparation` (engines/preparation.py), which the service runs
+        in a background worker; None for an engine with no preparation."""
+        return None
 
     def __init__(
         self,

@@ -33,6 +33,7 @@ from .laban import (
 )
 from .options import option, resolve, specs
 from .preference import IdealPoint, fit, lengthscale, select, utility_from_levels
+from .preparation import PerLibrary
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
@@ -176,15 +177,26 @@ def build_default_index(recipe: dict[str, Any], progress: Progress) -> str:
     written to the disk cache; the content key it was built for."""
     from ..library import Library
 
-    library = Library(**recipe)
-    build_index(
-        library,
-        smoothing=DEFAULTS["smoothing"],
-        window_seconds=DEFAULTS["window_seconds"],
-        shape_frame=DEFAULTS["shape_frame"],
-        progress=progress,
-    )
-    return library.content_key
+    return IndexPreparation().build(Library(**recipe), progress)
+
+
+class IndexPreparation(PerLibrary):
+    """The default sessions' feature index (engines/preparation.py)."""
+
+    task = INDEX_TASK
+
+    def built(self, library: Library) -> bool:
+        return default_index_ready(library)
+
+    def build(self, library: Library, progress: Progress) -> str:
+        build_index(
+            library,
+            smoothing=DEFAULTS["smoothing"],
+            window_seconds=DEFAULTS["window_seconds"],
+            shape_frame=DEFAULTS["shape_frame"],
+            progress=progress,
+        )
+        return library.content_key
 
 
 class RetrieveSession(EngineSession):
@@ -237,6 +249,10 @@ class RetrieveSession(EngineSession):
 
     # Its feature index, built in a worker after the library changes.
     preparation = "retrieve_index"
+
+    @classmethod
+    def preparation_work(cls) -> IndexPreparation:
+        return IndexPreparation()
 
     @classmethod
     def named_motions(cls, options: Mapping[str, Any]) -> list[str]:

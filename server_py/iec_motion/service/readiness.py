@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import engines
-from ..engines.retrieve import INDEX_TASK, build_default_index, default_index_ready
+from ..engines.preparation import PerLibrary
 from ..library import GROUP_TASK, LOAD_TASK, Library, loading, snapshot
 from ..progress import Progress
 from .preparation import Unavailable
@@ -85,9 +85,15 @@ def load_and_snapshot(recipe: dict[str, Any]) -> int:
     return len(library)
 
 
-def build_index_job(recipe: dict[str, Any]) -> str:
-    """Retrieve's default index of the library as stored now, into the disk cache."""
-    return build_default_index(recipe, channel_progress())
+def _work(name: str) -> PerLibrary:
+    work = engines.preparation_work(name)
+    assert isinstance(work, PerLibrary), name
+    return work
+
+
+def build_library_work(name: str, recipe: dict[str, Any]) -> str:
+    """The work `name` for the library as stored now, into the disk cache."""
+    return _work(name).build(Library(**recipe), channel_progress())
 
 
 # ---------------------------------------------------------------- in the server
@@ -211,6 +217,7 @@ class IndexPreparer:
 
     def __init__(self, readiness: Readiness) -> None:
         self.readiness = readiness
+        self.work = _work(self.name)
         self._job: asyncio.Task[None] | None = None
 
     def library_changed(self) -> None:
@@ -221,19 +228,23 @@ class IndexPreparer:
         if previous is not None:
             await asyncio.gather(previous, return_exceptions=True)
         r = self.readiness
-        if await asyncio.to_thread(default_index_ready, r.library):
-            r.progress.finish(INDEX_TASK)
+        task = self.work.task
+        if await asyncio.to_thread(self.work.built, r.library):
+            r.progress.finish(task)
             return
-        r.progress.start(INDEX_TASK, len(r.library.all_entries), "starting")
+        r.progress.start(task, len(r.library.all_entries), "starting")
         try:
             await r.pool.run(
-                build_index_job, r.library.recipe(), progress=_Only(r.progress, {INDEX_TASK})
+                build_library_work,
+                self.name,
+                r.library.recipe(),
+                progress=_Only(r.progress, {task}),
             )
         except Exception as exc:  # noqa: BLE001 - a session then builds it in its host
             log.warning("preparing %s failed: %s", self.title, exc)
-            r.progress.fail(INDEX_TASK, f"failed: {type(exc).__name__}")
+            r.progress.fail(task, f"failed: {type(exc).__name__}")
             return
-        r.progress.finish(INDEX_TASK)
+        r.progress.finish(task)
 
     async def ready_options(self, options: dict[str, Any], named: bool) -> dict[str, Any]:
         """The options, once the index is built; Unavailable at once while it is (a

@@ -51,6 +51,7 @@ from ..legacy import saved_table_key
 from . import records
 from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
+from .preparation import TablePreparation
 from .table import load_table, prepared, table_path
 from .transitions import (
     TABLE_VERSION,
@@ -340,6 +341,10 @@ class GenerateSession(ScoredSession):
 
     # Its transition table, built in a worker process, never in a request.
     preparation = "transition_table"
+
+    @classmethod
+    def preparation_work(cls) -> TablePreparation:
+        return TablePreparation()
 
     def __init__(
         self,
