@@ -35,6 +35,7 @@ from ..engines.base import Candidate, EngineSession
 from ..errors import ClientError, NotFound
 from ..library import Change, Library
 from . import convert, limits, wire_spool
+from .heap import give_back_freed
 from .wire_spool import SpooledWire, spool
 
 log = logging.getLogger("iec_motion.service.engine_host")
@@ -275,7 +276,8 @@ class Host:
         return None if now == state else now
 
     def forget(self, session_id: str) -> None:
-        self.sessions.pop(session_id, None)
+        if self.sessions.pop(session_id, None) is not None:
+            give_back_freed()
 
     def view(self, session_id: str) -> tuple[SessionView, list[str]]:
         loaded = self._get(session_id)

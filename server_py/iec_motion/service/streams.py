@@ -11,6 +11,9 @@ opens streams and never reads pins memory. Three bounds:
   freed;
 - per connection, gRPC's own `max_concurrent_streams` and an idle-connection timeout
   (set in server.py).
+
+When streams end, what their messages took is handed back to the system (heap.py): a
+burst of unread streams otherwise left the server at its high-water mark for good.
 """
 
 from __future__ import annotations
@@ -26,7 +29,14 @@ import grpc
 
 from ..errors import Cancelled, DeadlineExceeded
 from .auth import Caller
+from .heap import give_back_freed
 from .sessions import ResourceExhaustedError
+
+#: Freed memory is handed back this long after the last open stream ends (once for a
+#: burst), and at most every TRIM_EVERY_S while streams keep running (a full garbage
+#: collection of the server's heap takes tens of milliseconds of its GIL).
+TRIM_AFTER_S = 0.5
+TRIM_EVERY_S = 10.0
 
 
 class StalledError(DeadlineExceeded):
@@ -51,6 +61,8 @@ class StreamGate:
         self.wait_s = wait_s  # a burst waits this long for a slot before it is refused
         self._open: Counter[str] = Counter()
         self._freed = asyncio.Condition()
+        self._trim: asyncio.TimerHandle | None = None  # a hand-back to come (_ended)
+        self._trimmed = time.monotonic()  # the last one
 
     @property
     def open(self) -> int:
@@ -85,6 +97,24 @@ class StreamGate:
                 if self._open[identity] <= 0:
                     del self._open[identity]
                 self._freed.notify_all()
+            self._ended()
+
+    def _ended(self) -> None:
+        """A stream ended (sent, failed or cancelled): what its messages took is handed
+        back to the system TRIM_AFTER_S after the last open stream ends (gRPC lets go of
+        a cancelled stream's buffers a moment after the call), or every TRIM_EVERY_S
+        while streams keep running; in a thread, not on the event loop."""
+        now = time.monotonic()
+        if self._trim is not None or (self.open and now - self._trimmed < TRIM_EVERY_S):
+            return
+        loop = asyncio.get_running_loop()
+
+        def trim() -> None:
+            self._trim = None
+            self._trimmed = time.monotonic()
+            loop.run_in_executor(None, give_back_freed, True)
+
+        self._trim = loop.call_later(TRIM_AFTER_S, trim)
 
     async def send(self, context: grpc.aio.ServicerContext, messages: Iterable[Any]) -> None:
         """Write each message, ending the call if one is not taken in time."""

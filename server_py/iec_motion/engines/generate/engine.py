@@ -38,6 +38,7 @@ Options (all optional; docs/generate.md explains the defaults):
 from __future__ import annotations
 
 import functools
+import weakref
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -250,8 +251,10 @@ def _splice(a: Gene, b: Gene, p: int) -> Gene:
 # ----------------------------------------------------------------- session
 
 
+# Per table (by its id, for as long as the table lives: its entry goes with it, so an id
+# a later table reuses never finds another table's features, and a table no session or
+# cache keeps leaves nothing behind).
 _SEGMENT_FEATURES: dict[int, tuple[np.ndarray, Any]] = {}
-_SEGMENT_FEATURES_MAX = 8  # as many as table.prepared keeps tables
 
 
 def trivial_features(clip: Motion, ranges: np.ndarray) -> np.ndarray:
@@ -310,9 +313,8 @@ def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.n
     def scaled(raw: np.ndarray) -> np.ndarray:
         return (np.log(np.maximum(raw, 0.0) + offset) - mu) / sd
 
-    if len(_SEGMENT_FEATURES) >= _SEGMENT_FEATURES_MAX:
-        _SEGMENT_FEATURES.pop(next(iter(_SEGMENT_FEATURES)))
     _SEGMENT_FEATURES[key] = (rows, scaled)
+    weakref.finalize(table, _SEGMENT_FEATURES.pop, key, None)
     return rows, scaled
 
 
