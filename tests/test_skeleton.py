@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bodies import reexpressed
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mocap import FILES, MOCAP, needs_mocap, rel
@@ -217,26 +218,6 @@ def test_a_folder_states_units_and_up_axis(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ invariance
 
 
-def reexpress(motion: Motion, changes: np.ndarray) -> Motion:
-    """The motion with each joint's frame turned by changes[j] (3x3), compensated as the
-    quirks README describes: bone_j' = C_p^-1 bone_j, L_j' = C_p^-1 L_j C_j. Joints
-    without three rotation channels keep their frame."""
-    c = np.array(changes, dtype=np.float64)
-    for j in range(motion.num_joints):
-        if len(motion.rotation_order(j)) != 3:
-            c[j] = np.eye(3)
-    parent_c = np.array([c[p] if p >= 0 else np.eye(3) for p in motion.parents])
-    qc, qp = rot.matrix_to_quat(c), rot.matrix_to_quat(parent_c)
-    q = motion.local_rotations()
-    q2 = rot.quat_mul(rot.quat_mul(rot.quat_inv(qp)[None], q), qc[None])
-    t = motion.local_translations()
-    t2 = np.einsum("jba,fjb->fja", parent_c, t)  # C_p^T t
-    out = motion.with_pose(q2, t2)
-    out.offsets = np.einsum("jba,jb->ja", parent_c, motion.offsets)
-    out.meta = {}
-    return out
-
-
 def moved_root(motion: Motion, offset: np.ndarray) -> Motion:
     """The root OFFSET changed where the root's position channels replace all of it."""
     out = motion.with_values(motion.values)
@@ -280,7 +261,7 @@ def variants(draw: st.DrawFn) -> tuple[str, object]:
 
 def _variant(m: Motion, kind: str, arg: object) -> Motion:
     if kind == "frames":
-        return reexpress(m, _rotations(int(arg), m.num_joints))  # type: ignore[call-overload]
+        return reexpressed(m, _rotations(int(arg), m.num_joints))  # type: ignore[call-overload]
     if kind == "root":
         return moved_root(m, np.asarray(arg))
     return in_units(m, float(arg))  # type: ignore[arg-type]
