@@ -1,4 +1,5 @@
-"""A real `iec-motion serve` in a subprocess on a free loopback port, and typed stubs.
+"""A real `iec-motion serve` in a subprocess on a free loopback port (the client
+package's launcher, iec_motion/client/server.py), and typed stubs.
 
 Shared by tests/test_service*.py, tests/test_rate.py and the benchmarks.
 """
@@ -7,10 +8,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ SERVER_PY = REPO / "server_py"
 MOCAP = REPO / "tests" / "data" / "mocap"  # the same folder as tests/mocap.py's
 sys.path.insert(0, str(SERVER_PY))
 
+from iec_motion.client.server import ServeProcess  # noqa: E402
 from iec_motion.proto import iec_motion_pb2 as pb  # noqa: E402
 from iec_motion.proto import iec_motion_pb2_grpc as rpc  # noqa: E402
 
@@ -32,89 +32,20 @@ CHANNEL_OPTIONS = [
 ]
 
 
-class Server:
-    """`python -m iec_motion serve --port 0`; waits for its `listening on` line."""
-
-    def __init__(
-        self,
-        data_dir: Path,
-        *args: str,
-        cache_dir: Path | None = None,
-        env: dict[str, str] | None = None,
-        host: str = "127.0.0.1",
-        timeout: float = 120.0,
-    ) -> None:
-        self.data_dir = data_dir
-        self.args = list(args)
-        self.cache_dir = cache_dir
-        self.env = env
-        self.host = host
-        self.timeout = timeout
-        self.proc: subprocess.Popen[str] | None = None
-        self.port = 0
-
-    def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
-        cmd += ["--port", str(self.port), "--data-dir", str(self.data_dir)]
-        if self.cache_dir is not None:
-            cmd += ["--cache-dir", str(self.cache_dir)]
-        return cmd + self.args
+class Server(ServeProcess):
+    """`python -m iec_motion serve --port 0` through the client package's launcher (the
+    one way every program here starts a server); waits for its `listening on` line."""
 
     def start(self) -> Server:
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(SERVER_PY) + os.pathsep + env.get("PYTHONPATH", "")
-        env.update(self.env or {})
-        self.proc = subprocess.Popen(
-            self.command(),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        assert self.proc.stdout is not None
-        deadline = time.monotonic() + self.timeout
-        line = self.proc.stdout.readline()
-        if not line.startswith("listening on ") or time.monotonic() > deadline:
-            err = self.proc.stderr.read() if self.proc.stderr else ""
-            self.proc.kill()
-            raise RuntimeError(f"server did not start: {line!r}\n{err}")
-        self.port = int(line.strip().rsplit(":", 1)[1])
+        super().start()
         return self
 
-    @property
-    def address(self) -> str:
-        return f"127.0.0.1:{self.port}"
-
-    def kill(self) -> None:
-        """SIGKILL: no shutdown handler runs, nothing is flushed."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-            self.proc.wait(10)
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        for stream in (self.proc.stdout, self.proc.stderr) if self.proc else ():
-            if stream:
-                stream.close()
-
     def restart(self) -> Server:
-        """Start again on the same port and data dir (after kill or stop)."""
-        self.stop()
-        return self.start()
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        super().restart()
+        return self
 
     def __enter__(self) -> Server:
         return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
 
 class Client:

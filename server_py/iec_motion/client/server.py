@@ -1,21 +1,124 @@
 """One local server launcher: `iec-motion serve` on a free loopback port in a
-subprocess, for `iec-motion rate` without --server and for the benchmarks."""
+subprocess, for `iec-motion rate` without --server, the benchmarks and the tests.
+
+ServeProcess is the launcher itself (start, stop, kill, restart on the same port);
+LocalServer is what `rate` and the benchmarks use: started at once, its data in a
+temporary folder, the shared cache (so indexes and tables built once are reused).
+"""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["LocalServer"]
+__all__ = ["LocalServer", "ServeProcess"]
+
+#: The folder this package is imported from: the server runs the same code.
+SOURCE = Path(__file__).resolve().parents[2]
 
 
-class LocalServer:
-    """The server runs this checkout's code (PYTHONPATH), with its data in a temporary
-    folder unless `data_dir` is given, and the shared cache dir (so indexes and tables
-    built once are reused). `extra`: more `serve` arguments."""
+class ServeProcess:
+    """`python -m iec_motion serve --port 0` (the first start; a restart takes the same
+    port) on this checkout's code (PYTHONPATH); waits for its `listening on` line.
+    `args`: more `serve` arguments; `cache_dir` None: the server's default (under the
+    data dir); `env`: more environment; `capture_stderr`: keep the server's log for the
+    error a failed start raises (else it goes to this process's stderr)."""
+
+    def __init__(
+        self,
+        data_dir: Path,
+        *args: str,
+        cache_dir: Path | None = None,
+        env: dict[str, str] | None = None,
+        host: str = "127.0.0.1",
+        capture_stderr: bool = True,
+    ) -> None:
+        self.data_dir = data_dir
+        self.args = list(args)
+        self.cache_dir = cache_dir
+        self.env = env
+        self.host = host
+        self.capture_stderr = capture_stderr
+        self.proc: subprocess.Popen[str] | None = None
+        self.port = 0
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
+        cmd += ["--port", str(self.port), "--data-dir", str(self.data_dir)]
+        if self.cache_dir is not None:
+            cmd += ["--cache-dir", str(self.cache_dir)]
+        return cmd + self.args
+
+    def start(self) -> ServeProcess:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(SOURCE) + os.pathsep + env.get("PYTHONPATH", "")
+        env.update(self.env or {})
+        self.proc = subprocess.Popen(
+            self.command(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE if self.capture_stderr else None,
+            text=True,
+            env=env,
+        )
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line.startswith("listening on "):
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            self.proc.kill()
+            self.proc.wait()
+            self._close_pipes()
+            raise RuntimeError(f"the server did not start: {line!r}\n{err}")
+        self.port = int(line.strip().rsplit(":", 1)[1])
+        return self
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown handler runs, nothing is flushed."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        """SIGTERM, then SIGKILL if it has not ended within 15 s."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        self._close_pipes()
+
+    def restart(self) -> ServeProcess:
+        """Start again on the same port and data dir (after kill or stop)."""
+        self.stop()
+        return self.start()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def _close_pipes(self) -> None:
+        for stream in (self.proc.stdout, self.proc.stderr) if self.proc else ():
+            if stream:
+                stream.close()
+
+    def __enter__(self) -> ServeProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class LocalServer(ServeProcess):
+    """Started at once, with its data in a temporary folder unless `data_dir` is given,
+    the shared cache dir, and its log on this process's stderr. `extra`: more `serve`
+    arguments."""
 
     def __init__(
         self, data_dir: Path | None = None, *extra: str, library: Path | None = None
@@ -23,43 +126,21 @@ class LocalServer:
         from ..library import default_cache_dir
 
         self._tmp = tempfile.TemporaryDirectory(prefix="iec-motion-rate-")
-        data = data_dir or Path(self._tmp.name)
-        cmd = [
-            sys.executable,
-            "-m",
-            "iec_motion",
-            "serve",
-            "--port",
-            "0",
-            "--data-dir",
-            str(data),
-            "--cache-dir",
-            str(default_cache_dir()),
+        super().__init__(
+            data_dir or Path(self._tmp.name),
             *(["--library", str(library)] if library is not None else []),
             *extra,
-        ]
-        env = dict(os.environ)
-        src = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()
-        if not line.startswith("listening on "):
-            self.proc.kill()
-            self.proc.wait()
+            cache_dir=default_cache_dir(),
+            capture_stderr=False,
+        )
+        try:
+            self.start()
+        except RuntimeError:
             self._tmp.cleanup()
-            raise RuntimeError(f"the local server did not start ({line!r})")
-        self.address = line.split()[-1]
+            raise
 
     def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        if self.proc.stdout:
-            self.proc.stdout.close()
+        self.stop()
         self._tmp.cleanup()
 
     def __enter__(self) -> LocalServer:
