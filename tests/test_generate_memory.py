@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from iec_motion.engines.generate import engine
-from iec_motion.engines.generate import table as gt
+from iec_motion.engines.generate import shared_tables as gt
 from iec_motion.engines.generate.options import resolve_generate_options
 from iec_motion.library import Library
 

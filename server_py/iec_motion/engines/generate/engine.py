@@ -53,7 +53,8 @@ from . import records
 from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .preparation import TablePreparation
-from .table import load_table, prepared, table_path
+from .shared_tables import prepared
+from .table import load_table, table_path
 from .transitions import (
     TABLE_VERSION,
     Params,
