@@ -95,13 +95,12 @@ class Candidate:
 MAX_GENERATION_JOINT_FRAMES = 32_000_000
 
 
-def check_work(joint_frames: int) -> None:
+def check_work(joint_frames: int, advice: str = "a smaller population or a shorter motion") -> None:
     if joint_frames > MAX_GENERATION_JOINT_FRAMES:
         raise ResourceExhausted(
             f"one generation of this session would build {joint_frames:,} joint-frames "
             f"(candidates x frames x joints); this server builds at most "
-            f"{MAX_GENERATION_JOINT_FRAMES:,}: ask for a smaller population or a shorter "
-            "motion"
+            f"{MAX_GENERATION_JOINT_FRAMES:,}: ask for {advice}"
         )
 
 
@@ -146,7 +145,7 @@ class EngineSession(ABC):
                 ga, population=self.default_population, engine_presets=self.engine_presets
             )
             # Refused before any of it is done (a stored session was accepted once).
-            check_work(self.work(ga_options.population))
+            check_work(self.work(ga_options.population), self.work_advice)
         self.prepare()
         ops = self.gene_ops()
         if state is None:
@@ -182,9 +181,13 @@ class EngineSession(ABC):
         return dict(options)
 
     def work(self, population: int) -> int:
-        """About how many joint-frames one generation of `population` candidates builds
-        (forward kinematics and the wire form cost that much); 0: small or unknown."""
+        """At most how many joint-frames one generation of `population` candidates builds
+        (forward kinematics and the wire form cost that much), from the resolved options
+        alone, before any of it (prepare included) is done; 0: small or unknown."""
         return 0
+
+    # What a request refused by its work estimate should ask for instead.
+    work_advice: ClassVar[str] = "a smaller population or a shorter motion"
 
     # ----------------------------------------------------- for the engines
 

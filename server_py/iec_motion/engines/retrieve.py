@@ -271,6 +271,22 @@ class RetrieveSession(EngineSession):
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return self._resolve(options, self.library)
 
+    work_advice = "fewer results, or entries without the longest clips"
+
+    def work(self, population: int) -> int:
+        """A generation shows `population` distinct entries (or windows of them): at most
+        the as many largest of those searched, every joint of every frame posed and
+        sent (one long clip among short ones costs only itself)."""
+        sizes = sorted(
+            (
+                self.library.get(e).motion.num_frames * self.library.get(e).motion.num_joints
+                for e in self.options["entries"]
+                if e in self.library
+            ),
+            reverse=True,
+        )
+        return sum(sizes[:population])
+
     def prepare(self) -> None:
         o = self.options
         full = build_index(

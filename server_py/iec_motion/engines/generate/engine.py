@@ -54,7 +54,7 @@ from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .preparation import TablePreparation
 from .shared_tables import prepared
-from .table import load_table, table_path
+from .table import load_table, table_key, table_path
 from .transitions import (
     TABLE_VERSION,
     Params,
@@ -385,6 +385,21 @@ class GenerateSession(ScoredSession):
 
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return resolve_generate_options(self.library, options)
+
+    work_advice = "a smaller population or gene_length, or clips cut into shorter sub-motions"
+
+    def work(self, population: int) -> int:
+        """A candidate joins gene_length sub-motions (one may come again) and their
+        blends: at most that many of the table's longest, every joint of every frame
+        posed and sent. Read from the table on disk (a server prepares it before the
+        session is made); 0 while it is not there (prepare then builds it)."""
+        o = self.options
+        table = load_table(table_path(self.library, table_key(self.library, o)))
+        if table is None or len(table.seg_start) == 0:
+            return 0
+        longest = int((table.seg_stop - table.seg_start).max()) + int(table.blend_frames)
+        joints = self.library.get(o["motion_ids"][0]).motion.num_joints
+        return population * int(o["gene_length"]) * longest * joints
 
     def prepare(self) -> None:
         o = self.options
