@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import sys
 import time
@@ -362,21 +361,16 @@ def _pss_mib(pid: int) -> float:
 
 
 def _serve(folder: Path, data: Path, cores: str) -> tuple[Any, str]:
-    import subprocess
+    from iec_motion.client.server import ServeProcess
 
-    cmd = [sys.executable, "-m", "iec_motion", "serve", "--port", "0", "--library", str(folder)]
-    cmd += ["--data-dir", str(data)]
-    if cores:
-        cmd = ["taskset", "-c", cores, *cmd]
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "server_py"))
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env
-    )
-    line = proc.stdout.readline() if proc.stdout else ""
-    if not line.startswith("listening on "):
-        proc.kill()
-        raise RuntimeError(f"the server did not start: {line!r}")
-    return proc, "127.0.0.1:" + line.strip().rsplit(":", 1)[1]
+    server = ServeProcess(
+        data,
+        "--library",
+        str(folder),
+        log="discard",
+        wrapper=["taskset", "-c", cores] if cores else [],
+    ).start()
+    return server.proc, server.address
 
 
 def _request(engine: str, motion_id: str) -> Any:

@@ -31,26 +31,21 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# This checkout's code, not an installed copy: the server runs what is imported here.
+if str(REPO / "server_py") not in sys.path:
+    sys.path.insert(0, str(REPO / "server_py"))
 DEFAULT_BINARY = Path("/var/cache/iec-motion/target/release/iec-motion-viewer")
 
 
 def start_server(data_dir: Path) -> tuple[subprocess.Popen[str], str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO / "server_py") + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "iec_motion", "serve", "--host", "127.0.0.1", "--port", "0"]
-        + ["--data-dir", str(data_dir)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    if not line.startswith("listening on "):
-        proc.kill()
-        raise SystemExit(f"the server did not start: {line!r}")
-    return proc, line.split()[-1]
+    from iec_motion.client.server import ServeProcess
+
+    try:
+        server = ServeProcess(data_dir).start()
+    except RuntimeError as exc:
+        raise SystemExit(str(exc)) from None
+    assert server.proc is not None
+    return server.proc, server.address
 
 
 def main() -> None:

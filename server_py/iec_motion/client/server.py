@@ -13,7 +13,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 __all__ = ["LocalServer", "ServeProcess"]
 
@@ -25,8 +27,10 @@ class ServeProcess:
     """`python -m iec_motion serve --port 0` (the first start; a restart takes the same
     port) on this checkout's code (PYTHONPATH); waits for its `listening on` line.
     `args`: more `serve` arguments; `cache_dir` None: the server's default (under the
-    data dir); `env`: more environment; `capture_stderr`: keep the server's log for the
-    error a failed start raises (else it goes to this process's stderr)."""
+    data dir); `env`: more environment; `log`: the server's stderr kept for the error a
+    failed start raises ("capture"; a long run should not log much, as nothing reads the
+    pipe after the start), passed to this process's stderr ("inherit") or dropped
+    ("discard"); `wrapper`: a command the server runs under (`taskset -c 0-3`, say)."""
 
     def __init__(
         self,
@@ -35,19 +39,21 @@ class ServeProcess:
         cache_dir: Path | None = None,
         env: dict[str, str] | None = None,
         host: str = "127.0.0.1",
-        capture_stderr: bool = True,
+        log: Literal["capture", "inherit", "discard"] = "capture",
+        wrapper: Sequence[str] = (),
     ) -> None:
         self.data_dir = data_dir
         self.args = list(args)
         self.cache_dir = cache_dir
         self.env = env
         self.host = host
-        self.capture_stderr = capture_stderr
+        self.log = log
+        self.wrapper = list(wrapper)
         self.proc: subprocess.Popen[str] | None = None
         self.port = 0
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
+        cmd = [*self.wrapper, sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
         cmd += ["--port", str(self.port), "--data-dir", str(self.data_dir)]
         if self.cache_dir is not None:
             cmd += ["--cache-dir", str(self.cache_dir)]
@@ -60,7 +66,9 @@ class ServeProcess:
         self.proc = subprocess.Popen(
             self.command(),
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE if self.capture_stderr else None,
+            stderr={"capture": subprocess.PIPE, "inherit": None, "discard": subprocess.DEVNULL}[
+                self.log
+            ],
             text=True,
             env=env,
         )
@@ -131,7 +139,7 @@ class LocalServer(ServeProcess):
             *(["--library", str(library)] if library is not None else []),
             *extra,
             cache_dir=default_cache_dir(),
-            capture_stderr=False,
+            log="inherit",
         )
         try:
             self.start()
