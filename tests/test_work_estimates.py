@@ -6,6 +6,8 @@ only with long uploads)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from iec_motion.engines import base
@@ -41,14 +43,23 @@ def test_generate_work_is_its_longest_genes(
     GenerateSession(library, {"motion_ids": WALKS, "gene_length": 6}, {"population": 16}, 1)
 
 
-def test_retrieve_work_is_its_largest_results(
+def test_retrieve_work_is_its_largest_windows(
     library: Library, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Windows are made in the host; whole clips are shared wire forms (no work here)."""
     sizes = sorted(
-        (e.motion.num_frames * e.motion.num_joints for e in library.entries), reverse=True
+        (
+            min(e.motion.num_frames, math.ceil(2.0 / e.motion.frame_time) + 1) * e.motion.num_joints
+            for e in library.entries
+        ),
+        reverse=True,
     )
     expected = sum(sizes[:5])
-    assert expected < sizes[0] * 5  # the clips differ: the largest five, not five of it
     monkeypatch.setattr(base, "MAX_GENERATION_JOINT_FRAMES", expected - 1)
     with pytest.raises(ResourceExhausted, match="fewer results"):
-        RetrieveSession(library, {"results": 5}, None, 1)
+        RetrieveSession(library, {"results": 5, "window_seconds": 2.0}, None, 1)
+    monkeypatch.setattr(base, "MAX_GENERATION_JOINT_FRAMES", 0)
+    whole = RetrieveSession.__new__(RetrieveSession)  # only its estimate, no index
+    whole.library = library
+    whole.options = whole.resolve({"results": 5})
+    assert whole.work(5) == 0

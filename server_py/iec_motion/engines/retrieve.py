@@ -8,6 +8,7 @@ shown in the generation is the candidate. Decisions against the paper: docs/retr
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
@@ -271,21 +272,25 @@ class RetrieveSession(EngineSession):
     def resolve(self, options: Mapping[str, Any]) -> dict[str, Any]:
         return self._resolve(options, self.library)
 
-    work_advice = "fewer results, or entries without the longest clips"
+    work_advice = "fewer results or a shorter window_seconds"
 
     def work(self, population: int) -> int:
-        """A generation shows `population` distinct entries (or windows of them): at most
-        the as many largest of those searched, every joint of every frame posed and
-        sent (one long clip among short ones costs only itself)."""
-        sizes = sorted(
-            (
-                self.library.get(e).motion.num_frames * self.library.get(e).motion.num_joints
-                for e in self.options["entries"]
-                if e in self.library
-            ),
-            reverse=True,
-        )
-        return sum(sizes[:population])
+        """What a generation makes in the host: windows of clips (window_seconds > 0),
+        each posed and sent; at most the `population` largest windows of the entries
+        searched. Whole clips are shown unchanged: their wire forms are made once per
+        clip and shared by every session (library_wires), each bounded by the upload
+        limits, so they cost a generation nothing here (and one client's long upload
+        never refuses everyone's default Retrieve)."""
+        window = float(self.options["window_seconds"])
+        if window <= 0:
+            return 0
+        sizes = []
+        for e in self.options["entries"]:
+            if e in self.library:
+                m = self.library.get(e).motion
+                frames = min(m.num_frames, math.ceil(window / float(m.frame_time)) + 1)
+                sizes.append(frames * m.num_joints)
+        return sum(sorted(sizes, reverse=True)[:population])
 
     def prepare(self) -> None:
         o = self.options
