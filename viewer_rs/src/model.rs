@@ -443,18 +443,23 @@ mod tests {
         assert!(g.apply(&frames(0, &[0.0; 3], 1)).is_err());
     }
 
+    /// The one candidate of a generation of three joints in a chain over two frames
+    /// (`positions`: frame by frame, joint by joint, x y z).
+    fn chain_of_three(positions: &[f32; 18]) -> Candidate {
+        let mut g = Generation::new(3);
+        g.apply(&header(3, 2)).unwrap();
+        g.apply(&frames(0, positions, 3)).unwrap();
+        g.candidates[0].take().unwrap()
+    }
+
     #[test]
     fn a_static_reference_root_is_told_apart_from_the_body() {
         // Root at the origin, still; "hips" walks 4 m; a rigid bone above the hips.
-        let mut g = Generation::new(3);
-        g.apply(&header(3, 2)).unwrap();
         #[rustfmt::skip]
-        let walk = [
+        let c = chain_of_three(&[
             0.0, 0.0, 0.0,  0.0, 1.0, 0.0,  0.0, 1.5, 0.0,
             0.0, 0.0, 0.0,  4.0, 1.0, 0.0,  4.0, 1.5, 0.0,
-        ];
-        g.apply(&frames(0, &walk, 3)).unwrap();
-        let c = g.candidates[0].as_ref().unwrap();
+        ]);
         assert!(c.reference_root());
         assert_eq!(c.body_root(), 1);
         assert_eq!(
@@ -464,15 +469,11 @@ mod tests {
         );
 
         // The same chain standing still away from the origin: a real root and bone.
-        let mut g = Generation::new(3);
-        g.apply(&header(3, 2)).unwrap();
         #[rustfmt::skip]
-        let still = [
+        let c = chain_of_three(&[
             1.0, 0.9, 0.0,  1.0, 1.0, 0.0,  1.0, 1.5, 0.0,
             1.0, 0.9, 0.0,  1.0, 1.0, 0.0,  1.0, 1.5, 0.0,
-        ];
-        g.apply(&frames(0, &still, 3)).unwrap();
-        let c = g.candidates[0].as_ref().unwrap();
+        ]);
         assert!(!c.reference_root());
         assert_eq!(c.body_root(), 0);
     }

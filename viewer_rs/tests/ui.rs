@@ -296,6 +296,18 @@ fn ids(h: &Harness<'_, App>) -> (String, String) {
     (s.session_id.clone(), a.session.secret.clone())
 }
 
+/// Generation `g` of the server's state of a session, which must be rated.
+#[track_caller]
+fn rated(st: &pb::SessionState, g: u32) -> &pb::GenerationInfo {
+    let info = st
+        .generations
+        .iter()
+        .find(|i| i.generation_id == g)
+        .unwrap_or_else(|| panic!("no generation {g} on the server"));
+    assert!(info.rated, "generation {g} is not rated on the server");
+    info
+}
+
 const NUM: [Key; 5] = [Key::Num1, Key::Num2, Key::Num3, Key::Num4, Key::Num5];
 
 #[test]
@@ -329,12 +341,7 @@ fn first_start_lands_in_a_session_and_ratings_by_keys_and_clicks_reach_the_serve
         "the hint stays after the first Evolve"
     );
     let st = server.session(&id, &secret);
-    let first = st
-        .generations
-        .iter()
-        .find(|g| g.generation_id == 0)
-        .unwrap();
-    assert!(first.rated);
+    let first = rated(&st, 0);
     // Unrated cells go as the middle of the scale.
     assert_eq!(first.scores, [5, 2, 3, 4, 5, 3, 2, 1]);
     assert_eq!(st.current_generation_id, 1);
@@ -369,6 +376,7 @@ fn retrieve_clicks_reach_the_server_as_levels() {
     h.state_mut().form.seed = "3".into();
     h.state_mut().create_session();
     wait_ready(&mut h, 0);
+    let (id, secret) = ids(&h);
     let n = h.state().frame.cells.len();
     assert!(n >= 8, "{n} cells");
     for (cell, button) in [
@@ -382,14 +390,8 @@ fn retrieve_clicks_reach_the_server_as_levels() {
     }
     h.key_press(Key::Enter);
     wait_ready(&mut h, 1);
-    let (id, secret) = ids(&h);
     let st = server.session(&id, &secret);
-    let first = st
-        .generations
-        .iter()
-        .find(|g| g.generation_id == 0)
-        .unwrap();
-    assert!(first.rated);
+    let first = rated(&st, 0);
     let mut want = vec![pb::Level::Normal as i32; n];
     want[0] = pb::Level::Good as i32;
     want[2] = pb::Level::Bad as i32;
