@@ -374,9 +374,22 @@ fn retrieve_clicks_reach_the_server_as_levels() {
     let mut h = harness(&server, &dir);
     h.state_mut().form.engine = EngineKind::Retrieve;
     h.state_mut().form.seed = "3".into();
-    h.state_mut().create_session();
+    // The descriptor is chosen where the engine's other options are, in the sessions
+    // panel (open at start), and reaches the server.
+    assert_eq!(h.state().view.panel, Panel::Sessions);
+    h.run_steps(2);
+    h.get_by_label("descriptor").click();
+    h.run_steps(2);
+    h.get_by_label("lma").click();
+    h.run_steps(2);
+    h.get_by_label("Create session").click();
+    h.run_steps(2);
     wait_ready(&mut h, 0);
     let (id, secret) = ids(&h);
+    match server.session(&id, &secret).options {
+        Some(pb::session_state::Options::Retrieve(r)) => assert_eq!(r.descriptor, "lma"),
+        other => panic!("not a retrieve session: {other:?}"),
+    }
     let n = h.state().frame.cells.len();
     assert!(n >= 8, "{n} cells");
     for (cell, button) in [

@@ -61,6 +61,9 @@ pub struct NewSession {
     pub representation: String,
     pub crossover: String,
     pub results: u32,
+    /// Retrieve's descriptor: "motion" (the rich one), "lma" (the paper's 18 features)
+    /// or empty (the preset's).
+    pub descriptor: String,
     pub normalisation: String,
     pub window_seconds: f64,
 }
@@ -82,6 +85,7 @@ impl Default for NewSession {
             representation: String::new(),
             crossover: String::new(),
             results: 8,
+            descriptor: String::new(),
             normalisation: String::new(),
             window_seconds: 0.0,
         }
@@ -125,6 +129,7 @@ impl NewSession {
             EngineKind::Retrieve => {
                 pb::create_session_request::Options::Retrieve(pb::RetrieveOptions {
                     results: self.results,
+                    descriptor: self.descriptor.clone(),
                     normalisation: self.normalisation.clone(),
                     window_seconds: self.window_seconds,
                     ..Default::default()
@@ -229,10 +234,23 @@ impl NewSession {
                 drag(ui, "results per generation", &mut self.results);
                 combo(
                     ui,
-                    "normalisation",
-                    &mut self.normalisation,
-                    &["", "log-zscore", "zscore", "raw"],
+                    "descriptor",
+                    &mut self.descriptor,
+                    &["", "motion", "lma"],
+                )
+                .on_hover_text(
+                    "What is compared: \"motion\", the rich motion descriptor, or \"lma\", \
+                         the paper's 18 Laban features (scaled by the normalisation)",
                 );
+                ui.add_enabled_ui(self.descriptor != "motion", |ui| {
+                    combo(
+                        ui,
+                        "normalisation",
+                        &mut self.normalisation,
+                        &["", "log-zscore", "zscore", "raw"],
+                    )
+                    .on_hover_text("How the \"lma\" descriptor is scaled");
+                });
                 ui.horizontal(|ui| {
                     ui.label("window seconds");
                     ui.add(
@@ -246,7 +264,9 @@ impl NewSession {
     }
 }
 
-fn combo(ui: &mut egui::Ui, label: &str, value: &mut String, options: &[&str]) {
+/// A choice among `options` ("" shows as "(preset)"); the combo's response, for a hover
+/// text.
+fn combo(ui: &mut egui::Ui, label: &str, value: &mut String, options: &[&str]) -> egui::Response {
     let shown = |v: &str| {
         if v.is_empty() {
             "(preset)".to_string()
@@ -260,7 +280,8 @@ fn combo(ui: &mut egui::Ui, label: &str, value: &mut String, options: &[&str]) {
             for o in options {
                 ui.selectable_value(value, o.to_string(), shown(o));
             }
-        });
+        })
+        .response
 }
 
 fn drag(ui: &mut egui::Ui, label: &str, v: &mut u32) {
@@ -288,5 +309,42 @@ mod tests {
         assert!(f.request().unwrap_err().contains("motion"));
         assert_eq!(EngineKind::parse("edit"), Some(EngineKind::Edit));
         assert_eq!(EngineKind::parse("x"), None);
+    }
+
+    /// Retrieve's descriptor is picked in the form, among the engine's other options,
+    /// and goes into the request; the default leaves it to the preset.
+    #[test]
+    fn retrieves_descriptor_is_chosen_in_the_form() {
+        use egui_kittest::Harness;
+        use egui_kittest::kittest::{NodeT, Queryable};
+
+        let form = NewSession {
+            engine: EngineKind::Retrieve,
+            ..Default::default()
+        };
+        let mut h = Harness::new_ui_state(|ui, f: &mut NewSession| f.ui(ui, &[]), form);
+        h.run();
+        let descriptor = |f: &NewSession| match f.request().unwrap().options {
+            Some(pb::create_session_request::Options::Retrieve(r)) => r.descriptor,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(descriptor(h.state()), "", "the preset's by default");
+        for want in ["lma", "motion"] {
+            h.get_by_label("descriptor").click();
+            h.run();
+            h.get_by_label(want).click();
+            h.run();
+            assert_eq!(descriptor(h.state()), want);
+        }
+        // The normalisation scales only "lma": not to be set for "motion".
+        assert!(
+            h.get_by_label("normalisation")
+                .accesskit_node()
+                .is_disabled()
+        );
+        // Other engines have no descriptor.
+        h.state_mut().engine = EngineKind::Generate;
+        h.run();
+        assert!(h.query_by_label("descriptor").is_none());
     }
 }
