@@ -13,11 +13,16 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import IO, Literal
 
 __all__ = ["LocalServer", "ServeProcess"]
+
+#: How many of the server's last output lines a launcher keeps (ServeProcess.tail).
+TAIL_LINES = 400
 
 #: The folder this package is imported from: the server runs the same code.
 SOURCE = Path(__file__).resolve().parents[2]
@@ -81,7 +86,21 @@ class ServeProcess:
             self._close_pipes()
             raise RuntimeError(f"the server did not start: {line!r}\n{err}")
         self.port = int(line.strip().rsplit(":", 1)[1])
+        # Read on from both pipes for as long as the server runs: a server writing into a
+        # pipe nothing reads blocks once the pipe's 64 KiB are full (its log, mid-test).
+        self.tail: deque[str] = deque(maxlen=TAIL_LINES)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                threading.Thread(target=self._drain, args=(stream,), daemon=True).start()
         return self
+
+    def _drain(self, stream: IO[str]) -> None:
+        """Keeps the last lines of a pipe (for a failing test's message) until it closes."""
+        try:
+            for line in stream:
+                self.tail.append(line)
+        except (OSError, ValueError):  # closed by stop() while reading
+            pass
 
     @property
     def address(self) -> str:
