@@ -9,7 +9,9 @@ alternate, so both see the same load), and Evolve-to-first-frame at most 150 ms.
                                 [--library-entries 1000,10000]
 
 With the library panel open the frame must hold 60 fps at 10,000 entries (issue 21): the
-panel lays out only the rows in view and filters once per change of the filter.
+panel lays out only the rows in view and filters once per change of the filter; the frame
+right after each change of the filter (typing a name, then clearing it) is timed too, and
+must fit one frame's budget (16.7 ms).
 
 The viewer is IEC_MOTION_VIEWER or the shared release build. Its frame loop keeps one
 frame in flight (as a swapchain does) and includes the whole interface: egui layout,
@@ -75,6 +77,7 @@ def main() -> None:
             env = dict(os.environ, IEC_MOTION_VIEWER_DATA=str(Path(tmp) / "viewer"))
             fps: dict[str, list[float]] = {k: [] for k in configs}
             cpu: dict[str, list[float]] = {k: [] for k in configs}
+            filters: dict[str, str] = {}
             headers: dict[str, str] = {}
             evolve = ""
             renderer = ""
@@ -95,6 +98,9 @@ def main() -> None:
                 c = re.search(r"^cpu_ms_per_frame: ([0-9.]+)", out.stdout, re.M)
                 if c:
                     cpu[name].append(float(c.group(1)))
+                f = re.search(r"^filter_frame_ms: .*$", out.stdout, re.M)
+                if f:
+                    filters[name] = f.group(0)
                 headers[name] = next(
                     ln for ln in out.stdout.splitlines() if ln.startswith("frames:")
                 )
@@ -118,10 +124,13 @@ def main() -> None:
         runs = ", ".join(f"{f:.1f}" for f in fps[name])
         print(headers[name] + "  (joints include End Sites)")
         line = f"fps {name}: {best:.1f}  (best of {len(fps[name])}: {runs}); vs target 60:"
-        print(f"{line} {best / 60:.2f}x")
+        print(f"{line} {best / 60:.2f}x; frame time {1e3 / best:.1f} ms (budget 16.7)")
         if cpu[name]:
             # CPU time per frame (lavapipe's threads included): less disturbed by load.
             print(f"cpu ms per frame {name}: {min(cpu[name]):.2f}")
+        if name in filters:
+            # A frame right after each change of the name filter (the filter's answer).
+            print(f"{name}: {filters[name]}")
     print(f"trails on / off: {max(fps['trails on']) / max(fps['trails off']):.2f}")
     print(evolve)
     m = re.search(r"median ([0-9.]+)", evolve)

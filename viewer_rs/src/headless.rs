@@ -169,10 +169,14 @@ fn bench(
         app.library.motions().len()
     );
     println!("fps: {:.1}", n as f64 / secs);
+    println!("frame_ms: {:.2}", secs * 1e3 / n as f64);
     if let Some(c) = cpu {
         // Lavapipe draws on this process's threads, so this is the whole frame's work,
         // which other processes on a shared machine disturb less than the wall time.
         println!("cpu_ms_per_frame: {:.2}", c * 1e3 / n as f64);
+    }
+    if app.view.panel == Panel::Library && !app.library.motions().is_empty() {
+        filter_frames(off, app);
     }
     let mut lat = Vec::new();
     for k in 0..evolves {
@@ -218,4 +222,31 @@ fn bench(
         );
     }
     Ok(())
+}
+
+/// With the library panel open: the whole frame (GPU work included) right after each
+/// change of the name filter, as a person types a name letter by letter and clears it;
+/// the filter must answer within that frame (issue 21).
+fn filter_frames(off: &mut offscreen::Offscreen, app: &mut app::App) {
+    let name = app.library.motions()[0].name.to_lowercase();
+    let mut typed: Vec<String> = (1..=name.chars().count().min(6))
+        .map(|k| name.chars().take(k).collect())
+        .collect();
+    typed.push(String::new());
+    let mut worst = 0.0f64;
+    let mut total = 0.0;
+    for needle in &typed {
+        app.library.filter = needle.clone();
+        let t = Instant::now();
+        off.frame(app, Vec::new(), 1.0 / 60.0);
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        worst = worst.max(ms);
+        total += ms;
+    }
+    println!(
+        "filter_frame_ms: mean {:.2} worst {:.2} (n={}, typing {name:?} then clearing it)",
+        total / typed.len() as f64,
+        worst,
+        typed.len()
+    );
 }
