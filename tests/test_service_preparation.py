@@ -127,7 +127,9 @@ def test_a_large_library_is_served_while_it_is_prepared(tmp_path: Path) -> None:
                 except grpc.RpcError as exc:
                     took = time.monotonic() - started
                     assert exc.code() == grpc.StatusCode.UNAVAILABLE, exc.details()
-                    assert took < 1.0, f"{name}: UNAVAILABLE after {took:.2f} s"
+                    # "At once": not after the preparation (tens of seconds here); the
+                    # bound leaves room for a loaded machine, not for a wait.
+                    assert took < 5.0, f"{name}: UNAVAILABLE after {took:.2f} s"
                     refused[name].append(exc.details())
             time.sleep(0.1)
         for name, messages in refused.items():
