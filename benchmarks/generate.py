@@ -47,13 +47,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "server_py"))
 
 from iec_motion.engines.generate import transitions as tr  # noqa: E402
-from iec_motion.engines.generate.blend import (  # noqa: E402
-    Joiner,
+from iec_motion.engines.generate.blend import Joiner  # noqa: E402
+from iec_motion.engines.generate.engine import GenerateOps, GenerateSession  # noqa: E402
+from iec_motion.engines.generate.seams import (  # noqa: E402
     SeamScreen,
     joint_accelerations,
     source_acceleration_p99,
 )
-from iec_motion.engines.generate.engine import GenerateOps, GenerateSession  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
 

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from iec_motion import bvh
 from iec_motion import rotations as rot
 from iec_motion.engines.generate import blend as bl
+from iec_motion.engines.generate import seams
 from iec_motion.engines.generate import table as tb
 from iec_motion.engines.generate import transitions as tr
 from iec_motion.library import Library
+from iec_motion.motion import Motion
 
 
 @pytest.fixture(scope="module")
@@ -165,13 +169,13 @@ def test_built_motion_exports_as_bvh_and_reads_back(setup) -> None:
 
 def test_seam_screen_scores_match_the_built_seams(setup) -> None:
     table, clips = setup
-    screen = bl.SeamScreen(clips, table.blend_frames, table.stride)
+    screen = seams.SeamScreen(clips, table.blend_frames, table.stride)
     joiner = bl.Joiner(table, clips)
     for a, b in sorted(table.edge_distance)[:6]:
         i, j = int(table.seg_stop[a]), int(table.seg_start[b])
         score = screen.score(int(table.seg_clip[a]), i, int(table.seg_clip[b]), j)
         joined = joiner.build([a, b])
-        acc = bl.joint_accelerations(joined.motion, table.stride).max(axis=1)
+        acc = seams.joint_accelerations(joined.motion, table.stride).max(axis=1)
         ((s0, s1),) = joined.seams
         built = acc[s0 - table.stride : s1 + table.stride].max() / screen.reference
         assert built == pytest.approx(score, rel=1e-6)
@@ -184,3 +188,53 @@ def test_bad_joiner_options(setup) -> None:
         bl.Joiner(table, clips, blend="cubic")
     with pytest.raises(ValueError, match="alignment"):
         bl.Joiner(table, clips, alignment="none")
+
+
+def _every_joint_positioned(motion: Motion) -> Motion:
+    """The motion with position channels on every joint (as some capture software
+    writes it: the positions hold the bone offsets)."""
+    channels = [
+        () if motion.is_end_site[j] else ("Xposition", "Yposition", "Zposition", *c)
+        for j, c in enumerate(motion.channels)
+        for c in [tuple(x for x in c if x.endswith("rotation"))]
+    ]
+    width = sum(len(c) for c in channels)
+    layout = replace(motion, channels=channels, values=np.zeros((motion.num_frames, width)))
+    return layout.with_pose(motion.local_rotations(), motion.local_translations())
+
+
+@pytest.mark.parametrize("alignment", bl.ALIGNMENTS)
+@pytest.mark.parametrize("positioned", [False, True])
+def test_seam_screen_scores_as_the_spliced_motion_does(
+    setup, alignment: str, positioned: bool
+) -> None:
+    """The screen's array path gives the score of the splice built as a Motion (Euler
+    channels and forward kinematics from them), also next to clip ends (less context)
+    and with position channels on every joint."""
+    table, clips = setup
+    clips = [_every_joint_positioned(c) for c in clips[:2]] if positioned else clips[:2]
+    f, step = table.blend_frames, table.stride
+    screen = seams.SeamScreen(clips, f, step, alignment=alignment)
+    rng = np.random.default_rng(5)
+    cases = [(0, 1, 1, clips[1].num_frames - f - 1), (1, clips[1].num_frames - f, 0, 0)]
+    for _ in range(8):
+        ca, cb = int(rng.integers(2)), int(rng.integers(2))
+        cases.append(
+            (
+                ca,
+                int(rng.integers(clips[ca].num_frames - f + 1)),
+                cb,
+                int(rng.integers(clips[cb].num_frames - f + 1)),
+            )
+        )
+    batched = seams.SeamScreen(clips, f, step, alignment=alignment)
+    batched.prefetch(cases)  # one pass for all, as a table build asks
+    assert all(batched.known(*c) for c in cases)
+    ctx = 2 * step
+    for ca, i, cb, j in cases:
+        m = screen.joiner.splice(ca, i, cb, j, ctx)
+        acc = seams.joint_accelerations(m, step).max(axis=1)
+        lo = min(ctx, i) - step
+        want = acc[max(lo, 0) : lo + f + 2 * step].max() / screen.reference
+        assert screen.score(ca, i, cb, j) == pytest.approx(want, rel=1e-9), (ca, i, cb, j)
+        assert batched.score(ca, i, cb, j) == pytest.approx(want, rel=1e-9), (ca, i, cb, j)

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from iec_motion import bvh, engines
 from iec_motion.engines import legacy
 from iec_motion.engines.generate import transitions as tr
-from iec_motion.engines.generate.blend import joint_accelerations, source_acceleration_p99
 from iec_motion.engines.generate.engine import GenerateOps, GenerateSession
+from iec_motion.engines.generate.seams import joint_accelerations, source_acceleration_p99
 from iec_motion.library import Library
 
 _CACHE: dict[str, object] = {}

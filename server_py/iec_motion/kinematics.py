@@ -139,7 +139,7 @@ def positions_from_channels(
     vt = np.ascontiguousarray(values.T)  # (C, F): one contiguous row per channel
     groups: dict[str, tuple[list[int], list[list[int]]]] = {}
     start = 0
-    trans_cols: list[tuple[int, int, int]] = []  # (joint, axis, column)
+    trans_cols: dict[int, list[tuple[int, int]]] = {}  # joint -> [(axis, column)]
     for j, chans in enumerate(channels):
         rot_cols = []
         order = ""
@@ -148,7 +148,7 @@ def positions_from_channels(
                 rot_cols.append(start + n)
                 order += name[0]
             else:
-                trans_cols.append((j, "XYZ".index(name[0]), start + n))
+                trans_cols.setdefault(j, []).append(("XYZ".index(name[0]), start + n))
         start += len(chans)
         if order:
             js, cols = groups.setdefault(order, ([], []))
@@ -170,8 +170,7 @@ def positions_from_channels(
     has_children = np.zeros(joints, dtype=bool)
     has_children[parents[parents >= 0]] = True
     moving = np.zeros(joints, dtype=bool)  # joints whose translation is a channel
-    for j, _axis, _col in trans_cols:
-        moving[j] = True
+    moving[list(trans_cols)] = True
     # Per joint, one (3, F) position block and one (3, 3, F) world rotation block, so
     # the loop over joints (not frames) reads and writes contiguous memory only.
     pos = np.empty((joints, 3, frames))
@@ -181,9 +180,8 @@ def positions_from_channels(
         if moving[j]:
             t = np.empty((3, frames))
             t[:] = offsets[j][:, None]
-            for jj, axis, col in trans_cols:
-                if jj == j:
-                    t[axis] = vt[col]
+            for axis, col in trans_cols[j]:
+                t[axis] = vt[col]
         else:
             t = offsets[j][:, None]
         if p < 0:

@@ -88,6 +88,15 @@ class Motion:
         sizes = np.array([len(c) for c in self.channels], dtype=np.int64)
         return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
 
+    @cached_property
+    def _position_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(joints, axes, columns) of every position channel, in file order."""
+        cols = [
+            (j, axis, c) for j in range(self.num_joints) for c, axis in self.position_columns(j)
+        ]
+        arr = np.array(cols, dtype=np.int64).reshape(-1, 3)
+        return arr[:, 0], arr[:, 1], arr[:, 2]
+
     def rotation_order(self, joint: int) -> str:
         """The joint's rotation axes in listed order, e.g. "ZYX"; "" if it has none."""
         return "".join(c[0] for c in self.channels[joint] if c in ROTATION_CHANNELS)
@@ -159,9 +168,8 @@ class Motion:
         """(F, J, 3) each joint's offset from its parent; position channels replace the
         matching OFFSET components (as Blender, BVHView and bvhio read them)."""
         out = np.broadcast_to(self.offsets, (self.num_frames, self.num_joints, 3)).copy()
-        for j in range(self.num_joints):
-            for col, axis in self.position_columns(j):
-                out[:, j, axis] = self.values[:, col]
+        joints, axes, cols = self._position_map
+        out[:, joints, axes] = self.values[:, cols]
         return out
 
     def positions(self) -> np.ndarray:
@@ -210,12 +218,11 @@ class Motion:
             angles = rot.unwrap_degrees(angles, axis=0)
             cols = np.array([self.rotation_columns(j) for j in joints], dtype=np.int64)
             values[:, cols] = angles
-        for j in range(self.num_joints):
-            for col, axis in self.position_columns(j):
-                if translations is not None:
-                    values[:, col] = translations[:, j, axis]
-                elif frames != self.num_frames:
-                    values[:, col] = self.offsets[j, axis]
+        joints, axes, cols = self._position_map
+        if translations is not None:
+            values[:, cols] = np.asarray(translations)[:, joints, axes]
+        elif frames != self.num_frames:
+            values[:, cols] = self.offsets[joints, axes]
         return replace(
             self,
             values=values,

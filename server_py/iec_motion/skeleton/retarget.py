@@ -87,17 +87,16 @@ def retarget(motion: Motion, reference: Motion, scale: float) -> np.ndarray:
     root_world = rot.quat_mul(world_m, rot.quat_inv(np.broadcast_to(rq[0], (frames, 4))))
     rotations[:, jr[0]] = rot.quat_mul(inv_base, root_world)
     translations[:, jr[0]] = rot.quat_rotate(inv_base, pos_root * scale - base)
-    index_m = {j: k for k, j in enumerate(jm)}
-    bones_r = bones(reference)
-    for k, j in enumerate(jm[1:], start=1):
-        p = index_m[int(motion.parents[j])]
-        local = rot.quat_mul(
-            rot.quat_mul(np.broadcast_to(rq[p], (frames, 4)), q_m[:, j]), rot.quat_inv(rq[k])
-        )
-        rotations[:, jr[k]] = local
-        if not bones_r.fixed[jr[k]]:
-            translations[:, jr[k]] = (
-                rot.quat_rotate(np.broadcast_to(rq[p], (frames, 4)), t_m[:, j]) * scale
+    if len(jm) > 1:
+        # Every joint below the root at once: L' = R_parent L R_joint^-1, t' = R_parent t.
+        index_m = {j: k for k, j in enumerate(jm)}
+        src, dst = np.array(jm[1:]), np.array(jr[1:])
+        rp = rq[[index_m[int(motion.parents[j])] for j in jm[1:]]][None]  # (1, n, 4)
+        rotations[:, dst] = rot.quat_mul(rot.quat_mul(rp, q_m[:, src]), rot.quat_inv(rq[1:])[None])
+        moving = ~bones(reference).fixed[dst]
+        if moving.any():
+            translations[:, dst[moving]] = (
+                rot.quat_rotate(rp[:, moving], t_m[:, src[moving]]) * scale
             )
     return template.with_pose(rot.make_continuous(rotations, axis=0), translations).values
 

@@ -8,7 +8,8 @@ The modules, each importing only those before it:
   query blocks that run anywhere (pure numpy/scipy);
 - cutting: cutting clips at accepted transitions, the table of what may follow what;
 - transitions: clips onto one reference skeleton, thresholds, the whole table build;
-- blend: joining sub-motions into one motion, and the seam screen;
+- blend: joining sub-motions into one motion;
+- seams: the seam screen (a transition's blend judged by its joint accelerations);
 - options: the engine's options and their defaults;
 - table: the one owner of a table's build and its caches (per clip, per query block,
   the candidates, per table, and the tables in use in memory), for the engine, the

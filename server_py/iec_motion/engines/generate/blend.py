@@ -244,13 +244,32 @@ class Joiner:
         for a, b in self._table.edge_distance:
             self.block(a, b)
 
-    def _cloud(self, c: int) -> np.ndarray:
+    def cloud(self, c: int) -> np.ndarray:
         """The point-cloud joints' positions of clip c (computed once: the seam screen
         aligns thousands of blends in a large library)."""
         got = self._clouds.get(c)
         if got is None:
             got = self._clouds[c] = self.clips[c].positions()[:, self.joints]
         return got
+
+    def local_rotations(self, c: int) -> np.ndarray:
+        """(F, J, 4) local rotations of clip c (converted once)."""
+        return self._q[c]
+
+    def step_at(self, ca: int, i: int, cb: int, j: int) -> FloorTransform:
+        """What places clip cb (entered at frame j) after clip ca (left at frame i): the
+        least-squares fit of the windows' point clouds, or the roots' placement."""
+        f = self.blend_frames
+        if self.alignment == "point_cloud":
+            return FloorTransform(
+                *optimal_floor_transform(self.cloud(ca)[i : i + f], self.cloud(cb)[j : j + f])
+            )
+        ha = heading(self._root_q[ca][i])
+        hb = heading(self._root_q[cb][j])
+        turn = FloorTransform(float(ha - hb))
+        moved = turn.points(self._root_p[cb][j])
+        pa = self._root_p[ca][i]
+        return FloorTransform(turn.theta, float(pa[0] - moved[0]), float(pa[2] - moved[2]))
 
     def block_at(self, ca: int, i: int, cb: int, j: int) -> _Block:
         """The blend leaving clip ca at frame i into clip cb at frame j."""
@@ -265,20 +284,7 @@ class Joiner:
             )
         qa, qb = self._q[ca][i : i + f], self._q[cb][j : j + f]
         ta, tb = wa.local_translations(), wb.local_translations()
-        if self.alignment == "point_cloud":
-            step = FloorTransform(
-                *optimal_floor_transform(self._cloud(ca)[i : i + f], self._cloud(cb)[j : j + f])
-            )
-        else:
-            ha = heading(qa[0, self.root])
-            hb = heading(qb[0, self.root])
-            turn = FloorTransform(float(ha - hb))
-            moved = turn.points(tb[0, self.root])
-            step = FloorTransform(
-                turn.theta,
-                float(ta[0, self.root, 0] - moved[0]),
-                float(ta[0, self.root, 2] - moved[2]),
-            )
+        step = self.step_at(ca, i, cb, j)
         qb = qb.copy()
         tb = tb.copy()
         qb[:, self.root] = step.quats(qb[:, self.root])
@@ -440,70 +446,3 @@ class Joiner:
         return self.template.with_values(
             values, name="splice", meta=skeleton.facts_meta(self.template)
         )
-
-
-class SeamScreen:
-    """Approves a transition if, blended with slerp, the largest joint acceleration
-    around it stays within `limit` times the 99th percentile of the source clips' own
-    (per frame, largest over joints, second differences `step` frames apart)."""
-
-    def __init__(
-        self,
-        clips: Sequence[Motion],
-        blend_frames: int,
-        step: int,
-        *,
-        limit: float = 1.0,
-        alignment: str = "point_cloud",
-    ) -> None:
-        self.joiner = Joiner(
-            None, clips, blend="slerp", alignment=alignment, blend_frames=blend_frames
-        )
-        self.step = int(step)
-        self.limit = float(limit)
-        self.reference = source_acceleration_p99(clips, self.step)
-        self.worst: dict[tuple[int, int, int, int], float] = {}
-
-    def score(self, ca: int, i: int, cb: int, j: int) -> float:
-        """The worst acceleration around the blend relative to the sources' p99."""
-        ctx = 2 * self.step
-        m = self.joiner.splice(ca, i, cb, j, ctx)
-        acc = joint_accelerations(m, self.step).max(axis=1)
-        lo = min(ctx, i) - self.step
-        return (
-            float(acc[max(lo, 0) : lo + self.joiner.blend_frames + 2 * self.step].max())
-            / self.reference
-        )
-
-    def __call__(self, ca: int, i: int, cb: int, j: int) -> bool:
-        s = self.score(ca, i, cb, j)
-        self.worst[(ca, i, cb, j)] = s
-        return s <= self.limit
-
-
-def source_acceleration_p99(clips: Sequence[Motion], step: int) -> float:
-    """99th percentile over all source frames of the largest joint acceleration."""
-    per_frame = [
-        joint_accelerations(m, step)[step:-step].max(axis=1)
-        for m in clips
-        if m.num_frames > 2 * step
-    ]
-    if not per_frame:
-        raise InvalidArgument("the clips are too short to measure accelerations")
-    return float(np.percentile(np.concatenate(per_frame), 99))
-
-
-def joint_accelerations(motion: Motion, step: int = 1) -> np.ndarray:
-    """(F, J) acceleration magnitude of every joint (file units / s^2): second
-    differences of world positions `step` frames apart (a step of about 1/30 s keeps
-    capture jitter, which 120 Hz second differences amplify, from hiding the motion).
-    Frames within `step` of either end repeat the nearest computed value."""
-    pos = motion.positions()
-    f = len(pos)
-    if f < 2 * step + 1:
-        return np.zeros(pos.shape[:2])
-    acc = np.linalg.norm(pos[2 * step :] - 2.0 * pos[step:-step] + pos[: -2 * step], axis=-1)
-    acc /= (step * motion.frame_time) ** 2
-    return np.concatenate(
-        [np.repeat(acc[:1], step, axis=0), acc, np.repeat(acc[-1:], step, axis=0)]
-    )

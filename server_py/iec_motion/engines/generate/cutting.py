@@ -6,8 +6,9 @@ no clip's last, so a clip's head can only stand first in a gene and its tail onl
 from __future__ import annotations
 
 from bisect import bisect_left
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import islice
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,13 @@ __all__ = ["Accept", "Measure", "TransitionTable", "cut_clips"]
 #: ... and only towards each clip's this many nearest other clips (large libraries).
 PAIR_NEIGHBOURS = 8
 #: accept(clip_a, frame_a, clip_b, frame_b): whether a transition's blend is good enough.
+#: It may also have known(...) and prefetch(rows): then transitions likely to be judged
+#: soon are handed to it together (judging many at once is cheaper: seams.SeamScreen);
+#: the table is the same either way, accept being a pure function of the transition.
 Accept = Callable[[int, int, int, int], bool]
+#: How many transitions are handed to prefetch at once, and how far ahead it looks.
+LOOKAHEAD = 64
+SCAN = 4 * LOOKAHEAD
 #: measure(clip_a, frame_a, clip_b, frame_b): the distance of the windows there.
 Measure = Callable[[int, int, int, int], float]
 
@@ -162,9 +169,30 @@ def cut_clips(
     tried: set[int] = set()
     # Where candidates snap onto the same cuts, the blend there is judged once.
     judged: set[tuple[int, int, int, int]] = set()
+    prefetch = getattr(accept, "prefetch", None)
+    known = getattr(accept, "known", None)
 
-    def take(n: int, limit: float) -> bool:
-        """Accept sorted candidate n if it fits and its blend passes (each judged once)."""
+    def likely(ahead: Iterable[int]) -> list[tuple[int, int, int, int]]:
+        """Of the candidates coming next, where they would be judged if no cut came
+        first: the transitions likely to be judged soon (a guess: a cut taken meanwhile
+        may move or refuse some, and a moved one may be too far)."""
+        out: list[tuple[int, int, int, int]] = []
+        for m in islice(ahead, SCAN):
+            if m in tried:
+                continue
+            a, b = int(ca[m]), int(cb[m])
+            i, j = place(a, int(fa[m])), place(b, int(fb[m]))
+            if i is None or j is None or (a == b and abs(i - j) < min_segment):
+                continue
+            if (a, i, b, j) not in judged:
+                out.append((a, i, b, j))
+                if len(out) >= LOOKAHEAD:
+                    break
+        return out
+
+    def take(n: int, limit: float, ahead: Callable[[], Iterable[int]] | None = None) -> bool:
+        """Accept sorted candidate n if it fits and its blend passes (each judged once);
+        ahead: the candidates the caller tries next (for prefetch)."""
         if n in tried:
             return False
         tried.add(n)
@@ -183,8 +211,11 @@ def cut_clips(
             d = measure(a, i, b, j)
             if d > limit:
                 return False
-        if accept is not None and not accept(a, i, b, j):
-            return False
+        if accept is not None:
+            if prefetch is not None and known is not None and not known(a, i, b, j):
+                prefetch([(a, i, b, j), *(likely(ahead()) if ahead is not None else [])])
+            if not accept(a, i, b, j):
+                return False
         for c, f in ((a, i), (b, j)):
             cs = cuts[c]
             pos = bisect_left(cs, f)
@@ -207,21 +238,33 @@ def cut_clips(
         for key in sorted(pairs, key=lambda key: (dist[pairs[key][0]], key)):
             nearest.setdefault(key[0], []).append(key)
         pairs = {key: pairs[key] for keys in nearest.values() for key in keys[:PAIR_NEIGHBOURS]}
-        queue = {key: iter(ns) for key, ns in pairs.items()}
+        cursor = dict.fromkeys(pairs, 0)  # the next candidate of each pair
         taken = dict.fromkeys(pairs, 0)
         turn = sorted(pairs, key=lambda key: (dist[pairs[key][0]], key))
+
+        def next_of_pairs(keys: list[tuple[int, int]]) -> Iterable[int]:
+            # What this round tries next: each pair's next two candidates, in turn.
+            for key in keys:
+                yield from pairs[key][cursor[key] : cursor[key] + 2]
+
         while turn:
             still: list[tuple[int, int]] = []
-            for key in turn:
+            for t, key in enumerate(turn):
                 # One pass over the pair's candidates at most, over all rounds.
-                if any(take(n, pair_limit) for n in queue[key]):
-                    taken[key] += 1
-                    if taken[key] < pair_transitions:
-                        still.append(key)
+                ns = pairs[key]
+                while cursor[key] < len(ns):
+                    n = ns[cursor[key]]
+                    cursor[key] += 1
+                    if take(n, pair_limit, lambda t=t, keys=turn: next_of_pairs(keys[t:])):
+                        taken[key] += 1
+                        if taken[key] < pair_transitions:
+                            still.append(key)
+                        break
             turn = still
     # One pass over the candidate transitions (not over frames).
-    for n in np.flatnonzero(dist <= threshold).tolist():
-        take(n, threshold)
+    order = np.flatnonzero(dist <= threshold).tolist()
+    for p, n in enumerate(order):
+        take(n, threshold, lambda p=p: islice(order, p + 1, None))
     seg_clip: list[int] = []
     seg_start: list[int] = []
     seg_stop: list[int] = []

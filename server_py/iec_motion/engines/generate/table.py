@@ -32,8 +32,8 @@ from ...motion import Motion
 from ...progress import Progress
 from . import transition_index as ti
 from . import transitions as tr
-from .blend import SeamScreen
 from .options import resolve_generate_options
+from .seams import SeamScreen
 
 __all__ = [
     "FEATURES_VERSION",
@@ -119,16 +119,23 @@ def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
 
 
 def clip_unit(
-    library: Any, cid: str, ref_id: str, motion: Motion, params: tr.Params
+    library: Any,
+    cid: str,
+    ref_id: str,
+    motion: Motion,
+    params: tr.Params,
+    joints: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(coarse track, window features) of one clip on the reference, cached."""
+    """(coarse track, window features) of one clip on the reference, cached. joints:
+    the reference skeleton's point-cloud joints (tr.cloud_joints; default: the clip's)."""
     path = _clip_path(library, cid, ref_id, params)
     use = bool(getattr(library, "use_cache", True))
     got = cache.load_npz(path) if use else None
     if got is not None and "track" in got[1] and "features" in got[1]:
         return got[1]["track"], got[1]["features"]
     reference = library.get(ref_id).motion
-    track = np.ascontiguousarray(tr.tracks_for([motion], "point_cloud", params.stride)[0])
+    track = tr.tracks_for([motion], "point_cloud", params.stride, joints)[0]
+    track = np.ascontiguousarray(track)
     feats = tr.clip_features(motion, track, reference, params)
     if use:
         cache.save_npz(path, track=track, features=feats)
@@ -365,10 +372,12 @@ def index_candidates(
     pair in layers (`_Store`), so that only pairs with a clip not searched before are
     searched (an upload: its own pairs; a removal: none); query blocks run through
     map_blocks and are kept on disk as they finish (resumable)."""
+    # Every clip is on the reference skeleton: one set of point-cloud joints for all.
+    joints = tr.cloud_joints(clips[0])
     with progress.task("features", len(ids)):
         units = []
         for cid, motion in zip(ids, clips, strict=True):
-            units.append(clip_unit(library, cid, ids[0], motion, params))
+            units.append(clip_unit(library, cid, ids[0], motion, params, joints))
             progress.advance("features")
     tracks = [u[0] for u in units]
     feats = [u[1] for u in units]

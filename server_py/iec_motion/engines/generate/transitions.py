@@ -232,9 +232,13 @@ def angle_sums(motion: Motion) -> np.ndarray:
     return motion.values[:, cols].sum(axis=1)
 
 
-def tracks_for(motions: Sequence[Motion], metric: str, stride: int) -> list[np.ndarray]:
+def tracks_for(
+    motions: Sequence[Motion], metric: str, stride: int, joints: np.ndarray | None = None
+) -> list[np.ndarray]:
+    """Per clip, its coarse track: the point cloud's joints (default: those of the first
+    clip's skeleton, cloud_joints) or the angle sums, every stride-th frame."""
     if metric == "point_cloud":
-        joints = cloud_joints(motions[0])
+        joints = cloud_joints(motions[0]) if joints is None else joints
         return [m.with_values(m.values[::stride]).positions()[:, joints] for m in motions]
     return [angle_sums(m)[::stride] for m in motions]
 
