@@ -20,6 +20,9 @@ default table, the longest any CreateSession took to answer, the peak memory of 
 server and its workers (PSS), and a restart on the prepared cache; then how each grows
 from the first size to the last.
 
+With --table SIZES (e.g. `--table 300 3000`), only Generate's default table of each such
+archive, built in this process with no table cache: wall and CPU time, and their growth.
+
     from archive import build          # with benchmarks/ on sys.path
     labels = build(out_dir, clips=2000, frames=165_000)
     labels[0].source, labels[0].action, labels[0].variant
@@ -471,6 +474,40 @@ def figures(
     return out
 
 
+def table_figures(sizes: Sequence[int], work: Path, seed: int) -> None:
+    """Per size: Generate's default table of the capture archive built in this process,
+    its motions parsed before (cached in `work`) and no table cache, as the background
+    builder does it; wall and CPU time, what it holds, then the growth."""
+    from iec_motion.engines.generate import table as generate_table
+    from iec_motion.engines.generate.options import resolve_generate_options
+
+    rows = []
+    for n in sizes:
+        folder = work / f"archive-{n}"
+        if not (folder / "labels.json").is_file():
+            build(folder, clips=n, frames=n * FIGURE_FRAMES, seed=seed, capture=True)
+        library = Library(folder, cache_dir=work / f"table-cache-{n}")
+        o = resolve_generate_options(library, {})
+        view = generate_table.LibraryView(library, o["motion_ids"])
+        view.use_cache = False
+        frames = sum(library.get(i).frames for i in o["motion_ids"])
+        wall, cpu = time.perf_counter(), time.process_time()
+        built = generate_table.generate_table(view, o)
+        assert built is not None
+        table = built[0]
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        rows.append((n, wall, cpu))
+        print(
+            f"{n} files: default table of {len(o['motion_ids'])} clips, {frames:,} frames: "
+            f"{wall:.1f} s wall, {cpu:.1f} s CPU; {len(table)} sub-motions, "
+            f"{len(table.edge_distance)} transitions (load {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
+    if len(rows) >= 2:
+        (a, wa, ca), (b, wb, cb) = rows[0], rows[-1]
+        print(f"table growth {a} -> {b} files: wall x{wb / wa:.1f}, CPU x{cb / ca:.1f}")
+
+
 def _print(figs: Sequence[Figures]) -> None:
     for f in figs:
         u = f.usable_s or {}
@@ -513,9 +550,19 @@ def main() -> None:
         default=None,
         help="archive sizes to start a server on (e.g. 300 3000): preparation figures",
     )
+    ap.add_argument(
+        "--table",
+        type=int,
+        nargs="+",
+        default=None,
+        help="archive sizes whose Generate default table is built here, timed (e.g. 300 3000)",
+    )
     ap.add_argument("--cores", default="0,1", help="taskset CPU list for the server ('' all)")
     ap.add_argument("--limit-s", type=float, default=1800.0, help="give up a start after")
     args = ap.parse_args()
+    if args.table is not None:
+        table_figures(args.table, Path(args.folder), args.seed)
+        return
     if args.figures is not None:
         figs = figures(
             args.figures or [300], Path(args.folder), args.cores, args.seed, args.limit_s

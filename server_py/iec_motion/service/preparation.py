@@ -1,8 +1,8 @@
 """The server's background preparation of per-options work (Generate's transition
 tables, engines/preparation.py's PerOptions): off the request path.
 
-Tables are built in the background worker pool (readiness.background_pool: a low
-priority, SCHED_IDLE), never on the event loop or the request executor. A generate CreateSession
+Tables are built in the background worker pool (readiness.background_pool: nice 19),
+never on the event loop or the request executor. A generate CreateSession
 goes ahead when its table is on disk; asked for the default clips while that table
 builds, it takes the last complete table whose clips are all still there; else it
 answers UNAVAILABLE with the progress in the message. GetLibraryStatus reports the same

@@ -1,8 +1,9 @@
 """The library's preparation in the background: the server answers from its first second.
 
 The server listens before the library is loaded. Everything slow runs in background
-worker processes (one WorkerPool at a low priority, SCHED_IDLE: it only gets CPU time no
-request wants), in stages that GetLibraryStatus shows as progress tasks:
+worker processes (one WorkerPool at the lowest niceness, 19: requests come first, and
+the kernel still gives it a share of a busy machine, so it is never starved), in stages
+that GetLibraryStatus shows as progress tasks:
 
 1. "library": every file read, its skeleton analysed, its motion cached (the pool's
    workers share the files); then one worker groups the skeletons ("skeletons") and
@@ -44,9 +45,12 @@ __all__ = ["SMALL_ENTRIES", "Readiness", "Unavailable"]
 #: request that needs unfinished preparation answers UNAVAILABLE).
 SMALL_ENTRIES = 200
 AWAIT_ENV = "IEC_MOTION_AWAIT_ENTRIES"
-#: The background workers: their niceness (they are SCHED_IDLE too), memory cap, and
-#: time limit a job.
-NICE = 10
+#: The background workers: their niceness, memory cap, and time limit a job. Nice 19,
+#: not SCHED_IDLE: on a saturated machine a SCHED_IDLE worker got a third of the CPU
+#: time a nice-19 one got, and an unprivileged process cannot leave SCHED_IDLE again to
+#: catch up; a request's latency beside either was the same within the noise
+#: (measured: docs/service.md, "Never blocked on preparation").
+NICE = 19
 MEMORY = 6 * GiB
 TIMEOUT_S = 6 * 3600.0
 
@@ -62,7 +66,6 @@ def background_pool(workers: int = 0) -> WorkerPool:
         memory_bytes=MEMORY,
         timeout_s=TIMEOUT_S,
         nice=NICE,
-        idle=True,
         busy_message="too much preparation is queued; retry in a minute",
     )
 
