@@ -46,10 +46,11 @@ __all__ = ["SMALL_ENTRIES", "Readiness", "Unavailable"]
 SMALL_ENTRIES = 200
 AWAIT_ENV = "IEC_MOTION_AWAIT_ENTRIES"
 #: The background workers: their niceness, memory cap, and time limit a job. Nice 19,
-#: not SCHED_IDLE: on a saturated machine a SCHED_IDLE worker got a third of the CPU
-#: time a nice-19 one got, and an unprivileged process cannot leave SCHED_IDLE again to
-#: catch up; a request's latency beside either was the same within the noise
-#: (measured: docs/service.md, "Never blocked on preparation").
+#: not SCHED_IDLE: the kernel then owes the worker a share of a saturated machine (CFS
+#: weight 15 against a request's 1024; SCHED_IDLE's is 3) and an unprivileged process
+#: cannot leave SCHED_IDLE again; measured on a saturated machine the worker got a
+#: little more CPU time, a request beside it the same latency within the noise
+#: (docs/service.md, "Never blocked on preparation").
 NICE = 19
 MEMORY = 6 * GiB
 TIMEOUT_S = 6 * 3600.0

@@ -65,8 +65,10 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Jo
     cut = _cut_key(str(clips_key), table, o)
     joiner = _JOINERS.get(cut)
     if joiner is None:
+        # The blends are made as genes first use them (Joiner.block), not all here:
+        # warming every transition's blend took 7.5 s of CPU for the 1,973 transitions
+        # of a 300-file archive, in the CreateSession that first loads the table.
         joiner = Joiner(table, clips, blend=o["blend"], alignment=o["alignment"])
-        joiner.warm()
         _JOINERS[cut] = joiner
     _PREPARED[key] = (table, joiner)
     _trim_prepared()
