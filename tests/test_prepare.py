@@ -171,6 +171,24 @@ def test_a_cached_table_is_the_built_one(group: tuple, tmp_path: Path) -> None:
     assert prepare.generate_table(view, o, cached_only=True) is not None
 
 
+def test_clips_on_the_reference_are_read_back_as_they_were_made(
+    group: tuple, tmp_path: Path
+) -> None:
+    """A session loading a cached table reads its clips on the reference from the cache:
+    the same channel values, names and facts as retargeting them again."""
+    library, ids, clips, _params = group
+    view = _fresh(library, tmp_path)
+    made = prepare.reference_clips(view, ids)  # retargeted, and kept
+    assert len(list((tmp_path / "onto").glob("*.npz"))) == len(ids)
+    read = prepare.reference_clips(view, ids)  # read back
+    for want, a, b in zip(clips, made, read, strict=True):
+        for m in (a, b):
+            assert np.array_equal(m.values, want.values), want.name
+            assert m.name == want.name and m.joint_names == want.joint_names
+            assert m.channels == want.channels and m.meta == want.meta
+            assert np.array_equal(m.offsets, want.offsets)
+
+
 def test_index_command_then_serve_starts_prepared(tmp_path: Path) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import archive

@@ -218,11 +218,11 @@ class Motion:
             angles = rot.unwrap_degrees(angles, axis=0)
             cols = np.array([self.rotation_columns(j) for j in joints], dtype=np.int64)
             values[:, cols] = angles
-        joints, axes, cols = self._position_map
+        moved, axes, columns = self._position_map
         if translations is not None:
-            values[:, cols] = np.asarray(translations)[:, joints, axes]
+            values[:, columns] = np.asarray(translations)[:, moved, axes]
         elif frames != self.num_frames:
-            values[:, cols] = self.offsets[joints, axes]
+            values[:, columns] = self.offsets[moved, axes]
         return replace(
             self,
             values=values,

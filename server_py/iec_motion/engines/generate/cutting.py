@@ -6,7 +6,7 @@ no clip's last, so a clip's head can only stand first in a gene and its tail onl
 from __future__ import annotations
 
 from bisect import bisect_left
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import islice
 from typing import Any
@@ -190,9 +190,9 @@ def cut_clips(
                     break
         return out
 
-    def take(n: int, limit: float, ahead: Callable[[], Iterable[int]] | None = None) -> bool:
+    def take(n: int, limit: float, ahead: Iterator[int] | None = None) -> bool:
         """Accept sorted candidate n if it fits and its blend passes (each judged once);
-        ahead: the candidates the caller tries next (for prefetch)."""
+        ahead: the candidates the caller tries next, lazily (for prefetch)."""
         if n in tried:
             return False
         tried.add(n)
@@ -213,7 +213,7 @@ def cut_clips(
                 return False
         if accept is not None:
             if prefetch is not None and known is not None and not known(a, i, b, j):
-                prefetch([(a, i, b, j), *(likely(ahead()) if ahead is not None else [])])
+                prefetch([(a, i, b, j), *(likely(ahead) if ahead is not None else [])])
             if not accept(a, i, b, j):
                 return False
         for c, f in ((a, i), (b, j)):
@@ -242,9 +242,10 @@ def cut_clips(
         taken = dict.fromkeys(pairs, 0)
         turn = sorted(pairs, key=lambda key: (dist[pairs[key][0]], key))
 
-        def next_of_pairs(keys: list[tuple[int, int]]) -> Iterable[int]:
+        def next_of_pairs(keys: list[tuple[int, int]], start: int) -> Iterator[int]:
             # What this round tries next: each pair's next two candidates, in turn.
-            for key in keys:
+            for q in range(start, len(keys)):
+                key = keys[q]
                 yield from pairs[key][cursor[key] : cursor[key] + 2]
 
         while turn:
@@ -255,16 +256,16 @@ def cut_clips(
                 while cursor[key] < len(ns):
                     n = ns[cursor[key]]
                     cursor[key] += 1
-                    if take(n, pair_limit, lambda t=t, keys=turn: next_of_pairs(keys[t:])):
+                    if take(n, pair_limit, next_of_pairs(turn, t)):
                         taken[key] += 1
                         if taken[key] < pair_transitions:
                             still.append(key)
                         break
             turn = still
     # One pass over the candidate transitions (not over frames).
-    order = np.flatnonzero(dist <= threshold).tolist()
-    for p, n in enumerate(order):
-        take(n, threshold, lambda p=p: islice(order, p + 1, None))
+    below: list[int] = np.flatnonzero(dist <= threshold).tolist()
+    for p, n in enumerate(below):
+        take(n, threshold, (below[q] for q in range(p + 1, len(below))))
     seg_clip: list[int] = []
     seg_start: list[int] = []
     seg_stop: list[int] = []

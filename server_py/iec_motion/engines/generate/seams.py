@@ -122,7 +122,8 @@ class SeamScreen:
         are kept; each is the one `score` gives alone."""
         jn = self.joiner
         f, ctx = jn.blend_frames, 2 * self.step
-        full, edge = [], []
+        full: list[tuple[int, int, int, int]] = []
+        edge: list[tuple[int, int, int, int]] = []
         for ca, i, cb, j in dict.fromkeys(rows):
             if (ca, i, cb, j) in self._known:
                 continue

@@ -118,6 +118,36 @@ def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
     return Path(library.cache_dir) / "features" / f"{h.hexdigest()[:32]}.npz"
 
 
+def _onto_path(library: Any, cid: str, ref_id: str) -> Path:
+    h = hashlib.sha256(
+        f"onto-v{FEATURES_VERSION}-{tr.TABLE_VERSION}".encode()
+        + library.get(cid).content_hash.encode()
+        + b"\0"
+        + library.get(ref_id).content_hash.encode()
+    )
+    return Path(library.cache_dir) / "onto" / f"{h.hexdigest()[:32]}.npz"
+
+
+def reference_clips(library: Any, ids: Sequence[str]) -> list[Motion]:
+    """tr.reference_clips with each clip's channel values on the reference kept on disk
+    per (clip content, reference content): a session that loads a cached table then
+    reads them instead of retargeting every clip again (about 30 ms of CPU a clip)."""
+    if not bool(getattr(library, "use_cache", True)):
+        return tr.reference_clips(library, ids)
+
+    def onto(cid: str, motion: Motion, reference: Motion) -> Motion:
+        path = _onto_path(library, cid, ids[0])
+        got = cache.load_npz(path)
+        width = sum(len(c) for c in reference.channels)
+        if got is not None and "values" in got[1] and got[1]["values"].shape[1:] == (width,):
+            return tr.on_reference(got[1]["values"], motion, reference, cid)
+        out = tr.onto_reference(motion, reference, name=cid)
+        cache.save_npz(path, values=out.values)
+        return out
+
+    return tr.reference_clips(library, ids, onto)
+
+
 def clip_unit(
     library: Any,
     cid: str,
@@ -324,7 +354,7 @@ def generate_table(
     if table is None and cached_only:
         return None
     ids = list(o["motion_ids"])
-    clips = tr.reference_clips(library, ids)
+    clips = reference_clips(library, ids)
     if table is not None and table.clip_ids == ids:
         return table, clips
     progress = progress or Progress()

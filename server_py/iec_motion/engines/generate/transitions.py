@@ -60,6 +60,7 @@ __all__ = [
     "cut_clips",
     "default_motion_ids",
     "find_minima",
+    "on_reference",
     "onto_reference",
     "paper_distance_matrix",
     "point_cloud_distance_matrix",
@@ -166,6 +167,14 @@ def onto_reference(motion: Motion, reference: Motion, name: str | None = None) -
         motion = ops.resample(motion, reference.frame_time)
     scale = ops.height(reference) / max(ops.height(motion), 1e-12)
     values = skeleton.retarget(motion, reference, scale)
+    return on_reference(values, motion, reference, name)
+
+
+def on_reference(
+    values: np.ndarray, motion: Motion, reference: Motion, name: str | None = None
+) -> Motion:
+    """The Motion onto_reference makes of its channel values (the reference's layout,
+    the motion's own notes, the reference's facts): how a cached result is rebuilt."""
     out = Motion(
         name=name or motion.name,
         joint_names=list(reference.joint_names),
@@ -491,14 +500,22 @@ def build_table(
     )
 
 
-def reference_clips(library: Library, clip_ids: Sequence[str]) -> list[Motion]:
+def reference_clips(
+    library: Library,
+    clip_ids: Sequence[str],
+    onto: Callable[[str, Motion, Motion], Motion] | None = None,
+) -> list[Motion]:
     """The clips on the first clip's skeleton (the reference), without the still
     reference joints above its body (skeleton.without_reference): joining moves the
-    body's root, which a static joint_Root without channels would not let it do."""
+    body's root, which a static joint_Root without channels would not let it do.
+    onto(clip id, motion, reference): what puts one clip on it (default onto_reference;
+    table.py's keeps the results on disk)."""
     if not clip_ids:
         raise TableError("motion_ids is empty: name at least one library clip")
     missing = [c for c in clip_ids if c not in library]
     if missing:
         raise InvalidArgument(f"motion_ids names clips the library lacks: {missing}")
     reference = skeleton.without_reference(library.get(clip_ids[0]).motion)
-    return [onto_reference(library.get(c).motion, reference, name=c) for c in clip_ids]
+    if onto is None:
+        return [onto_reference(library.get(c).motion, reference, name=c) for c in clip_ids]
+    return [onto(c, library.get(c).motion, reference) for c in clip_ids]
