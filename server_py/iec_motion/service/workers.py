@@ -9,8 +9,8 @@ Rate wait behind them, so all of it runs in worker processes, each one a `Worker
 - its address space capped (RLIMIT_AS): a job that would take the machine's memory gets
   MemoryError in its own process; a worker that dies takes only its calls down
   (WorkerLost, UNAVAILABLE "retry", to their callers) and is replaced on the next call;
-- at a niceness, and optionally SCHED_IDLE (background preparation: it runs only on CPU
-  time no session wants);
+- at a niceness (background preparation: 19, readiness.NICE), and optionally
+  SCHED_IDLE;
 - each call with a time limit: past it the process is replaced and the caller gets
   BusyError;
 - a bounded queue: the next call past it is refused at once (BusyError, "retry") rather
