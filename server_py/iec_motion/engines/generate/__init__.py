@@ -11,6 +11,7 @@ The modules, each importing only those before it:
 - blend: joining sub-motions into one motion;
 - seams: the seam screen (a transition's blend judged by its joint accelerations);
 - options: the engine's options and their defaults;
+- clip_units: each clip on the reference and its index features, cached per clip;
 - table: the one owner of a table's build and its caches (per clip, per query block,
   the candidates, per table, and the tables in use in memory), for the engine, the
   server's background builder and `iec-motion index`;

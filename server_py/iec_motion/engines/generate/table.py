@@ -32,6 +32,7 @@ from ...motion import Motion
 from ...progress import Progress
 from . import transition_index as ti
 from . import transitions as tr
+from .clip_units import FEATURES_VERSION, clip_unit, reference_clips
 from .options import resolve_generate_options
 from .seams import SeamScreen
 
@@ -47,8 +48,6 @@ __all__ = [
     "table_path",
 ]
 
-#: Bump when the per-clip features or the cached table's layout change.
-FEATURES_VERSION = 1
 TABLE_FORMAT = 1
 TABLE_OPTIONS = (
     "metric",
@@ -103,73 +102,6 @@ def table_key(library: Any, o: Mapping[str, Any], search: str | None = None) -> 
 
 def table_path(library: Any, key: str) -> Path:
     return Path(library.cache_dir) / "tables" / f"{key}.npz"
-
-
-# ------------------------------------------------------------------ per clip
-
-
-def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
-    h = hashlib.sha256(
-        f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}".encode()
-        + library.get(cid).content_hash.encode()
-        + b"\0"
-        + library.get(ref_id).content_hash.encode()
-    )
-    return Path(library.cache_dir) / "features" / f"{h.hexdigest()[:32]}.npz"
-
-
-def _onto_path(library: Any, cid: str, ref_id: str) -> Path:
-    h = hashlib.sha256(
-        f"onto-v{FEATURES_VERSION}-{tr.TABLE_VERSION}".encode()
-        + library.get(cid).content_hash.encode()
-        + b"\0"
-        + library.get(ref_id).content_hash.encode()
-    )
-    return Path(library.cache_dir) / "onto" / f"{h.hexdigest()[:32]}.npz"
-
-
-def reference_clips(library: Any, ids: Sequence[str]) -> list[Motion]:
-    """tr.reference_clips with each clip's channel values on the reference kept on disk
-    per (clip content, reference content): a session that loads a cached table then
-    reads them instead of retargeting every clip again (about 30 ms of CPU a clip)."""
-    if not bool(getattr(library, "use_cache", True)):
-        return tr.reference_clips(library, ids)
-
-    def onto(cid: str, motion: Motion, reference: Motion) -> Motion:
-        path = _onto_path(library, cid, ids[0])
-        got = cache.load_npz(path)
-        width = sum(len(c) for c in reference.channels)
-        if got is not None and "values" in got[1] and got[1]["values"].shape[1:] == (width,):
-            return tr.on_reference(got[1]["values"], motion, reference, cid)
-        out = tr.onto_reference(motion, reference, name=cid)
-        cache.save_npz(path, values=out.values)
-        return out
-
-    return tr.reference_clips(library, ids, onto)
-
-
-def clip_unit(
-    library: Any,
-    cid: str,
-    ref_id: str,
-    motion: Motion,
-    params: tr.Params,
-    joints: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(coarse track, window features) of one clip on the reference, cached. joints:
-    the reference skeleton's point-cloud joints (tr.cloud_joints; default: the clip's)."""
-    path = _clip_path(library, cid, ref_id, params)
-    use = bool(getattr(library, "use_cache", True))
-    got = cache.load_npz(path) if use else None
-    if got is not None and "track" in got[1] and "features" in got[1]:
-        return got[1]["track"], got[1]["features"]
-    reference = library.get(ref_id).motion
-    track = tr.tracks_for([motion], "point_cloud", params.stride, joints)[0]
-    track = np.ascontiguousarray(track)
-    feats = tr.clip_features(motion, track, reference, params)
-    if use:
-        cache.save_npz(path, track=track, features=feats)
-    return track, feats
 
 
 def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
