@@ -8,6 +8,7 @@ read upright at its height and served by every engine, with no bone drawn to the
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 from functools import cache
@@ -30,7 +31,7 @@ from bodies import (
     up_vector,
     z_up,
 )
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mocap import FILES, MOCAP, rel
 from service_harness import Client, Server, json_lines, pb, run_rate
@@ -43,8 +44,10 @@ from iec_motion.engines.generate.engine import trivial_features
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 
-#: Frames of each file the property reads (enough for every statistic; keeps it quick).
-FRAMES = 200
+#: Frames of each file the property reads: enough for every statistic, and at 120 fps
+#: the shortest clip the transition distances are measured on (two sub-motions of
+#: `min_segment`); few, as each example costs in proportion (the distances, squared).
+FRAMES = 160
 
 
 @cache
@@ -131,8 +134,14 @@ def _same_distances(got: np.ndarray, want: np.ndarray, what: str) -> None:
 
 @st.composite
 def captures(draw: st.DrawFn) -> tuple[Path, list[tuple[str, object]]]:
-    """A test file and a few of the ways to write its capture, applied in order."""
+    """A test file and a few of the ways to write its capture, applied in order. A
+    reference root is turned only above a root that rotates (one with three rotation
+    channels): below a turned reference the old root's rotation is written relative to
+    it, and a root without rotation channels (one hung below a channel-less reference)
+    has no rotation to write it in."""
     path = draw(st.sampled_from(FILES))
+    m = original(path)
+    rotates = len(m.rotation_order(int(np.flatnonzero(m.parents < 0)[0]))) == 3
     metres = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False)
     steps: list[tuple[str, object]] = []
     for kind in draw(
@@ -142,10 +151,14 @@ def captures(draw: st.DrawFn) -> tuple[Path, list[tuple[str, object]]]:
             steps.append((kind, (draw(metres), draw(metres))))
         elif kind == "turn":
             steps.append((kind, draw(st.floats(-np.pi, np.pi))))
+            rotates = True  # a root without rotation channels is turned by a new one
         elif kind == "reference":
             at_origin = draw(st.booleans())
             where = (0.0, 0.0, 0.0) if at_origin else (draw(metres), draw(metres), draw(metres))
-            steps.append((kind, (where, draw(st.floats(-np.pi, np.pi)), draw(st.booleans()))))
+            channels = draw(st.booleans())
+            angle = draw(st.floats(-np.pi, np.pi)) if channels and rotates else 0.0
+            steps.append((kind, (where, angle, channels)))
+            rotates = channels  # the new root: six channels, or none
         else:
             steps.append((kind, draw(st.integers(0, 2**32 - 1))))
     return path, steps
@@ -183,9 +196,28 @@ def apply(m: Motion, steps: list[tuple[str, object]]) -> Motion:
 
 
 @settings(
-    max_examples=30,
+    # About a second an example on a quiet machine: a few, the same every run and no
+    # database (IEC_FUZZ_RANDOM=1 draws new ones, and more of them).
+    max_examples=30 if os.environ.get("IEC_FUZZ_RANDOM") else 8,
     deadline=None,
+    database=None,
+    derandomize=not os.environ.get("IEC_FUZZ_RANDOM"),
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+# Always tried: a turn above a root without rotation channels (a channel-less reference
+# below a turned one), and every way at once.
+@example(
+    capture=(
+        MOCAP / "cmu/mb/02_01.bvh",
+        [("reference", ((1.0, 0.0, 2.0), 0.0, False)), ("reference", ((0, 0, 0), 0.0, True))]
+        + [("turn", 0.7)],
+    )
+)
+@example(
+    capture=(
+        MOCAP / "fair/dab.bvh",
+        [("reference", ((5.0, 1.0, -3.0), 2.0, True)), ("frames", 7), ("move", (-20.0, 9.0))],
+    )
 )
 @given(capture=captures())
 def test_what_is_read_does_not_depend_on_where_the_capture_happened(
