@@ -1,0 +1,195 @@
+"""Retrieve's choice of what to show, measured fast: the raters of iec_motion.client on
+what a session shows, by motion id, without building or streaming the motions.
+
+benchmarks/convergence.py drives a whole session as a client would (every shown motion
+built, streamed, measured): about 50 s a session on a 2,200-clip archive. Here the
+session's engine picks its entries and the rater judges them from what it knows of each
+library clip (labels; the profile raters' features of the clip as streamed, computed
+once and cached), which is what it would measure: Retrieve shows whole library clips.
+The wanted class or target, the rating noise and the records are drawn as client.run
+draws them, so the figures are convergence.py's (`tests/test_follow_bench.py` checks
+this on the bundled library).
+
+    python benchmarks/follow.py --labelled many|diverse --rater labels|pose|laban
+        [--seeds 10] [--noise 0 0.15] [--presets default paper] [--generations 10]
+        [--set NAME=VALUE ...]
+
+--set overrides a RetrieveSession class constant (FOLLOW=0.7) for exploring variants.
+Printed per preset and noise: rank 1 of what is wanted by generation 5 / 10 (counted
+from 1 = the first, random one), the mean share of the shown that are wanted at
+generations 1 / 5 / 10, and the engine's CPU time per generation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from iec_motion import client, engines  # noqa: E402
+from iec_motion.client.bodies import Bodies  # noqa: E402
+from iec_motion.client.drivers import shown_of  # noqa: E402
+from iec_motion.client.features import LABAN, POSE, Profile  # noqa: E402
+from iec_motion.client.raters import (  # noqa: E402
+    LabelRater,
+    ProfileRater,
+    Rater,
+    load_labels,
+    noise_rng,
+    noisy_levels,
+)
+from iec_motion.engines.retrieve import RetrieveSession  # noqa: E402
+from iec_motion.library import Library, default_cache_dir  # noqa: E402
+
+
+def profile_of(library: Library, rater: str, folder: Path) -> Profile:
+    """The profile rater's features of every library clip as streamed, cached on disk
+    (the key: the folder and the library's content)."""
+    cache = default_cache_dir() / "follow" / f"{folder.name}-{rater}-{library.content_key[:16]}"
+    featurize, metric = LABAN if rater == "laban" else POSE
+    ids = list(library.ids)
+    if cache.with_suffix(".npz").is_file():
+        data = np.load(cache.with_suffix(".npz"))
+        feats = dict(zip(json.loads(str(data["ids"])), data["features"], strict=True))
+        return Profile(feats, metric, data["scale"])
+    profile = Profile.build(
+        ids,
+        lambda m: shown_of(library.get(m).motion, 0, motion_id=m),
+        featurize,
+        Bodies(),
+        metric,
+    )
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(profile.features)
+    np.savez(
+        cache.with_suffix(".npz"),
+        ids=json.dumps(keys),
+        features=np.array([profile.features[k] for k in keys]),
+        scale=profile.scale,
+    )
+    return profile
+
+
+class _ByIdRater:
+    """A profile rater that looks the shown clip's features up instead of measuring
+    its streamed positions (the same numbers: the clip is shown whole)."""
+
+    def __init__(self, inner: ProfileRater) -> None:
+        self.inner = inner
+
+    def similarities(self, shown: list[Any]) -> list[float]:
+        p = self.inner.profile
+        target = p.features[self.inner.motion_id]
+        return [p.similarity(p.features[s.motion_id], target) for s in shown]
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
+def make_rater(kind: str, ids: list[str], seed: int, labels: Any, profile: Any) -> Any:
+    """As client.drivers.make_rater: the class or target drawn from the seed."""
+    if kind == "labels":
+        pool = sorted(m for m in ids if labels.get(m))
+        return LabelRater(labels, labels[str(np.random.default_rng([seed, 7]).choice(pool))])
+    featurize, _ = LABAN if kind == "laban" else POSE
+    motion_id = str(np.random.default_rng([seed, 7]).choice(sorted(profile.features)))
+    return _ByIdRater(ProfileRater(motion_id, profile, featurize))
+
+
+def run_one(
+    library: Library, rater: Rater, preset: str, seed: int, noise: float, generations: int
+) -> dict[str, Any]:
+    engine: Any = engines.create("retrieve", library, {}, {"preset": preset}, seed)
+    gen = engine.evolution.current
+    rank1_at = None
+    shares = []
+    cpu = 0.0
+    for k in range(generations):
+        genes = engine.evolution.get(gen).genes
+        entries = [e for e, _ in engine.pick(genes)]
+        shown = [
+            SimpleNamespace(motion_id=engine.index.clip_ids[int(engine.index.clip_of[e])])
+            for e in entries
+        ]
+        sims = rater.similarities(shown)
+        if rank1_at is None and rater.rank(shown) == 1:
+            rank1_at = k + 1
+        shares.append(rater.share(shown))
+        if k == generations - 1:
+            break
+        given = noisy_levels(rater.levels(shown, sims), noise, noise_rng(seed, k))
+        t0 = time.process_time()
+        gen = engine.rate(gen, given)
+        cpu += time.process_time() - t0
+    return {"rank1_at": rank1_at, "shares": shares, "cpu": cpu / max(1, generations - 1)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--labelled", choices=("many", "diverse"), default="many")
+    p.add_argument("--rater", choices=client.RATERS, default="labels")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--noise", nargs="+", type=float, default=[0.0])
+    p.add_argument("--presets", nargs="+", default=["default"])
+    p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--set", nargs="*", default=[], help="NAME=VALUE RetrieveSession constants")
+    args = p.parse_args()
+    for x in args.set:
+        name, value = x.split("=", 1)
+        if not hasattr(RetrieveSession, name):
+            p.error(f"RetrieveSession has no {name}")
+        setattr(RetrieveSession, name, json.loads(value))
+    from convergence import labelled_folder
+
+    folder = labelled_folder(args.labelled, None)
+    library = Library(folder)
+    ids = list(library.ids)
+    labels = load_labels(folder / "labels.json") if args.rater == "labels" else None
+    profile = profile_of(library, args.rater, folder) if args.rater != "labels" else None
+    print(
+        f"{args.labelled} ({len(ids)} clips), rater {args.rater}, {args.seeds} seeds, "
+        f"{args.generations} generations; overrides {args.set or 'none'}",
+        flush=True,
+    )
+    print(f"{'preset':8} {'noise':>5} {'r1 g5':>6} {'r1 g10':>6} {'share g1/g5/g10':>15} {'ms/gen':>7}")
+    for noise in args.noise:
+        for preset in args.presets:
+            runs = [
+                run_one(
+                    library,
+                    make_rater(args.rater, ids, seed, labels, profile),
+                    preset,
+                    seed,
+                    noise,
+                    args.generations,
+                )
+                for seed in range(1, args.seeds + 1)
+            ]
+            n = len(runs)
+            r5 = sum(r["rank1_at"] is not None and r["rank1_at"] <= 5 for r in runs)
+            r10 = sum(r["rank1_at"] is not None and r["rank1_at"] <= 10 for r in runs)
+            share = "/".join(
+                f"{statistics.mean(r['shares'][k - 1] for r in runs):.2f}"
+                for k in (1, 5, 10)
+                if k <= args.generations
+            )
+            ms = 1000 * statistics.mean(r["cpu"] for r in runs)
+            print(
+                f"{preset:8} {noise:5.2f} {r5:>3}/{n:<2} {r10:>3}/{n:<2} {share:>15} {ms:7.1f}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
