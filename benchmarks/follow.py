@@ -57,7 +57,9 @@ def profile_of(library: Library, rater: str, folder: Path) -> Profile:
     (the key: the folder and the library's content)."""
     cache = default_cache_dir() / "follow" / f"{folder.name}-{rater}-{library.content_key[:16]}"
     featurize, metric = LABAN if rater == "laban" else POSE
-    ids = list(library.ids)
+    # Clips the index skips (engines' end nodes not found) are never shown: drawing a
+    # wish among them would measure nothing about the interaction.
+    ids = list(engines.create("retrieve", library, {}, None, 0).index.clip_ids)
     if cache.with_suffix(".npz").is_file():
         data = np.load(cache.with_suffix(".npz"))
         feats = dict(zip(json.loads(str(data["ids"])), data["features"], strict=True))
@@ -97,12 +99,14 @@ class _ByIdRater:
 
 
 def make_rater(kind: str, ids: list[str], seed: int, labels: Any, profile: Any) -> Any:
-    """As client.drivers.make_rater: the class or target drawn from the seed."""
+    """As client.drivers.make_rater: the class or target drawn from the seed, here
+    among the clips a session searches (`ids`): what a person wants is in the archive."""
     if kind == "labels":
         pool = sorted(m for m in ids if labels.get(m))
         return LabelRater(labels, labels[str(np.random.default_rng([seed, 7]).choice(pool))])
     featurize, _ = LABAN if kind == "laban" else POSE
-    motion_id = str(np.random.default_rng([seed, 7]).choice(sorted(profile.features)))
+    pool = sorted(m for m in profile.features if m in set(ids))
+    motion_id = str(np.random.default_rng([seed, 7]).choice(pool))
     return _ByIdRater(ProfileRater(motion_id, profile, featurize))
 
 
@@ -142,6 +146,7 @@ def main() -> int:
     p.add_argument("--noise", nargs="+", type=float, default=[0.0])
     p.add_argument("--presets", nargs="+", default=["default"])
     p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--trace", action="store_true", help="per session: wanted shown a generation")
     p.add_argument("--set", nargs="*", default=[], help="NAME=VALUE RetrieveSession constants")
     args = p.parse_args()
     for x in args.set:
@@ -153,15 +158,19 @@ def main() -> int:
 
     folder = labelled_folder(args.labelled, None)
     library = Library(folder)
-    ids = list(library.ids)
+    # Clips the index skips (engines' end nodes not found) are never shown: drawing a
+    # wish among them would measure nothing about the interaction.
+    ids = list(engines.create("retrieve", library, {}, None, 0).index.clip_ids)
     labels = load_labels(folder / "labels.json") if args.rater == "labels" else None
     profile = profile_of(library, args.rater, folder) if args.rater != "labels" else None
     print(
-        f"{args.labelled} ({len(ids)} clips), rater {args.rater}, {args.seeds} seeds, "
+        f"{args.labelled} ({len(ids)} of {len(library.ids)} clips searchable), "
+        f"rater {args.rater}, {args.seeds} seeds, "
         f"{args.generations} generations; overrides {args.set or 'none'}",
         flush=True,
     )
-    print(f"{'preset':8} {'noise':>5} {'r1 g5':>6} {'r1 g10':>6} {'share g1/g5/g10':>15} {'ms/gen':>7}")
+    head = f"{'preset':8} {'noise':>5} {'r1 g5':>6} {'r1 g10':>6} {'share g1/g5/g10':>15}"
+    print(f"{head} {'ms/gen':>7}")
     for noise in args.noise:
         for preset in args.presets:
             runs = [
@@ -176,6 +185,10 @@ def main() -> int:
                 for seed in range(1, args.seeds + 1)
             ]
             n = len(runs)
+            if args.trace:
+                for seed, r in enumerate(runs, 1):
+                    counts = " ".join(str(round(x * 9)) for x in r["shares"])
+                    print(f"  seed {seed:2}: rank 1 at {r['rank1_at']}, wanted shown {counts}")
             r5 = sum(r["rank1_at"] is not None and r["rank1_at"] <= 5 for r in runs)
             r10 = sum(r["rank1_at"] is not None and r["rank1_at"] <= 10 for r in runs)
             share = "/".join(

@@ -293,3 +293,55 @@ def test_population_from_ga_and_subsets(lib: Library) -> None:
     few = ["cmu/mb/02_01", "cmu/mb/unidentified_walk", "fair/dab", "fair/zombie"]
     sub = session(lib, results=4, entries=few)
     assert sorted(c.motion_id for c in sub.candidates(0)) == sorted(few)
+
+
+# ------------------------------------------------------- following the person
+
+
+def _entries_shown(s: RetrieveSession, g: int) -> list[int]:
+    return [e for e, _ in s.pick(s.evolution.get(g).genes)]
+
+
+def _distances(s: RetrieveSession, rows: list[int]) -> np.ndarray:
+    """(E, len(rows)) search-space distances of every entry to the given ones."""
+    x = np.asarray(s.vectors, dtype=np.float64)
+    return np.linalg.norm(x[:, None, :] - x[None, rows, :], axis=-1)
+
+
+def test_what_was_rated_good_comes_first_and_brings_its_neighbours(lib: Library) -> None:
+    """One entry rated good, the rest bad: the next generation shows the good one first,
+    and the entries it has not shown before lie nearer the good one than the unseen
+    entries it left out (the places that follow the ratings)."""
+    for seed in range(3):
+        s = session(lib, seed, results=6)
+        gen = s.evolution.current
+        before = _entries_shown(s, gen)
+        levels = ["bad"] * len(before)
+        levels[seed % len(before)] = "good"
+        good = before[seed % len(before)]
+        nxt = _entries_shown(s, s.rate(gen, levels))
+        assert nxt[0] == good
+        new = [e for e in nxt if e not in before]
+        left = [e for e in range(len(s.index)) if e not in before and e not in nxt]
+        assert new and left
+        d = _distances(s, [good])[:, 0]
+        assert d[new].mean() < d[left].mean(), (d[new], d[left])
+
+
+def test_near_twins_of_what_was_not_good_fill_no_fresh_place(lib: Library) -> None:
+    """Windows of one clip are near twins. A generation rated normal and bad (nothing
+    good): the next one's fresh places (all but the first, the model's best guess) hold
+    no entry within the radius of one rated, while enough others are left. (The genes:
+    where two chosen windows of one clip overlap, the shown one is the next nearest.)"""
+    s = session(lib, 2, results=9, window_seconds=1.0)
+    assert len(s.index) > 100  # windows: many entries, near twins among them
+    gen = s.evolution.current
+    before = _entries_shown(s, gen)
+    levels = ["normal" if i % 2 else "bad" for i in range(len(before))]
+    nxt = [int(g[0]) for g in s.evolution.get(s.rate(gen, levels)).genes]
+    radius = s._radius()
+    assert radius > 0
+    d = _distances(s, before)
+    near = (d < radius).any(axis=1)
+    assert (~near).sum() >= len(nxt)  # enough entries beyond the radius of the rated
+    assert not near[nxt[1:]].any(), (radius, d[nxt[1:]].min(axis=1))

@@ -415,20 +415,36 @@ class RetrieveSession(EngineSession):
     # ------------------------------------------------------------ the model
 
     #: Kept places: entries shown again unchanged, the last generation's "good" ones
-    #: first (every one tied at the top, at most half the results), then the model's
-    #: best shown (a noisy rating can demote the best for a generation; two places keep
-    #: it shown).
+    #: first (every one tied at the top, at most half the results), then the entries
+    #: rated good at some time, by the model (a noisy rating can demote the best for a
+    #: generation; two places keep it shown).
     KEEP = 2
     DISCRIMINATE = True
-    #: The share of the places left after the kept ones that follow the ratings
-    #: (_near_rated); the rest discriminate and explore. docs/retrieve.md, "Following
-    #: the person".
-    FOLLOW = 0.5
-    #: Its GP's lengthscale, as a share of preference.lengthscale (half the median
+    #: The share of the places left after the kept ones that follow the ratings: near
+    #: the good ones (_near_good), or before anything is good the GP's (_near_rated);
+    #: the rest discriminate and explore. docs/retrieve.md, "Following the person".
+    #: The switches below are there to measure each part (benchmarks/follow.py --set).
+    FOLLOW = 0.75
+    #: The GP's lengthscale, as a share of preference.lengthscale (half the median
     #: distance between entries): small enough to tell styles of one content apart.
     FOLLOW_SCALE = 0.2
     #: The fewest results with which places follow the ratings.
     FOLLOW_FROM = 6
+    #: The first place goes to the likeliest entry rated good, unless the model's
+    #: likeliest of all is more than FIRST_MARGIN (log posterior, 10x) likelier.
+    FIRST_GOOD = True
+    FIRST_MARGIN = 2.3
+    #: Kept places hold only what was rated good, not a generation's best "normal".
+    KEEP_GOOD_ONLY = True
+    #: Before anything is rated good, the following places go to the GP's picks.
+    FOLLOW_GP = True
+    #: Entries within the radius (the median distance to the SEEN_K-th nearest entry)
+    #: of one rated below good are as good as seen (SEEN_FILTER: not shown while
+    #: others are left); the same radius is the kernel's that follows the good ones.
+    SEEN_K = 20
+    SEEN_FILTER = True
+    #: The following places' weight of a "normal" neighbour (good +1, bad -1).
+    NORMAL_WEIGHT = 0.0
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -446,10 +462,11 @@ class RetrieveSession(EngineSession):
     def choose_genes(
         self, generations: Sequence[Any], population: int, exploration: float, rng: Any
     ) -> list[Any] | None:
-        """The next generation by the ideal-point model: first the entry most likely the
-        one the person wants, then the best rated ones so far (KEEP of them, the model's
-        order), then entries not shown yet, drawn by their posterior sharpened by
-        1 / exploration (Gumbel top-k; exploration 0: the most likely ones)."""
+        """The next generation: first the best guess (what was rated good and the
+        ideal-point model finds likeliest), then the good ones kept (KEEP at least),
+        then entries not shown yet: most of them near what was rated good (FOLLOW), the
+        rest telling the model's likeliest apart and drawn by their posterior sharpened
+        by 1 / exploration (Gumbel top-k), none a near twin of one rated below good."""
         model = self.ideal_point()
         terms, seen = [], []
         for g in generations:
@@ -462,32 +479,45 @@ class RetrieveSession(EngineSession):
             terms.append(model.term(g.id, shown, self.utility(g.ratings)))
         logp = model.log_posterior(terms)
         shown_any = np.unique(np.concatenate(seen))
-        order: list[int] = [int(np.argmax(logp))]
+        level = self._latest_levels(generations)
+        good = np.array([e for e, u in level.items() if u >= 1.0], dtype=np.int64)
+        good = good[np.argsort(-logp[good], kind="stable")]
+        # The first place is the best guess: what the person has marked good and the
+        # model finds likeliest, else the model's likeliest of all.
+        first = int(np.argmax(logp))
+        if len(good) and self.FIRST_GOOD and logp[first] - logp[good[0]] < self.FIRST_MARGIN:
+            first = int(good[0])
+        order: list[int] = [first]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
         kept = self._rated_best(generations, logp, max(1, population // 2))
-        # Only what was rated good at some point is worth its place again: re-showing
-        # an entry rated normal tells a person who wants a kind of motion nothing new.
-        good_any = np.unique(
-            np.concatenate(
-                [self._shown[g.id][self.utility(g.ratings) >= 1.0] for g in generations if g.rated]
-            )
-        ).astype(np.int64)
-        best_shown = good_any[np.argsort(-logp[good_any], kind="stable")]
-        kept += [int(e) for e in best_shown if int(e) not in kept][: max(0, keep - len(kept))]
+        # Only what was rated good is worth its place again: re-showing an entry rated
+        # normal tells a person who wants a kind of motion nothing new.
+        kept += [int(e) for e in good if int(e) not in kept][: max(0, keep - len(kept))]
         order += [e for e in kept if e not in order]
         keys = logp + float(exploration) * rng.gumbel(size=len(logp))
         keys[shown_any] = -np.inf
         keys[order] = -np.inf
+        # An entry next to one shown and not rated good is as good as seen: the person
+        # would say the same of it (the near twins of a "normal" fill no more places).
         need = population - len(order)
         fresh: list[int] = []
         # What was rated good brings what is near it: a share of the places goes to the
-        # entries not shown yet that a GP over the search space, fitted on every rating
-        # so far, rates highest (batch UCB, `exploration` its beta). With few places
-        # (4 results) they go to telling the likeliest apart.
+        # entries not shown yet closest to the good ones and far from the others. With
+        # few places (4 results) they go to telling the likeliest apart.
         near = int(round(self.FOLLOW * need)) if population >= self.FOLLOW_FROM else 0
-        if near:
-            fresh += self._near_rated(generations, near, shown_any, order, float(exploration))
+        if near and len(good):
+            fresh += self._near_good(level, near, keys)
             keys[fresh] = -np.inf
+        near_seen = self._near_seen(level)
+        if near_seen is not None:
+            # The model's likeliest stay eligible: a relative rater marks "normal" what
+            # lies next to the one it wants when better ones share the generation.
+            near_seen[np.argsort(-logp, kind="stable")[:CONTENDERS]] = False
+        if near_seen is not None and np.isfinite(keys[~near_seen]).sum() >= need - len(fresh):
+            keys[near_seen] = -np.inf
+        if near and not len(good) and self.FOLLOW_GP:
+            fresh += self._near_rated(generations, near, keys, float(exploration))
+        keys[fresh] = -np.inf
         split = (need - len(fresh)) // 2 if self.DISCRIMINATE else 0
         if split:
             # Entries that tell the likeliest targets apart: near one of them and far
@@ -509,12 +539,76 @@ class RetrieveSession(EngineSession):
             order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
 
+    def _latest_levels(self, generations: Sequence[Any]) -> dict[int, float]:
+        """Each entry shown and rated: its latest rating as a number (good 1, normal 0,
+        bad -1); a later generation's word on an entry replaces an earlier one."""
+        out: dict[int, float] = {}
+        for g in generations:
+            if g.rated:
+                for e, u in zip(self._shown[g.id], self.utility(g.ratings), strict=True):
+                    out[int(e)] = float(u)
+        return out
+
+    def _radius(self) -> float:
+        """How near two entries are for a person to say the same of both: the median
+        distance of an entry to its SEEN_K-th nearest other entry (a fixed, evenly
+        spaced subset of queries; no labels)."""
+        if getattr(self, "_seen_radius", None) is None:
+            x = np.asarray(self.vectors, dtype=np.float64)
+            q = x[np.linspace(0, len(x) - 1, min(len(x), 400)).astype(int)]
+            d2 = (q**2).sum(1)[:, None] + (x**2).sum(1)[None, :] - 2.0 * q @ x.T
+            d = np.sqrt(np.sort(np.maximum(d2, 0.0), axis=1))
+            k = min(self.SEEN_K, len(x) - 1)
+            self._seen_radius = float(np.median(d[:, k])) if k > 0 else 0.0
+        return self._seen_radius
+
+    def _kernel(self, rows: np.ndarray) -> np.ndarray:
+        """(E, R) exp(-d^2 / 2 r^2) of every entry to the given entries (r: _radius),
+        a column cached per entry: a generation adds the columns of what it showed."""
+        cols: dict[int, np.ndarray] = self.__dict__.setdefault("_kernel_cols", {})
+        new = [int(e) for e in dict.fromkeys(int(e) for e in rows) if int(e) not in cols]
+        if new:
+            x = np.asarray(self.vectors, dtype=np.float64)
+            if getattr(self, "_sqnorms", None) is None:
+                self._sqnorms = (x**2).sum(1)
+            n = self._sqnorms
+            d2 = n[:, None] + n[new][None, :] - 2.0 * x @ x[new].T
+            r = max(self._radius(), 1e-12)
+            k = np.exp(-0.5 * np.maximum(d2, 0.0) / r**2)
+            for j, e in enumerate(new):
+                cols[e] = k[:, j]
+        if not len(rows):
+            return np.zeros((len(self.vectors), 0))
+        return np.stack([cols[int(e)] for e in rows], axis=1)
+
+    def _near_seen(self, level: Mapping[int, float]) -> np.ndarray | None:
+        """(E,) whether each entry lies within the radius of an entry shown and rated
+        below good; None when there is none or the rule is off."""
+        rows = np.array([e for e, u in level.items() if u < 1.0], dtype=np.int64)
+        if not len(rows) or not self.SEEN_FILTER:
+            return None
+        return np.asarray(self._kernel(rows).max(axis=1) > np.exp(-0.5), dtype=bool)
+
+    def _near_good(self, level: Mapping[int, float], count: int, keys: np.ndarray) -> list[int]:
+        """`count` entries not shown yet (keys finite) nearest the good ones and far from
+        the rest: the largest sum over rated entries of their level weight (good 1,
+        normal NORMAL_WEIGHT, bad -1) times the kernel (_kernel)."""
+        rows = np.array(list(level), dtype=np.int64)
+        u = np.array([level[int(e)] for e in rows])
+        k = self._kernel(rows)
+        score = k[:, u >= 1.0].max(axis=1)
+        for mask, weight in ((u <= -1.0, 1.0), ((u > -1.0) & (u < 1.0), -self.NORMAL_WEIGHT)):
+            if mask.any():
+                score -= weight * k[:, mask].max(axis=1)
+        score[~np.isfinite(keys)] = -np.inf
+        top = np.argsort(-score, kind="stable")[:count]
+        return [int(e) for e in top[np.isfinite(score[top])]]
+
     def _near_rated(
         self,
         generations: Sequence[Any],
         count: int,
-        shown: np.ndarray,
-        order: Sequence[int],
+        keys: np.ndarray,
         beta: float,
     ) -> list[int]:
         """`count` entries not shown yet (nor in `order`) with the largest upper confidence
@@ -534,8 +628,7 @@ class RetrieveSession(EngineSession):
         allx = np.asarray(self.vectors, dtype=np.float64)
         mu, sd = post.marginals(allx)
         ucb = mu + beta * sd
-        ucb[shown] = -np.inf
-        ucb[list(order)] = -np.inf
+        ucb[~np.isfinite(keys)] = -np.inf
         pool = np.argsort(-ucb, kind="stable")[: 8 * count]
         pool = pool[np.isfinite(ucb[pool])]
         if not len(pool):
@@ -551,7 +644,7 @@ class RetrieveSession(EngineSession):
         if not last:
             return []
         u = np.asarray(self.utility(last[-1].ratings), dtype=np.float64)
-        if u.max() <= u.min():
+        if u.max() <= u.min() or (self.KEEP_GOOD_ONLY and u.max() < 1.0):
             return []
         top = np.unique(self._shown[last[-1].id][u == u.max()])
         return [int(e) for e in top[np.argsort(-logp[top], kind="stable")][:cap]]
