@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from iec_motion import engines
-from iec_motion.engines import laban, retrieve_index
+from iec_motion.engines import laban, retrieve, retrieve_index
 from iec_motion.engines.ga import GaOptions, PreconditionError
 from iec_motion.engines.retrieve import RetrieveSession
 from iec_motion.engines.retrieve_index import CosineIndex, Normaliser, build_index
@@ -331,7 +331,8 @@ def test_what_was_rated_good_comes_first_and_brings_its_neighbours(lib: Library)
 def test_near_twins_of_what_was_not_good_fill_no_fresh_place(lib: Library) -> None:
     """Windows of one clip are near twins. A generation rated normal and bad (nothing
     good): the next one's fresh places (all but the first, the model's best guess) hold
-    no entry within the radius of one rated, while enough others are left. (The genes:
+    no entry within the radius of one rated but the model's likeliest, while enough
+    others are left. (The genes:
     where two chosen windows of one clip overlap, the shown one is the next nearest.)"""
     s = session(lib, 2, results=9, window_seconds=1.0)
     assert len(s.index) > 100  # windows: many entries, near twins among them
@@ -344,4 +345,10 @@ def test_near_twins_of_what_was_not_good_fill_no_fresh_place(lib: Library) -> No
     d = _distances(s, before)
     near = (d < radius).any(axis=1)
     assert (~near).sum() >= len(nxt)  # enough entries beyond the radius of the rated
-    assert not near[nxt[1:]].any(), (radius, d[nxt[1:]].min(axis=1))
+    # The model's ten likeliest stay eligible (a relative rater's "normal" neighbour of
+    # its target): the posterior from the session's own cached terms.
+    model = s.ideal_point()
+    logp = model.log_posterior(list(model._terms.values()))
+    likeliest = set(np.argsort(-logp, kind="stable")[: retrieve.CONTENDERS].tolist())
+    fresh = [e for e in nxt[1:] if e not in likeliest]
+    assert fresh and not near[fresh].any(), (radius, d[fresh].min(axis=1))
