@@ -340,7 +340,7 @@ def test_near_twins_of_what_was_not_good_fill_no_fresh_place(lib: Library) -> No
     before = _entries_shown(s, gen)
     levels = ["normal" if i % 2 else "bad" for i in range(len(before))]
     nxt = [int(g[0]) for g in s.evolution.get(s.rate(gen, levels)).genes]
-    radius = s._radius()
+    radius = s._neighbours().radius
     assert radius > 0
     d = _distances(s, before)
     near = (d < radius).any(axis=1)

@@ -33,8 +33,9 @@ from .laban import (
     end_nodes,
 )
 from .options import option, resolve, specs
-from .preference import IdealPoint, fit, lengthscale, select, utility_from_levels
+from .preference import IdealPoint, lengthscale, utility_from_levels
 from .preparation import PerLibrary
+from .retrieve_follow import Neighbourhood, gp_picks, latest_levels
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
@@ -422,8 +423,7 @@ class RetrieveSession(EngineSession):
     DISCRIMINATE = True
     #: The share of the places left after the kept ones that follow the ratings: near
     #: the good ones (_near_good), or before anything is good the GP's (_near_rated);
-    #: the rest discriminate and explore. docs/retrieve.md, "Following the person".
-    #: The switches below are there to measure each part (benchmarks/follow.py --set).
+    #: the rest discriminate and explore (each switch below: benchmarks/follow.py --set).
     FOLLOW = 0.75
     #: The GP's lengthscale, as a share of preference.lengthscale (half the median
     #: distance between entries): small enough to tell styles of one content apart.
@@ -479,7 +479,9 @@ class RetrieveSession(EngineSession):
             terms.append(model.term(g.id, shown, self.utility(g.ratings)))
         logp = model.log_posterior(terms)
         shown_any = np.unique(np.concatenate(seen))
-        level = self._latest_levels(generations)
+        level = latest_levels(
+            (self._shown[g.id], self.utility(g.ratings)) for g in generations if g.rated
+        )
         good = np.array([e for e, u in level.items() if u >= 1.0], dtype=np.int64)
         good = good[np.argsort(-logp[good], kind="stable")]
         # The first place is the best guess: what the person has marked good and the
@@ -506,9 +508,9 @@ class RetrieveSession(EngineSession):
         # few places (4 results) they go to telling the likeliest apart.
         near = int(round(self.FOLLOW * need)) if population >= self.FOLLOW_FROM else 0
         if near and len(good):
-            fresh += self._near_good(level, near, keys)
+            fresh += self._neighbours().near_good(level, near, keys, self.NORMAL_WEIGHT)
             keys[fresh] = -np.inf
-        near_seen = self._near_seen(level)
+        near_seen = self._neighbours().near_seen(level) if self.SEEN_FILTER else None
         if near_seen is not None:
             # The model's likeliest stay eligible: a relative rater marks "normal" what
             # lies next to the one it wants when better ones share the generation.
@@ -539,84 +541,17 @@ class RetrieveSession(EngineSession):
             order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
 
-    def _latest_levels(self, generations: Sequence[Any]) -> dict[int, float]:
-        """Each entry shown and rated: its latest rating as a number (good 1, normal 0,
-        bad -1); a later generation's word on an entry replaces an earlier one."""
-        out: dict[int, float] = {}
-        for g in generations:
-            if g.rated:
-                for e, u in zip(self._shown[g.id], self.utility(g.ratings), strict=True):
-                    out[int(e)] = float(u)
-        return out
-
-    def _radius(self) -> float:
-        """How near two entries are for a person to say the same of both: the median
-        distance of an entry to its SEEN_K-th nearest other entry (a fixed, evenly
-        spaced subset of queries; no labels)."""
-        if getattr(self, "_seen_radius", None) is None:
-            x = np.asarray(self.vectors, dtype=np.float64)
-            q = x[np.linspace(0, len(x) - 1, min(len(x), 400)).astype(int)]
-            d2 = (q**2).sum(1)[:, None] + (x**2).sum(1)[None, :] - 2.0 * q @ x.T
-            d = np.sqrt(np.sort(np.maximum(d2, 0.0), axis=1))
-            k = min(self.SEEN_K, len(x) - 1)
-            self._seen_radius = float(np.median(d[:, k])) if k > 0 else 0.0
-        return self._seen_radius
-
-    def _kernel(self, rows: np.ndarray) -> np.ndarray:
-        """(E, R) exp(-d^2 / 2 r^2) of every entry to the given entries (r: _radius),
-        a column cached per entry: a generation adds the columns of what it showed."""
-        cols: dict[int, np.ndarray] = self.__dict__.setdefault("_kernel_cols", {})
-        new = [int(e) for e in dict.fromkeys(int(e) for e in rows) if int(e) not in cols]
-        if new:
-            x = np.asarray(self.vectors, dtype=np.float64)
-            if getattr(self, "_sqnorms", None) is None:
-                self._sqnorms = (x**2).sum(1)
-            n = self._sqnorms
-            d2 = n[:, None] + n[new][None, :] - 2.0 * x @ x[new].T
-            r = max(self._radius(), 1e-12)
-            k = np.exp(-0.5 * np.maximum(d2, 0.0) / r**2)
-            for j, e in enumerate(new):
-                cols[e] = k[:, j]
-        if not len(rows):
-            return np.zeros((len(self.vectors), 0))
-        return np.stack([cols[int(e)] for e in rows], axis=1)
-
-    def _near_seen(self, level: Mapping[int, float]) -> np.ndarray | None:
-        """(E,) whether each entry lies within the radius of an entry shown and rated
-        below good; None when there is none or the rule is off."""
-        rows = np.array([e for e, u in level.items() if u < 1.0], dtype=np.int64)
-        if not len(rows) or not self.SEEN_FILTER:
-            return None
-        return np.asarray(self._kernel(rows).max(axis=1) > np.exp(-0.5), dtype=bool)
-
-    def _near_good(self, level: Mapping[int, float], count: int, keys: np.ndarray) -> list[int]:
-        """`count` entries not shown yet (keys finite) nearest the good ones and far from
-        the rest: the largest sum over rated entries of their level weight (good 1,
-        normal NORMAL_WEIGHT, bad -1) times the kernel (_kernel)."""
-        rows = np.array(list(level), dtype=np.int64)
-        u = np.array([level[int(e)] for e in rows])
-        k = self._kernel(rows)
-        score = k[:, u >= 1.0].max(axis=1)
-        for mask, weight in ((u <= -1.0, 1.0), ((u > -1.0) & (u < 1.0), -self.NORMAL_WEIGHT)):
-            if mask.any():
-                score -= weight * k[:, mask].max(axis=1)
-        score[~np.isfinite(keys)] = -np.inf
-        top = np.argsort(-score, kind="stable")[:count]
-        return [int(e) for e in top[np.isfinite(score[top])]]
+    def _neighbours(self) -> Neighbourhood:
+        """Who is near whom in the search space (retrieve_follow.py), built on first use."""
+        if getattr(self, "_near", None) is None:
+            self._near = Neighbourhood(self.vectors, self.SEEN_K)
+        return self._near
 
     def _near_rated(
-        self,
-        generations: Sequence[Any],
-        count: int,
-        keys: np.ndarray,
-        beta: float,
+        self, generations: Sequence[Any], count: int, keys: np.ndarray, beta: float
     ) -> list[int]:
-        """`count` entries not shown yet (nor in `order`) with the largest upper confidence
-        bound of a GP regression of the levels on the search vectors (preference.fit: a
-        level shared within each generation, as people rate relatively), picked as a
-        batch (preference.select: each pick's neighbours lose their bonus). A person who
-        wants a kind of motion, not one clip, sees more of what they rated good; one who
-        has rated nothing good yet, what lies near the normal ones and far from the bad."""
+        """Before anything is good: the GP's picks (retrieve_follow.gp_picks) fitted on
+        every rating so far, a level shared within each generation."""
         rated = [g for g in generations if g.rated]
         x = np.concatenate([self.vectors[self._shown[g.id]] for g in rated]).astype(np.float64)
         y = np.concatenate([self.utility(g.ratings) for g in rated])
@@ -624,18 +559,7 @@ class RetrieveSession(EngineSession):
         if getattr(self, "_scale", None) is None:
             # lengthscale() is half the median distance; kinds of motion lie closer.
             self._scale = self.FOLLOW_SCALE * lengthscale(self.vectors)
-        post = fit(x, y, groups, scale=self._scale)
-        allx = np.asarray(self.vectors, dtype=np.float64)
-        mu, sd = post.marginals(allx)
-        ucb = mu + beta * sd
-        ucb[~np.isfinite(keys)] = -np.inf
-        pool = np.argsort(-ucb, kind="stable")[: 8 * count]
-        pool = pool[np.isfinite(ucb[pool])]
-        if not len(pool):
-            return []
-        mu_p, cov_p = post.predict(allx[pool])
-        picks = select(mu_p, cov_p, min(count, len(pool)), beta=beta)
-        return [int(pool[i]) for i in picks]
+        return gp_picks(self.vectors, x, y, groups, count, keys, beta, self._scale)
 
     def _rated_best(self, generations: Sequence[Any], logp: np.ndarray, cap: int) -> list[int]:
         """The entries rated highest in the last rated generation (every one tied at the

@@ -1,0 +1,125 @@
+"""Who is near whom among Retrieve's entries, for following what a person rated.
+
+Pure numpy over the session's search vectors. One radius, learnt from the entries (no
+labels): the median distance of an entry to its k-th nearest other entry. Within it
+two entries are alike enough that a person would say the same of both, so
+
+- an entry that near one rated below good is as good as seen (`near_seen`), and
+- the entries nearest the good ones, and not near a bad one, follow them (`near_good`).
+
+docs/retrieve.md, "Following what was rated good".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from .preference import fit, select
+
+__all__ = ["Neighbourhood", "gp_picks", "latest_levels"]
+
+
+def latest_levels(rated: Iterable[tuple[np.ndarray, np.ndarray]]) -> dict[int, float]:
+    """Each entry shown and rated: its latest rating as a number (good 1, normal 0,
+    bad -1), from (entries shown, their ratings) of each rated generation in order; a
+    later generation's word on an entry replaces an earlier one."""
+    out: dict[int, float] = {}
+    for entries, utility in rated:
+        for e, u in zip(entries, utility, strict=True):
+            out[int(e)] = float(u)
+    return out
+
+
+class Neighbourhood:
+    """The radius of `vectors` (rows: entries) and their kernel columns, cached."""
+
+    def __init__(self, vectors: np.ndarray, k: int) -> None:
+        self.x = np.asarray(vectors, dtype=np.float64)
+        self.sqnorms = (self.x**2).sum(axis=1)
+        self.radius = _radius(self.x, k)
+        self._cols: dict[int, np.ndarray] = {}
+
+    def kernel(self, rows: np.ndarray) -> np.ndarray:
+        """(E, R) exp(-d^2 / 2 r^2) of every entry to the given entries, a column cached
+        per entry: a generation adds the columns of what it showed."""
+        new = [e for e in dict.fromkeys(int(e) for e in rows) if e not in self._cols]
+        if new:
+            n = self.sqnorms
+            d2 = n[:, None] + n[new][None, :] - 2.0 * self.x @ self.x[new].T
+            r = max(self.radius, 1e-12)
+            k = np.exp(-0.5 * np.maximum(d2, 0.0) / r**2)
+            for j, e in enumerate(new):
+                self._cols[e] = k[:, j]
+        if not len(rows):
+            return np.zeros((len(self.x), 0))
+        return np.stack([self._cols[int(e)] for e in rows], axis=1)
+
+    def near_seen(self, level: Mapping[int, float]) -> np.ndarray | None:
+        """(E,) whether each entry lies within the radius of an entry rated below good
+        (level: entry -> its latest rating, good 1, normal 0, bad -1); None: none is."""
+        rows = np.array([e for e, u in level.items() if u < 1.0], dtype=np.int64)
+        if not len(rows):
+            return None
+        return np.asarray(self.kernel(rows).max(axis=1) > np.exp(-0.5), dtype=bool)
+
+    def near_good(
+        self, level: Mapping[int, float], count: int, keys: np.ndarray, normal_weight: float
+    ) -> list[int]:
+        """`count` entries with finite `keys` (not shown yet, not taken) nearest a good
+        one and far from the bad ones: the largest max over good g of k(e, g), minus
+        the max over bad b of k(e, b) (and normal_weight times that over normal ones)."""
+        rows = np.array(list(level), dtype=np.int64)
+        u = np.array([level[int(e)] for e in rows])
+        if not (u >= 1.0).any():
+            return []
+        k = self.kernel(rows)
+        score = k[:, u >= 1.0].max(axis=1)
+        for mask, weight in ((u <= -1.0, 1.0), ((u > -1.0) & (u < 1.0), -normal_weight)):
+            if mask.any() and weight:
+                score -= weight * k[:, mask].max(axis=1)
+        score[~np.isfinite(keys)] = -np.inf
+        top = np.argsort(-score, kind="stable")[:count]
+        return [int(e) for e in top[np.isfinite(score[top])]]
+
+
+def _radius(x: np.ndarray, k: int) -> float:
+    """The median distance of an entry to its k-th nearest other entry (a fixed, evenly
+    spaced subset of at most 400 queries: deterministic and cheap)."""
+    k = min(k, len(x) - 1)
+    if k <= 0:
+        return 0.0
+    q = x[np.linspace(0, len(x) - 1, min(len(x), 400)).astype(int)]
+    d2 = (q**2).sum(axis=1)[:, None] + (x**2).sum(axis=1)[None, :] - 2.0 * q @ x.T
+    d = np.sqrt(np.sort(np.maximum(d2, 0.0), axis=1))
+    return float(np.median(d[:, k]))
+
+
+def gp_picks(
+    vectors: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray,
+    count: int,
+    keys: np.ndarray,
+    beta: float,
+    scale: float,
+) -> list[int]:
+    """`count` entries with finite `keys` with the largest upper confidence bound of a GP
+    regression of the levels y on the rated vectors x (preference.fit: a level shared
+    within each group, a generation, as people rate relatively), picked as a batch
+    (preference.select: each pick's neighbours lose their bonus): what lies near the
+    normal ones and far from the bad."""
+    post = fit(x, y, groups, scale=scale)
+    allx = np.asarray(vectors, dtype=np.float64)
+    mu, sd = post.marginals(allx)
+    ucb = mu + beta * sd
+    ucb[~np.isfinite(keys)] = -np.inf
+    pool = np.argsort(-ucb, kind="stable")[: 8 * count]
+    pool = pool[np.isfinite(ucb[pool])]
+    if not len(pool):
+        return []
+    mu_p, cov_p = post.predict(allx[pool])
+    picks = select(mu_p, cov_p, min(count, len(pool)), beta=beta)
+    return [int(pool[i]) for i in picks]
