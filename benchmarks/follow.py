@@ -6,9 +6,9 @@ built, streamed, measured): about 50 s a session on a 2,200-clip archive. Here t
 session's engine picks its entries and the rater judges them from what it knows of each
 library clip (labels; the profile raters' features of the clip as streamed, computed
 once and cached), which is what it would measure: Retrieve shows whole library clips.
-The wanted class or target, the rating noise and the records are drawn as client.run
-draws them, so the figures are convergence.py's (`tests/test_follow_bench.py` checks
-this on the bundled library).
+The rating noise and the records are drawn as client.run draws them; the wanted class
+or target too, but among the clips the index holds (convergence.py: among all). On
+the 2,200-clip archive, 3 seeds, the two gave the same figures (before that change).
 
     python benchmarks/follow.py --labelled many|diverse --rater labels|pose|laban
         [--seeds 10] [--noise 0 0.15] [--presets default paper] [--generations 10]
