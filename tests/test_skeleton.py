@@ -307,15 +307,25 @@ def test_invariant_under_frames_root_offset_and_units(
 # ------------------------------------------------------------------------ rate
 
 
+@pytest.fixture(scope="module")
+def quirk_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """One server of only the quirk files for every engine's run: it prepares the
+    library once (each engine's run is a session of its own on it)."""
+    data = tmp_path_factory.mktemp("quirkdata")
+    with Server(data, "--library", str(MOCAP / "quirks"), cache_dir=data / "cache") as s:
+        yield s
+
+
 @pytest.mark.parametrize("engine", ["generate", "edit", "retrieve"])
-def test_rate_runs_on_a_library_of_only_the_quirk_files(engine: str, tmp_path: Path) -> None:
-    with Server(tmp_path / "data", "--library", str(MOCAP / "quirks")) as s:
-        proc = run_rate(
-            ["--engine", engine, "--server", s.address]
-            + ["--generations", "2", "--seed", "2", "--json"],
-            tmp_path / "c",
-            timeout=600,
-        )
+def test_rate_runs_on_a_library_of_only_the_quirk_files(
+    engine: str, quirk_server: Server, tmp_path: Path
+) -> None:
+    proc = run_rate(
+        ["--engine", engine, "--server", quirk_server.address]
+        + ["--generations", "2", "--seed", "2", "--json"],
+        tmp_path / "c",
+        timeout=600,
+    )
     lines = json_lines(proc)
     assert [x["generation"] for x in lines] == [0, 1]
     assert all(0.0 <= x["best_similarity"] <= 1.0 for x in lines)
