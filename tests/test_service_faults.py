@@ -39,8 +39,8 @@ def one_clear_line(proc: subprocess.CompletedProcess[str], *words: str) -> None:
         assert word in lines[0], lines[0]
 
 
-def make_store(data: Path, sessions: int = 3) -> None:
-    with Server(data) as s:
+def make_store(data: Path, cache: Path, sessions: int = 3) -> None:
+    with Server(data, cache_dir=cache) as s:
         c = Client(s.address)
         for i in range(sessions):
             c.create(pb.ENGINE_RETRIEVE, seed=i)
@@ -52,8 +52,8 @@ def test_garbage_store(tmp_path: Path) -> None:
     one_clear_line(serve(tmp_path), "sessions.sqlite3", "damaged", "move it away")
 
 
-def test_truncated_store(tmp_path: Path) -> None:
-    make_store(tmp_path, 30)
+def test_truncated_store(tmp_path: Path, prepared_cache: Path) -> None:
+    make_store(tmp_path, prepared_cache, 30)
     store = tmp_path / "sessions.sqlite3"
     assert store.stat().st_size > 8192
     with open(store, "r+b") as f:
@@ -63,8 +63,8 @@ def test_truncated_store(tmp_path: Path) -> None:
     one_clear_line(proc, "sessions.sqlite3")
 
 
-def test_zeroed_pages_are_found_at_start(tmp_path: Path) -> None:
-    make_store(tmp_path, 30)
+def test_zeroed_pages_are_found_at_start(tmp_path: Path, prepared_cache: Path) -> None:
+    make_store(tmp_path, prepared_cache, 30)
     store = tmp_path / "sessions.sqlite3"
     size = store.stat().st_size
     page = 4096
@@ -164,9 +164,11 @@ def test_read_only_data_dir(tmp_path: Path) -> None:
         _umount(ro)
 
 
-def test_a_full_disk_is_resource_exhausted_and_survived(small_disk: Path, tmp_path: Path) -> None:
+def test_a_full_disk_is_resource_exhausted_and_survived(
+    small_disk: Path, prepared_cache: Path
+) -> None:
     data = small_disk / "data"
-    with Server(data, cache_dir=tmp_path / "cache") as s:
+    with Server(data, cache_dir=prepared_cache) as s:
         c = Client(s.address)
         made = c.create(pb.ENGINE_GENERATE, seed=5)
         ref = pb.SessionRef(session_id=made.session.session_id, secret=made.secret)
@@ -224,13 +226,15 @@ def test_a_full_disk_is_resource_exhausted_and_survived(small_disk: Path, tmp_pa
         c.close()
 
 
-def test_unread_streams_are_bounded(tmp_path: Path) -> None:
+def test_unread_streams_are_bounded(tmp_path: Path, prepared_cache: Path) -> None:
     from iec_motion.proto import iec_motion_pb2_grpc as rpc
 
     walk = bvh.load(MOCAP / "cmu" / "mb" / "02_01.bvh")
     # 20,000 frames (9 MB of positions): more than HTTP/2 windows let through unread.
     long = walk.with_values(np.tile(walk.values, (60, 1)))
-    with Server(tmp_path, "--stream-idle-seconds", "8", "--max-streams", "6") as s:
+    with Server(
+        tmp_path, "--stream-idle-seconds", "8", "--max-streams", "6", cache_dir=prepared_cache
+    ) as s:
         c = Client(s.address)
         info = c.library.UploadMotion(
             pb.UploadMotionRequest(name="long", bvh=bvh.dumps(long).encode())

@@ -26,8 +26,10 @@ def _rate(c: Client, made: pb.CreateSessionResponse) -> pb.GenerationInfo:
     )
 
 
-def test_each_search_gives_a_working_session_and_a_bad_one_is_refused(tmp_path: Path) -> None:
-    with Server(tmp_path / "data") as server:
+def test_each_search_gives_a_working_session_and_a_bad_one_is_refused(
+    tmp_path: Path, prepared_cache: Path
+) -> None:
+    with Server(tmp_path / "data", cache_dir=prepared_cache) as server:
         c = Client(server.address)
         made = {}
         for search in ("index", "exhaustive"):
