@@ -360,10 +360,10 @@ def test_bad_ratings_and_weights(library: Library) -> None:
         s.apply(np.ones(s.band_count + 2))
 
 
-def test_every_default_library_motion_edits(tmp_path: Path) -> None:
+def test_every_default_library_motion_edits(prepared_cache: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        library = Library.default(cache_dir=tmp_path)
+        library = Library.default(cache_dir=prepared_cache)
     assert len(library) > 0
     for entry_id in library.ids:
         s = EditSession(library, {"motion_id": entry_id}, None, 7)

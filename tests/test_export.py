@@ -154,8 +154,8 @@ def test_every_file_exports_unchanged_and_bvhio_reads_it(path: Path, tmp_path: P
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    server = Server(tmp_path_factory.mktemp("data"), cache_dir=tmp_path_factory.mktemp("cache"))
+def client(tmp_path_factory: pytest.TempPathFactory, prepared_cache: Path):  # type: ignore[no-untyped-def]
+    server = Server(tmp_path_factory.mktemp("data"), cache_dir=prepared_cache)
     server.start()
     c = Client(server.address)
     yield c

@@ -16,8 +16,8 @@ from iec_motion import client
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("data")) as s:
+def server(tmp_path_factory: pytest.TempPathFactory, prepared_cache: Path) -> Iterator[Server]:
+    with Server(tmp_path_factory.mktemp("data"), cache_dir=prepared_cache) as s:
         yield s
 
 
@@ -28,9 +28,9 @@ def api(server: Server) -> Iterator[client.Api]:
     a.channel.close()
 
 
-def test_cli_json_lines_with_its_own_local_server(tmp_path: Path) -> None:
+def test_cli_json_lines_with_its_own_local_server(prepared_cache: Path) -> None:
     proc = run_rate(
-        ["--engine", "edit", "--generations", "3", "--seed", "4", "--json"], tmp_path / "c"
+        ["--engine", "edit", "--generations", "3", "--seed", "4", "--json"], prepared_cache
     )
     lines = json_lines(proc)
     assert [x["generation"] for x in lines] == [0, 1, 2]
