@@ -4,7 +4,9 @@ one or two rotation channels, and puts 0 where a joint lacks a position channel 
 bvhio take the OFFSET's component).
 
 Slow (a 375 MB wheel into a fresh venv): marked `slow`, run once by .ci/test. Set
-IEC_MOTION_BPY_PYTHON to a Python that has `bpy` to skip the install.
+IEC_MOTION_BPY_PYTHON to a Python that has `bpy` to skip the install, or IEC_MOTION_BPY_VENV
+to a folder where the venv is made once and kept (.ci/test keeps it in its build cache, so
+a second run does not download the wheel again).
 """
 
 from __future__ import annotations
@@ -57,8 +59,11 @@ def bpy_python(tmp_path_factory: pytest.TempPathFactory) -> str:
     given = os.environ.get("IEC_MOTION_BPY_PYTHON")
     if given:
         return given
-    venv = tmp_path_factory.mktemp("bpy") / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    kept = os.environ.get("IEC_MOTION_BPY_VENV")
+    venv = Path(kept) if kept else tmp_path_factory.mktemp("bpy") / "venv"
+    if not (venv / "bin" / "pip").is_file():
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    # Quick when a kept venv has the pinned version already.
     pip = subprocess.run(
         [str(venv / "bin" / "pip"), "install", "-q", f"bpy=={BPY_VERSION}"],
         capture_output=True,
