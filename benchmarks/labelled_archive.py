@@ -53,7 +53,7 @@ from iec_motion.engines import laban  # noqa: E402
 from iec_motion.library import DEFAULT_DATA_DIR, Library  # noqa: E402
 from iec_motion.motion import Motion  # noqa: E402
 
-__all__ = ["STYLES", "build", "styled"]
+__all__ = ["STYLES", "build", "crouched", "styled"]
 
 FPS = 30.0
 TAKE_SPEED = (0.92, 1.08)
@@ -172,14 +172,14 @@ def styled(motion: Motion, style: str, nodes: laban.EndNodes | None = None) -> M
             sign = _forward_sign(motion, spine, nodes.head, side)
             motion = motion.with_pose(_turn_about_hip_line(q, par, spine, sign * amount, side), t)
         elif name == "crouch":
-            motion = _crouch(motion, nodes, amount)
+            motion = crouched(motion, nodes, amount)
     if tempo != 1.0:
         span = (motion.num_frames - 1) * motion.frame_time
         motion = archive.time_warp(motion, np.arange(0.0, span, tempo / FPS), 1.0 / FPS)
     return motion
 
 
-def _crouch(motion: Motion, nodes: laban.EndNodes, deg: float) -> Motion:
+def crouched(motion: Motion, nodes: laban.EndNodes, deg: float) -> Motion:
     """Thighs forward `deg`, knees back 2 deg, ankles forward `deg`, root lowered by the
     legs' shortening (so the feet stay near the floor)."""
     par = np.asarray(motion.parents, dtype=np.int64)

@@ -16,7 +16,8 @@ from ..motion import Motion
 __all__ = ["PREPROCESS_VERSION", "MotionCache", "cache_key"]
 
 #: Bump when preprocessing changes, so old cache files are not reused.
-PREPROCESS_VERSION = 4  # 4: the body measured without static reference joints
+PREPROCESS_VERSION = 5  # 4: the body measured without static reference joints; 5: limbs
+# pruned by bone chains (end_nodes.MINOR_REACH), not by the pose's extent
 
 
 def cache_key(digest: str, force_tpose: object, stated: skeleton.Stated) -> str:

@@ -13,9 +13,13 @@ from ..motion import Motion
 from .bones import bones, diameters, lengths_from_positions, sample_positions
 from .memo import recall, remember
 
-#: A child subtree that reaches less than this fraction of the body size from its parent
-#: joint is a detail (fingers, toes, eyes, a hand's end bone), not one of the five chains.
-MINOR_REACH = 0.11
+#: A child subtree whose longest bone chain from its parent joint is less than this
+#: fraction of the body's span (see _Tree.span) is a detail (fingers, toes, eyes, a hand's
+#: end bone), not one of the five chains. Both are sums of bone lengths, so no pose, crouch
+#: or place in the world changes the verdict. On the test rigs (CMU mb/max/daz with
+#: fingers, FAIR, the quirk files) five chains remain for any fraction in 0.063-0.115;
+#: this sits in the middle (by ratio) of that range.
+MINOR_REACH = 0.085
 
 
 class EndNodeError(InvalidArgument):
@@ -85,6 +89,8 @@ class _Tree:
     children: list[list[int]]
     subtree: list[list[int]]  # each joint and all below it
     size: float  # median over frames of the character's diameter: the body's size
+    reach: np.ndarray  # (J,) longest bone chain from each joint's parent through it
+    span: float  # the longest bone chain between two joints of the character
 
     @classmethod
     def of(
@@ -109,16 +115,20 @@ class _Tree:
             for c in children[j]:
                 subtree[j].extend(subtree[c])
         positions = np.asarray(positions, dtype=np.float64)
+        lengths = np.asarray(lengths, dtype=np.float64)
         body = diameters(positions[:, subtree[root]]) if len(positions) else np.zeros(1)
+        reach, span = _chain_reach(children, lengths, subtree[root])
         return cls(
             list(names),
             parents,
             np.asarray(is_end_site, dtype=bool),
             positions,
-            np.asarray(lengths, dtype=np.float64),
+            lengths,
             children,
             subtree,
             float(np.median(body)),
+            reach,
+            span,
         )
 
     def path(self, j: int) -> list[int]:
@@ -141,23 +151,32 @@ class _Tree:
         return float(np.median(np.linalg.norm(self.positions[:, a] - self.positions[:, b], axis=1)))
 
 
-def _reach(tree: _Tree) -> np.ndarray:
-    """(J,) median over frames of how far each joint's subtree reaches from its parent."""
-    reach = np.zeros(len(tree.parents))
-    for j, p in enumerate(tree.parents):
-        if p >= 0:
-            d = np.linalg.norm(
-                tree.positions[:, tree.subtree[j]] - tree.positions[:, p, None], axis=-1
-            )
-            reach[j] = float(np.median(d.max(axis=1)))
-    return reach
+def _chain_reach(
+    children: list[list[int]], lengths: np.ndarray, body: list[int]
+) -> tuple[np.ndarray, float]:
+    """((J,) each joint's bone plus the longest bone chain below it, the longest chain
+    between two joints of `body`) from bone lengths alone. A measured body extent shrinks
+    when the legs bend or the arms fold, and a fingered hand then looks like a limb; bone
+    lengths are the same in every frame (they come from the animation's translations, or
+    from median distances for a client that only has positions, so rigs whose OFFSETs are
+    zero still have them)."""
+    n = len(children)
+    depth = np.zeros(n)  # the longest chain from each joint down to a joint below it
+    span = 0.0
+    members = set(body)
+    for j in range(n - 1, -1, -1):  # parents come before children
+        down = sorted((lengths[c] + depth[c] for c in children[j]), reverse=True)
+        if down:
+            depth[j] = down[0]
+        if j in members:
+            span = max(span, float(sum(down[:2])))
+    return lengths + depth, span
 
 
 def _limb_leaves(tree: _Tree, root: int) -> list[int]:
     """The tips of the chains that remain when minor subtrees are pruned."""
-    reach = _reach(tree)
     kept = [
-        [c for c in tree.children[j] if reach[c] >= MINOR_REACH * tree.size]
+        [c for c in tree.children[j] if tree.reach[c] >= MINOR_REACH * tree.span]
         for j in range(len(tree.parents))
     ]
     leaves: list[int] = []
@@ -333,8 +352,9 @@ def end_nodes_from_positions(
 ) -> EndNodes:
     """The five end nodes of a humanoid from its topology and its animated positions.
 
-    The skeleton is pruned of minor subtrees (anything reaching less than 11 % of the body
-    size from its parent, over the frames); what is left has five leaves. Their lowest
+    The skeleton is pruned of minor subtrees (a child whose longest bone chain is less than
+    8.5 % of the body's longest chain of bones, MINOR_REACH: from bone lengths, so the pose
+    does not matter); what is left has five leaves. Their lowest
     common ancestor is the pelvis; at the pelvis they split into the upper body (three:
     their common ancestor is the chest) and two legs. Of the upper three, the head is the
     tip with the shortest chain from the chest. Names decide left from right when they
@@ -358,7 +378,7 @@ def end_nodes_from_positions(
     if root is None:
         root = moving_root(parents, is_end_site, positions)
     tree = _Tree.of(names, parents, is_end_site, positions, lengths, int(root))
-    if not tree.size > 0:
+    if not (tree.size > 0 and tree.span > 0):
         raise EndNodeError(f"{what} has no extent: every joint sits in one place")
     leaves = _limb_leaves(tree, int(root))
     if len(leaves) != 5:
