@@ -3,10 +3,10 @@
 End-node detection prunes minor subtrees (fingers, toes, eyes) by their bone chains
 against the body's longest bone chain (skeleton/end_nodes.py MINOR_REACH), so a crouch
 that shortens the measured body does not turn a fingered hand into extra limbs. Checked on
-every test file: each reads as a humanoid whose tips are the joints its rig names head,
-hand/wrist and foot/ankle; and a rig with fingers, crouched, moved far away, under a
-static reference root and with its joint frames re-expressed, keeps its end nodes and its
-up axis.
+every test file: each reads as a humanoid (from its channels and from positions alone)
+whose tips are the joints its rig names head, hand/wrist and foot/ankle; and a rig with
+fingers, crouched, moved far away, under a static reference root and with its joint
+frames re-expressed, keeps its end nodes and its up axis.
 """
 
 from __future__ import annotations
@@ -65,6 +65,11 @@ def test_every_test_file_is_a_humanoid_with_named_tips(path: Path) -> None:
         assert skeleton.name_side(nodes[key]) == 1, nodes
         assert skeleton.name_side(nodes[key.replace("left", "right")]) == -1, nodes
     assert skeleton.analyse(fresh(m)).node_error == ""
+    # A client with streamed positions only (the rater) measures bones as distances.
+    streamed = skeleton.end_nodes_from_positions(
+        m.joint_names, m.parents, m.is_end_site, skeleton.sample_positions(m)
+    )
+    assert streamed == skeleton.end_nodes(fresh(m))
 
 
 #: Rigs with fingers (Daz; FAIR), one without, and the quirk files whose bones exist only
