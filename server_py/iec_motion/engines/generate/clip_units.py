@@ -24,24 +24,25 @@ __all__ = ["FEATURES_VERSION", "clip_unit", "reference_clips"]
 FEATURES_VERSION = 1
 
 
-def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
+def _cached(library: Any, folder: str, tag: str, cid: str, ref_id: str) -> Path:
+    """Where a file about clip `cid` on reference `ref_id` is cached: keyed by `tag` and
+    both clips' contents, so an edited file or another reference is another file."""
     h = hashlib.sha256(
-        f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}".encode()
+        tag.encode()
         + library.get(cid).content_hash.encode()
         + b"\0"
         + library.get(ref_id).content_hash.encode()
     )
-    return Path(library.cache_dir) / "features" / f"{h.hexdigest()[:32]}.npz"
+    return Path(library.cache_dir) / folder / f"{h.hexdigest()[:32]}.npz"
+
+
+def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
+    tag = f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}"
+    return _cached(library, "features", tag, cid, ref_id)
 
 
 def _onto_path(library: Any, cid: str, ref_id: str) -> Path:
-    h = hashlib.sha256(
-        f"onto-v{FEATURES_VERSION}-{tr.TABLE_VERSION}".encode()
-        + library.get(cid).content_hash.encode()
-        + b"\0"
-        + library.get(ref_id).content_hash.encode()
-    )
-    return Path(library.cache_dir) / "onto" / f"{h.hexdigest()[:32]}.npz"
+    return _cached(library, "onto", f"onto-v{FEATURES_VERSION}-{tr.TABLE_VERSION}", cid, ref_id)
 
 
 def reference_clips(library: Any, ids: Sequence[str]) -> list[Motion]:
