@@ -15,7 +15,7 @@ import numpy as np
 
 from . import transitions as tr
 from .blend import Joiner
-from .table import generate_table
+from .table import TABLE_OPTIONS, generate_table
 
 __all__ = ["PREPARED_BYTES", "held_bytes", "prepared"]
 
@@ -43,14 +43,10 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Jo
         # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
         clips_key,
         tuple(o["motion_ids"]),
-        o["metric"],
-        o["blend_frames"],
-        o["threshold"],
-        o["seam_limit"],
-        o["alignment"],
+        # What cuts the table (its cache key's options: one list for both), then what
+        # joins it and how it was searched.
+        *(o[k] for k in TABLE_OPTIONS),
         o["blend"],
-        o["pair_transitions"],
-        o["pair_threshold"],
         o["search"],
     )
     found = _PREPARED.get(key)
