@@ -12,11 +12,18 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from processes import kill_session, wait_until_gone, wait_until_up, xvfb_display
+from processes import (
+    kill_session,
+    session_members,
+    wait_until_gone,
+    wait_until_up,
+    xvfb_display,
+)
 from service_harness import MOCAP, REPO, SERVER_PY
 
 from iec_motion.cli import build_parser
@@ -82,6 +89,96 @@ def test_run_ends_server_and_viewer_on_a_signal(
     finally:
         kill_session(sid)
         log.close()
+
+
+# A stand-in for the viewer, for the tests of `run` that need no display: it connects to
+# the server it is given (exit 7 if it can, 3 if not) or, with STAND_IN_WAIT set, waits
+# until the server is gone (exit 0).
+STAND_IN = """\
+import os, socket, sys, time
+host, port = sys.argv[sys.argv.index("--server") + 1].removeprefix("http://").split(":")
+def up():
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+        return True
+    except OSError:
+        return False
+if not os.environ.get("STAND_IN_WAIT"):
+    sys.exit(7 if up() else 3)
+deadline = time.monotonic() + 60
+while up() and time.monotonic() < deadline:
+    time.sleep(0.2)
+"""
+
+
+def _run_with_a_stand_in(
+    tmp_path: Path, *extra: str, wait: bool = False
+) -> tuple[subprocess.Popen[str], Path]:
+    """`iec-motion run` in a session of its own with the stand-in viewer; the run and
+    its log (stdout and stderr)."""
+    viewer = tmp_path / "viewer"
+    viewer.write_text(f"#!{sys.executable}\n{STAND_IN}")
+    viewer.chmod(0o755)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(SERVER_PY) + os.pathsep + env.get("PYTHONPATH", "")
+    env["IEC_MOTION_VIEWER"] = str(viewer)
+    env.pop("STAND_IN_WAIT", None)
+    env.update({"STAND_IN_WAIT": "1"} if wait else {})
+    cmd = [sys.executable, "-m", "iec_motion", "run", "--data-dir", str(tmp_path / "data")]
+    log = tmp_path / "run.log"
+    with log.open("w") as out:
+        run = subprocess.Popen(
+            [*cmd, *extra], env=env, stdout=out, stderr=out, text=True, start_new_session=True
+        )
+    return run, log
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_run_gives_the_viewer_its_server_and_ends_it_with_the_viewer(tmp_path: Path) -> None:
+    run, log = _run_with_a_stand_in(tmp_path, "--library", str(_library(tmp_path)))
+    try:
+        # 7: the viewer reached the server at the address it was given; its exit status
+        # is the command's.
+        assert run.wait(120) == 7, log.read_text()
+        assert wait_until_gone(run.pid) == {}, "left running"
+        assert log.read_text() == ""
+    finally:
+        kill_session(run.pid)
+
+
+def test_run_says_why_the_server_did_not_start(tmp_path: Path) -> None:
+    run, log = _run_with_a_stand_in(tmp_path, "--library", str(tmp_path / "none"))
+    try:
+        assert run.wait(120) == 1
+        text = log.read_text()
+        # The server's own message, passed on; no traceback.
+        assert "iec-motion run: the server did not start" in text, text
+        assert "does not exist" in text and "Traceback" not in text, text
+    finally:
+        kill_session(run.pid)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_run_says_when_the_server_ends_on_its_own(tmp_path: Path) -> None:
+    run, log = _run_with_a_stand_in(tmp_path, "--library", str(_library(tmp_path)), wait=True)
+    try:
+        deadline = time.monotonic() + 120
+        servers: list[int] = []
+        while not servers and time.monotonic() < deadline:
+            assert run.poll() is None, log.read_text()
+            members = session_members(run.pid)
+            viewers = [p for p, c in members.items() if "viewer" in c]
+            servers = [p for p, c in members.items() if " serve " in c] if viewers else []
+            time.sleep(0.2)
+        assert len(servers) == 1, session_members(run.pid)
+        os.kill(servers[0], signal.SIGKILL)
+        # The viewer saw it go and closed (exit 0): the command still fails, and says so.
+        assert run.wait(60) == 1, log.read_text()
+        text = log.read_text()
+        assert "iec-motion run: the server ended on its own (exit status -9)" in text, text
+        assert wait_until_gone(run.pid) == {}, "left running"
+    finally:
+        kill_session(run.pid)
 
 
 # ------------------------------------------------------------------ help and README

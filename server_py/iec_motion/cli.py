@@ -18,13 +18,14 @@ import logging
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from .client.server import ServeProcess
     from .service.server import ServerConfig
 
 MiB = 1 << 20
@@ -47,12 +48,6 @@ def user_data_dir() -> Path:
         return Path.home() / "Library" / "Application Support" / "iec-motion"
     base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
     return Path(base) / "iec-motion"
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 # ------------------------------------------------------------------ serve
@@ -257,16 +252,17 @@ def find_viewer() -> str | None:
 
 class _StopSignals:
     """SIGTERM, SIGINT and SIGHUP while `iec-motion run` runs: noted, and passed on as
-    SIGTERM to the children started through `start` (the viewer, the server), so the
-    command's own flow ends as when the viewer is closed, and its cleanup runs. (Python's
-    default for SIGTERM and SIGHUP is to die at once, leaving both running.) The handler
-    raises nothing: no point in the flow, its cleanup included, can be cut short."""
+    SIGTERM to the children it watches (the viewer, the server), so the command's own
+    flow ends as when the viewer is closed, and its cleanup runs. (Python's default for
+    SIGTERM and SIGHUP is to die at once, leaving both running.) The handler raises
+    nothing: no point in the flow, its cleanup included, can be cut short."""
 
     NAMES = ("SIGTERM", "SIGINT", "SIGHUP")
 
     def __init__(self) -> None:
         self.pending: int | None = None
-        self._children: list[subprocess.Popen[Any]] = []
+        # Each child as a function giving its process (None before it is started).
+        self._children: list[Callable[[], subprocess.Popen[Any] | None]] = []
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> _StopSignals:
@@ -280,25 +276,81 @@ class _StopSignals:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
-    def start(self, cmd: list[str], **kwargs: Any) -> subprocess.Popen[Any]:
-        proc = subprocess.Popen(cmd, **kwargs)
-        self._children.append(proc)
-        if self.pending is not None:  # it came while Popen ran
-            _terminate(proc)
-        return proc
+    def watch(self, child: Callable[[], subprocess.Popen[Any] | None]) -> None:
+        """A signal from now on ends `child()`'s process. One that came while it was
+        being started is seen in `pending`: the caller ends it then."""
+        self._children.append(child)
 
     def _handle(self, signum: int, _frame: object) -> None:
         self.pending = self.pending or signum
-        for proc in self._children:
-            _terminate(proc)
+        for child in self._children:
+            proc = child()
+            if proc is not None and proc.returncode is None:
+                try:
+                    os.kill(proc.pid, signal.SIGTERM)
+                except (ProcessLookupError, PermissionError):
+                    pass  # just ended
 
 
-def _terminate(proc: subprocess.Popen[Any]) -> None:
-    if proc.returncode is None:
+def cmd_run(args: argparse.Namespace) -> int:
+    from .client.server import ServeProcess
+
+    viewer = find_viewer()
+    if viewer is None:
+        print(
+            "iec-motion run: the viewer binary iec-motion-viewer was found neither next to "
+            "this script nor on PATH; install with `pip install .` or build viewer_rs",
+            file=sys.stderr,
+        )
+        return 2
+    # The client package's launcher: the server's output is read on for as long as it
+    # runs (its last lines are shown if it fails), and it is ended by SIGTERM, then
+    # SIGKILL after 15 s. In a process group of its own: a terminal's Ctrl-C or hang-up
+    # reaches this process and the viewer, not the server's engine processes halfway
+    # through their start; the server is ended from here, in order.
+    server = ServeProcess(
+        args.data_dir or user_data_dir(),
+        *(["--library", str(args.library)] if args.library else []),
+        log="capture",
+        own_group=True,
+    )
+    server.port = args.port  # 0: the server takes a free one and says which
+    shown: subprocess.Popen[bytes] | None = None
+    with _StopSignals() as signals:
+        signals.watch(lambda: server.proc)
+        signals.watch(lambda: shown)
         try:
-            os.kill(proc.pid, signal.SIGTERM)
-        except (ProcessLookupError, PermissionError):
-            pass  # just ended
+            try:
+                server.start()
+            except RuntimeError as exc:  # it ended before it listened
+                if signals.pending is None:
+                    print(f"iec-motion run: {exc}".rstrip(), file=sys.stderr)
+                    return 1
+            code = 0
+            if signals.pending is None:
+                shown = subprocess.Popen([viewer, "--server", f"http://{server.address}"])
+                if signals.pending is None:  # else it came while Popen ran: ended below
+                    code = shown.wait()  # the window closed, or a signal ended the viewer
+            if signals.pending is not None:
+                return 128 + signals.pending  # as a shell reports a command a signal ended
+            if not server.alive():
+                print(_ended_early(server), file=sys.stderr)
+                return code or 1
+            return code
+        finally:
+            # The viewer first (its window goes at once), then the server, which ends its
+            # engine processes itself.
+            _end(shown, 5.0)
+            server.stop()
+
+
+def _ended_early(server: ServeProcess) -> str:
+    """What `run` says of a server that ended while the viewer was open."""
+    assert server.proc is not None
+    lines = "".join(server.tail).rstrip()
+    return f"iec-motion run: the server ended on its own (exit status {server.proc.returncode})" + (
+        f"; its last output:\n{lines}" if lines else ""
+    )
 
 
 def _end(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
@@ -311,49 +363,6 @@ def _end(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    viewer = find_viewer()
-    if viewer is None:
-        print(
-            "iec-motion run: the viewer binary iec-motion-viewer was found neither next to "
-            "this script nor on PATH; install with `pip install .` or build viewer_rs",
-            file=sys.stderr,
-        )
-        return 2
-    port = args.port or free_port()
-    cmd = [sys.executable, "-m", "iec_motion", "serve", "--port", str(port)]
-    cmd += ["--data-dir", str(args.data_dir or user_data_dir())]
-    if args.library:
-        cmd += ["--library", str(args.library)]
-    viewer_cmd = [viewer, "--server", f"http://127.0.0.1:{port}"]
-    server = shown = None
-    with _StopSignals() as signals:
-        try:
-            # The server in a process group of its own: a terminal's Ctrl-C or hang-up
-            # (sent to its foreground group) reaches this process and the viewer, not the
-            # server's engine processes halfway through their start; the server is
-            # ended from here, in order.
-            group = {} if sys.platform == "win32" else {"process_group": 0}
-            server = signals.start(cmd, stdout=subprocess.PIPE, text=True, **group)
-            assert server.stdout is not None
-            line = server.stdout.readline()  # "" once a signal has ended the server
-            code = 0
-            if signals.pending is None:
-                if not line.startswith("listening on "):
-                    print("iec-motion run: the server did not start", file=sys.stderr)
-                    return 1
-                shown = signals.start(viewer_cmd)
-                code = shown.wait()  # the window closed, or a signal ended the viewer
-            if signals.pending is not None:
-                return 128 + signals.pending  # as a shell reports a command a signal ended
-            return code
-        finally:
-            # The viewer first (its window goes at once), then the server, which ends its
-            # engine processes itself.
-            _end(shown, 5.0)
-            _end(server, 15.0)
 
 
 # ------------------------------------------------------------------ index

@@ -32,10 +32,12 @@ class ServeProcess:
     """`python -m iec_motion serve --port 0` (the first start; a restart takes the same
     port) on this checkout's code (PYTHONPATH); waits for its `listening on` line.
     `args`: more `serve` arguments; `cache_dir` None: the server's default (under the
-    data dir); `env`: more environment; `log`: the server's stderr kept for the error a
-    failed start raises ("capture"; a long run should not log much, as nothing reads the
-    pipe after the start), passed to this process's stderr ("inherit") or dropped
-    ("discard"); `wrapper`: a command the server runs under (`taskset -c 0-3`, say)."""
+    data dir); `env`: more environment; `log`: the server's stderr kept ("capture": all of
+    it in the error a failed start raises, then its last TAIL_LINES lines in `tail`),
+    passed to this process's stderr ("inherit") or dropped ("discard"); `wrapper`: a
+    command the server runs under (`taskset -c 0-3`, say); `own_group`: the server in a
+    process group of its own, so that a terminal's Ctrl-C or hang-up (sent to its
+    foreground group) does not reach it: whoever started it ends it (POSIX only)."""
 
     def __init__(
         self,
@@ -46,6 +48,7 @@ class ServeProcess:
         host: str = "127.0.0.1",
         log: Literal["capture", "inherit", "discard"] = "capture",
         wrapper: Sequence[str] = (),
+        own_group: bool = False,
     ) -> None:
         self.data_dir = data_dir
         self.args = list(args)
@@ -54,8 +57,11 @@ class ServeProcess:
         self.host = host
         self.log = log
         self.wrapper = list(wrapper)
+        self.own_group = own_group and sys.platform != "win32"
         self.proc: subprocess.Popen[str] | None = None
         self.port = 0
+        # The last lines of the server's output, read on after its start (_drain).
+        self.tail: deque[str] = deque(maxlen=TAIL_LINES)
 
     def command(self) -> list[str]:
         cmd = [*self.wrapper, sys.executable, "-m", "iec_motion", "serve", "--host", self.host]
@@ -76,19 +82,21 @@ class ServeProcess:
             ],
             text=True,
             env=env,
+            process_group=0 if self.own_group else None,
         )
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
         if not line.startswith("listening on "):
             err = self.proc.stderr.read() if self.proc.stderr else ""
             self.proc.kill()
-            self.proc.wait()
+            code = self.proc.wait()
             self._close_pipes()
-            raise RuntimeError(f"the server did not start: {line!r}\n{err}")
+            what = f"it printed {line.strip()!r}" if line else f"exit status {code}"
+            raise RuntimeError(f"the server did not start ({what})\n{err}".rstrip())
         self.port = int(line.strip().rsplit(":", 1)[1])
         # Read on from both pipes for as long as the server runs: a server writing into a
         # pipe nothing reads blocks once the pipe's 64 KiB are full (its log, mid-test).
-        self.tail: deque[str] = deque(maxlen=TAIL_LINES)
+        self.tail.clear()
         for stream in (self.proc.stdout, self.proc.stderr):
             if stream is not None:
                 threading.Thread(target=self._drain, args=(stream,), daemon=True).start()
