@@ -53,6 +53,25 @@ def user_data_dir() -> Path:
 # ------------------------------------------------------------------ serve
 
 
+# The server's limits, as `serve` takes them: option -> (type, default, what it limits).
+LIMITS: dict[str, tuple[type, float, str]] = {
+    "--max-upload-mb": (float, 16.0, "largest upload, in MiB"),
+    "--max-upload-frames": (int, 200_000, "most frames an uploaded motion may have"),
+    "--max-upload-joints": (int, 1024, "most joints an uploaded motion may have"),
+    "--max-uploads-per-client": (int, 100, "uploads a client may hold (each <= --max-upload-mb)"),
+    "--max-sessions": (int, 1000, "sessions the server holds"),
+    "--max-sessions-per-client": (int, 250, "sessions one client (token, else address) may hold"),
+    "--session-idle-days": (float, 30.0, "a session nobody touched for this long is deleted"),
+    "--max-streams": (int, 256, "streams sent at once"),
+    "--max-connections": (int, 0, "open connections in all, 0: as many as the file limit allows"),
+    "--stream-idle-seconds": (
+        float,
+        120.0,
+        "a stream is ended once its client reads nothing this long",
+    ),
+}
+
+
 def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)"
@@ -103,57 +122,8 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tls-key", type=Path, default=None, metavar="FILE", help="the private key of --tls-cert"
     )
-    p.add_argument(
-        "--max-upload-mb", type=float, default=16.0, help="largest upload, in MiB (default 16)"
-    )
-    p.add_argument(
-        "--max-upload-frames",
-        type=int,
-        default=200_000,
-        help="most frames an uploaded motion may have (default 200000)",
-    )
-    p.add_argument(
-        "--max-upload-joints",
-        type=int,
-        default=1024,
-        help="most joints an uploaded motion may have (default 1024)",
-    )
-    p.add_argument(
-        "--max-uploads-per-client",
-        type=int,
-        default=100,
-        help="uploads one client may hold (each at most --max-upload-mb)",
-    )
-    p.add_argument(
-        "--max-sessions", type=int, default=1000, help="sessions the server holds (default 1000)"
-    )
-    p.add_argument(
-        "--max-sessions-per-client",
-        type=int,
-        default=250,
-        help="sessions one client (token, or peer address without tokens) may hold",
-    )
-    p.add_argument(
-        "--session-idle-days",
-        type=float,
-        default=30.0,
-        help="a session nobody touched for this long is deleted (default 30)",
-    )
-    p.add_argument(
-        "--max-streams", type=int, default=256, help="streams sent at once (default 256)"
-    )
-    p.add_argument(
-        "--max-connections",
-        type=int,
-        default=0,
-        help="open connections in all (default 0: as many as the file limit allows)",
-    )
-    p.add_argument(
-        "--stream-idle-seconds",
-        type=float,
-        default=120.0,
-        help="a stream whose client reads nothing for this long is ended",
-    )
+    for flag, (kind, default, text) in LIMITS.items():
+        p.add_argument(flag, type=kind, default=default, help=f"{text} (default %(default)s)")
     p.add_argument(
         "--engine-processes",
         type=int,
