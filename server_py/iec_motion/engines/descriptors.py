@@ -35,11 +35,10 @@ from .laban import (
     NODE_ORDER,
     EndNodes,
     FrameQuantities,
-    body_size,
-    end_nodes,
     frame_quantities,
     gaussian_kernels,
     hip_frame,
+    motion_frames,
     range_features,
     up_axis_index,
 )
@@ -226,14 +225,7 @@ def motion_terms(
     smoothing: float = DEFAULT_SMOOTHING,
     nodes: EndNodes | None = None,
 ) -> Terms:
-    nodes = end_nodes(motion) if nodes is None else nodes
-    return frame_terms(
-        motion.positions(),
-        motion.frame_time,
-        nodes,
-        body_size(motion, nodes),
-        smoothing=smoothing,
-    )
+    return frame_terms(*motion_frames(motion, nodes), smoothing=smoothing)
 
 
 def _pool_ranges(start: int, stop: int, frames_per_window: int) -> np.ndarray:

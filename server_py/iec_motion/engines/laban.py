@@ -319,15 +319,18 @@ def motion_quantities(
     shape_frame: str = "body",
     nodes: EndNodes | None = None,
 ) -> FrameQuantities:
-    nodes = end_nodes(motion) if nodes is None else nodes
     return frame_quantities(
-        motion.positions(),
-        motion.frame_time,
-        nodes,
-        body_size(motion, nodes),
-        smoothing=smoothing,
-        shape_frame=shape_frame,
+        *motion_frames(motion, nodes), smoothing=smoothing, shape_frame=shape_frame
     )
+
+
+def motion_frames(
+    motion: Motion, nodes: EndNodes | None = None
+) -> tuple[np.ndarray, float, EndNodes, float]:
+    """What the per-frame measures (frame_quantities, descriptors.frame_terms) read of a
+    motion: its positions, frame time, end nodes (found if not given) and body size."""
+    nodes = end_nodes(motion) if nodes is None else nodes
+    return motion.positions(), motion.frame_time, nodes, body_size(motion, nodes)
 
 
 def features(
