@@ -55,6 +55,7 @@ LAYERS: list[tuple[str, ...]] = [
         "cache",
         "progress",
         "parallel",
+        "lru",
     ),
     ("library", "names"),  # the library; the names a user reads for its entries
     ("engines",),  # pure numpy/scipy: no gRPC, no service

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import pickle
 from abc import ABC, abstractmethod
-from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from ..errors import ResourceExhausted
+from ..lru import Lru
 from ..motion import Motion
 from .ga import (
     Evolution,
@@ -162,7 +162,7 @@ class EngineSession(ABC):
                 ops, self.loaded_state(state), self.check_ratings, self.fitness, hooks=self.hooks()
             )
         # Candidates of recently shown generations, with the gene key of each.
-        self._built: OrderedDict[int, list[tuple[bytes, Candidate]]] = OrderedDict()
+        self._built: Lru[int, list[tuple[bytes, Candidate]]] = Lru(self.keep_generations)
 
     # ----------------------------------------------------- for the service
 
@@ -282,7 +282,6 @@ class EngineSession(ABC):
         alone; most of a generation's genes were in the one before."""
         found = self._built.get(generation_id)
         if found is not None:
-            self._built.move_to_end(generation_id)
             return [c for _, c in found]
         genes = self.shown_genes(generation_id)
         keys = [_gene_key(g) for g in genes]
@@ -297,9 +296,7 @@ class EngineSession(ABC):
             cands = [known[k] for k in keys]
         else:
             cands = self.build_candidates(list(genes))
-        self._built[generation_id] = list(zip(keys, cands, strict=True))
-        while len(self._built) > self.keep_generations:
-            self._built.popitem(last=False)
+        self._built.put(generation_id, list(zip(keys, cands, strict=True)))
         return cands
 
     def drop_built(self) -> None:

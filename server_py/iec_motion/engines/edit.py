@@ -31,7 +31,6 @@ never change: offsets are untouched and no other position channel is edited.
 from __future__ import annotations
 
 import functools
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
@@ -40,6 +39,7 @@ import numpy as np
 
 from .. import ops
 from ..errors import FailedPrecondition, InvalidArgument
+from ..lru import Lru
 from ..motion import Motion
 from .base import Candidate, ScoredSession
 from .edit_signal import EditLayout, build_signal, signal_to_values
@@ -181,8 +181,7 @@ class Prepared:
 
 
 # A few sessions on the same motion (one per user, or a restore) share one decomposition.
-_CACHE: OrderedDict[tuple[Any, ...], Prepared] = OrderedDict()
-_CACHE_SIZE = 4
+_CACHE: Lru[tuple[Any, ...], Prepared] = Lru(4)
 
 
 def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) -> Prepared:
@@ -199,7 +198,6 @@ def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) 
         )
         hit = _CACHE.get(cache_key)
         if hit is not None:
-            _CACHE.move_to_end(cache_key)
             return hit
     signal, layout = build_signal(
         motion, options["representation"], bool(options["edit_root_translation"])
@@ -209,9 +207,7 @@ def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) 
     decomposition = decompose(signal, options["wavelet"], options["boundary"], options["transform"])
     prepared = Prepared(signal, layout, decomposition)
     if cache_key is not None:
-        _CACHE[cache_key] = prepared
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
+        _CACHE.put(cache_key, prepared)
     return prepared
 
 

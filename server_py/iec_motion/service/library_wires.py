@@ -10,8 +10,8 @@ generation of library clips costs the hosts a reference per candidate
 from __future__ import annotations
 
 import asyncio
-from collections import OrderedDict
 
+from ..lru import Lru
 from .convert import FLOAT32, WireMotion, encoded
 from .hosts import EngineHosts
 
@@ -25,8 +25,7 @@ class LibraryWires:
     def __init__(self, hosts: EngineHosts, budget_bytes: int = BUDGET_BYTES) -> None:
         self.hosts = hosts
         self.budget_bytes = budget_bytes
-        self._kept: OrderedDict[Key, WireMotion] = OrderedDict()
-        self._bytes = 0
+        self._kept: Lru[Key, WireMotion] = Lru(budget_bytes, _wire_bytes)
         self._coming: dict[Key, asyncio.Future[WireMotion]] = {}
 
     async def get(
@@ -37,7 +36,6 @@ class LibraryWires:
         key = (motion_id, content_hash, step, encoding)
         found = self._kept.get(key)
         if found is not None:
-            self._kept.move_to_end(key)
             return found
         coming = self._coming.get(key)
         if coming is not None:  # another stream asked for it a moment ago
@@ -64,11 +62,9 @@ class LibraryWires:
         return wire
 
     def _keep(self, key: Key, wire: WireMotion) -> None:
-        size = len(wire.positions)
-        if size > self.budget_bytes:
-            return
-        self._kept[key] = wire
-        self._bytes += size
-        while self._bytes > self.budget_bytes:
-            _, old = self._kept.popitem(last=False)
-            self._bytes -= len(old.positions)
+        if _wire_bytes(wire) <= self.budget_bytes:  # a larger one is sent, never kept
+            self._kept.put(key, wire)
+
+
+def _wire_bytes(wire: WireMotion) -> int:
+    return len(wire.positions)

@@ -16,7 +16,6 @@ A's root is, facing A's root heading, on the first blended frame.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import cast
@@ -26,6 +25,7 @@ import numpy as np
 from ... import ops, skeleton
 from ... import rotations as rot
 from ...errors import InvalidArgument
+from ...lru import Lru
 from ...motion import Motion
 from .distance import optimal_floor_transform
 from .transitions import TransitionTable, cloud_joints
@@ -47,6 +47,10 @@ BLENDS = ("slerp", "euler_lerp")
 #: read again and again by the candidates of its sessions.
 CLIP_POSITIONS_BYTES = 256 << 20
 ALIGNMENTS = ("point_cloud", "root")
+
+
+def _nbytes(a: np.ndarray) -> int:
+    return int(a.nbytes)
 
 
 def blend_weights(frames: int) -> np.ndarray:
@@ -209,8 +213,8 @@ class Joiner:
         self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}
         self._clouds: dict[int, np.ndarray] = {}
-        self._clip_pos: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._clip_pos_bytes = 0
+        # Bounded: a large archive's clips would not all fit (the oldest go first).
+        self._clip_pos: Lru[int, np.ndarray] = Lru(CLIP_POSITIONS_BYTES, _nbytes)
         # What every built motion shares: skeleton, frame time, facts (one frame).
         self.layout = self.template.with_values(
             self.template.values[:1], name="layout", meta=skeleton.facts_meta(self.template)
@@ -405,16 +409,9 @@ class Joiner:
 
     def _clip_positions(self, c: int) -> np.ndarray:
         found = self._clip_pos.get(c)
-        if found is not None:
-            self._clip_pos.move_to_end(c)
-            return found
-        found = self._fk(self.clips[c].values)
-        self._clip_pos[c] = found
-        self._clip_pos_bytes += found.nbytes
-        # Bounded: a large archive's clips would not all fit (the oldest go first).
-        while self._clip_pos_bytes > CLIP_POSITIONS_BYTES and len(self._clip_pos) > 1:
-            _, old = self._clip_pos.popitem(last=False)
-            self._clip_pos_bytes -= old.nbytes
+        if found is None:
+            found = self._fk(self.clips[c].values)
+            self._clip_pos.put(c, found)
         return found
 
     def _block_positions(self, block: _Block) -> np.ndarray:
