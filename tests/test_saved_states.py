@@ -11,7 +11,7 @@ A format-1 Generate gene is indices into the transition table it was saved again
 this release cuts 7275b52's table otherwise (quirk files under a static reference root
 are read as the body alone since issue 21). tests/data/states/7275b52-tables/ holds what
 that release left in its library cache, the table it cut (made with its code): the
-restore finds it there (legacy.saved_table_key), so it knows what the indices named, and
+restore finds it there (generate/table.saved_table_key), so it knows what the indices named, and
 maps them onto today's table (engines/generate/records.py).
 """
 
@@ -138,11 +138,11 @@ def was_shown(
 ) -> list[list[tuple[str, int, int]]]:
     """What a format-1 Generate generation's indices named on the table the release that
     saved it cut: the table it left in the library's cache (read here directly)."""
-    from iec_motion.engines.generate.table import load_table, table_path
+    from iec_motion.engines.generate.table import load_table, saved_table_key, table_path
 
     o = state["engine_options"]
     hashes = [library.get(c).content_hash for c in o["motion_ids"]]
-    table = load_table(table_path(library, legacy.saved_table_key(o, hashes, 2)))
+    table = load_table(table_path(library, saved_table_key(o, hashes, 2)))
     assert table is not None
     return [
         [

@@ -36,23 +36,18 @@ class Files:
     load: Callable[[Path, Any], Any]
 
 
+#: What a map runs for each item: fn(shared, item).
+Work = Callable[[Any, Any], Any]
+
+
 class Map(Protocol):
     def __call__(
-        self,
-        fn: Callable[[Any, Any], Any],
-        shared: Any,
-        items: Sequence[Any],
-        *,
-        files: Files | None = None,
+        self, fn: Work, shared: Any, items: Sequence[Any], *, files: Files | None = None
     ) -> Iterator[Any]: ...
 
 
 def local_map(
-    fn: Callable[[Any, Any], Any],
-    shared: Any,
-    items: Sequence[Any],
-    *,
-    files: Files | None = None,
+    fn: Work, shared: Any, items: Sequence[Any], *, files: Files | None = None
 ) -> Iterator[Any]:
     """Here, one item after the other."""
     for item in items:
@@ -60,11 +55,11 @@ def local_map(
 
 
 # What a worker process holds: the function and the shared object, set once by _init.
-_WORKER: tuple[Callable[[Any, Any], Any], Any] | None = None
+_WORKER: tuple[Work, Any] | None = None
 
 
 def _init(
-    fn: Callable[[Any, Any], Any],
+    fn: Work,
     shared: Any,
     files: Files | None,
     folder: Path | None,
@@ -93,11 +88,7 @@ def process_map(workers: int, nice: int = 0) -> Map:
     added niceness; with one worker, here (no process to start)."""
 
     def run(
-        fn: Callable[[Any, Any], Any],
-        shared: Any,
-        items: Sequence[Any],
-        *,
-        files: Files | None = None,
+        fn: Work, shared: Any, items: Sequence[Any], *, files: Files | None = None
     ) -> Iterator[Any]:
         if workers <= 1:
             yield from local_map(fn, shared, items)
@@ -127,11 +118,7 @@ def dask_map(client: Any) -> Map:
     scattered to the workers once, each item is one task."""
 
     def run(
-        fn: Callable[[Any, Any], Any],
-        shared: Any,
-        items: Sequence[Any],
-        *,
-        files: Files | None = None,
+        fn: Work, shared: Any, items: Sequence[Any], *, files: Files | None = None
     ) -> Iterator[Any]:
         [scattered] = client.scatter([shared], broadcast=True)
         futures = client.map(fn, [scattered] * len(items), list(items), pure=True)

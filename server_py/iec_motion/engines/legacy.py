@@ -25,9 +25,7 @@ library, so this step only says which tables the saving release may have cut
 from __future__ import annotations
 
 import copy
-import hashlib
-import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 #: The layout of the states this version writes.
@@ -123,18 +121,8 @@ def _from_1(state: dict[str, Any]) -> dict[str, Any]:
 # Format 2 -> 3: the Generate tables a release of each format may have cut, newest first,
 # by their TABLE_VERSION (engines/generate/transitions.py): format 1 was written while it
 # was 1 or 2, format 2 while it was 2 or 3.
+# (The table they cut may still be in the library's cache: generate/table.saved_table_key.)
 _SAVED_TABLES = {1: [2, 1], 2: [3, 2]}
-# How those releases keyed a cached table (engines/generate/table.py as it was): the table
-# they cut may still be in the library's cache, under this key.
-_V2_TABLE_OPTIONS = (
-    "metric",
-    "blend_frames",
-    "threshold",
-    "seam_limit",
-    "alignment",
-    "pair_transitions",
-    "pair_threshold",
-)
 
 
 def _from_2(state: dict[str, Any], saved_as: int) -> dict[str, Any]:
@@ -142,15 +130,3 @@ def _from_2(state: dict[str, Any], saved_as: int) -> dict[str, Any]:
     if state.get("kind") == "generate":
         out["saved_tables"] = list(_SAVED_TABLES[saved_as])
     return out
-
-
-def saved_table_key(options: Mapping[str, Any], hashes: Sequence[str], version: int) -> str:
-    """The cache key (tables/<key>.npz under the library's cache) under which a release
-    of format 1 or 2 stored the Generate table of `options` cut with TABLE_VERSION
-    `version`, given the content hashes of options["motion_ids"]."""
-    search = str(options.get("search", "auto"))
-    h = hashlib.sha256(f"table-v1-{version}-{search}".encode())
-    h.update(json.dumps({k: options[k] for k in _V2_TABLE_OPTIONS}, sort_keys=True).encode())
-    for cid, digest in zip(options["motion_ids"], hashes, strict=True):
-        h.update(b"\0" + str(cid).encode() + b"\0" + digest.encode())
-    return h.hexdigest()[:32]

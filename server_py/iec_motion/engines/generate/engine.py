@@ -48,13 +48,12 @@ from ...errors import FailedPrecondition, InvalidArgument
 from ...motion import Motion
 from ...names import entry_names
 from ..base import Candidate, ScoredSession
-from ..legacy import saved_table_key
 from . import records
 from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .preparation import TablePreparation
 from .shared_tables import prepared
-from .table import load_table, table_key, table_path
+from .table import load_table, saved_table_key, table_key, table_path
 from .transitions import (
     TABLE_VERSION,
     Params,
@@ -479,7 +478,7 @@ class GenerateSession(ScoredSession):
 
     def _saved_table(self, state: Mapping[str, Any], hashes: Mapping[str, str]) -> TransitionTable:
         """The table a state of format 2 or older was saved against: the one a release
-        of its time cut, if the library's cache still holds it (legacy.saved_table_key),
+        of its time cut, if the library's cache still holds it (table.saved_table_key),
         or today's where it is cut with the same TABLE_VERSION; failing those, today's
         if every stored gene fits it (a cut otherwise leaves genes that break it)."""
         o = state["engine_options"]

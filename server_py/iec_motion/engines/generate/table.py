@@ -44,20 +44,27 @@ __all__ = [
     "load_table",
     "prepare_library",
     "table_for_library",
+    "saved_table_key",
     "table_key",
     "table_path",
 ]
 
 TABLE_FORMAT = 1
-TABLE_OPTIONS = (
-    "metric",
-    "blend_frames",
-    "threshold",
-    "seam_limit",
-    "alignment",
-    "pair_transitions",
-    "pair_threshold",
-)
+#: The options a table's cache key holds, by TABLE_FORMAT (in the key). Other options
+#: make a new format, and the older lists stay: a session saved by an earlier release
+#: finds the table that release cut by its key (saved_table_key).
+KEYED_OPTIONS = {
+    1: (
+        "metric",
+        "blend_frames",
+        "threshold",
+        "seam_limit",
+        "alignment",
+        "pair_transitions",
+        "pair_threshold",
+    ),
+}
+TABLE_OPTIONS = KEYED_OPTIONS[TABLE_FORMAT]
 
 Map = tr.MapBlocks
 
@@ -92,11 +99,27 @@ def table_key(library: Any, o: Mapping[str, Any], search: str | None = None) -> 
     the search (default: the options' own, "auto" if they name none). The search is
     keyed apart from TABLE_OPTIONS, so that "auto" keys the tables cached before the
     option existed."""
+    hashes = [library.get(cid).content_hash for cid in o["motion_ids"]]
+    return saved_table_key(o, hashes, tr.TABLE_VERSION, TABLE_FORMAT, search)
+
+
+def saved_table_key(
+    o: Mapping[str, Any],
+    hashes: Sequence[str],
+    version: int,
+    table_format: int = 1,
+    search: str | None = None,
+) -> str:
+    """The cache key (tables/<key>.npz under the library's cache) of the table of
+    options `o` cut with TABLE_VERSION `version` and keyed in `table_format`, given the
+    content hashes of o["motion_ids"]: today's (table_key), or the one a release of
+    another TABLE_VERSION stored (a session it saved looks there: engine.py)."""
     search = str(o.get("search", "auto")) if search is None else search
-    h = hashlib.sha256(f"table-v{TABLE_FORMAT}-{tr.TABLE_VERSION}-{search}".encode())
-    h.update(json.dumps({k: o[k] for k in TABLE_OPTIONS}, sort_keys=True).encode())
-    for cid in o["motion_ids"]:
-        h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
+    h = hashlib.sha256(f"table-v{table_format}-{version}-{search}".encode())
+    keyed = KEYED_OPTIONS[table_format]
+    h.update(json.dumps({k: o[k] for k in keyed}, sort_keys=True).encode())
+    for cid, digest in zip(o["motion_ids"], hashes, strict=True):
+        h.update(b"\0" + str(cid).encode() + b"\0" + digest.encode())
     return h.hexdigest()[:32]
 
 
