@@ -19,6 +19,7 @@ What is checked:
       into kinds (convert.ENGINE_KINDS) are data, not branches, and are allowed;
 - every engine's background preparation has a preparer of that name in the service,
   and the registry gives the work of that name in the shape its preparer runs;
+- the diagrams in docs/architecture.md are those the imports make now;
 - no file of the package is over MAX_LINES lines, generated protobuf code aside, but
   those in OVER_LIMIT_LEFT, each of which must still be over (the list only shrinks).
 """
@@ -26,6 +27,7 @@ What is checked:
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
@@ -196,3 +198,15 @@ def test_no_file_over_the_line_limit() -> None:
     over = {name for name, n in lengths.items() if n > MAX_LINES}
     assert over - OVER_LIMIT_LEFT == set(), {n: lengths[n] for n in over - OVER_LIMIT_LEFT}
     assert OVER_LIMIT_LEFT - over == set(), "now under the limit: unlist it"
+
+
+def test_the_diagrams_in_the_docs_are_the_imports(graph: dict[str, set[str]]) -> None:
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    shown = re.findall(r"```mermaid\n(.*?)```", text, flags=re.S)
+    made = [
+        import_graph.diagram(graph, "iec_motion"),
+        import_graph.diagram(graph, "iec_motion", "iec_motion.engines", 4),
+    ]
+    # Out of date: paste `python tools/import_graph.py [--under iec_motion.engines
+    # --depth 4]` (the lines before its cycle count) into the document.
+    assert [s.strip() for s in shown[:2]] == [m.strip() for m in made]

@@ -168,6 +168,23 @@ def mermaid(graph: Mapping[str, set[str]], top: str) -> str:
     return "\n".join(lines)
 
 
+def diagram(
+    graph: Mapping[str, set[str]],
+    top: str,
+    under: str = "",
+    depth: int = 2,
+    *,
+    all_edges: bool = False,
+) -> str:
+    """The mermaid diagram of the modules under `under` (all: ""), folded to `depth`
+    name parts, without the arrows a longer path implies unless `all_edges`."""
+    shown = {
+        m: {t for t in ts if t.startswith(under)} for m, ts in graph.items() if m.startswith(under)
+    }
+    folded = layers(shown, depth)
+    return mermaid(folded if all_edges else reduced(folded), top)
+
+
 def main(argv: list[str]) -> int:
     import argparse
 
@@ -179,13 +196,7 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv[1:])
     root = Path(args.package).resolve()
     graph = module_graph(root)
-    shown = {
-        m: {t for t in ts if t.startswith(args.under)}
-        for m, ts in graph.items()
-        if m.startswith(args.under)
-    }
-    folded = layers(shown, args.depth)
-    print(mermaid(folded if args.all_edges else reduced(folded), root.name))
+    print(diagram(graph, root.name, args.under, args.depth, all_edges=args.all_edges))
     found = cycles(graph)
     print(f"\n{len(found)} import cycle(s) among {len(graph)} modules")
     for group in found:
