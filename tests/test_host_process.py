@@ -10,9 +10,18 @@ import time
 from collections.abc import AsyncIterator
 from typing import Any
 
+import grpc
 import pytest
 
-from iec_motion.service.workers import BusyError, RemoteTraceback, Worker, WorkerLost, WorkerPool
+from iec_motion.service.errors import status_of
+from iec_motion.service.workers import (
+    BusyError,
+    OverTimeError,
+    RemoteTraceback,
+    Worker,
+    WorkerLost,
+    WorkerPool,
+)
 
 
 def run(coro):  # type: ignore[no-untyped-def]
@@ -49,8 +58,11 @@ def test_a_call_past_its_limit_replaces_the_worker() -> None:
         async with a_host() as host:
             pid = await host.run(os.getpid)
             started = time.monotonic()
-            with pytest.raises(BusyError, match="longer than 0.5 s"):
+            with pytest.raises(OverTimeError, match="longer than 0.5 s") as stopped:
                 await host.run(time.sleep, 30, timeout_s=0.5)
+            # More work than one request gets: RESOURCE_EXHAUSTED, "ask for less".
+            code, message = status_of(stopped.value)
+            assert code == grpc.StatusCode.RESOURCE_EXHAUSTED and "ask for less" in message
             assert time.monotonic() - started < 5
             assert host.epoch == 1
             assert await host.run(os.getpid) not in (pid, None)
@@ -81,9 +93,11 @@ def test_a_full_queue_refuses_at_once() -> None:
             second = asyncio.ensure_future(host.run(time.sleep, 0.1))
             await asyncio.sleep(0.05)
             started = time.monotonic()
-            with pytest.raises(BusyError, match="busy, retry"):
+            with pytest.raises(BusyError, match="busy, retry") as refused:
                 await host.run(os.getpid)
             assert time.monotonic() - started < 0.1
+            # Not the request's fault, and gone in a moment: UNAVAILABLE (gRPC's "retry").
+            assert status_of(refused.value)[0] == grpc.StatusCode.UNAVAILABLE
             await asyncio.gather(first, second)
 
     run(go())

@@ -249,11 +249,12 @@ def test_unread_streams_are_bounded(tmp_path: Path, prepared_cache: Path) -> Non
                 )
                 next(call)  # read one message, then stop reading
                 stuck.append(call)
-        # The limit: a seventh stream is refused at once.
+        # The limit: a seventh stream is refused at once, "retry" (the server's share is
+        # full, not this client's 128).
         code = status_of(
             lambda: list(c.library.StreamMotion(pb.StreamMotionRequest(motion_id="fair/dab")))
         )
-        assert code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert code == grpc.StatusCode.UNAVAILABLE
         # Stalled streams are ended after the idle timeout, freeing their slots.
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

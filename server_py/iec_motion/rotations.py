@@ -159,9 +159,18 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndar
 
 
 def quat_log(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions -> rotation vectors (axis * angle, radians), shape (..., 3)."""
+    """Unit quaternions -> rotation vectors (axis * angle, radians, angle in [0, pi]),
+    shape (..., 3): scipy's as_rotvec, in numpy (scipy's took 2.7 us a quaternion, half
+    of an Edit session's preparation)."""
     flat, lead = _flat(q, 4)
-    return _rotation().from_quat(flat).as_rotvec().reshape(lead + (3,))
+    flat = flat / np.linalg.norm(flat, axis=-1, keepdims=True)
+    flat = np.where(flat[:, 3:] < 0.0, -flat, flat)  # q and -q: the same rotation
+    angle = 2.0 * np.arctan2(np.linalg.norm(flat[:, :3], axis=-1), flat[:, 3])
+    small = angle <= 1e-3  # angle / sin(angle / 2) by its series there, as scipy does
+    a2 = angle * angle
+    series = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    scale = np.where(small, series, angle / np.sin(np.where(small, 1.0, angle) / 2.0))
+    return (scale[:, None] * flat[:, :3]).reshape(lead + (3,))
 
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:
@@ -188,36 +197,50 @@ def continuous_rotvec(q: np.ndarray, axis: int = 0) -> np.ndarray:
 
     scipy's rotation vectors keep the angle within [0, pi], so a track that turns past pi
     jumps to the opposite axis. Each frame may instead take angle + 2*pi*k about its
-    axis (the same rotation); choosing the k nearest the previous frame keeps a spinning
-    joint's track smooth, which is what filtering it (the Edit engine) needs. exp() of
-    the result gives back the same rotations.
+    axis (the same rotation; both signs of the axis give the same set of vectors);
+    choosing the k nearest the previous frame keeps a spinning joint's track smooth,
+    which is what filtering it (the Edit engine) needs. exp() of the result gives back
+    the same rotations.
+
+    The nearest of the vectors (angle + 2*pi*k) * axis to the previous frame's p is the
+    one whose length is nearest p's projection on the axis, so the rule is a recurrence
+    on one number per joint: s = angle + 2*pi * rint((s_prev * cos_axes - angle) / 2*pi).
+    At (numerically) the identity the axis is arbitrary: the previous frame's is kept,
+    so a spin through a full turn stays on its track instead of falling back to 0.
     """
-    r = np.moveaxis(quat_log(q), axis, 0).copy()
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    unit = r / np.where(angle == 0.0, 1.0, angle)
-    # The loop runs over frames (each needs the last), vectorised over everything else.
-    for i in range(1, len(r)):
-        prev = r[i - 1]
-        # Both signs of the axis are tried: theta about u equals (2*pi - theta) about -u.
-        best = r[i]
-        best_d = np.linalg.norm(best - prev, axis=-1, keepdims=True)
-        # At (numerically) the identity the axis is arbitrary: 2*pi*k about the previous
-        # frame's axis is the same rotation, so a spin through a full turn stays on its
-        # track instead of falling back to 0.
-        prev_norm = np.linalg.norm(prev, axis=-1, keepdims=True)
-        prev_unit = prev / np.where(prev_norm == 0.0, 1.0, prev_norm)
-        unit[i] = np.where(angle[i] < 1e-12, prev_unit, unit[i])
-        proj = np.sum(prev * unit[i], axis=-1, keepdims=True)
-        for sign in (1.0, -1.0):
-            base = sign * angle[i] if sign > 0 else angle[i] - 2.0 * np.pi
-            k = np.round((proj - base) / (2.0 * np.pi))
-            cand = (base + 2.0 * np.pi * k) * unit[i]
-            d = np.linalg.norm(cand - prev, axis=-1, keepdims=True)
-            better = d < best_d
-            best = np.where(better, cand, best)
-            best_d = np.where(better, d, best_d)
-        r[i] = best
-    return np.moveaxis(r, 0, axis)
+    r = np.moveaxis(quat_log(q), axis, 0)
+    shape = r.shape
+    r = r.reshape(len(r), -1, 3)
+    n = len(r)
+    angle = np.linalg.norm(r, axis=-1)
+    unit = r / np.where(angle == 0.0, 1.0, angle)[..., None]
+    turned = angle >= 1e-12
+    turned[0] = True
+    last = np.maximum.accumulate(np.where(turned, np.arange(n)[:, None], 0), axis=0)
+    unit = np.take_along_axis(unit, last[..., None], axis=0)
+    a = np.where(turned, angle, 0.0)
+    cos = np.sum(unit[1:] * unit[:-1], axis=-1)  # between each frame's axis and the last
+    two_pi = 2.0 * np.pi
+    # A usual track has few turns and axes that change little between frames: each
+    # frame's turn count is then the last one's plus the step's nearest whole turn, for
+    # all frames at once. That is checked against the rule itself (the same arithmetic
+    # as the loop below); from the first frame where it does not hold, frame by frame.
+    turns = np.zeros_like(a)
+    turns[1:] = np.cumsum(np.rint((a[:-1] * cos - a[1:]) / two_pi), axis=0)
+    s = turns * two_pi + a
+    ruled = np.rint((s[:-1] * cos - a[1:]) / two_pi)
+    wrong = np.flatnonzero((ruled != turns[1:]).any(axis=-1))
+    for i in range(int(wrong[0]) + 1 if wrong.size else n, n):
+        step = s[i]
+        np.multiply(s[i - 1], cos[i - 1], out=step)
+        step -= a[i]
+        step /= two_pi
+        np.rint(step, out=step)
+        step *= two_pi
+        step += a[i]
+    # Frames left as they were keep scipy's vector exactly.
+    out = np.where(((s == a) & turned)[..., None], r, s[..., None] * unit)
+    return np.moveaxis(out.reshape(shape), 0, axis)
 
 
 def unwrap_degrees(angles: np.ndarray, axis: int = 0) -> np.ndarray:

@@ -50,7 +50,7 @@ def upload_retrying(client: Client, req: pb.UploadMotionRequest) -> pb.MotionInf
         try:
             return client.library.UploadMotion(req, timeout=120)
         except grpc.RpcError as exc:
-            busy = exc.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+            busy = exc.code() == grpc.StatusCode.UNAVAILABLE
             if not busy or "retry" not in (exc.details() or "") or time.monotonic() > give_up:
                 raise
             time.sleep(1.0)

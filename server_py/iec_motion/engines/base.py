@@ -9,9 +9,11 @@ restored from its stored genes (ga.Evolution.from_state), never re-bred.
 
 from __future__ import annotations
 
+import contextlib
 import pickle
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextvars import ContextVar
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -104,6 +106,26 @@ def check_work(joint_frames: int, advice: str = "a smaller population or a short
         )
 
 
+class OverBound(Exception):
+    """A session made or restored inside `bounded(n)` whose work is over n: raised before
+    any of that work. Not a refusal: the caller makes it elsewhere (a service's light
+    engine host hands it to a process of its own, service/hosts.py)."""
+
+
+_BOUND: ContextVar[int] = ContextVar("iec_motion_work_bound", default=0)
+
+
+@contextlib.contextmanager
+def bounded(joint_frames: int) -> Iterator[None]:
+    """Sessions made or restored inside are OverBound if one generation (`work`) or their
+    preparation here (`setup_work`) is over `joint_frames` (0: no bound)."""
+    token = _BOUND.set(joint_frames)
+    try:
+        yield
+    finally:
+        _BOUND.reset(token)
+
+
 class EngineSession(ABC):
     """Base of the three engines' sessions."""
 
@@ -140,12 +162,15 @@ class EngineSession(ABC):
     ) -> None:
         self.library = library
         self.options = self.resolve(options)
+        work = None
         if state is None:
             ga_options = resolve_options(
                 ga, population=self.default_population, engine_presets=self.engine_presets
             )
             # Refused before any of it is done (a stored session was accepted once).
-            check_work(self.work(ga_options.population), self.work_advice)
+            work = self.work(ga_options.population)
+            check_work(work, self.work_advice)
+        self._check_bound(work, state)
         self.prepare()
         ops = self.gene_ops()
         if state is None:
@@ -188,6 +213,27 @@ class EngineSession(ABC):
 
     # What a request refused by its work estimate should ask for instead.
     work_advice: ClassVar[str] = "a smaller population or a shorter motion"
+
+    def setup_work(self) -> int:
+        """What `prepare` costs in this process, in `work`'s units (a joint-frame built),
+        estimated from the resolved options before it runs; 0: little, or made
+        elsewhere (a preparer's tables) or cached here."""
+        return 0
+
+    def _check_bound(self, work: int | None, state: Mapping[str, Any] | None) -> None:
+        """OverBound, before `prepare`, if this session is more work than `bounded` lets
+        it be here. `work`: one generation's, if known (a restored session's population
+        is in its stored GA options)."""
+        bound = _BOUND.get()
+        if not bound:
+            return
+        if work is None and state is not None:
+            population = dict(state.get("options") or {}).get("population")
+            if isinstance(population, int) and population > 0:
+                work = self.work(population)
+        heaviest = max(work or 0, self.setup_work())
+        if heaviest > bound:
+            raise OverBound(f"{heaviest:,} joint-frames of work, over {bound:,} here")
 
     # ----------------------------------------------------- for the engines
 

@@ -184,18 +184,28 @@ class Prepared:
 _CACHE: Lru[tuple[Any, ...], Prepared] = Lru(4)
 
 
+#: What preparing one joint-frame (its signal and decomposition) costs, in built
+#: joint-frames (EngineSession.work's unit): 1.65 s of CPU for cmu/mb/01_03's 171,000
+#: (4,511 frames x 38 joints), against ~0.19 us a built one (load 10; docs/service.md).
+PREPARE_COST = 50
+
+
+def _cache_key(key: Any, options: Mapping[str, Any]) -> tuple[Any, ...]:
+    return (
+        key,
+        options["representation"],
+        options["edit_root_translation"],
+        options["wavelet"],
+        options["boundary"],
+        options["transform"],
+    )
+
+
 def prepare_motion(motion: Motion, options: Mapping[str, Any], key: Any = None) -> Prepared:
     """Signal and decomposition for a motion under the given (resolved) options."""
     cache_key = None
     if key is not None:
-        cache_key = (
-            key,
-            options["representation"],
-            options["edit_root_translation"],
-            options["wavelet"],
-            options["boundary"],
-            options["transform"],
-        )
+        cache_key = _cache_key(key, options)
         hit = _CACHE.get(cache_key)
         if hit is not None:
             return hit
@@ -241,6 +251,13 @@ class EditSession(ScoredSession):
         # Every candidate is the whole motion, reshaped.
         motion = self.library.get(self.options["motion_id"]).motion
         return population * motion.num_frames * motion.num_joints
+
+    def setup_work(self) -> int:
+        # The motion's signal and its wavelet decomposition, once per motion and process.
+        entry = self.library.get(self.options["motion_id"])
+        if _cache_key((entry.id, entry.content_hash), self.options) in _CACHE:
+            return 0
+        return PREPARE_COST * entry.motion.num_frames * entry.motion.num_joints
 
     @classmethod
     def unusable(cls, motion: Motion) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 
 from .. import bvh, engines
 from ..engines import ga
-from ..engines.base import Candidate, EngineSession
+from ..engines.base import Candidate, EngineSession, OverBound, bounded
 from ..errors import ClientError, NotFound
 from ..library import Change, Library
 from . import convert, limits, wire_spool
@@ -211,8 +211,12 @@ def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]
 
 
 class Host:
-    def __init__(self, recipe: dict[str, Any], cache_size: int) -> None:
+    def __init__(self, recipe: dict[str, Any], cache_size: int, work_limit: int = 0) -> None:
         self.library = Library(**recipe)
+        # A light lane's bound on one call's work (joint-frames; 0 in a heavy lane: none):
+        # a session or a library motion over it is OverBound, before any of that work,
+        # and the server sends it to the host's heavy lane (hosts.py).
+        self.work_limit = work_limit
         self.applied = 0  # the original library's changes replayed so far
         self.cache_size = max(1, cache_size)
         self.sessions: OrderedDict[str, Loaded] = OrderedDict()
@@ -233,6 +237,10 @@ class Host:
             raise NotHosted(session_id)
         self._used(session_id)
         return loaded
+
+    def _light(self, joint_frames: int, what: str) -> None:
+        if self.work_limit and joint_frames > self.work_limit:
+            raise OverBound(f"{what}: {joint_frames:,} joint-frames, over {self.work_limit:,}")
 
     def _keep(self, session_id: str, engine: EngineSession) -> Loaded:
         loaded = Loaded(engine)
@@ -257,7 +265,8 @@ class Host:
         ga_overrides: dict[str, Any],
         seed: int,
     ) -> tuple[dict[str, Any], SessionView, list[str]]:
-        engine = engines.create(kind, self.library, options, ga_overrides, seed)
+        with bounded(self.work_limit):
+            engine = engines.create(kind, self.library, options, ga_overrides, seed)
         loaded = self._keep(session_id, engine)
         return engine.state(), loaded.view(), loaded.labels(engine.evolution.current)
 
@@ -266,7 +275,8 @@ class Host:
         stored (a migrated layout, Generate genes mapped onto a table cut otherwise), so
         that the server stores it once, else None."""
         try:
-            engine = engines.restore(kind, self.library, state)
+            with bounded(self.work_limit):
+                engine = engines.restore(kind, self.library, state)
         except ClientError as exc:
             raise ga.PreconditionError(
                 f"session {limits.excerpt(session_id)} cannot be restored: {exc}"
@@ -343,14 +353,18 @@ class Host:
         key = (motion_id, step)
         found = self.motion_wires.get(key)
         if found is None:
-            found = convert.wire_motion(self.library.get(motion_id).motion, step)
+            motion = self.library.get(motion_id).motion
+            self._light(-(-motion.num_frames // step) * motion.num_joints, motion_id)
+            found = convert.wire_motion(motion, step)
             self.motion_wires[key] = found
             while len(self.motion_wires) > KEEP_MOTION_WIRES:
                 self.motion_wires.popitem(last=False)
         return found
 
     def export_motion(self, motion_id: str) -> str:
-        return bvh.export_text(self.library.get(motion_id).motion)
+        motion = self.library.get(motion_id).motion
+        self._light(motion.num_frames * motion.num_joints, motion_id)
+        return bvh.export_text(motion)
 
 
 # ---------------------------------------------------------------- the process
@@ -359,15 +373,17 @@ _HOST: Host | None = None
 
 #: Errors sent back as they are: refusals (the client's doing, or a limit), and the
 #: host's own "not held here" signal. Anything else is a bug, logged here with a log id.
-_PASSED_BACK: tuple[type[BaseException], ...] = (NotHosted, ClientError, MemoryError)
+_PASSED_BACK: tuple[type[BaseException], ...] = (NotHosted, OverBound, ClientError, MemoryError)
 
 
-def start(recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None) -> None:
+def start(
+    recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None, work_limit: int = 0
+) -> None:
     """The host process's initializer: load the library copy."""
     global _HOST
     wire_spool.PREFIX = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
-    _HOST = Host(recipe, cache_size)
+    _HOST = Host(recipe, cache_size, work_limit)
 
 
 def call(changes: Sequence[tuple[int, Change]], method: str, args: tuple[Any, ...]) -> Any:

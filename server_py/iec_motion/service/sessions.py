@@ -29,6 +29,7 @@ from ..errors import (
     NotFound,
     PermissionDenied,
     ResourceExhausted,
+    Unavailable,
 )
 from ..proto import iec_motion_pb2 as pb
 from . import convert, limits
@@ -109,7 +110,6 @@ class Sessions:
         # use are not in the store yet, so uploads are not collected meanwhile.
         self.creating = 0
         self._reserved: Counter[str] = Counter()  # creations under way, by owner
-        self._kind_locks: dict[tuple[str, int], asyncio.Lock] = {}
         self._views: OrderedDict[str, Held] = OrderedDict()
         self._in_use = Counter[int]()  # sessions of _views per host: how busy each is
         self._ready: OrderedDict[str, Shown] = OrderedDict()
@@ -276,7 +276,8 @@ class Sessions:
             seed = secrets.randbits(63)
         # A bounded queue of creations, not an unbounded one.
         if self._create_waiting >= MAX_CREATE_WAITING:
-            raise ResourceExhaustedError(
+            # Others' creations, not this request's doing: UNAVAILABLE, retry.
+            raise Unavailable(
                 f"{MAX_CREATE_WAITING} sessions are being created already; retry in a moment"
             )
         self._create_waiting += 1
@@ -329,12 +330,9 @@ class Sessions:
         self.creating += 1
         self._in_use[host] += 1  # counted now: a burst of creations spreads out
         try:
-            # One creation at a time per engine and host: a cold cache (tables,
-            # indexes) is then built once there, not by every waiting session.
-            async with self._kind_locks.setdefault((kind, host), asyncio.Lock()):
-                state, view, labels = await self.hosts.session(
-                    session_id, "create", kind, options, ga_overrides, seed
-                )
+            state, view, labels = await self.hosts.create(
+                session_id, kind, options, ga_overrides, seed
+            )
             try:
                 created = await self.run(
                     self.store.create, session_id, kind, secret_hash(secret), state, owner

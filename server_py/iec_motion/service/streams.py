@@ -4,7 +4,9 @@ A stream holds its candidates' bytes (and gRPC's buffers) until it ends, so a cl
 opens streams and never reads pins memory. Three bounds:
 
 - at most `max_streams` streams at once, and `max_streams_per_client` per client
-  identity; the next is RESOURCE_EXHAUSTED at once (never queued);
+  identity; the next is refused at once (never queued): RESOURCE_EXHAUSTED over the
+  client's own share ("read or cancel one"), UNAVAILABLE when others fill the server
+  ("retry when one ends");
 - each message is handed to gRPC with `context.write` and must be taken within
   `idle_timeout_s` (the client reading, HTTP/2 flow control letting it through): a
   stream whose client stopped reading is ended with DEADLINE_EXCEEDED and its memory
@@ -27,7 +29,7 @@ from typing import Any
 
 import grpc
 
-from ..errors import Cancelled, DeadlineExceeded
+from ..errors import Cancelled, DeadlineExceeded, Unavailable
 from .auth import Caller
 from .heap import give_back_freed
 from .sessions import ResourceExhaustedError
@@ -69,13 +71,13 @@ class StreamGate:
         return sum(self._open.values())
 
     def _full(self, identity: str) -> str | None:
-        if self.open >= self.max_streams:
-            return f"this server already sends {self.max_streams} streams; retry when one ends"
         if self._open[identity] >= self.max_streams_per_client:
             return (
                 f"this client already has {self.max_streams_per_client} streams open; read "
                 "or cancel one first"
             )
+        if self.open >= self.max_streams:
+            return f"this server already sends {self.max_streams} streams; retry when one ends"
         return None
 
     @contextlib.asynccontextmanager
@@ -87,7 +89,11 @@ class StreamGate:
                     self._freed.wait_for(lambda: self._full(identity) is None), self.wait_s
                 )
             except TimeoutError:
-                raise ResourceExhaustedError(str(self._full(identity))) from None
+                if self._open[identity] >= self.max_streams_per_client:
+                    # This client's own quota: it reads or cancels one (RESOURCE_EXHAUSTED).
+                    raise ResourceExhaustedError(str(self._full(identity))) from None
+                # The server's share is full, this client's is not: retry (UNAVAILABLE).
+                raise Unavailable(str(self._full(identity))) from None
             self._open[identity] += 1
         try:
             yield

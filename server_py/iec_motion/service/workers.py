@@ -12,9 +12,9 @@ Rate wait behind them, so all of it runs in worker processes, each one a `Worker
 - at a niceness (background preparation: 19, readiness.NICE), and optionally
   SCHED_IDLE;
 - each call with a time limit: past it the process is replaced and the caller gets
-  BusyError;
-- a bounded queue: the next call past it is refused at once (BusyError, "retry") rather
-  than queued without end;
+  OverTimeError (RESOURCE_EXHAUSTED, "ask for less");
+- a bounded queue: the next call past it is refused at once (BusyError: UNAVAILABLE,
+  "retry") rather than queued without end;
 - recycled before it grows (a pool's workers: after `max_jobs` calls, or once its
   resident memory passes `recycle_bytes`, while idle): a worker's heap keeps what its
   largest job took (a 16 MB upload peaks at gigabytes; glibc returns little of it);
@@ -58,8 +58,14 @@ ProgressEvent = tuple[str, tuple[Any, ...]]
 OnProgress = Callable[[str, tuple[Any, ...]], None]
 
 
-class BusyError(ResourceExhausted):
-    """The worker's queue is full, or a job overran (RESOURCE_EXHAUSTED: retry later)."""
+class BusyError(Unavailable):
+    """The worker's queue is full: not the request's fault, and not lasting (UNAVAILABLE,
+    "retry in a few seconds", what gRPC's status guide names for a retry)."""
+
+
+class OverTimeError(ResourceExhausted):
+    """A job ran past its time limit and was stopped: more work than this server gives
+    one request (RESOURCE_EXHAUSTED: ask for less)."""
 
 
 class RemoteTraceback(Exception):
@@ -374,8 +380,9 @@ class Worker:
                 tag, value, tb = await asyncio.wait_for(asyncio.shield(future), limit)
             except TimeoutError:
                 self._replace("a job ran past its time limit")
-                raise BusyError(
-                    f"the request took longer than {limit:g} s of work and was stopped"
+                raise OverTimeError(
+                    f"the request took longer than {limit:g} s of work and was stopped; "
+                    "ask for less (a smaller population, a shorter motion)"
                 ) from None
             except (WorkerDiedError, ConnectionError):
                 self._replace("the worker died")
