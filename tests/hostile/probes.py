@@ -3,6 +3,7 @@ its client, and a bound on how long one call may take."""
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import TypeVar
@@ -47,3 +48,25 @@ def timed(call: Callable[[], T], bound_s: float) -> tuple[T | grpc.RpcError, flo
 
 def code_of(result: object) -> grpc.StatusCode:
     return result.code() if isinstance(result, grpc.RpcError) else grpc.StatusCode.OK
+
+
+def niceness(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[16])  # field 19, "nice"
+
+
+def hosts_of(pid: int) -> list[int]:
+    """The server's engine hosts (their light lanes): its spawned children (not
+    multiprocessing's resource tracker) at the server's own niceness; upload workers,
+    heavy lanes and background workers run nicer (5, 19), and are left alone so that a
+    shared server's other work goes on."""
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            for child in (int(x) for x in f.read().split()):
+                with open(f"/proc/{child}/cmdline", "rb") as g:
+                    cmdline = g.read()
+                spawned = b"spawn_main" in cmdline and b"resource_tracker" not in cmdline
+                if spawned and niceness(child) == niceness(pid):
+                    out.append(child)
+    return out

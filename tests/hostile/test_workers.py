@@ -11,7 +11,7 @@ import time
 
 import grpc
 import pytest
-from probes import code_of
+from probes import code_of, hosts_of
 from service_harness import Client, Server, pb
 
 from iec_motion.errors import Unavailable
@@ -62,27 +62,6 @@ def test_a_call_while_the_pool_warms_or_recycles_waits_for_it() -> None:
 
     first, second = asyncio.run(probe())
     assert first != second  # recycled between them, and neither call was refused
-
-
-def niceness(pid: int) -> int:
-    with open(f"/proc/{pid}/stat") as f:
-        return int(f.read().rsplit(")", 1)[1].split()[16])  # field 19, "nice"
-
-
-def hosts_of(pid: int) -> list[int]:
-    """The server's engine hosts: its spawned children (not multiprocessing's resource
-    tracker) at the server's own niceness; upload and background workers run nicer (5,
-    10), and are left alone so that a shared server's other work goes on."""
-    out = []
-    for task in os.listdir(f"/proc/{pid}/task"):
-        with open(f"/proc/{pid}/task/{task}/children") as f:
-            for child in (int(x) for x in f.read().split()):
-                with open(f"/proc/{child}/cmdline", "rb") as g:
-                    cmdline = g.read()
-                spawned = b"spawn_main" in cmdline and b"resource_tracker" not in cmdline
-                if spawned and niceness(child) == niceness(pid):
-                    out.append(child)
-    return out
 
 
 def test_a_rate_after_its_host_died_is_served_or_told_to_retry(server: Server) -> None:
