@@ -90,3 +90,25 @@ def test_large_wire_forms_come_back_through_shared_memory(
     mine.write_bytes(b"y")
     wire_spool.sweep()
     assert not dead.exists() and mine.exists()
+
+
+def test_a_light_lane_hands_heavy_sessions_on_before_any_of_their_work(tmp_path: Path) -> None:
+    """A host with a work bound (a light lane, service/hosts.py) finds a session over it
+    OverBound before its preparation runs, both made and restored; without a bound (a
+    heavy lane) the same session is made."""
+    from iec_motion.engines import edit
+    from iec_motion.engines.base import OverBound
+
+    recipe = Library(MOCAP, cache_dir=tmp_path / "cache").recipe()
+    heavy = Host(recipe, cache_size=3)
+    state, _, _ = heavy.create("a", "edit", {"motion_id": "cmu/mb/01_03"}, {}, 1)
+    edit._CACHE.clear()
+    light = Host(recipe, cache_size=3, work_limit=2_000_000)  # hosts.LIGHT_WORK
+    with pytest.raises(OverBound):
+        light.create("b", "edit", {"motion_id": "cmu/mb/01_03"}, {}, 1)
+    with pytest.raises(OverBound):
+        light.restore("a", "edit", state)
+    assert len(edit._CACHE) == 0 and not light.sessions  # nothing prepared, nothing kept
+    # A short clip is light: made here.
+    light.create("c", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
+    assert "c" in light.sessions

@@ -89,3 +89,54 @@ def test_continuous_rotvec_follows_several_turns() -> None:
     assert np.abs(np.diff(r, axis=0)).max() < 0.1  # 3.6 degrees a frame, no jumps
     assert np.isclose(np.linalg.norm(r[-1]), np.deg2rad(1440.0), atol=1e-6)
     assert np.allclose(np.abs(np.sum(rot.quat_exp(r) * q, axis=-1)), 1.0)
+
+
+def greedy_rotvec(q: np.ndarray) -> np.ndarray:
+    """continuous_rotvec's rule, frame by frame (as it was written before the all-frames
+    pass): of the vectors (angle + 2*pi*k) * axis, either sign of the axis, the one
+    nearest the previous frame's; at the identity the previous frame's axis."""
+    r = Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(q.shape[:-1] + (3,))
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / np.where(angle == 0.0, 1.0, angle)
+    for i in range(1, len(r)):
+        prev = r[i - 1]
+        best = r[i]
+        best_d = np.linalg.norm(best - prev, axis=-1, keepdims=True)
+        prev_norm = np.linalg.norm(prev, axis=-1, keepdims=True)
+        prev_unit = prev / np.where(prev_norm == 0.0, 1.0, prev_norm)
+        unit[i] = np.where(angle[i] < 1e-12, prev_unit, unit[i])
+        proj = np.sum(prev * unit[i], axis=-1, keepdims=True)
+        for sign in (1.0, -1.0):
+            base = angle[i] if sign > 0 else angle[i] - 2.0 * np.pi
+            k = np.round((proj - base) / (2.0 * np.pi))
+            cand = (base + 2.0 * np.pi * k) * unit[i]
+            d = np.linalg.norm(cand - prev, axis=-1, keepdims=True)
+            best = np.where(d < best_d, cand, best)
+            best_d = np.minimum(d, best_d)
+        r[i] = best
+    return r
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_continuous_rotvec_is_the_frame_by_frame_rule(seed: int) -> None:
+    """Smooth spins of many turns (the all-frames pass), noisy axes and jumps (the
+    frame-by-frame rest), and stretches at the identity: the same vectors as the rule
+    applied one frame at a time, to rounding."""
+    rng = np.random.default_rng(seed)
+    frames, joints = 400, 6
+    spin = np.cumsum(rng.normal(0, 0.2, (frames, joints, 3)), axis=0)
+    spin[:, :2] += np.linspace(0, 30, frames)[:, None, None] * rng.normal(size=(1, 2, 3))
+    spin[150:190, 3] = 0.0
+    spin[250:, 5] = rng.normal(0, 2.0, (frames - 250, 3))  # jumps: no track to follow
+    q = rot.quat_exp(spin)
+    ours = rot.continuous_rotvec(q)
+    assert np.allclose(ours, greedy_rotvec(q), atol=1e-9)
+    assert np.allclose(np.abs(np.sum(rot.quat_exp(ours) * q, axis=-1)), 1.0)
+
+
+def test_quat_log_is_scipys_rotvec() -> None:
+    q = random_quats(5000, 7)
+    q[:20, :3] *= 1e-9  # near the identity (the series)
+    q[20:40] *= -1.0  # the other sign: the same rotation
+    ref = Rotation.from_quat(q).as_rotvec()
+    assert np.allclose(rot.quat_log(q), ref, atol=1e-12)
