@@ -166,3 +166,29 @@ def test_a_pool_runs_jobs_side_by_side_and_refuses_past_its_queue() -> None:
             pool.close()
 
     run(go())
+
+
+def test_a_full_stream_share_says_whose_it_is() -> None:
+    """Over the client's own share: RESOURCE_EXHAUSTED, read or cancel one (the same
+    request fails until it does). The server's share taken by others, this client under
+    its own: UNAVAILABLE, retry when one ends (the same request then works)."""
+    from iec_motion.service.auth import Caller
+    from iec_motion.service.streams import StreamGate
+
+    async def go() -> None:
+        gate = StreamGate(max_streams=3, max_streams_per_client=2, wait_s=0.05)
+        a, b = Caller("peer:a"), Caller("peer:b")
+        async with contextlib.AsyncExitStack() as held:
+            for caller in (a, a, b):
+                await held.enter_async_context(gate.slot(caller))
+            for caller, code, words in (
+                (a, grpc.StatusCode.RESOURCE_EXHAUSTED, "read or cancel one"),
+                (b, grpc.StatusCode.UNAVAILABLE, "retry when one ends"),
+            ):
+                with pytest.raises(Exception) as refused:
+                    async with gate.slot(caller):
+                        pass
+                got, message = status_of(refused.value)
+                assert got == code and words in message, (got, message)
+
+    run(go())

@@ -90,7 +90,7 @@ class EngineHosts:
         # Lane i is host i's light lane, lane count + i its heavy lane.
         self._lanes = [lane(LIGHT_WORK, 0) for _ in range(self.count)]
         self._lanes += [lane(0, HEAVY_NICE) for _ in range(self.count)]
-        # Sessions that live in their host's heavy lane (found Heavy by the light one).
+        # Sessions that live in their host's heavy lane (found OverBound by the light one).
         self._heavy: set[str] = set()
         # Per lane: (process epoch, library changes it has replayed).
         self._synced: list[tuple[int, int]] = [(0, 0)] * len(self._lanes)
