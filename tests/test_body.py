@@ -40,7 +40,7 @@ from iec_motion import bvh, ops, skeleton
 from iec_motion import rotations as rot
 from iec_motion.engines import descriptors, laban
 from iec_motion.engines.generate import transitions as tr
-from iec_motion.engines.generate.engine import trivial_features
+from iec_motion.engines.generate.segment_rows import trivial_features
 from iec_motion.library import Library
 from iec_motion.motion import Motion
 

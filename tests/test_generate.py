@@ -359,9 +359,15 @@ def test_bad_ratings_are_refused(session: GenerateSession) -> None:
 
 def test_the_papers_options_run(session: GenerateSession) -> None:
     paper = _session(
-        metric="paper", blend="euler_lerp", alignment="root", seam_limit=0, pair_transitions=0
+        metric="paper",
+        blend="euler_lerp",
+        alignment="root",
+        seam_limit=0,
+        pair_transitions=0,
+        transitions_per_cut=0,
     )
     assert paper.table.metric == "paper" and len(paper.table) > 1
+    assert paper.table.meta["transitions_per_cut"] == 0
     cands = paper.candidates(0)
     assert len(cands) == 8 and all(np.isfinite(c.motion.values).all() for c in cands)
 

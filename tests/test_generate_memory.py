@@ -42,11 +42,13 @@ def options(library: Library, **kw: object) -> dict[str, object]:
 @pytest.mark.usefixtures("fresh")
 def test_prepared_tables_are_bounded_by_bytes_and_shared_by_cut(library: Library) -> None:
     first, joiner = gt.prepared(library, options(library))
+    cold = gt.held_bytes(joiner)
+    joiner.warm()  # every blend made, with the rotations of the clips they read
     size = gt.held_bytes(joiner)
-    assert size > 1 << 20  # the clips, their rotations and blends: megabytes
+    assert size > 1 << 20 and size > 2 * cold  # the clips, their rotations and blends: MB
     # Another blend over the same table (no rebuild): another joiner, and with room for
     # one only, the older one is let go.
-    gt.PREPARED_BYTES = int(size * 1.5)
+    gt.PREPARED_BYTES = size
     gone = weakref.ref(joiner)
     del joiner
     _, other = gt.prepared(library, options(library, blend="euler_lerp"))

@@ -20,6 +20,10 @@ each Generate generation's sub-motions by clip, content and frames
 (engines/generate/records.py). What the indices of an older state named needs the
 library, so this step only says which tables the saving release may have cut
 (`saved_tables`); the engine recovers the sub-motions when it restores the session.
+
+Format 4 added Generate's `transitions_per_cut` (each cut point keeps its nearest
+transitions below the threshold); a session of format 3 or older was cut with every one
+of them, which the option's 0 still does, so it restores on the table it was saved with.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from collections.abc import Mapping
 from typing import Any
 
 #: The layout of the states this version writes.
-STATE_FORMAT = 3
+STATE_FORMAT = 4
 
 # Format 1: a session saved before an engine option existed was made with this value
 # (it decides what the genes mean: Generate's transition table, Retrieve's search space).
@@ -81,6 +85,8 @@ def migrate(state: Mapping[str, Any]) -> dict[str, Any]:
         out = _from_1(out)
     if out["format"] == 2:
         out = _from_2(out, found)
+    if out["format"] == 3:
+        out = _from_3(out)
     return out
 
 
@@ -129,4 +135,12 @@ def _from_2(state: dict[str, Any], saved_as: int) -> dict[str, Any]:
     out = {**state, "format": 3}
     if state.get("kind") == "generate":
         out["saved_tables"] = list(_SAVED_TABLES[saved_as])
+    return out
+
+
+def _from_3(state: dict[str, Any]) -> dict[str, Any]:
+    out = {**state, "format": 4}
+    if state.get("kind") == "generate":
+        # Cut before the option existed: with every transition below the threshold.
+        out["engine_options"] = {"transitions_per_cut": 0, **(state.get("engine_options") or {})}
     return out

@@ -5,7 +5,7 @@ declared with `option(...)`: the default (per GA preset where presets differ), t
 or the allowed values, the proto field that carries it and one line of meaning. From that
 one declaration come the validation (`resolve`), the presets, the mapping to and from the
 proto messages (service/convert.py) and the option tables in docs/ (`table`,
-`python -m iec_motion.engines.options` rewrites them; a test checks they are current).
+`python -m iec_motion.engines.option_docs` rewrites them; a test checks they are current).
 Checks that tie several options together (elitism below the population, say) stay with
 the engine, after the per-option ones here.
 """

@@ -197,7 +197,7 @@ class GaOptions(_message.Message):
     def __init__(self, preset: _Optional[str] = ..., population: _Optional[int] = ..., selection: _Optional[str] = ..., crossover_rate: _Optional[float] = ..., mutation_rate: _Optional[float] = ..., elitism: _Optional[int] = ..., tournament_size: _Optional[int] = ..., unique_children: _Optional[bool] = ..., immigrants: _Optional[int] = ..., mutation_steps: _Optional[int] = ..., preference: _Optional[bool] = ..., offspring: _Optional[int] = ..., exploration: _Optional[float] = ...) -> None: ...
 
 class GenerateOptions(_message.Message):
-    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold", "seam_limit", "pair_transitions", "pair_threshold", "mutation", "search")
+    __slots__ = ("gene_length", "blend_frames", "metric", "blend", "motion_ids", "alignment", "threshold", "seam_limit", "pair_transitions", "pair_threshold", "mutation", "search", "transitions_per_cut")
     GENE_LENGTH_FIELD_NUMBER: _ClassVar[int]
     BLEND_FRAMES_FIELD_NUMBER: _ClassVar[int]
     METRIC_FIELD_NUMBER: _ClassVar[int]
@@ -210,6 +210,7 @@ class GenerateOptions(_message.Message):
     PAIR_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     MUTATION_FIELD_NUMBER: _ClassVar[int]
     SEARCH_FIELD_NUMBER: _ClassVar[int]
+    TRANSITIONS_PER_CUT_FIELD_NUMBER: _ClassVar[int]
     gene_length: int
     blend_frames: int
     metric: str
@@ -222,7 +223,8 @@ class GenerateOptions(_message.Message):
     pair_threshold: float
     mutation: str
     search: str
-    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ..., seam_limit: _Optional[float] = ..., pair_transitions: _Optional[int] = ..., pair_threshold: _Optional[float] = ..., mutation: _Optional[str] = ..., search: _Optional[str] = ...) -> None: ...
+    transitions_per_cut: int
+    def __init__(self, gene_length: _Optional[int] = ..., blend_frames: _Optional[int] = ..., metric: _Optional[str] = ..., blend: _Optional[str] = ..., motion_ids: _Optional[_Iterable[str]] = ..., alignment: _Optional[str] = ..., threshold: _Optional[float] = ..., seam_limit: _Optional[float] = ..., pair_transitions: _Optional[int] = ..., pair_threshold: _Optional[float] = ..., mutation: _Optional[str] = ..., search: _Optional[str] = ..., transitions_per_cut: _Optional[int] = ...) -> None: ...
 
 class EditOptions(_message.Message):
     __slots__ = ("motion_id", "weight_min", "weight_max", "wavelet", "boundary", "representation", "edit_root_translation", "crossover", "transform", "blend_alpha", "mutation_scale")

@@ -217,6 +217,9 @@ class Host:
         # a session or a library motion over it is OverBound, before any of that work,
         # and the server sends it to the host's heavy lane (hosts.py).
         self.work_limit = work_limit
+        # Every engine's modules (scipy among them: seconds under load) imported while
+        # the host starts, not in the first CreateSession it serves.
+        engines.engine_class(engines.KINDS[0])
         self.applied = 0  # the original library's changes replayed so far
         self.cache_size = max(1, cache_size)
         self.sessions: OrderedDict[str, Loaded] = OrderedDict()

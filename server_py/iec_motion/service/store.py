@@ -7,8 +7,8 @@ two small rows (the rated one, the new child) in one transaction, committed befo
 returns. Everything else (candidates, positions, engine caches) is derived from the
 stored genes (`engines.restore`); nothing is bred again.
 
-Schema 4 holds current-format states; a schema 2 or 3 store (states of format 1 or 2)
-has every state migrated once when it opens (`legacy.migrate`).
+Schema 5 holds current-format states; a schema 2, 3 or 4 store (states of format 1, 2
+or 3) has every state migrated once when it opens (`legacy.migrate`).
 
 The secret is never stored, only its SHA-256 (a random 256-bit secret needs no salt or
 slow hash: there is nothing to brute-force).
@@ -41,7 +41,7 @@ from ..errors import ResourceExhausted
 
 T = TypeVar("T")
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 RESERVE_BYTES = 1 << 20
 
 _SCHEMA = """
@@ -178,7 +178,7 @@ class Store:
             if version == 1:
                 self._db.executescript("BEGIN;" + _MIGRATE_1_TO_2 + "COMMIT;")
                 version = 2
-            if version in (2, 3):
+            if version in (2, 3, 4):
                 self._migrate_states()
             elif version is not None and version != SCHEMA_VERSION:
                 raise StoreError(
@@ -193,7 +193,8 @@ class Store:
 
     def _migrate_states(self) -> None:
         """Schema 2 held states of format 1 (restored by breeding them again), schema 3
-        of format 2 (Generate genes without what their indices name): every one brought
+        of format 2 (Generate genes without what their indices name), schema 4 of format
+        3 (Generate tables cut before transitions_per_cut): every one brought
         to the current format (engines/legacy.py), in one transaction. A state that
         cannot be read is left as it was: restoring it says why."""
         with _Transaction(self._db):

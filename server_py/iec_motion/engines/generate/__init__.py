@@ -12,6 +12,8 @@ The modules, each importing only those before it:
 - seams: the seam screen (a transition's blend judged by its joint accelerations);
 - options: the engine's options and their defaults;
 - clip_units: each clip on the reference and its index features, cached per clip;
+- segment_rows: the preference model's description of every sub-motion, kept beside
+  its table;
 - table: the one owner of a table's build and its caches (per clip, per query block,
   the candidates, per table, and the tables in use in memory), for the engine, the
   server's background builder and `iec-motion index`;

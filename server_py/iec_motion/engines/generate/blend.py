@@ -16,7 +16,7 @@ A's root is, facing A's root heading, on the first blended frame.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -162,6 +162,20 @@ class Joined:
     pieces: list[tuple[int, int]]  # output frame range of each gene element
 
 
+class _PerClip:
+    """Per clip index, an array made by `make(clip)` when first read, then kept."""
+
+    def __init__(self, make: Callable[[int], np.ndarray]) -> None:
+        self._make = make
+        self._got: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, c: int) -> np.ndarray:
+        got = self._got.get(c)
+        if got is None:
+            got = self._got[c] = self._make(c)
+        return got
+
+
 class Joiner:
     """Builds the motion of a gene of sub-motions from clips on one reference skeleton."""
 
@@ -208,9 +222,11 @@ class Joiner:
         # Per clip: every joint's rotations (each blend reads a slice: converting the
         # Euler angles of each slice again cost the seam screen most of its time), and
         # the root's translation track (the floor transforms change only the root).
-        self._q = [m.local_rotations() for m in self.clips]
-        self._root_q = [q[:, self.root] for q in self._q]
-        self._root_p = [m.local_translations()[:, self.root] for m in self.clips]
+        # Each made when first read: a session's genes read a few of an archive's
+        # hundreds of clips (all 80 of a 300-file archive's took 1.7 s of its start).
+        self._q = _PerClip(lambda c: self.clips[c].local_rotations())
+        self._root_q = _PerClip(lambda c: self._q[c][:, self.root])
+        self._root_p = _PerClip(lambda c: self.clips[c].local_translations()[:, self.root])
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}
         self._clouds: dict[int, np.ndarray] = {}
         # Bounded: a large archive's clips would not all fit (the oldest go first).

@@ -117,6 +117,7 @@ def cut_clips(
     pair_limit: float = 0.0,
     measure: Measure | None = None,
     snap: int = 0,
+    per_cut: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[tuple[int, int], float]]:
     """Accept transitions so that every sub-motion keeps at least `min_segment` frames
     (and, if given, `accept(clip_a, frame_a, clip_b, frame_b)` approves the blend):
@@ -125,7 +126,12 @@ def cut_clips(
     within `threshold`, best first. With `measure(clip_a, frame_a, clip_b, frame_b)` (the
     distance of two windows, full-rate frames), a transition point that does not fit
     may move onto an existing cut up to `snap` frames away, if the distance there stays
-    within the limit. Returns (seg_clip, seg_start, seg_stop, transitions),
+    within the limit. With `per_cut` > 0, the global threshold adds no transition that
+    leaves a cut already left by `per_cut` transitions or enters one already entered by
+    as many (the candidates come best first, so each cut keeps its nearest): the table
+    then grows with the cuts, which grow with the frames, not with the square of the
+    similar clips (0: every minimum below the threshold, the paper's rule).
+    Returns (seg_clip, seg_start, seg_stop, transitions),
     the last mapping (sub-motion a, sub-motion b) to the transition's distance."""
     frames = np.asarray(clip_frames, dtype=np.int64)
     order = np.lexsort(
@@ -166,6 +172,17 @@ def cut_clips(
         return min(near, key=lambda x: (abs(x - f), x)) if near else None
 
     accepted: list[tuple[int, int, int, int, float]] = []
+    # Transitions leaving and entering each cut (clip, frame), and the cap that applies
+    # now (the pairs' guarantee comes first and is not capped).
+    leaving: dict[tuple[int, int], int] = {}
+    entering: dict[tuple[int, int], int] = {}
+    cap = [0]
+
+    def full(a: int, i: int, b: int, j: int) -> bool:
+        return cap[0] > 0 and (
+            leaving.get((a, i), 0) >= cap[0] or entering.get((b, j), 0) >= cap[0]
+        )
+
     tried: set[int] = set()
     # Where candidates snap onto the same cuts, the blend there is judged once.
     judged: set[tuple[int, int, int, int]] = set()
@@ -184,7 +201,7 @@ def cut_clips(
             i, j = place(a, int(fa[m])), place(b, int(fb[m]))
             if i is None or j is None or (a == b and abs(i - j) < min_segment):
                 continue
-            if (a, i, b, j) not in judged:
+            if (a, i, b, j) not in judged and not full(a, i, b, j):
                 out.append((a, i, b, j))
                 if len(out) >= LOOKAHEAD:
                     break
@@ -202,7 +219,7 @@ def cut_clips(
             return False
         if a == b and (i == j or abs(i - j) < min_segment):
             return False
-        if (a, i, b, j) in judged:
+        if (a, i, b, j) in judged or full(a, i, b, j):
             return False
         judged.add((a, i, b, j))
         d = float(dist[n])
@@ -222,6 +239,8 @@ def cut_clips(
             if cs[pos] != f:
                 cs.insert(pos, f)
         accepted.append((a, i, b, j, d))
+        leaving[(a, i)] = leaving.get((a, i), 0) + 1
+        entering[(b, j)] = entering.get((b, j), 0) + 1
         return True
 
     if pair_transitions > 0:
@@ -263,6 +282,7 @@ def cut_clips(
                         break
             turn = still
     # One pass over the candidate transitions (not over frames).
+    cap[0] = max(int(per_cut), 0)
     below: list[int] = np.flatnonzero(dist <= threshold).tolist()
     for p, n in enumerate(below):
         take(n, threshold, (below[q] for q in range(p + 1, len(below))))

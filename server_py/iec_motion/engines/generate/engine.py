@@ -40,6 +40,7 @@ from __future__ import annotations
 import functools
 import weakref
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -52,6 +53,7 @@ from . import records
 from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .preparation import TablePreparation
+from .segment_rows import cached_rows, rows_path, save_rows, segment_rows
 from .shared_tables import prepared
 from .table import load_table, saved_table_key, table_key, table_path
 from .transitions import (
@@ -257,55 +259,20 @@ def _splice(a: Gene, b: Gene, p: int) -> Gene:
 _SEGMENT_FEATURES: dict[int, tuple[np.ndarray, Any]] = {}
 
 
-def trivial_features(clip: Motion, ranges: np.ndarray) -> np.ndarray:
-    """(R, 2 Jc) per frame range: each character joint's mean speed and mean distance
-    from the body's root (skeleton.character_joints; the root first), the description
-    of a skeleton that is no humanoid. Relative to the body's root and by lengths only,
-    so no place or heading in the world changes it."""
-    from ... import skeleton
-
-    joints = skeleton.character_joints(clip)
-    p = clip.positions()[:, joints]
-    p = p - p[:, :1]
-    speed = np.linalg.norm(np.gradient(p, clip.frame_time, axis=0), axis=-1)
-    reach = np.linalg.norm(p, axis=-1)
-    return np.array([np.r_[speed[a:b].mean(0), reach[a:b].mean(0)] for a, b in ranges])
-
-
-def segment_features(table: TransitionTable, clips: Sequence[Any]) -> tuple[np.ndarray, Any]:
+def segment_features(
+    table: TransitionTable, clips: Sequence[Any], kept: Path | None = None
+) -> tuple[np.ndarray, Any]:
     """(raw (N, D) features of every sub-motion, a raw -> scaled function), once per
-    table. The clips share one skeleton (the table's reference), so one set of end nodes
-    serves them all: the nodes most clips' animation shows, and the 18 LMA features of
-    every clip with them (some clips of a humanoid rig, lying down or with the arms held
-    in, show fewer than five chains on their own). A skeleton no clip shows as a humanoid
-    gets the trivial description for every clip instead: each joint's mean speed and
-    mean distance from the body's root, which no place or heading in the world changes.
-    Either way every row has one width."""
+    table (segment_rows.py): read from `kept` (beside the cached table, written by the
+    background builder) where it holds them, else computed (and kept there)."""
     key = id(table)
     if key in _SEGMENT_FEATURES:
         return _SEGMENT_FEATURES[key]
-    from ..laban import EndNodeError, end_nodes, motion_quantities, range_features
-
-    found: dict[Any, int] = {}
-    for clip in clips:
-        try:
-            n = end_nodes(clip)
-        except EndNodeError:
-            continue
-        found[n] = found.get(n, 0) + 1
-    nodes = max(found, key=lambda n: found[n]) if found else None
-    parts = []
-    for c, clip in enumerate(clips):
-        sel = np.flatnonzero(table.seg_clip == c)
-        ranges = np.stack([table.seg_start[sel], table.seg_stop[sel]], axis=1)
-        if nodes is not None:
-            q = motion_quantities(clip, nodes=nodes)
-            parts.append((sel, range_features(q, ranges)))
-            continue
-        parts.append((sel, trivial_features(clip, ranges)))
-    rows = np.zeros((len(table), parts[0][1].shape[1] if parts else 0))
-    for sel, values in parts:
-        rows[sel] = values
+    rows = cached_rows(kept, table) if kept is not None else None
+    if rows is None:
+        rows = segment_rows(table, clips)
+        if kept is not None:
+            save_rows(kept, rows)
     offset = np.maximum(0.01 * np.median(rows, axis=0), 1e-9)
     logs = np.log(np.maximum(rows, 0.0) + offset)
     mu, sd = logs.mean(axis=0), np.maximum(logs.std(axis=0), 1e-9)
@@ -407,8 +374,12 @@ class GenerateSession(ScoredSession):
         # Labels name clips as the library list does: "mb/01_01" where "01_01" is twice.
         self.names = entry_names(self.library.all_entries)
         # The preference model's descriptors, once per table (shared by its sessions):
-        # here rather than in a person's first Evolve (about 0.2 s on the default library).
-        segment_features(self.table, self.joiner.clips)
+        # here rather than in a person's first Evolve; read from beside the cached table
+        # (computed by the background builder: 8.6 s of CPU for a 300-file archive).
+        kept = None
+        if getattr(self.library, "use_cache", True):
+            kept = rows_path(table_path(self.library, table_key(self.library, o)))
+        segment_features(self.table, self.joiner.clips, kept)
 
     def gene_ops(self) -> GenerateOps:
         return self.ops

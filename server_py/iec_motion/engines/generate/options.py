@@ -18,6 +18,7 @@ from .transitions import (
     METRICS,
     PAIR_TRANSITIONS,
     SEARCHES,
+    TRANSITIONS_PER_CUT,
     default_blend_frames,
     default_motion_ids,
 )
@@ -72,6 +73,13 @@ class GenerateOptions:
     )
     pair_threshold: float | None = option(
         None, "their distance limit (units of `threshold`); automatic", low=0.0, high=1e4
+    )
+    transitions_per_cut: int = option(
+        TRANSITIONS_PER_CUT,
+        "below the threshold, each cut point keeps its this many nearest transitions out "
+        "and in; 0: every one (the paper)",
+        low=0,
+        high=1024,
     )
     mutation: str = option(
         "segment", 'what a mutation re-walks (`"point"`: one element, the paper)', choices=MUTATIONS

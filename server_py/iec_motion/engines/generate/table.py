@@ -35,6 +35,7 @@ from . import transitions as tr
 from .clip_units import FEATURES_VERSION, clip_unit, reference_clips
 from .options import resolve_generate_options
 from .seams import SeamScreen
+from .segment_rows import rows_path, save_rows, segment_rows
 
 __all__ = [
     "FEATURES_VERSION",
@@ -49,7 +50,7 @@ __all__ = [
     "table_path",
 ]
 
-TABLE_FORMAT = 1
+TABLE_FORMAT = 2
 #: The options a table's cache key holds, by TABLE_FORMAT (in the key). Other options
 #: make a new format, and the older lists stay: a session saved by an earlier release
 #: finds the table that release cut by its key (saved_table_key).
@@ -64,6 +65,8 @@ KEYED_OPTIONS = {
         "pair_threshold",
     ),
 }
+# 2: transitions_per_cut.
+KEYED_OPTIONS[2] = (*KEYED_OPTIONS[1], "transitions_per_cut")
 TABLE_OPTIONS = KEYED_OPTIONS[TABLE_FORMAT]
 
 Map = tr.MapBlocks
@@ -256,6 +259,7 @@ def table_for_library(
     pair_threshold: float | None = None,
     search: str = "auto",
     candidates: tr.Candidates | None = None,
+    transitions_per_cut: int = tr.TRANSITIONS_PER_CUT,
 ) -> tuple[tr.TransitionTable, list[Motion]]:
     """The table for library clips; the distance minima are cached on disk under
     library.cache_dir, keyed by the clips' content, the metric, the window and the
@@ -282,6 +286,7 @@ def table_for_library(
         accept=accept,
         pair_transitions=pair_transitions,
         pair_threshold=pair_threshold,
+        transitions_per_cut=transitions_per_cut,
     )
     return table, motions
 
@@ -339,9 +344,13 @@ def generate_table(
         pair_threshold=o["pair_threshold"],
         search=search,
         candidates=cand,
+        transitions_per_cut=o["transitions_per_cut"],
     )
     if use:
         save_table(path, table)
+        # The preference model's rows too, here in the background rather than in the
+        # CreateSession that first loads the table (segment_rows.py).
+        save_rows(rows_path(path), segment_rows(table, clips))
     return table, clips
 
 

@@ -94,6 +94,11 @@ PAIR_TRANSITIONS = 6
 #: PAIR_QUANTILE quantile of the distances. The seam screen still judges every blend.
 PAIR_MAX_RMS_OF_HEIGHT = 0.15
 PAIR_QUANTILE = 0.1
+#: Below the global threshold, each cut point keeps at most this many transitions out of
+#: it and as many into it, its nearest (cutting.cut_clips): similar clips of an archive
+#: share minima, so that without a cap the transitions grow with the square of the
+#: similar clips (x36 for x10 the files), with them the cutting and the seam screen.
+TRANSITIONS_PER_CUT = 12
 #: A pair's transition point may move onto an existing cut this fraction of the blend
 #: length away (the distance and the seam are judged where it lands).
 SNAP_OF_BLEND = 0.5
@@ -411,6 +416,7 @@ def build_table(
     pair_transitions: int = PAIR_TRANSITIONS,
     pair_threshold: float | None = None,
     search: str = "auto",
+    transitions_per_cut: int = TRANSITIONS_PER_CUT,
 ) -> TransitionTable:
     """The transition table of clips already on one skeleton (see onto_reference).
 
@@ -419,7 +425,11 @@ def build_table(
     pair_transitions: per ordered pair of different clips, up to this many of its best
     minima within pair_threshold (same units; None: auto_pair_limit, never below the
     threshold) are taken first; 0 = the global threshold only.
+    transitions_per_cut: below the global threshold, at most this many transitions
+    leave and enter each cut point, its nearest (0: every minimum, the paper's rule).
     """
+    if transitions_per_cut < 0:
+        raise InvalidArgument(f"transitions_per_cut must be 0 or more, got {transitions_per_cut}")
     if pair_transitions < 0:
         raise InvalidArgument(f"pair_transitions must be 0 or more, got {pair_transitions}")
     if metric not in METRICS:
@@ -458,6 +468,7 @@ def build_table(
         pair_limit=pair_limit,
         measure=measure,
         snap=int(SNAP_OF_BLEND * params.blend_frames),
+        per_cut=transitions_per_cut,
     )
     n = len(seg_clip)
     follows = np.zeros((n, n), dtype=bool)
@@ -484,6 +495,7 @@ def build_table(
             "candidates": len(candidates),
             "min_segment": params.min_segment,
             "pair_transitions": int(pair_transitions),
+            "transitions_per_cut": int(transitions_per_cut),
             "pair_limit": pair_limit,
             "pair_threshold_option": (
                 float(np.sqrt(pair_limit)) * ops.metres_per_unit(motions[0])
