@@ -335,6 +335,12 @@ class Figures:
     peak_mib: float = 0.0  # the server and its workers together (PSS)
     restart_health_s: float = float("nan")
     restart_usable_s: float = float("nan")  # every engine usable after a restart
+    # engine -> the longest of READY_CREATES CreateSessions once it is usable (restart)
+    ready_create_s: dict[str, float] | None = None
+
+
+#: CreateSessions timed per engine once a restarted server is usable.
+READY_CREATES = 3
 
 
 def _tree(pid: int) -> list[int]:
@@ -403,6 +409,7 @@ def _run(folder: Path, data: Path, cores: str, fig: Figures, first: bool, limit_
     library, sessions = rpc.LibraryServiceStub(channel), rpc.SessionServiceStub(channel)
     edit_id = sorted(p.stem for p in folder.glob("*.bvh"))[0]
     usable: dict[str, float] = {}
+    ready: dict[str, float] = {}
     table = float("nan")
     try:
         while True:
@@ -439,6 +446,8 @@ def _run(folder: Path, data: Path, cores: str, fig: Figures, first: bool, limit_
             if len(usable) == len(ENGINES) and (table == table or not first):
                 break
             time.sleep(0.5)
+        if not first and len(usable) == len(ENGINES):
+            ready = {e: _time_creates(sessions, e, edit_id) for e in ENGINES}
     finally:
         channel.close()
         proc.terminate()
@@ -447,6 +456,21 @@ def _run(folder: Path, data: Path, cores: str, fig: Figures, first: bool, limit_
         fig.usable_s, fig.table_s = usable, table
     else:
         fig.restart_usable_s = max(usable.values()) if len(usable) == len(ENGINES) else float("nan")
+        fig.ready_create_s = ready
+
+
+def _time_creates(sessions: Any, engine: str, edit_id: str) -> float:
+    """The longest of READY_CREATES CreateSessions of a usable engine (each deleted)."""
+    from iec_motion.proto import iec_motion_pb2 as pb
+
+    worst = 0.0
+    for _ in range(READY_CREATES):
+        t = time.monotonic()
+        made = sessions.CreateSession(_request(engine, edit_id), timeout=60)
+        worst = max(worst, time.monotonic() - t)
+        ref = pb.SessionRef(session_id=made.session.session_id, secret=made.secret)
+        sessions.DeleteSession(ref)
+    return worst
 
 
 def figures(
@@ -517,7 +541,10 @@ def _print(figs: Sequence[Figures]) -> None:
             + ", ".join(f"{e} {u.get(e, float('nan')):.1f} s" for e in ENGINES)
             + f"; Generate's table {f.table_s:.1f} s; worst CreateSession {f.worst_create_s:.2f} s"
             f" ({f.unavailable} UNAVAILABLE); peak {f.peak_mib:,.0f} MiB; restart: health "
-            f"{f.restart_health_s:.2f} s, all usable {f.restart_usable_s:.2f} s",
+            f"{f.restart_health_s:.2f} s, all usable {f.restart_usable_s:.2f} s; CreateSession "
+            "once usable (longest of 3): "
+            + ", ".join(f"{e} {s:.2f} s" for e, s in (f.ready_create_s or {}).items())
+            + f" (load {os.getloadavg()[0]:.1f})",
             flush=True,
         )
     if len(figs) >= 2:
