@@ -54,19 +54,19 @@ TABLE_FORMAT = 2
 #: The options a table's cache key holds, by TABLE_FORMAT (in the key). Other options
 #: make a new format, and the older lists stay: a session saved by an earlier release
 #: finds the table that release cut by its key (saved_table_key).
-KEYED_OPTIONS = {
-    1: (
-        "metric",
-        "blend_frames",
-        "threshold",
-        "seam_limit",
-        "alignment",
-        "pair_transitions",
-        "pair_threshold",
-    ),
+_FORMAT_1 = (
+    "metric",
+    "blend_frames",
+    "threshold",
+    "seam_limit",
+    "alignment",
+    "pair_transitions",
+    "pair_threshold",
+)
+KEYED_OPTIONS: dict[int, tuple[str, ...]] = {
+    1: _FORMAT_1,
+    2: (*_FORMAT_1, "transitions_per_cut"),
 }
-# 2: transitions_per_cut.
-KEYED_OPTIONS[2] = (*KEYED_OPTIONS[1], "transitions_per_cut")
 TABLE_OPTIONS = KEYED_OPTIONS[TABLE_FORMAT]
 
 Map = tr.MapBlocks
