@@ -78,6 +78,7 @@ def main() -> None:
             fps: dict[str, list[float]] = {k: [] for k in configs}
             cpu: dict[str, list[float]] = {k: [] for k in configs}
             filters: dict[str, str] = {}
+            uis: dict[str, str] = {}
             headers: dict[str, str] = {}
             evolve = ""
             renderer = ""
@@ -98,9 +99,14 @@ def main() -> None:
                 c = re.search(r"^cpu_ms_per_frame: ([0-9.]+)", out.stdout, re.M)
                 if c:
                     cpu[name].append(float(c.group(1)))
-                f = re.search(r"^filter_frame_ms: .*$", out.stdout, re.M)
+                # The frame after each change of the filter, and the filter's own time.
+                f = re.findall(r"^filter(?:_frame)?_ms: .*$", out.stdout, re.M)
                 if f:
-                    filters[name] = f.group(0)
+                    filters[name] = "; ".join(f)
+                u = re.search(r"^ui_ms_per_frame: .*$", out.stdout, re.M)
+                if u:
+                    # egui's layout and tessellation on the UI thread, and its triangles.
+                    uis[name] = u.group(0)
                 headers[name] = next(
                     ln for ln in out.stdout.splitlines() if ln.startswith("frames:")
                 )
@@ -128,6 +134,8 @@ def main() -> None:
         if cpu[name]:
             # CPU time per frame (lavapipe's threads included): less disturbed by load.
             print(f"cpu ms per frame {name}: {min(cpu[name]):.2f}")
+        if name in uis:
+            print(f"{name}: {uis[name]}")
         if name in filters:
             # A frame right after each change of the name filter (the filter's answer).
             print(f"{name}: {filters[name]}")

@@ -146,6 +146,7 @@ fn bench(
     // GPU draws frame n.
     off.pipelined = true;
     let cpu0 = process_cpu_seconds();
+    off.stats = offscreen::FrameStats::default();
     let start = Instant::now();
     for _ in 0..n {
         off.frame(app, Vec::new(), 1.0 / 60.0);
@@ -175,6 +176,16 @@ fn bench(
         // which other processes on a shared machine disturb less than the wall time.
         println!("cpu_ms_per_frame: {:.2}", c * 1e3 / n as f64);
     }
+    // The interface's share: egui's layout (App::ui) and tessellation on the UI thread,
+    // and the triangles of egui's meshes (text and widgets) lavapipe must draw.
+    let s = off.stats;
+    let per = |x: f64| x * 1e3 / s.frames.max(1) as f64;
+    println!(
+        "ui_ms_per_frame: {:.2} tessellate_ms_per_frame: {:.2} egui_triangles_per_frame: {}",
+        per(s.ui_seconds),
+        per(s.tessellate_seconds),
+        s.egui_triangles / s.frames.max(1)
+    );
     if app.view.panel == Panel::Library && !app.library.motions().is_empty() {
         filter_frames(off, app);
     }
@@ -233,20 +244,32 @@ fn filter_frames(off: &mut offscreen::Offscreen, app: &mut app::App) {
         .map(|k| name.chars().take(k).collect())
         .collect();
     typed.push(String::new());
-    let mut worst = 0.0f64;
-    let mut total = 0.0;
+    let (mut worst, mut total) = (0.0f64, 0.0);
+    let (mut filter_worst, mut filter_total) = (0.0f64, 0.0);
     for needle in &typed {
         app.library.filter = needle.clone();
+        // The filter alone (its answer, cached until the next change), then the frame.
         let t = Instant::now();
+        app.library.matching();
+        let filter_ms = t.elapsed().as_secs_f64() * 1e3;
         off.frame(app, Vec::new(), 1.0 / 60.0);
         let ms = t.elapsed().as_secs_f64() * 1e3;
         worst = worst.max(ms);
         total += ms;
+        filter_worst = filter_worst.max(filter_ms);
+        filter_total += filter_ms;
     }
+    let n = typed.len() as f64;
     println!(
         "filter_frame_ms: mean {:.2} worst {:.2} (n={}, typing {name:?} then clearing it)",
-        total / typed.len() as f64,
+        total / n,
         worst,
         typed.len()
+    );
+    println!(
+        "filter_ms: mean {:.3} worst {:.3} ({} entries)",
+        filter_total / n,
+        filter_worst,
+        app.library.motions().len()
     );
 }

@@ -43,6 +43,19 @@ pub struct Offscreen {
     /// Wait only for the previous frame (throughput) instead of this one (latency).
     pub pipelined: bool,
     in_flight: Option<wgpu::SubmissionIndex>,
+    /// What the frames so far cost on the CPU before the GPU's work (benchmarks).
+    pub stats: FrameStats,
+}
+
+/// Sums over frames of the interface's own work (egui's layout and tessellation, on the
+/// UI thread) and the triangles egui hands the GPU, apart from the skeletons: what a
+/// panel adds to a frame.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FrameStats {
+    pub frames: u64,
+    pub ui_seconds: f64,
+    pub tessellate_seconds: f64,
+    pub egui_triangles: u64,
 }
 
 impl Offscreen {
@@ -115,6 +128,7 @@ impl Offscreen {
             time: 0.0,
             pipelined: false,
             in_flight: None,
+            stats: FrameStats::default(),
         })
     }
 
@@ -136,7 +150,9 @@ impl Offscreen {
         if let Some(v) = raw.viewports.get_mut(&egui::ViewportId::ROOT) {
             v.native_pixels_per_point = Some(1.0);
         }
+        let t0 = std::time::Instant::now();
         let out = self.ctx.run_ui(raw, |ui| app.ui(ui));
+        let t1 = std::time::Instant::now();
         for (id, deltas) in &out.textures_delta.set {
             for delta in deltas {
                 self.renderer
@@ -144,6 +160,16 @@ impl Offscreen {
             }
         }
         let jobs = self.ctx.tessellate(out.shapes, out.pixels_per_point);
+        self.stats.frames += 1;
+        self.stats.ui_seconds += (t1 - t0).as_secs_f64();
+        self.stats.tessellate_seconds += t1.elapsed().as_secs_f64();
+        self.stats.egui_triangles += jobs
+            .iter()
+            .map(|j| match &j.primitive {
+                egui::epaint::Primitive::Mesh(m) => m.indices.len() as u64 / 3,
+                egui::epaint::Primitive::Callback(_) => 0,
+            })
+            .sum::<u64>();
         let screen = egui_wgpu::ScreenDescriptor {
             size_in_pixels: [w, h],
             pixels_per_point: out.pixels_per_point,

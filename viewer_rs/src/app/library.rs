@@ -185,9 +185,12 @@ fn library_row(
     remove: &mut Option<String>,
 ) {
     ui.horizontal(|ui| {
+        // The details are written only when hovered, not for every row every frame.
         if ui
             .selectable_label(previewing == Some(m.id.as_str()), &m.name)
-            .on_hover_text(motion_details(m))
+            .on_hover_ui(|ui| {
+                ui.label(motion_details(m));
+            })
             .clicked()
         {
             *preview = Some(m.clone());
@@ -207,7 +210,9 @@ fn library_row(
     ui.add(egui::Label::new(RichText::new(motion_facts(m)).weak()).truncate());
     let engines = engine_lines(m);
     ui.add(egui::Label::new(RichText::new(engines.join(" · ")).weak()).truncate())
-        .on_hover_text(engines.join("\n"));
+        .on_hover_ui(|ui| {
+            ui.label(engines.join("\n"));
+        });
 }
 
 /// Duration, frame rate, skeleton group and height in one line; facts an older server
@@ -310,6 +315,75 @@ mod tests {
         assert_eq!(lib.matching(), [1]);
         lib.set_motions(vec![motion("fair/a", "a"), motion("cmu/b", "b")]);
         assert_eq!(lib.matching(), [0], "a new list is filtered again");
+    }
+
+    /// At archive scale the panel lays out only the rows in view (a row's name is in the
+    /// accessibility tree only when it was laid out), and the filter typed into its field
+    /// narrows the list to exactly the motions whose name or id contains it (kittest: no
+    /// server, no GPU). Its speed is the benchmark's (`benchmarks/viewer.py`).
+    #[test]
+    fn at_archive_scale_only_the_rows_in_view_are_laid_out_and_the_filter_narrows() {
+        use egui_kittest::Harness;
+        use egui_kittest::kittest::{NodeT, Queryable};
+
+        let dir = std::env::temp_dir().join(format!("iec-viewer-archive-{}", std::process::id()));
+        let mut opts = super::super::Options::window("http://127.0.0.1:1");
+        opts.saved_path = dir.join("sessions.json");
+        opts.persist = false;
+        let mut state = State::new(opts);
+        let n = 10_000;
+        let names: Vec<String> = (0..n).map(|i| format!("take {i}")).collect();
+        state.library.set_motions(
+            (0..n)
+                .map(|i| motion(&format!("archive/{i:05}"), &names[i]))
+                .collect(),
+        );
+        let mut h = Harness::builder()
+            .with_size(egui::vec2(320.0, 800.0))
+            .build_ui_state(|ui, s: &mut State| s.library_panel(ui), state);
+        h.run();
+        let shown = |h: &Harness<State>| -> Vec<String> {
+            h.query_all_by_label_contains("take ")
+                .filter_map(|node| node.accesskit_node().label())
+                .collect()
+        };
+        // The rows at the top, in library order, and only those the panel's height holds.
+        let top = shown(&h);
+        assert!(
+            (5..40).contains(&top.len()),
+            "{} rows laid out of {n}",
+            top.len()
+        );
+        assert_eq!(top, names[..top.len()]);
+
+        // Typed into the filter field: the matches (computed here by hand) in library
+        // order, again only as many as are in view.
+        h.get_by_role(egui::accesskit::Role::TextInput).click();
+        h.run();
+        h.get_by_role(egui::accesskit::Role::TextInput)
+            .type_text("TAKE 12");
+        h.run();
+        let want: Vec<&String> = names.iter().filter(|m| m.contains("take 12")).collect();
+        assert_eq!(h.state_mut().library.matching().len(), want.len());
+        let rows = shown(&h);
+        assert!(
+            (5..40).contains(&rows.len()),
+            "{} rows laid out",
+            rows.len()
+        );
+        assert_eq!(rows.iter().collect::<Vec<_>>(), want[..rows.len()]);
+
+        // Narrower: one motion; by its id, any case; none.
+        for (filter, want) in [
+            ("take 1234", vec!["take 1234"]),
+            ("ARCHIVE/09999", vec!["take 9999"]),
+            ("no such motion", vec![]),
+        ] {
+            h.state_mut().library.filter = filter.into();
+            h.run();
+            assert_eq!(shown(&h), want, "filtered by {filter:?}");
+        }
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     #[test]

@@ -50,7 +50,8 @@ pub use state::{
 
 pub const BONE_COLOR: [f32; 3] = [0.93, 0.55, 0.17];
 /// The window's clear colour is the unrated cells' background, so those cost no fill
-/// at all (software rasterisers are fill-bound); panels and gaps paint over it.
+/// at all (software rasterisers are fill-bound); the gaps between cells paint over it,
+/// and the bars and the side panel show it (`bare_panel`).
 pub const CELL_BG: Color32 = Color32::from_rgb(34, 37, 44);
 
 /// The state wired to the network thread: events in, commands out, once a frame (and
@@ -155,10 +156,15 @@ impl State {
         let ctx = ui.ctx().clone();
         self.keys(&ctx);
         self.dropped_files(&ctx);
-        egui::Panel::top("top").show(ui, |ui| self.top_bar(ui));
-        egui::Panel::bottom("transport").show(ui, |ui| self.transport(ui));
+        egui::Panel::top("top")
+            .frame(bare_panel(ui.style()))
+            .show(ui, |ui| self.top_bar(ui));
+        egui::Panel::bottom("transport")
+            .frame(bare_panel(ui.style()))
+            .show(ui, |ui| self.transport(ui));
         if self.view.panel != Panel::Hidden {
             egui::Panel::left("side")
+                .frame(bare_panel(ui.style()))
                 .default_size(280.0)
                 .resizable(true)
                 .show(ui, |ui| match self.view.panel {
@@ -222,6 +228,16 @@ impl State {
             self.upload(paths);
         }
     }
+}
+
+/// A bar's or side panel's frame with no fill of its own: the pass's clear colour
+/// (`CELL_BG`) is its background. On lavapipe a filled side panel with text over it cost
+/// ~10-14 ms of CPU a frame (the library panel, 15 or 10,000 entries alike, and the
+/// sessions panel), the same text over the clear colour or the fill alone next to
+/// nothing; the filled top and bottom bars ~7 ms (docs/viewer.md, "Library panel at
+/// archive scale").
+fn bare_panel(style: &egui::Style) -> egui::Frame {
+    egui::Frame::side_top_panel(style).fill(Color32::TRANSPARENT)
 }
 
 /// Short form of a session id.

@@ -319,3 +319,50 @@ fn a_pinned_result_takes_the_best_cell_and_survives_a_restart() {
     let file = saved::load(&dir.join("sessions.json")).unwrap();
     assert_eq!(file.sessions[0].pinned, None);
 }
+
+/// The library's events without a server: the list arrives (and names edit's default
+/// motion), a preview is asked for and ends when its motion is removed, an upload's
+/// answer lowers the count of uploads in flight, a server without GetLibraryStatus is
+/// not asked again.
+#[test]
+fn library_events_list_preview_upload_and_remove() {
+    let dir = folder("library");
+    let mut st = state_at(&dir, "http://127.0.0.1:1");
+    st.take_commands();
+    let motion = |id: &str| pb::MotionInfo {
+        id: id.into(),
+        name: format!("{id} name"),
+        ..Default::default()
+    };
+    st.apply(Event::Motions(vec![motion("lib/a"), motion("lib/b")]));
+    assert_eq!(
+        st.form.edit_motion, "lib/a",
+        "edit's default is the first motion"
+    );
+    assert_eq!(st.library.motions().len(), 2);
+    st.form.edit_motion = "lib/b".into();
+    st.apply(Event::Motions(vec![motion("lib/a")]));
+    assert_eq!(st.form.edit_motion, "lib/b", "a chosen motion is kept");
+
+    st.preview(&motion("lib/a"));
+    let sent = st.take_commands();
+    assert!(
+        matches!(sent.as_slice(), [Command::Preview(id)] if id == "lib/a"),
+        "{sent:?}"
+    );
+    st.apply(Event::Removed("lib/other".into()));
+    assert!(st.library.preview.is_some(), "another motion's removal");
+    st.apply(Event::Removed("lib/a".into()));
+    assert!(st.library.preview.is_none(), "the previewed motion is gone");
+
+    st.upload(vec![dir.join("a.bvh"), dir.join("b.bvh")]);
+    assert_eq!(st.library.uploading, 2);
+    st.apply(Event::Uploaded(Box::new(motion("upload/a"))));
+    assert_eq!(st.library.uploading, 1);
+    assert!(st.messages.notice.as_deref().unwrap().contains("upload/a"));
+
+    assert!(st.library.status_supported);
+    st.apply(Event::LibraryStatus(None));
+    assert!(!st.library.status_supported);
+    assert!(st.messages.errors.is_empty());
+}
