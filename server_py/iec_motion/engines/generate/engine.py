@@ -54,7 +54,7 @@ from .blend import Joiner, Piece, pieces_or
 from .options import MUTATIONS, GenerateOptions, resolve_generate_options
 from .preparation import TablePreparation
 from .segment_rows import cached_rows, rows_path, save_rows, segment_rows
-from .shared_tables import prepared
+from .shared_tables import held, prepared
 from .table import load_table, saved_table_key, table_key, table_path
 from .transitions import (
     TABLE_VERSION,
@@ -357,10 +357,13 @@ class GenerateSession(ScoredSession):
     def work(self, population: int) -> int:
         """A candidate joins gene_length sub-motions (one may come again) and their
         blends: at most that many of the table's longest, every joint of every frame
-        posed and sent. Read from the table on disk (a server prepares it before the
-        session is made); 0 while it is not there (prepare then builds it)."""
+        posed and sent. Read from the table in memory, else on disk (a server prepares
+        it before the session is made: a 3,000-file archive's table takes a good part
+        of a second to load); 0 while it is not there (prepare then builds it)."""
         o = self.options
-        table = load_table(table_path(self.library, table_key(self.library, o)))
+        table = held(self.library, o)
+        if table is None:
+            table = load_table(table_path(self.library, table_key(self.library, o)))
         if table is None or len(table.seg_start) == 0:
             return 0
         longest = int((table.seg_stop - table.seg_start).max()) + int(table.blend_frames)

@@ -17,7 +17,7 @@ from . import transitions as tr
 from .blend import Joiner
 from .table import TABLE_OPTIONS, generate_table
 
-__all__ = ["PREPARED_BYTES", "held_bytes", "prepared"]
+__all__ = ["PREPARED_BYTES", "held", "held_bytes", "prepared"]
 
 # Sessions over the same clips and options share one table and joiner (read-only once
 # built): a service starting many sessions prepares each combination once. What is kept
@@ -32,13 +32,19 @@ _PREPARED: OrderedDict[tuple[Any, ...], tuple[tr.TransitionTable, Joiner]] = Ord
 _JOINERS: weakref.WeakValueDictionary[str, Joiner] = weakref.WeakValueDictionary()
 
 
-def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Joiner]:
+def held(library: Any, o: Mapping[str, Any]) -> tr.TransitionTable | None:
+    """The table of these options if it is in memory (nothing built or loaded)."""
+    found = _PREPARED.get(_key(library, o))
+    return None if found is None else found[0]
+
+
+def _key(library: Any, o: Mapping[str, Any]) -> tuple[Any, ...]:
     clips_key = (
         library.content_key_for(o["motion_ids"])
         if hasattr(library, "content_key_for")
         else library.content_key
     )
-    key = (
+    return (
         str(getattr(library, "cache_dir", "")),
         # The clips used, not the whole library: an upload elsewhere rebuilds nothing.
         clips_key,
@@ -49,6 +55,10 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Jo
         o["blend"],
         o["search"],
     )
+
+
+def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Joiner]:
+    key = _key(library, o)
     found = _PREPARED.get(key)
     if found is not None:
         _PREPARED.move_to_end(key)
@@ -58,7 +68,7 @@ def prepared(library: Any, o: Mapping[str, Any]) -> tuple[tr.TransitionTable, Jo
     built = generate_table(library, o)
     assert built is not None
     table, clips = built
-    cut = _cut_key(str(clips_key), table, o)
+    cut = _cut_key(str(key[1]), table, o)
     joiner = _JOINERS.get(cut)
     if joiner is None:
         # The blends are made as genes first use them (Joiner.block), not all here:
