@@ -50,6 +50,19 @@ def start_server(data_dir: Path) -> tuple[subprocess.Popen[str], str]:
     return server.proc, server.address
 
 
+def warm_up(binary: Path, address: str, env: dict[str, str], tries: int = 10) -> None:
+    """Waits until the fresh server makes a session (it builds Generate's table first; each
+    viewer try waits a minute for it), so no timed run includes that wait or fails on it."""
+    last = ""
+    for _ in range(tries):
+        cmd = [str(binary), "--server", f"http://{address}", "--bench-frames", "1"]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+        if out.returncode == 0:
+            return
+        last = out.stderr
+    raise SystemExit(f"the server made no session after {tries} tries:\n{last}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600)
@@ -75,6 +88,7 @@ def main() -> None:
         server, address = start_server(Path(tmp) / "data")
         try:
             env = dict(os.environ, IEC_MOTION_VIEWER_DATA=str(Path(tmp) / "viewer"))
+            warm_up(binary, address, env)
             fps: dict[str, list[float]] = {k: [] for k in configs}
             cpu: dict[str, list[float]] = {k: [] for k in configs}
             filters: dict[str, str] = {}
