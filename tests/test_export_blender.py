@@ -5,8 +5,9 @@ bvhio take the OFFSET's component).
 
 Slow (a 375 MB wheel into a fresh venv): marked `slow`, run once by .ci/test. Set
 IEC_MOTION_BPY_PYTHON to a Python that has `bpy` to skip the install, or IEC_MOTION_BPY_VENV
-to a folder where the venv is made once and kept (.ci/test keeps it in its build cache, so
-a second run does not download the wheel again).
+to a folder where the venv is made once and kept (tests/bpy_venv.py: .ci/test keeps it in
+its build cache, so a second run does not download the wheel again, and fills it in the
+background while the other stages run).
 """
 
 from __future__ import annotations
@@ -14,9 +15,9 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
+import bpy_venv
 import numpy as np
 import pytest
 from mocap import MOCAP
@@ -29,7 +30,6 @@ pytestmark = pytest.mark.slow
 
 # The issue's bound; Blender 5.0.1 measured within 6e-7 m on these files (float32 inside).
 TOLERANCE_M = 1e-5
-BPY_VERSION = "5.0.1"  # Python 3.11 wheels exist for 4.2-5.0; pinned so results are stable
 
 SCRIPT = r"""
 import json, sys
@@ -60,18 +60,9 @@ def bpy_python(tmp_path_factory: pytest.TempPathFactory) -> str:
     if given:
         return given
     kept = os.environ.get("IEC_MOTION_BPY_VENV")
-    venv = Path(kept) if kept else tmp_path_factory.mktemp("bpy") / "venv"
-    if not (venv / "bin" / "pip").is_file():
-        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    # Quick when a kept venv has the pinned version already.
-    pip = subprocess.run(
-        [str(venv / "bin" / "pip"), "install", "-q", f"bpy=={BPY_VERSION}"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert pip.returncode == 0, pip.stderr[-3000:]
-    return str(venv / "bin" / "python")
+    # Quick when a kept venv has the pinned version already (.ci/test fills it while
+    # the other stages run).
+    return bpy_venv.ensure(Path(kept) if kept else tmp_path_factory.mktemp("bpy") / "venv")
 
 
 def blender(bpy_python: str, tmp_path: Path, files: dict[str, tuple[str, list[int]]]) -> dict:
