@@ -695,12 +695,12 @@ fn library_panel_lists_the_motions_previews_and_uploads() {
     }
 }
 
-/// RESOURCE_EXHAUSTED (the server's answer when its queue for uploads is full) is tried
-/// again a few times with "server busy, retrying" in the status line, and its error
-/// shows only then. Made certain here with a server that takes no upload at all.
+/// RESOURCE_EXHAUSTED says "ask for less" (here: at the upload quota), which no retry
+/// cures: its error shows on the first answer, with no "not ready" or "reconnecting"
+/// retry in between. Made certain with a server that takes no upload at all.
 #[test]
-fn a_busy_answer_is_retried_a_few_times_before_its_error_shows() {
-    let dir = scratch("busy");
+fn a_quota_answer_shows_at_once_without_a_retry() {
+    let dir = scratch("quota");
     let server = Server::start_with(&dir, &["--max-uploads-per-client", "0"]);
     let mut h = harness(&server, &dir);
     // The library loaded: what follows is the upload's own answer.
@@ -711,37 +711,23 @@ fn a_busy_answer_is_retried_a_few_times_before_its_error_shows() {
     write(&file, BVH);
     drop_file(&mut h, &file);
     let start = Instant::now();
-    let mut retrying = false;
+    let mut retried = false;
     while h.state().messages.errors.is_empty() {
         assert!(start.elapsed() < Duration::from_secs(60), "no upload error");
         h.step();
-        if matches!(h.state().net.connection, client::Connection::Busy(_)) {
-            retrying = retrying
-                || h.query_all_by_label_contains("server busy, retrying")
-                    .next()
-                    .is_some();
-        }
+        retried = retried
+            || matches!(
+                h.state().net.connection,
+                client::Connection::Waiting(_) | client::Connection::Reconnecting(_)
+            );
         std::thread::sleep(Duration::from_millis(10));
     }
-    assert!(retrying, "the status line never said it retries");
+    assert!(!retried, "a quota answer was retried");
     let e = h.state().messages.errors[0].clone();
     assert_eq!(e.code(), Some(tonic::Code::ResourceExhausted), "{e:?}");
-    // The waits between the tries, at the least.
-    let mut tries = client::retry::Tries::default();
-    let waits: Duration = std::iter::from_fn(|| tries.next(client::retry::Kind::Busy)).sum();
-    assert!(
-        start.elapsed() >= waits,
-        "{:?} < {waits:?}",
-        start.elapsed()
-    );
     assert!(!server.motions().iter().any(|m| m.name == "tiny_wave"));
     h.run_steps(2);
     h.get_by_label_contains("Uploading tiny_wave.bvh");
-    assert!(
-        h.query_all_by_label_contains("server busy, retrying")
-            .next()
-            .is_none()
-    );
 }
 
 #[test]

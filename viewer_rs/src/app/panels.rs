@@ -43,7 +43,6 @@ impl State {
                 Connection::Connecting => (Color32::from_rgb(220, 200, 90), "connecting"),
                 Connection::Reconnecting(_) => (Color32::from_rgb(230, 110, 80), "reconnecting"),
                 Connection::Waiting(_) => (Color32::from_rgb(220, 200, 90), "not ready"),
-                Connection::Busy(_) => (Color32::from_rgb(220, 200, 90), "server busy, retrying"),
             };
             let (r, _) = ui.allocate_exact_size(Vec2::splat(12.0), Sense::hover());
             ui.painter().circle_filled(r.center(), 4.5, dot);
@@ -107,12 +106,6 @@ impl State {
             }
             Connection::Waiting(why) => {
                 ui.colored_label(Color32::from_rgb(220, 200, 120), format!("{why} Waiting…"));
-            }
-            Connection::Busy(why) => {
-                ui.colored_label(
-                    Color32::from_rgb(220, 200, 120),
-                    format!("Server busy, retrying: {why}"),
-                );
             }
             _ => {}
         }

@@ -130,12 +130,9 @@ pub enum Connection {
     Connecting,
     Connected,
     Reconnecting(String),
-    /// The server answers but is not ready (UNAVAILABLE from the server itself, e.g.
-    /// while it prepares the library): the call is retried.
+    /// The server answers but is not ready or busy (UNAVAILABLE from the server itself,
+    /// e.g. while it prepares the library, or with a full queue): the call is retried.
     Waiting(String),
-    /// The server answers that it is busy with other requests (RESOURCE_EXHAUSTED): the
-    /// call is tried again a few times (`retry::BUSY_RETRIES`) before its error shows.
-    Busy(String),
 }
 
 #[derive(Debug)]

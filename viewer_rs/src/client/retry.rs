@@ -5,30 +5,21 @@
 //! - no answer at all (the connection failed: UNAVAILABLE or a transport error without
 //!   a status from the server) -> `Reconnect`, for as long as `give_up_after` allows;
 //! - UNAVAILABLE from the server itself (it is up but not ready, e.g. preparing the
-//!   library) -> `Wait`, as long;
-//! - RESOURCE_EXHAUSTED from the server -> `Busy`: its queue for that kind of work is
-//!   full; tried again a few times with a short backoff, then the error is shown, since
-//!   the same code also says "too large" or "at your quota", which no retry cures.
-//!
-//! gRPC's status guide names UNAVAILABLE as the code to retry; this server answers a
-//! full queue with RESOURCE_EXHAUSTED, so both are retried here.
+//!   library, or busy: a full queue) -> `Wait`, as long;
+//! - anything else is shown at once. RESOURCE_EXHAUSTED in particular says "ask for
+//!   less" (too large, at your quota), which no retry cures (docs/service.md).
 
 use std::time::Duration;
 
 use tonic::{Code, Status};
-
-/// How many times a busy answer is tried again before its error is shown.
-pub const BUSY_RETRIES: u32 = 5;
 
 /// Why a call is tried again.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
     /// The server did not answer: reconnect.
     Reconnect,
-    /// The server answered "not ready yet".
+    /// The server answered "not ready yet" or "busy, retry".
     Wait,
-    /// The server answered "busy with other requests".
-    Busy,
 }
 
 /// True when the server itself sent `s` (tonic attaches the transport's error as the
@@ -43,7 +34,6 @@ pub fn kind(s: &Status) -> Option<Kind> {
         Code::Unavailable if reached(s) => Some(Kind::Wait),
         Code::Unavailable => Some(Kind::Reconnect),
         Code::Unknown if !reached(s) || s.message().contains("transport") => Some(Kind::Reconnect),
-        Code::ResourceExhausted if reached(s) => Some(Kind::Busy),
         _ => None,
     }
 }
@@ -54,41 +44,22 @@ pub struct Tries {
     /// The wait before the next try of a call the server did not answer or was not
     /// ready for: doubles each time, up to 2 s.
     backoff: Duration,
-    /// Busy answers so far.
-    pub busy: u32,
 }
 
 impl Default for Tries {
     fn default() -> Self {
         Self {
             backoff: Duration::from_millis(100),
-            busy: 0,
         }
     }
 }
 
 impl Tries {
-    /// The wait before trying again after a failure of `kind`; None: give up now.
-    pub fn next(&mut self, kind: Kind) -> Option<Duration> {
-        match kind {
-            Kind::Busy => {
-                if self.busy >= BUSY_RETRIES {
-                    return None;
-                }
-                self.busy += 1;
-                // 0.25, 0.5, 1, 2, 2 s: about 6 s in all, long enough for an upload
-                // ahead in the queue, short enough that a real limit shows soon.
-                Some(
-                    Duration::from_millis(250 << (self.busy - 1).min(3))
-                        .min(Duration::from_secs(2)),
-                )
-            }
-            Kind::Reconnect | Kind::Wait => {
-                let wait = self.backoff;
-                self.backoff = (self.backoff * 2).min(Duration::from_secs(2));
-                Some(wait)
-            }
-        }
+    /// The wait before trying again (`give_up_after` decides when to stop).
+    pub fn next_wait(&mut self) -> Duration {
+        let wait = self.backoff;
+        self.backoff = (self.backoff * 2).min(Duration::from_secs(2));
+        wait
     }
 }
 
@@ -104,8 +75,8 @@ mod tests {
 
     #[test]
     fn the_code_decides_not_the_words() {
-        let busy = Status::resource_exhausted("anything at all");
-        assert_eq!(kind(&busy), Some(Kind::Busy));
+        let busy = Status::unavailable("busy, retry");
+        assert_eq!(kind(&busy), Some(Kind::Wait));
         let not_busy = Status::invalid_argument("the server is busy; retry");
         assert_eq!(kind(&not_busy), None);
         assert_eq!(kind(&Status::unavailable("preparing")), Some(Kind::Wait));
@@ -116,35 +87,16 @@ mod tests {
             Code::PermissionDenied,
             Code::FailedPrecondition,
             Code::Internal,
+            Code::ResourceExhausted,
         ] {
             assert_eq!(kind(&Status::new(code, "x")), None, "{code:?}");
         }
     }
 
     #[test]
-    fn busy_is_tried_a_few_times_with_a_short_backoff_then_shown() {
-        let mut t = Tries::default();
-        let waits: Vec<Duration> = std::iter::from_fn(|| t.next(Kind::Busy)).collect();
-        assert_eq!(waits.len(), BUSY_RETRIES as usize);
-        assert!(waits.windows(2).all(|w| w[0] <= w[1]), "{waits:?}");
-        let total: Duration = waits.iter().sum();
-        assert!(
-            total >= Duration::from_secs(3) && total <= Duration::from_secs(10),
-            "{total:?}"
-        );
-        assert_eq!(
-            t.next(Kind::Busy),
-            None,
-            "a sixth busy answer must be shown"
-        );
-        // Not being reachable is another matter: tried on, whatever the busy count.
-        assert!(t.next(Kind::Reconnect).is_some());
-    }
-
-    #[test]
     fn reconnect_backoff_doubles_up_to_two_seconds() {
         let mut t = Tries::default();
-        let waits: Vec<Duration> = (0..8).filter_map(|_| t.next(Kind::Wait)).collect();
+        let waits: Vec<Duration> = (0..8).map(|_| t.next_wait()).collect();
         assert_eq!(waits[0], Duration::from_millis(100));
         assert_eq!(waits[1], Duration::from_millis(200));
         assert_eq!(*waits.last().unwrap(), Duration::from_secs(2));

@@ -109,8 +109,7 @@ impl Worker {
     }
 
     /// After a failure: say what is retried and wait before the next try, or return the
-    /// error when no retry can cure it (`retry::kind`), the server stayed busy, or
-    /// `give_up_after` has passed.
+    /// error when no retry can cure it (`retry::kind`) or `give_up_after` has passed.
     pub(super) async fn back_off(
         &mut self,
         action: &str,
@@ -129,19 +128,10 @@ impl Worker {
         {
             return Err(err);
         }
-        let Some(wait) = tries.next(kind) else {
-            self.set_connection(Connection::Connected);
-            return Err(err);
-        };
+        let wait = tries.next_wait();
         self.set_connection(match kind {
             retry::Kind::Reconnect => Connection::Reconnecting(err.words()),
             retry::Kind::Wait => Connection::Waiting(err.words()),
-            retry::Kind::Busy => Connection::Busy(format!(
-                "{} (try {} of {})",
-                err.words(),
-                tries.busy + 1,
-                retry::BUSY_RETRIES + 1
-            )),
         });
         if kind == retry::Kind::Wait && self.library_status != LibraryPoll::Unimplemented {
             // Its progress, for the top bar, while we wait.
@@ -187,7 +177,7 @@ impl Worker {
     pub(super) async fn heartbeat(&mut self) {
         let was_down = matches!(
             self.connection,
-            Connection::Reconnecting(_) | Connection::Waiting(_) | Connection::Busy(_)
+            Connection::Reconnecting(_) | Connection::Waiting(_)
         );
         let probe = match &self.current {
             Some(r) => {
@@ -223,8 +213,8 @@ impl Worker {
                 self.set_connection(match retry::kind(&s) {
                     Some(retry::Kind::Reconnect) => Connection::Reconnecting(words),
                     Some(retry::Kind::Wait) => Connection::Waiting(words),
-                    // Busy with other requests, or said no: it is up.
-                    _ => Connection::Connected,
+                    // It said no: it is up.
+                    None => Connection::Connected,
                 });
             }
         }
