@@ -35,7 +35,7 @@ from .laban import (
 from .options import option, resolve, specs
 from .preference import IdealPoint, lengthscale, utility_from_levels
 from .preparation import PerLibrary
-from .retrieve_follow import Neighbourhood, gp_picks, latest_levels
+from .retrieve_follow import Neighbourhood, explore_picks, gp_picks, latest_levels
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
@@ -305,7 +305,8 @@ class RetrieveSession(EngineSession):
         # entry list; named explicitly, they are an error.
         ids = o["entries"]
         if ids == list(self.library.ids):
-            ids = [c for c in ids if c in set(full.clip_ids)]
+            held = set(full.clip_ids)
+            ids = [c for c in ids if c in held]
             o["entries"] = ids
         self.index = full.subset(ids)
         if o["results"] == DEFAULTS["results"] and 0 < len(self.index) < o["results"]:
@@ -420,6 +421,7 @@ class RetrieveSession(EngineSession):
     #: rated good at some time, by the model (a noisy rating can demote the best for a
     #: generation; two places keep it shown).
     KEEP = 2
+    KEEP_SHARE = 0.5
     DISCRIMINATE = True
     #: The share of the places left after the kept ones that follow the ratings: near
     #: the good ones (_near_good), or before anything is good the GP's (_near_rated);
@@ -445,6 +447,13 @@ class RetrieveSession(EngineSession):
     SEEN_FILTER = True
     #: The following places' weight of a "normal" neighbour (good +1, bad -1).
     NORMAL_WEIGHT = 0.0
+    #: Before anything is good, every place goes to retrieve_follow.explore_picks.
+    EXPLORE = True
+    EXPLORE_K = 20
+    ROUND_ROBIN = True
+    #: The model's likeliest takes the first place from the best good one only if it
+    #: was rated good at some time.
+    FIRST_EVER_GOOD = True
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -487,11 +496,33 @@ class RetrieveSession(EngineSession):
         # The first place is the best guess: what the person has marked good and the
         # model finds likeliest, else the model's likeliest of all.
         first = int(np.argmax(logp))
-        if len(good) and self.FIRST_GOOD and logp[first] - logp[good[0]] < self.FIRST_MARGIN:
+        ever_good = {int(e) for g in generations if g.rated for e, u in zip(self._shown[g.id], self.utility(g.ratings), strict=True) if u >= 1.0}
+        if len(good) and self.FIRST_GOOD and (
+            logp[first] - logp[good[0]] < self.FIRST_MARGIN
+            or (self.FIRST_EVER_GOOD and first not in ever_good)
+        ):
             first = int(good[0])
+        explore = self.EXPLORE and not len(good) and population >= self.FOLLOW_FROM
+        if explore:
+            # Nothing good yet: no best guess to show first, every place explores.
+            keys = np.zeros(len(logp))
+            keys[shown_any] = -np.inf
+            fresh = explore_picks(
+                self._neighbours(),
+                level,
+                shown_any,
+                population,
+                keys,
+                logp,
+                self._neighbours().radius_at(self.EXPLORE_K),
+                self.ROUND_ROBIN,
+            )
+            order = sorted(fresh, key=lambda e: -logp[e])
+            if len(order) == population:
+                return [(e,) * NUM_FEATURES for e in order]
         order: list[int] = [first]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
-        kept = self._rated_best(generations, logp, max(1, population // 2))
+        kept = self._rated_best(generations, logp, max(1, int(population * self.KEEP_SHARE)))
         # Only what was rated good is worth its place again: re-showing an entry rated
         # normal tells a person who wants a kind of motion nothing new.
         kept += [int(e) for e in good if int(e) not in kept][: max(0, keep - len(kept))]

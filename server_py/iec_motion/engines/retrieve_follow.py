@@ -40,6 +40,13 @@ class Neighbourhood:
         self.sqnorms = (self.x**2).sum(axis=1)
         self.radius = _radius(self.x, k)
         self._cols: dict[int, np.ndarray] = {}
+        self._radii = {k: self.radius}
+
+    def radius_at(self, k: int) -> float:
+        """The median distance of an entry to its k-th nearest other entry (cached)."""
+        if k not in self._radii:
+            self._radii[k] = _radius(self.x, k)
+        return self._radii[k]
 
     def kernel(self, rows: np.ndarray) -> np.ndarray:
         """(E, R) exp(-d^2 / 2 r^2) of every entry to the given entries, a column cached
@@ -123,3 +130,80 @@ def gp_picks(
     mu_p, cov_p = post.predict(allx[pool])
     picks = select(mu_p, cov_p, min(count, len(pool)), beta=beta)
     return [int(pool[i]) for i in picks]
+
+
+def distances(x: np.ndarray, sqnorms: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(E, R) Euclidean distances of every row of x to the rows given."""
+    d2 = sqnorms[:, None] + sqnorms[rows][None, :] - 2.0 * x @ x[rows].T
+    return np.sqrt(np.maximum(d2, 0.0))
+
+
+def explore_picks(
+    near: Neighbourhood,
+    level: Mapping[int, float],
+    shown: np.ndarray,
+    count: int,
+    keys: np.ndarray,
+    prior: np.ndarray,
+    radius: float,
+    round_robin: bool = True,
+) -> list[int]:
+    """Before anything is good: `count` entries with finite `keys`, half related to what
+    was rated normal, half far from everything shown (which finds a kind of motion not
+    seen yet), none within `radius` of an entry rated or picked.
+
+    A "normal" says the wanted motion shares something with it, not that it is it. The
+    related half goes round the normal ones (one of each group of near twins, the
+    likeliest by `prior` first), each time the eligible entry nearest that normal one;
+    each pick makes its own near twins ineligible, so the picks around one normal are
+    of different kinds (a batch of one kind's takes would ask the person the same
+    question nine times). The far half is farthest-point sampling: each pick the entry
+    whose nearest shown or picked entry is farthest."""
+    rows = np.array(list(level), dtype=np.int64)
+    u = np.array([level[int(e)] for e in rows])
+    ok = np.isfinite(keys)
+    r = max(radius, 1e-12)
+    d_rated = distances(near.x, near.sqnorms, rows)
+    twin = (d_rated < r).any(axis=1)
+    if (ok & ~twin).sum() >= count:
+        ok &= ~twin
+    normal = np.flatnonzero(u > -1.0)
+    normal = normal[np.argsort(-prior[rows[normal]], kind="stable")]
+    groups: list[int] = []
+    for j in normal:  # one normal of each group of near twins
+        if all(d_rated[rows[j], g] >= r for g in groups):
+            groups.append(int(j))
+    if not round_robin:
+        groups = groups[:1]
+    n_related = (count + 1) // 2 if groups else 0
+    picks: list[int] = []
+
+    def take(e: int) -> None:
+        picks.append(e)
+        d_e = distances(near.x, near.sqnorms, np.array([e]))[:, 0]
+        ok[d_e < r] = False
+        ok[e] = False
+
+    for k in range(n_related):
+        if round_robin:
+            score = np.where(ok, -d_rated[:, groups[k % len(groups)]], -np.inf)
+        else:
+            score = np.where(ok, prior, -np.inf)
+        e = int(np.argmax(score))
+        if not np.isfinite(score[e]):
+            break
+        take(e)
+    seen = np.concatenate([np.asarray(shown, dtype=np.int64), np.array(picks, dtype=np.int64)])
+    nearest = distances(near.x, near.sqnorms, seen).min(axis=1)
+    while len(picks) < count:
+        if not ok.any():  # every entry left is a near twin: take them after all
+            ok = np.isfinite(keys)
+            ok[picks] = False
+        far = np.where(ok, nearest, -np.inf)
+        e = int(np.argmax(far))
+        if not np.isfinite(far[e]):
+            break
+        picks.append(e)
+        ok[e] = False
+        nearest = np.minimum(nearest, distances(near.x, near.sqnorms, np.array([e]))[:, 0])
+    return picks
