@@ -421,7 +421,7 @@ class RetrieveSession(EngineSession):
     #: rated good at some time, by the model (a noisy rating can demote the best for a
     #: generation; two places keep it shown).
     KEEP = 2
-    KEEP_SHARE = 0.5
+    KEEP_SHARE = 2 / 3
     DISCRIMINATE = True
     #: The share of the places left after the kept ones that follow the ratings: near
     #: the good ones (_near_good), or before anything is good the GP's (_near_rated);
@@ -599,7 +599,9 @@ class RetrieveSession(EngineSession):
         if not last:
             return []
         u = np.asarray(self.utility(last[-1].ratings), dtype=np.float64)
-        if u.max() <= u.min() or (self.KEEP_GOOD_ONLY and u.max() < 1.0):
+        # A generation rated all alike says nothing of which is best, unless all are
+        # good: "good" is the person's own word, whatever else is shown.
+        if u.max() < 1.0 and (u.max() <= u.min() or self.KEEP_GOOD_ONLY):
             return []
         top = np.unique(self._shown[last[-1].id][u == u.max()])
         return [int(e) for e in top[np.argsort(-logp[top], kind="stable")][:cap]]
