@@ -11,10 +11,11 @@ or target too, but among the clips the index holds (convergence.py: among all). 
 the 2,200-clip archive, 3 seeds, the two gave the same figures (before that change).
 
     python benchmarks/follow.py --labelled many|diverse --rater labels|pose|laban
-        [--seeds 10] [--noise 0 0.15] [--presets default paper] [--generations 10]
-        [--set NAME=VALUE ...]
+        [--seeds 10] [--first-seed 1] [--noise 0 0.15] [--presets default paper]
+        [--generations 10] [--set NAME=VALUE ...] [--entries N]
 
---set overrides a RetrieveSession class constant (FOLLOW=0.7) for exploring variants.
+--set overrides a RetrieveSession class constant (FOLLOW=0.7) for exploring variants;
+--entries N (labels rater) times the engine on the archive grown to N entries.
 Printed per preset and noise: rank 1 of what is wanted by generation 5 / 10 (counted
 from 1 = the first, random one), the mean share of the shown that are wanted at
 generations 1 / 5 / 10, and the engine's CPU time per generation.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -33,6 +35,10 @@ from typing import Any
 
 import numpy as np
 
+# One BLAS thread, as the server runs (cli.main): the ms figures are then what a
+# generation costs a server process.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server_py"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -48,6 +54,7 @@ from iec_motion.client.raters import (  # noqa: E402
     noise_rng,
     noisy_levels,
 )
+from iec_motion.engines import retrieve  # noqa: E402
 from iec_motion.engines.retrieve import RetrieveSession  # noqa: E402
 from iec_motion.library import Library, default_cache_dir  # noqa: E402
 
@@ -110,10 +117,48 @@ def make_rater(kind: str, ids: list[str], seed: int, labels: Any, profile: Any) 
     return _ByIdRater(ProfileRater(motion_id, profile, featurize))
 
 
+def grow(library: Library, labels: dict[str, Any], size: int) -> list[str]:
+    """Timing at a size the archive lacks: its index with jittered copies of its clips
+    appended up to `size` entries (each statistic times exp(0.05 N(0, 1))), the copies
+    labelled as their originals; every later session of this process searches it.
+    Returns the grown list of entry ids."""
+    full = retrieve.build_index(library, smoothing=0.05, window_seconds=0.0, shape_frame="body")
+    rng = np.random.default_rng(0)
+    extra = rng.integers(len(full), size=max(0, size - len(full)))
+    idx = full.subset(list(full.clip_ids))
+
+    def jitter(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a, a[extra] * np.exp(0.05 * rng.standard_normal(a[extra].shape))])
+
+    ids = list(full.clip_ids) + [f"copy{i:05d}-{full.clip_ids[e]}" for i, e in enumerate(extra)]
+    for i, e in enumerate(extra):
+        labels[ids[len(full) + i]] = labels[full.clip_ids[e]]
+    big = type(full)(
+        clip_ids=ids,
+        clip_of=np.arange(len(ids)),
+        ranges=np.concatenate([idx.ranges, idx.ranges[extra]]),
+        times=np.concatenate([idx.times, idx.times[extra]]),
+        raw=jitter(idx.raw),
+        clip_raw=jitter(idx.clip_raw),
+        skipped={},
+        desc=jitter(idx.desc),
+        clip_desc=jitter(idx.clip_desc),
+    )
+    retrieve.build_index = lambda *a, **k: big  # type: ignore[assignment]
+    return ids
+
+
 def run_one(
-    library: Library, rater: Rater, preset: str, seed: int, noise: float, generations: int
+    library: Library,
+    rater: Rater,
+    preset: str,
+    seed: int,
+    noise: float,
+    generations: int,
+    entries: list[str] | None = None,
 ) -> dict[str, Any]:
-    engine: Any = engines.create("retrieve", library, {}, {"preset": preset}, seed)
+    options = {"entries": entries} if entries else {}
+    engine: Any = engines.create("retrieve", library, options, {"preset": preset}, seed)
     gen = engine.evolution.current
     rank1_at = None
     shares = []
@@ -143,11 +188,15 @@ def main() -> int:
     p.add_argument("--labelled", choices=("many", "diverse"), default="many")
     p.add_argument("--rater", choices=client.RATERS, default="labels")
     p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--first-seed", type=int, default=1, help="seeds from this one on")
     p.add_argument("--noise", nargs="+", type=float, default=[0.0])
     p.add_argument("--presets", nargs="+", default=["default"])
     p.add_argument("--generations", type=int, default=10)
     p.add_argument("--trace", action="store_true", help="per session: wanted shown a generation")
     p.add_argument("--set", nargs="*", default=[], help="NAME=VALUE RetrieveSession constants")
+    p.add_argument(
+        "--entries", type=int, default=0, help="labels rater: grow the archive to N (timing)"
+    )
     args = p.parse_args()
     for x in args.set:
         name, value = x.split("=", 1)
@@ -162,6 +211,11 @@ def main() -> int:
     # wish among them would measure nothing about the interaction.
     ids = list(engines.create("retrieve", library, {}, None, 0).index.clip_ids)
     labels = load_labels(folder / "labels.json") if args.rater == "labels" else None
+    grown = None
+    if args.entries:
+        if labels is None:
+            p.error("--entries works with the labels rater")
+        ids = grown = grow(library, labels, args.entries)
     profile = profile_of(library, args.rater, folder) if args.rater != "labels" else None
     print(
         f"{args.labelled} ({len(ids)} of {len(library.ids)} clips searchable), "
@@ -181,12 +235,13 @@ def main() -> int:
                     seed,
                     noise,
                     args.generations,
+                    grown,
                 )
-                for seed in range(1, args.seeds + 1)
+                for seed in range(args.first_seed, args.first_seed + args.seeds)
             ]
             n = len(runs)
             if args.trace:
-                for seed, r in enumerate(runs, 1):
+                for seed, r in enumerate(runs, args.first_seed):
                     counts = " ".join(str(round(x * 9)) for x in r["shares"])
                     print(f"  seed {seed:2}: rank 1 at {r['rank1_at']}, wanted shown {counts}")
             r5 = sum(r["rank1_at"] is not None and r["rank1_at"] <= 5 for r in runs)

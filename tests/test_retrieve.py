@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from iec_motion import engines
-from iec_motion.engines import laban, retrieve, retrieve_index
+from iec_motion.engines import laban, retrieve_index
 from iec_motion.engines.ga import GaOptions, PreconditionError
 from iec_motion.engines.retrieve import RetrieveSession
 from iec_motion.engines.retrieve_index import CosineIndex, Normaliser, build_index
@@ -328,27 +328,43 @@ def test_what_was_rated_good_comes_first_and_brings_its_neighbours(lib: Library)
         assert d[new].mean() < d[left].mean(), (d[new], d[left])
 
 
-def test_near_twins_of_what_was_not_good_fill_no_fresh_place(lib: Library) -> None:
+def test_before_anything_is_good_every_place_explores(lib: Library) -> None:
     """Windows of one clip are near twins. A generation rated normal and bad (nothing
-    good): the next one's fresh places (all but the first, the model's best guess) hold
-    no entry within the radius of one rated but the model's likeliest, while enough
-    others are left. (The genes:
-    where two chosen windows of one clip overlap, the shown one is the next nearest.)"""
+    good): the next one shows no entry within the radius of one rated while enough
+    others are left, none twice; half of it lies round the normal ones (nearer one
+    than most unseen entries are), the other half far from all shown."""
     s = session(lib, 2, results=9, window_seconds=1.0)
     assert len(s.index) > 100  # windows: many entries, near twins among them
     gen = s.evolution.current
     before = _entries_shown(s, gen)
     levels = ["normal" if i % 2 else "bad" for i in range(len(before))]
     nxt = [int(g[0]) for g in s.evolution.get(s.rate(gen, levels)).genes]
-    radius = s._neighbours().radius
+    assert len(set(nxt)) == len(nxt) and not set(nxt) & set(before)
+    radius = s._neighbours().radius_at(s.EXPLORE_K)
     assert radius > 0
     d = _distances(s, before)
-    near = (d < radius).any(axis=1)
-    assert (~near).sum() >= len(nxt)  # enough entries beyond the radius of the rated
-    # The model's ten likeliest stay eligible (a relative rater's "normal" neighbour of
-    # its target): the posterior from the session's own cached terms.
-    model = s.ideal_point()
-    logp = model.log_posterior(list(model._terms.values()))
-    likeliest = set(np.argsort(-logp, kind="stable")[: retrieve.CONTENDERS].tolist())
-    fresh = [e for e in nxt[1:] if e not in likeliest]
-    assert fresh and not near[fresh].any(), (radius, d[fresh].min(axis=1))
+    assert (~(d < radius).any(axis=1)).sum() >= len(nxt)  # enough beyond the radius
+    assert not (d[nxt] < radius).any(), d[nxt].min(axis=1)
+    normal = [i for i, lv in enumerate(levels) if lv == "normal"]
+    to_normal = d[:, normal].min(axis=1)
+    unseen = np.setdiff1d(np.arange(len(s.index)), before)
+    related = np.sort(to_normal[nxt])[: (len(nxt) + 1) // 2]
+    assert related.max() <= np.median(to_normal[unseen]), (related, np.median(to_normal))
+    far = np.sort(d[nxt].min(axis=1))[-(len(nxt) // 2) :]
+    assert far.min() >= np.median(d[unseen].min(axis=1)), far
+
+
+def test_the_first_place_is_a_good_one(lib: Library) -> None:
+    """With something rated good, the first place is an entry the person has rated
+    (the best good one, or the model's likeliest if rated), never one not shown yet,
+    generation after generation."""
+    s = session(lib, 3, results=9, window_seconds=1.0)
+    gen = s.evolution.current
+    rated: set[int] = set()
+    for k in range(4):
+        entries = _entries_shown(s, gen)
+        levels = ["normal" if i % 3 else "bad" for i in range(len(entries))]
+        levels[(k * 5 + 2) % len(entries)] = "good"
+        rated |= set(entries)
+        gen = s.rate(gen, levels)
+        assert _entries_shown(s, gen)[0] in rated

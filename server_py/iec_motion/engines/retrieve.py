@@ -33,9 +33,10 @@ from .laban import (
     end_nodes,
 )
 from .options import option, resolve, specs
-from .preference import IdealPoint, lengthscale, utility_from_levels
+from .preference import IdealPoint, utility_from_levels
 from .preparation import PerLibrary
-from .retrieve_follow import Neighbourhood, explore_picks, gp_picks, latest_levels
+from .retrieve_follow import Neighbourhood, explore_picks, latest_levels
+from .retrieve_genes import RetrieveGenes
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
@@ -127,41 +128,6 @@ def level_fitness(bad: float, normal: float, good: float) -> FitnessMap:
         return np.array([table[str(r)] for r in ratings], dtype=np.float64)
 
     return fitness
-
-
-class _Genes:
-    """Genes: tuples of 18 index entries (chromosome i = the entry feature i comes from)."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-
-    def random(self, rng: np.random.Generator) -> tuple[int, ...]:
-        # The paper's first generation: random motions, i.e. all 18 features of one entry.
-        return (int(rng.integers(self.size)),) * NUM_FEATURES
-
-    def crossover(
-        self, a: tuple[int, ...], b: tuple[int, ...], rng: np.random.Generator
-    ) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        cut = int(rng.integers(1, NUM_FEATURES))
-        return a[:cut] + b[cut:], b[:cut] + a[cut:]
-
-    def mutate(self, gene: tuple[int, ...], rng: np.random.Generator) -> tuple[int, ...]:
-        # Each chromosome with probability 1/18, at least one: a small change of the gene.
-        mask = rng.random(NUM_FEATURES) < 1.0 / NUM_FEATURES
-        mask[rng.integers(NUM_FEATURES)] = True
-        fresh = rng.integers(self.size, size=NUM_FEATURES)
-        return tuple(int(f) if m else g for g, f, m in zip(gene, fresh, mask, strict=True))
-
-    def encode(self, gene: tuple[int, ...]) -> list[int]:
-        return [int(g) for g in gene]
-
-    def decode(self, data: Any) -> tuple[int, ...]:
-        gene = tuple(int(g) for g in data)
-        if len(gene) != NUM_FEATURES or not all(0 <= g < self.size for g in gene):
-            raise InvalidArgument(
-                f"a retrieve gene is {NUM_FEATURES} entry numbers within 0..{self.size - 1}"
-            )
-        return gene
 
 
 def default_index_ready(library: Library) -> bool:
@@ -331,7 +297,7 @@ class RetrieveSession(EngineSession):
         self._clip_vectors = self.normaliser(self.clip_raw)
 
     def gene_ops(self) -> GeneOps[Any]:
-        return _Genes(len(self.index))
+        return RetrieveGenes(len(self.index))
 
     @property
     def check_ratings(self) -> RatingsCheck:
@@ -417,19 +383,17 @@ class RetrieveSession(EngineSession):
     # ------------------------------------------------------------ the model
 
     #: Kept places: entries shown again unchanged, the last generation's "good" ones
-    #: first (every one tied at the top, at most half the results), then the entries
-    #: rated good at some time, by the model (a noisy rating can demote the best for a
-    #: generation; two places keep it shown).
+    #: first (every one tied at the top, at most KEEP_SHARE of the results), then the
+    #: entries rated good at some time, by the model (a noisy rating can demote the
+    #: best for a generation; two places keep it shown). What a person marked good is
+    #: what they came for: showing it again is no lost place (a third stays for new).
     KEEP = 2
     KEEP_SHARE = 2 / 3
     DISCRIMINATE = True
     #: The share of the places left after the kept ones that follow the ratings: near
-    #: the good ones (_near_good), or before anything is good the GP's (_near_rated);
+    #: the good ones (retrieve_follow.Neighbourhood.near_good);
     #: the rest discriminate and explore (each switch below: benchmarks/follow.py --set).
     FOLLOW = 0.75
-    #: The GP's lengthscale, as a share of preference.lengthscale (half the median
-    #: distance between entries): small enough to tell styles of one content apart.
-    FOLLOW_SCALE = 0.2
     #: The fewest results with which places follow the ratings.
     FOLLOW_FROM = 6
     #: The first place goes to the likeliest entry rated good, unless the model's
@@ -438,8 +402,6 @@ class RetrieveSession(EngineSession):
     FIRST_MARGIN = 2.3
     #: Kept places hold only what was rated good, not a generation's best "normal".
     KEEP_GOOD_ONLY = True
-    #: Before anything is rated good, the following places go to the GP's picks.
-    FOLLOW_GP = True
     #: Entries within the radius (the median distance to the SEEN_K-th nearest entry)
     #: of one rated below good are as good as seen (SEEN_FILTER: not shown while
     #: others are left); the same radius is the kernel's that follows the good ones.
@@ -447,13 +409,15 @@ class RetrieveSession(EngineSession):
     SEEN_FILTER = True
     #: The following places' weight of a "normal" neighbour (good +1, bad -1).
     NORMAL_WEIGHT = 0.0
-    #: Before anything is good, every place goes to retrieve_follow.explore_picks.
+    #: Before anything is good (6 or more results), every place explores
+    #: (retrieve_follow.explore_picks): half round the normal ones, half far from all
+    #: shown; the near twins there are within the median distance to the EXPLORE_K-th
+    #: nearest entry.
     EXPLORE = True
     EXPLORE_K = 20
-    ROUND_ROBIN = True
     #: The model's likeliest takes the first place from the best good one only if it
-    #: was rated good at some time.
-    FIRST_EVER_GOOD = True
+    #: was shown and rated.
+    FIRST_SEEN = True
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -493,33 +457,26 @@ class RetrieveSession(EngineSession):
         )
         good = np.array([e for e, u in level.items() if u >= 1.0], dtype=np.int64)
         good = good[np.argsort(-logp[good], kind="stable")]
+        if not len(good) and self.EXPLORE and population >= self.FOLLOW_FROM:
+            picks = self._explore(level, shown_any, population, logp)
+            if len(picks) == population:
+                return [(e,) * NUM_FEATURES for e in picks]
         # The first place is the best guess: what the person has marked good and the
-        # model finds likeliest, else the model's likeliest of all.
+        # model finds likeliest, else the model's likeliest of all; the model's
+        # likeliest keeps it only when it is much likelier and the person has rated it
+        # (a noisy "normal" of the target): one not shown yet goes elsewhere (a label
+        # rater's class lost rank 1 to unseen entries the model, whose notion is one
+        # ideal point, put between its good ones).
         first = int(np.argmax(logp))
-        ever_good = {int(e) for g in generations if g.rated for e, u in zip(self._shown[g.id], self.utility(g.ratings), strict=True) if u >= 1.0}
-        if len(good) and self.FIRST_GOOD and (
-            logp[first] - logp[good[0]] < self.FIRST_MARGIN
-            or (self.FIRST_EVER_GOOD and first not in ever_good)
+        if (
+            len(good)
+            and self.FIRST_GOOD
+            and (
+                logp[first] - logp[good[0]] < self.FIRST_MARGIN
+                or (self.FIRST_SEEN and first not in level)
+            )
         ):
             first = int(good[0])
-        explore = self.EXPLORE and not len(good) and population >= self.FOLLOW_FROM
-        if explore:
-            # Nothing good yet: no best guess to show first, every place explores.
-            keys = np.zeros(len(logp))
-            keys[shown_any] = -np.inf
-            fresh = explore_picks(
-                self._neighbours(),
-                level,
-                shown_any,
-                population,
-                keys,
-                logp,
-                self._neighbours().radius_at(self.EXPLORE_K),
-                self.ROUND_ROBIN,
-            )
-            order = sorted(fresh, key=lambda e: -logp[e])
-            if len(order) == population:
-                return [(e,) * NUM_FEATURES for e in order]
         order: list[int] = [first]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
         kept = self._rated_best(generations, logp, max(1, int(population * self.KEEP_SHARE)))
@@ -548,8 +505,6 @@ class RetrieveSession(EngineSession):
             near_seen[np.argsort(-logp, kind="stable")[:CONTENDERS]] = False
         if near_seen is not None and np.isfinite(keys[~near_seen]).sum() >= need - len(fresh):
             keys[near_seen] = -np.inf
-        if near and not len(good) and self.FOLLOW_GP:
-            fresh += self._near_rated(generations, near, keys, float(exploration))
         keys[fresh] = -np.inf
         split = (need - len(fresh)) // 2 if self.DISCRIMINATE else 0
         if split:
@@ -572,25 +527,25 @@ class RetrieveSession(EngineSession):
             order.append(rest[0] if rest else by_logp[len(order) % len(by_logp)])
         return [(e,) * NUM_FEATURES for e in order[:population]]
 
+    def _explore(
+        self, level: Mapping[int, float], shown: np.ndarray, population: int, logp: np.ndarray
+    ) -> list[int]:
+        """Nothing good yet: no best guess to show first, every place explores
+        (retrieve_follow.explore_picks) among the entries not shown yet, the model's
+        likeliest first."""
+        keys = np.zeros(len(logp))
+        keys[shown] = -np.inf
+        near = self._neighbours()
+        picks = explore_picks(
+            near, level, shown, population, keys, logp, near.radius_at(self.EXPLORE_K)
+        )
+        return sorted(picks, key=lambda e: -logp[e])
+
     def _neighbours(self) -> Neighbourhood:
         """Who is near whom in the search space (retrieve_follow.py), built on first use."""
         if getattr(self, "_near", None) is None:
             self._near = Neighbourhood(self.vectors, self.SEEN_K)
         return self._near
-
-    def _near_rated(
-        self, generations: Sequence[Any], count: int, keys: np.ndarray, beta: float
-    ) -> list[int]:
-        """Before anything is good: the GP's picks (retrieve_follow.gp_picks) fitted on
-        every rating so far, a level shared within each generation."""
-        rated = [g for g in generations if g.rated]
-        x = np.concatenate([self.vectors[self._shown[g.id]] for g in rated]).astype(np.float64)
-        y = np.concatenate([self.utility(g.ratings) for g in rated])
-        groups = np.concatenate([np.full(len(g.ratings), k) for k, g in enumerate(rated)])
-        if getattr(self, "_scale", None) is None:
-            # lengthscale() is half the median distance; kinds of motion lie closer.
-            self._scale = self.FOLLOW_SCALE * lengthscale(self.vectors)
-        return gp_picks(self.vectors, x, y, groups, count, keys, beta, self._scale)
 
     def _rated_best(self, generations: Sequence[Any], logp: np.ndarray, cap: int) -> list[int]:
         """The entries rated highest in the last rated generation (every one tied at the

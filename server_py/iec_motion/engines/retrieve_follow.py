@@ -16,9 +16,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from .preference import fit, select
-
-__all__ = ["Neighbourhood", "gp_picks", "latest_levels"]
+__all__ = ["Neighbourhood", "distances", "explore_picks", "latest_levels"]
 
 
 def latest_levels(rated: Iterable[tuple[np.ndarray, np.ndarray]]) -> dict[int, float]:
@@ -103,35 +101,6 @@ def _radius(x: np.ndarray, k: int) -> float:
     return float(np.median(d[:, k]))
 
 
-def gp_picks(
-    vectors: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    groups: np.ndarray,
-    count: int,
-    keys: np.ndarray,
-    beta: float,
-    scale: float,
-) -> list[int]:
-    """`count` entries with finite `keys` with the largest upper confidence bound of a GP
-    regression of the levels y on the rated vectors x (preference.fit: a level shared
-    within each group, a generation, as people rate relatively), picked as a batch
-    (preference.select: each pick's neighbours lose their bonus): what lies near the
-    normal ones and far from the bad."""
-    post = fit(x, y, groups, scale=scale)
-    allx = np.asarray(vectors, dtype=np.float64)
-    mu, sd = post.marginals(allx)
-    ucb = mu + beta * sd
-    ucb[~np.isfinite(keys)] = -np.inf
-    pool = np.argsort(-ucb, kind="stable")[: 8 * count]
-    pool = pool[np.isfinite(ucb[pool])]
-    if not len(pool):
-        return []
-    mu_p, cov_p = post.predict(allx[pool])
-    picks = select(mu_p, cov_p, min(count, len(pool)), beta=beta)
-    return [int(pool[i]) for i in picks]
-
-
 def distances(x: np.ndarray, sqnorms: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """(E, R) Euclidean distances of every row of x to the rows given."""
     d2 = sqnorms[:, None] + sqnorms[rows][None, :] - 2.0 * x @ x[rows].T
@@ -146,7 +115,6 @@ def explore_picks(
     keys: np.ndarray,
     prior: np.ndarray,
     radius: float,
-    round_robin: bool = True,
 ) -> list[int]:
     """Before anything is good: `count` entries with finite `keys`, half related to what
     was rated normal, half far from everything shown (which finds a kind of motion not
@@ -173,8 +141,6 @@ def explore_picks(
     for j in normal:  # one normal of each group of near twins
         if all(d_rated[rows[j], g] >= r for g in groups):
             groups.append(int(j))
-    if not round_robin:
-        groups = groups[:1]
     n_related = (count + 1) // 2 if groups else 0
     picks: list[int] = []
 
@@ -185,10 +151,7 @@ def explore_picks(
         ok[e] = False
 
     for k in range(n_related):
-        if round_robin:
-            score = np.where(ok, -d_rated[:, groups[k % len(groups)]], -np.inf)
-        else:
-            score = np.where(ok, prior, -np.inf)
+        score = np.where(ok, -d_rated[:, groups[k % len(groups)]], -np.inf)
         e = int(np.argmax(score))
         if not np.isfinite(score[e]):
             break
