@@ -415,9 +415,8 @@ class RetrieveSession(EngineSession):
     #: nearest entry.
     EXPLORE = True
     EXPLORE_K = 20
-    #: The model's likeliest takes the first place from the best good one only if it
-    #: was shown and rated.
-    FIRST_SEEN = True
+    #: The model's likeliest not shown yet needs FIRST_UNSEEN_MARGIN (1000x).
+    FIRST_UNSEEN_MARGIN = 6.9
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -463,19 +462,13 @@ class RetrieveSession(EngineSession):
                 return [(e,) * NUM_FEATURES for e in picks]
         # The first place is the best guess: what the person has marked good and the
         # model finds likeliest, else the model's likeliest of all; the model's
-        # likeliest keeps it only when it is much likelier and the person has rated it
-        # (a noisy "normal" of the target): one not shown yet goes elsewhere (a label
-        # rater's class lost rank 1 to unseen entries the model, whose notion is one
-        # ideal point, put between its good ones).
+        # likeliest keeps it only when it is much likelier (a noisy "normal" of the
+        # target), far likelier if not shown yet (a label rater's class lost rank 1 to
+        # unseen entries the model, whose notion is one ideal point, put between its
+        # good ones, 5 in log posterior above them).
         first = int(np.argmax(logp))
-        if (
-            len(good)
-            and self.FIRST_GOOD
-            and (
-                logp[first] - logp[good[0]] < self.FIRST_MARGIN
-                or (self.FIRST_SEEN and first not in level)
-            )
-        ):
+        margin = self.FIRST_MARGIN if first in level else self.FIRST_UNSEEN_MARGIN
+        if len(good) and self.FIRST_GOOD and logp[first] - logp[good[0]] < margin:
             first = int(good[0])
         order: list[int] = [first]
         keep = self.KEEP if population >= 3 * self.KEEP else 1
