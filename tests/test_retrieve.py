@@ -356,15 +356,22 @@ def test_before_anything_is_good_every_place_explores(lib: Library) -> None:
 
 def test_the_first_place_is_a_good_one(lib: Library) -> None:
     """With something rated good, the first place is an entry the person has rated
-    (the best good one, or the model's likeliest if rated), never one not shown yet,
-    generation after generation."""
+    (the best good one, or the model's likeliest if rated), or one not shown yet only
+    when the model finds it FIRST_UNSEEN_MARGIN likelier than every good one."""
     s = session(lib, 3, results=9, window_seconds=1.0)
     gen = s.evolution.current
     rated: set[int] = set()
+    good: set[int] = set()
     for k in range(4):
         entries = _entries_shown(s, gen)
         levels = ["normal" if i % 3 else "bad" for i in range(len(entries))]
         levels[(k * 5 + 2) % len(entries)] = "good"
         rated |= set(entries)
+        good = (good - set(entries)) | {entries[(k * 5 + 2) % len(entries)]}
         gen = s.rate(gen, levels)
-        assert _entries_shown(s, gen)[0] in rated
+        first = _entries_shown(s, gen)[0]
+        if first not in rated:
+            model = s.ideal_point()
+            logp = model.log_posterior(list(model._terms.values()))
+            assert first == int(np.argmax(logp))
+            assert logp[first] - max(logp[list(good)]) >= s.FIRST_UNSEEN_MARGIN

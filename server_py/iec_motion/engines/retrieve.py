@@ -434,7 +434,8 @@ class RetrieveSession(EngineSession):
     def choose_genes(
         self, generations: Sequence[Any], population: int, exploration: float, rng: Any
     ) -> list[Any] | None:
-        """The next generation: first the best guess (what was rated good and the
+        """The next generation. Nothing rated good yet (6+ results): every place
+        explores (_explore). Else first the best guess (what was rated good and the
         ideal-point model finds likeliest), then the good ones kept (KEEP at least),
         then entries not shown yet: most of them near what was rated good (FOLLOW), the
         rest telling the model's likeliest apart and drawn by their posterior sharpened
