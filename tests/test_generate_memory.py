@@ -45,7 +45,9 @@ def test_prepared_tables_are_bounded_by_bytes_and_shared_by_cut(library: Library
     cold = gt.held_bytes(joiner)
     joiner.warm()  # every blend made, with the rotations of the clips they read
     size = gt.held_bytes(joiner)
-    assert size > 1 << 20 and size > 2 * cold  # the clips, their rotations and blends: MB
+    # The clips, their rotations and blends: megabytes. (How much of that is there before
+    # warm() depends on what earlier tests in this process read of the same clips.)
+    assert size > 1 << 20 and size > cold
     # Another blend over the same table (no rebuild): another joiner, and with room for
     # one only, the older one is let go.
     gt.PREPARED_BYTES = size
