@@ -34,6 +34,7 @@ from ..engines import ga
 from ..engines.base import Candidate, EngineSession, OverBound, bounded
 from ..errors import ClientError, NotFound
 from ..library import Change, Library
+from ..lru import Lru
 from . import convert, limits, wire_spool
 from .heap import give_back_freed
 from .wire_spool import SpooledWire, spool
@@ -127,8 +128,8 @@ class Loaded:
 
     engine: EngineSession
     # Wire-ready candidates by (generation, stream form): what a viewer streams.
-    wire: OrderedDict[tuple[int, convert.StreamForm], list[convert.WireMotion | LibraryWire]] = (
-        field(default_factory=OrderedDict)
+    wire: Lru[tuple[int, convert.StreamForm], list[convert.WireMotion | LibraryWire]] = field(
+        default_factory=lambda: Lru(KEEP_WIRES)
     )
     # The form of the session's last stream: Rate and Branch convert the next generation
     # in it, so the stream that follows finds it ready.
@@ -155,11 +156,7 @@ class Loaded:
                     found.append(LibraryWire(entry.id, entry.content_hash, step, form.encoding))
                 else:
                     found.append(convert.encoded(convert.candidate_wire(c, step), form.encoding))
-            self.wire[key] = found
-            while len(self.wire) > KEEP_WIRES:
-                self.wire.popitem(last=False)
-        else:
-            self.wire.move_to_end(key)
+            self.wire.put(key, found)
         return found
 
     def view(self) -> SessionView:
@@ -223,7 +220,7 @@ class Host:
         self.applied = 0  # the original library's changes replayed so far
         self.cache_size = max(1, cache_size)
         self.sessions: OrderedDict[str, Loaded] = OrderedDict()
-        self.motion_wires: OrderedDict[tuple[str, int], convert.WireMotion] = OrderedDict()
+        self.motion_wires: Lru[tuple[str, int], convert.WireMotion] = Lru(KEEP_MOTION_WIRES)
 
     def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
         for number, change in changes:
@@ -359,9 +356,7 @@ class Host:
             motion = self.library.get(motion_id).motion
             self._light(-(-motion.num_frames // step) * motion.num_joints, motion_id)
             found = convert.wire_motion(motion, step)
-            self.motion_wires[key] = found
-            while len(self.motion_wires) > KEEP_MOTION_WIRES:
-                self.motion_wires.popitem(last=False)
+            self.motion_wires.put(key, found)
         return found
 
     def export_motion(self, motion_id: str) -> str:
