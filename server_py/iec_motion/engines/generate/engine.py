@@ -380,7 +380,7 @@ class GenerateSession(ScoredSession):
         # here rather than in a person's first Evolve; read from beside the cached table
         # (computed by the background builder: 8.6 s of CPU for a 300-file archive).
         kept = None
-        if getattr(self.library, "use_cache", True):
+        if self.library.use_cache:
             kept = rows_path(table_path(self.library, table_key(self.library, o)))
         segment_features(self.table, self.joiner.clips, kept)
 
