@@ -176,12 +176,10 @@ def cut_clips(
     # now (the pairs' guarantee comes first and is not capped).
     leaving: dict[tuple[int, int], int] = {}
     entering: dict[tuple[int, int], int] = {}
-    cap = [0]
+    cap = 0  # rebound below, which `full` sees
 
     def full(a: int, i: int, b: int, j: int) -> bool:
-        return cap[0] > 0 and (
-            leaving.get((a, i), 0) >= cap[0] or entering.get((b, j), 0) >= cap[0]
-        )
+        return cap > 0 and (leaving.get((a, i), 0) >= cap or entering.get((b, j), 0) >= cap)
 
     tried: set[int] = set()
     # Where candidates snap onto the same cuts, the blend there is judged once.
@@ -282,7 +280,7 @@ def cut_clips(
                         break
             turn = still
     # One pass over the candidate transitions (not over frames).
-    cap[0] = max(int(per_cut), 0)
+    cap = max(int(per_cut), 0)
     below: list[int] = np.flatnonzero(dist <= threshold).tolist()
     for p, n in enumerate(below):
         take(n, threshold, (below[q] for q in range(p + 1, len(below))))
