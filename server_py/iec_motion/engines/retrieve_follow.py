@@ -51,10 +51,9 @@ class Neighbourhood:
         per entry: a generation adds the columns of what it showed."""
         new = [e for e in dict.fromkeys(int(e) for e in rows) if e not in self._cols]
         if new:
-            n = self.sqnorms
-            d2 = n[:, None] + n[new][None, :] - 2.0 * self.x @ self.x[new].T
+            d2 = squared_distances(self.x, self.sqnorms, np.array(new, dtype=np.int64))
             r = max(self.radius, 1e-12)
-            k = np.exp(-0.5 * np.maximum(d2, 0.0) / r**2)
+            k = np.exp(-0.5 * d2 / r**2)
             for j, e in enumerate(new):
                 self._cols[e] = k[:, j]
         if not len(rows):
@@ -101,10 +100,16 @@ def _radius(x: np.ndarray, k: int) -> float:
     return float(np.median(d[:, k]))
 
 
+def squared_distances(x: np.ndarray, sqnorms: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(E, R) squared Euclidean distances of every row of x to the rows given (sqnorms:
+    each row's squared norm), never below 0 where rounding would make them so."""
+    d2 = sqnorms[:, None] + sqnorms[rows][None, :] - 2.0 * x @ x[rows].T
+    return np.maximum(d2, 0.0)
+
+
 def distances(x: np.ndarray, sqnorms: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """(E, R) Euclidean distances of every row of x to the rows given."""
-    d2 = sqnorms[:, None] + sqnorms[rows][None, :] - 2.0 * x @ x[rows].T
-    return np.sqrt(np.maximum(d2, 0.0))
+    return np.sqrt(squared_distances(x, sqnorms, rows))
 
 
 def explore_picks(
