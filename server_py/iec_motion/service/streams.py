@@ -70,14 +70,20 @@ class StreamGate:
     def open(self) -> int:
         return sum(self._open.values())
 
-    def _full(self, identity: str) -> str | None:
+    def _full(self, identity: str) -> ResourceExhaustedError | Unavailable | None:
+        """Why this client may not open a stream now, as the error it gets if that lasts;
+        None: it may."""
         if self._open[identity] >= self.max_streams_per_client:
-            return (
+            # This client's own quota: it reads or cancels one (RESOURCE_EXHAUSTED).
+            return ResourceExhaustedError(
                 f"this client already has {self.max_streams_per_client} streams open; read "
                 "or cancel one first"
             )
         if self.open >= self.max_streams:
-            return f"this server already sends {self.max_streams} streams; retry when one ends"
+            # The server's share is full, this client's is not: retry (UNAVAILABLE).
+            return Unavailable(
+                f"this server already sends {self.max_streams} streams; retry when one ends"
+            )
         return None
 
     @contextlib.asynccontextmanager
@@ -89,11 +95,9 @@ class StreamGate:
                     self._freed.wait_for(lambda: self._full(identity) is None), self.wait_s
                 )
             except TimeoutError:
-                if self._open[identity] >= self.max_streams_per_client:
-                    # This client's own quota: it reads or cancels one (RESOURCE_EXHAUSTED).
-                    raise ResourceExhaustedError(str(self._full(identity))) from None
-                # The server's share is full, this client's is not: retry (UNAVAILABLE).
-                raise Unavailable(str(self._full(identity))) from None
+                refusal = self._full(identity)
+                if refusal is not None:
+                    raise refusal from None
             self._open[identity] += 1
         try:
             yield
