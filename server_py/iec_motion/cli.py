@@ -263,7 +263,7 @@ class _StopSignals:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .client.server import ServeProcess
+    from .client.server import ServeProcess, end_process
 
     viewer = find_viewer()
     if viewer is None:
@@ -310,7 +310,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         finally:
             # The viewer first (its window goes at once), then the server, which ends its
             # engine processes itself.
-            _end(shown, 5.0)
+            end_process(shown, 5.0)
             server.stop()
 
 
@@ -321,18 +321,6 @@ def _ended_early(server: ServeProcess) -> str:
     return f"iec-motion run: the server ended on its own (exit status {server.proc.returncode})" + (
         f"; its last output:\n{lines}" if lines else ""
     )
-
-
-def _end(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
-    """SIGTERM, then SIGKILL after `grace_s`; always reaped."""
-    if proc is None or proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 # ------------------------------------------------------------------ index

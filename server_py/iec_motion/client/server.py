@@ -17,15 +17,27 @@ import threading
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Literal
+from typing import IO, Any, Literal
 
-__all__ = ["LocalServer", "ServeProcess"]
+__all__ = ["LocalServer", "ServeProcess", "end_process"]
 
 #: How many of the server's last output lines a launcher keeps (ServeProcess.tail).
 TAIL_LINES = 400
 
 #: The folder this package is imported from: the server runs the same code.
 SOURCE = Path(__file__).resolve().parents[2]
+
+
+def end_process(proc: subprocess.Popen[Any] | None, grace_s: float) -> None:
+    """SIGTERM, then SIGKILL if it has not ended within `grace_s`; always reaped."""
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 class ServeProcess:
@@ -122,12 +134,7 @@ class ServeProcess:
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL if it has not ended within 15 s."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.kill()
+        end_process(self.proc, 15.0)
         self._close_pipes()
 
     def restart(self) -> ServeProcess:
