@@ -39,6 +39,9 @@ from .sessions import ResourceExhaustedError
 #: collection of the server's heap takes tens of milliseconds of its GIL).
 TRIM_AFTER_S = 0.5
 TRIM_EVERY_S = 10.0
+#: Once the last stream ended, freed memory is handed back again (at 3x longer gaps)
+#: until this long after it ended.
+TRIM_SETTLE_S = 10.0
 
 
 class StalledError(DeadlineExceeded):
@@ -65,6 +68,7 @@ class StreamGate:
         self._freed = asyncio.Condition()
         self._trim: asyncio.TimerHandle | None = None  # a hand-back to come (_ended)
         self._trimmed = time.monotonic()  # the last one
+        self._last_end = self._trimmed  # when a stream last ended
 
     @property
     def open(self) -> int:
@@ -111,20 +115,28 @@ class StreamGate:
 
     def _ended(self) -> None:
         """A stream ended (sent, failed or cancelled): what its messages took is handed
-        back to the system TRIM_AFTER_S after the last open stream ends (gRPC lets go of
-        a cancelled stream's buffers a moment after the call), or every TRIM_EVERY_S
-        while streams keep running; in a thread, not on the event loop."""
+        back to the system TRIM_AFTER_S after the first of a burst ends, or every
+        TRIM_EVERY_S while streams keep running; in a thread, not on the event loop."""
         now = time.monotonic()
+        self._last_end = now
         if self._trim is not None or (self.open and now - self._trimmed < TRIM_EVERY_S):
             return
+        self._schedule_trim(TRIM_AFTER_S)
+
+    def _schedule_trim(self, delay: float) -> None:
         loop = asyncio.get_running_loop()
 
         def trim() -> None:
             self._trim = None
             self._trimmed = time.monotonic()
             loop.run_in_executor(None, give_back_freed, True)
+            # gRPC lets go of a cancelled call's buffers a moment after the call ends, and
+            # on a busy machine later than the first hand-back: once all streams ended,
+            # hand back again, less and less often, until TRIM_SETTLE_S after the last.
+            if not self.open and self._trimmed - self._last_end < TRIM_SETTLE_S:
+                self._schedule_trim(delay * 3)
 
-        self._trim = loop.call_later(TRIM_AFTER_S, trim)
+        self._trim = loop.call_later(delay, trim)
 
     async def send(self, context: grpc.aio.ServicerContext, messages: Iterable[Any]) -> None:
         """Write each message, ending the call if one is not taken in time."""
