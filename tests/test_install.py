@@ -5,8 +5,9 @@ missing, naming what to install.
 
 The README test is slow (it builds the viewer from scratch, ~15 min on two cores): marked
 `slow`, left out of the default run (pyproject's addopts) and run once by .ci/test. When
-.ci/test's own setup has just built the viewer from scratch (IEC_MOTION_COLD_BUILD_DONE),
-it reuses that build (CARGO_TARGET_DIR) rather than pay for a second one.
+.ci/test's own setup has just built the viewer from scratch, or a from-scratch build of
+the same dependencies has passed this test before (IEC_MOTION_COLD_BUILD_DONE says which),
+it reuses that build (CARGO_TARGET_DIR) rather than pay for another one.
 """
 
 from __future__ import annotations
