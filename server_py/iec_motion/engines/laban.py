@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import correlate1d
 
 from .. import skeleton
 from ..errors import InvalidArgument
@@ -141,6 +140,10 @@ def _gaussian_derivatives(
     The ends are extended by point reflection (x(-t) = 2 x(0) - x(t)), which keeps the
     velocity at the ends instead of pulling it to zero as a flat extension would.
     """
+    # scipy is imported when first used: about a second of CPU that every process
+    # naming the engines (the server, each engine host at its start) would pay.
+    from scipy.ndimage import correlate1d
+
     kernels = gaussian_kernels(sigma)
     r = kernels.shape[1] // 2
     pad = min(len(x) - 1, r)

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pywt
-from scipy import fft as sfft
 
 from ..errors import InvalidArgument
 
@@ -219,6 +218,10 @@ def _swt_approximations(x: np.ndarray, w: pywt.Wavelet, fb: int, boundary: str) 
     approximation of pywt's SWT-based MRA is the signal filtered by
     prod_{i<j} |H(2^i w)|^2: analysis then synthesis, averaged over shifts.
     """
+    # scipy is imported when first used: about a second of CPU that every process
+    # naming the engines (the server, each engine host at its start) would pay.
+    from scipy import fft as sfft
+
     frames = x.shape[0]
     # The deepest filter reaches (dec_len - 1) * (2^fb - 1) < frames samples each side
     # (fb is capped by dwt_max_level), so padding by `frames` keeps the wrap-around of

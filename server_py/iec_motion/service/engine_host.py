@@ -21,6 +21,7 @@ Large wire forms go back through shared memory (wire_spool.py).
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import secrets
@@ -209,7 +210,10 @@ def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]
 
 class Host:
     def __init__(self, recipe: dict[str, Any], cache_size: int, work_limit: int = 0) -> None:
-        self.library = Library(**recipe)
+        # The library copy is loaded by the first call (`library`), not here: the process
+        # starts, and imports its engines, while the server's library is still being
+        # prepared; the server calls it once the library's snapshot is on disk.
+        self.recipe = recipe
         # A light lane's bound on one call's work (joint-frames; 0 in a heavy lane: none):
         # a session or a library motion over it is OverBound, before any of that work,
         # and the server sends it to the host's heavy lane (hosts.py).
@@ -221,6 +225,12 @@ class Host:
         self.cache_size = max(1, cache_size)
         self.sessions: OrderedDict[str, Loaded] = OrderedDict()
         self.motion_wires: Lru[tuple[str, int], convert.WireMotion] = Lru(KEEP_MOTION_WIRES)
+
+    @functools.cached_property
+    def library(self) -> Library:
+        """This host's copy of the library, loaded when first asked for (from the
+        folder's snapshot: its arrays mapped, no file parsed)."""
+        return Library(**self.recipe)
 
     def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
         for number, change in changes:
@@ -377,11 +387,17 @@ _PASSED_BACK: tuple[type[BaseException], ...] = (NotHosted, OverBound, ClientErr
 def start(
     recipe: dict[str, Any], cache_size: int, spool_prefix: str | None = None, work_limit: int = 0
 ) -> None:
-    """The host process's initializer: load the library copy."""
+    """The host process's initializer (its library copy is loaded by the first call)."""
     global _HOST
     wire_spool.PREFIX = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
     _HOST = Host(recipe, cache_size, work_limit)
+
+
+def started() -> int:
+    """Nothing but an answer once the host has started (its engines imported, its
+    library not yet loaded): what EngineHosts.spawn calls."""
+    return os.getpid()
 
 
 def call(changes: Sequence[tuple[int, Change]], method: str, args: tuple[Any, ...]) -> Any:

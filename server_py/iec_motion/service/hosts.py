@@ -156,8 +156,8 @@ class EngineHosts:
             self._rest(host)
             raise
 
-    async def _run(self, lane: int, method: str, args: tuple[Any, ...]) -> Any:
-        if self.gate is not None:
+    async def _run(self, lane: int, method: str, args: tuple[Any, ...], gated: bool = True) -> Any:
+        if gated and self.gate is not None:
             await self.gate()
         process = self._lanes[lane]
         epoch = process.epoch
@@ -191,10 +191,19 @@ class EngineHosts:
             self._heavy.discard(session_id)
             self._rest(host)
 
-    async def warm(self) -> None:
-        """Start every light lane now (loading the library copy), not on its first
-        call; heavy lanes start when first needed."""
-        await asyncio.gather(*(self.call(host, "forget", "") for host in range(self.count)))
+    async def spawn(self) -> None:
+        """Start every light lane's process now (its interpreter and engines: seconds
+        under load), beside the server's own start; each loads its library copy when
+        `warm` (or its first call) asks. Heavy lanes start when first needed."""
+        await asyncio.gather(*(lane.run(engine_host.started) for lane in self._lanes[: self.count]))
+
+    async def warm(self, gated: bool = True) -> None:
+        """Have every light lane load its library copy now, not in its first call.
+        gated=False: without waiting for the gate (the caller knows the library's
+        snapshot is on disk, so the copies load from it beside the server's own)."""
+        await asyncio.gather(
+            *(self._run(host, "forget", ("",), gated) for host in range(self.count))
+        )
 
     def close(self) -> None:
         for process in self._lanes:

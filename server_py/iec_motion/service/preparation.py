@@ -12,6 +12,7 @@ progress.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import os
 from collections.abc import Mapping
@@ -64,15 +65,29 @@ class TablePreparer:
     def __init__(self, library: Library, progress: Progress, pool: WorkerPool) -> None:
         self.library = library
         self.progress = progress
-        self.work = _work(self.name)
-        self.task = self.work.task
-        env = os.environ.get(AWAIT_ENV, "")
-        self.small = int(env) if env.strip().isdigit() else self.work.small_cost
+        self._small_env = os.environ.get(AWAIT_ENV, "")
         self.pool = pool  # the background pool (readiness.background_pool)
         self._building: dict[str, asyncio.Task[str]] = {}
         # Per family: the clip ids of the last table known complete.
         self._last: dict[str, list[str]] = {}
         self._closed = False
+
+    # The engine's work is looked up when first needed, not when the server starts:
+    # finding it imports every engine (scipy, pywt: seconds under load), which must not
+    # delay the port's first answer (readiness.Readiness.import_engines does it in a
+    # thread once the server listens).
+    @functools.cached_property
+    def work(self) -> PerOptions:
+        return _work(self.name)
+
+    @property
+    def task(self) -> str:
+        return self.work.task
+
+    @functools.cached_property
+    def small(self) -> int:
+        env = self._small_env
+        return int(env) if env.strip().isdigit() else self.work.small_cost
 
     # -------------------------------------------------------------- asking
 

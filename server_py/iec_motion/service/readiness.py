@@ -24,6 +24,7 @@ fewer), where the wait is a second or two and the request waits instead.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import os
 from pathlib import Path
@@ -100,6 +101,17 @@ def build_library_work(name: str, recipe: dict[str, Any]) -> str:
     return _work(name).build(Library(**recipe), channel_progress())
 
 
+def import_engines() -> None:
+    """Import every engine and what the door checks of their options (limits.py): what
+    the server's requests need of the engines' code. Seconds under load (scipy, pywt),
+    so run on a thread once the server listens, never before."""
+    from . import limits
+
+    for kind in engines.KINDS:
+        engines.engine_class(kind)
+    limits.option_ranges()
+
+
 # ---------------------------------------------------------------- in the server
 
 
@@ -115,6 +127,12 @@ class Readiness:
         self.small = int(env) if env.strip().isdigit() else SMALL_ENTRIES
         self.files = 0  # in the folder, once listed
         self.loaded = asyncio.Event()
+        # Set once the folder's snapshot is on disk (found at the start, or written by
+        # the background workers): a copy of the library (an engine host) may load
+        # from it then, beside the server's own load, never parse files itself.
+        self.snapshot_ready = asyncio.Event()
+        # Set once the engines' code is imported in this process (import_engines).
+        self.engines_imported = asyncio.Event()
         # Set once the engine hosts have started on the loaded library (server.py): a
         # session made before would wait for a host's start (seconds, more under load).
         self.hosts_up = asyncio.Event()
@@ -127,6 +145,7 @@ class Readiness:
         """The library was loaded before the server started (in-process callers)."""
         self.files = len(self.library)
         self.progress.finish(LOAD_TASK, f"{self.files} files read")
+        self.snapshot_ready.set()
         self.loaded.set()
         self.library_changed()
 
@@ -135,6 +154,18 @@ class Readiness:
         self._loading = asyncio.get_running_loop().create_task(self._load())
         return self._loading
 
+    def start_engines(self) -> asyncio.Task[None]:
+        """Start importing the engines' code on a thread (the event loop keeps
+        answering: the import lets go of the GIL every switch interval)."""
+        return asyncio.get_running_loop().create_task(self._import_engines())
+
+    async def _import_engines(self) -> None:
+        try:
+            await asyncio.to_thread(import_engines)
+        except Exception:  # noqa: BLE001 - a request importing it again says what fails
+            log.exception("importing the engines failed")
+        self.engines_imported.set()
+
     async def _load(self) -> None:
         lib = self.library
         try:
@@ -142,8 +173,10 @@ class Readiness:
             self.files = len(files)
             self.progress.start(LOAD_TASK, len(files), "files read")
             key = await asyncio.to_thread(snapshot.listing_key, lib.folder, files)
-            if lib.use_cache and not snapshot.exists(lib.cache_dir, lib.folder, key):
-                await self._read_in_workers(files)
+            if lib.use_cache:
+                if not snapshot.exists(lib.cache_dir, lib.folder, key):
+                    await self._read_in_workers(files)
+                self.snapshot_ready.set()
             # From the snapshot now: quick, and the GIL is let go between files.
             await asyncio.to_thread(lib.load, _Mirror(self.progress))
         except Exception as exc:  # noqa: BLE001 - shown in the status; the log has it
@@ -152,6 +185,7 @@ class Readiness:
             return
         for err in lib.errors:
             log.warning("library: skipped %s", err)
+        self.snapshot_ready.set()  # without a cache: the copies then read the files too
         self.loaded.set()
         self.library_changed()
 
@@ -182,6 +216,20 @@ class Readiness:
     async def library_loaded(self) -> None:
         """need_library without the hosts (what a host's start waits for)."""
         await self.need_library(hosts=False)
+
+    async def need_engines(self) -> None:
+        """Return once the engines' code is imported here (what every call that reads
+        an engine's declarations waits for: importing it on the event loop would stall
+        every other call for seconds), or raise Unavailable at once (a small library's
+        request waits: seconds)."""
+        if self.engines_imported.is_set():
+            return
+        if self.is_small():
+            await self.engines_imported.wait()
+            return
+        raise Unavailable(
+            "the server is starting (the engines' code is being loaded); try again in a few seconds"
+        )
 
     async def need_library(self, hosts: bool = True) -> None:
         """Return once the library is loaded (and, with `hosts`, the engine hosts have
@@ -221,8 +269,12 @@ class IndexPreparer:
 
     def __init__(self, readiness: Readiness) -> None:
         self.readiness = readiness
-        self.work = _work(self.name)
         self._job: asyncio.Task[None] | None = None
+
+    @functools.cached_property
+    def work(self) -> PerLibrary:
+        """Looked up when first needed: finding it imports every engine."""
+        return _work(self.name)
 
     def library_changed(self) -> None:
         """(Re)start the build for the library as it is now, after the one running."""
@@ -232,6 +284,7 @@ class IndexPreparer:
         if previous is not None:
             await asyncio.gather(previous, return_exceptions=True)
         r = self.readiness
+        await r.engines_imported.wait()
         task = self.work.task
         if await asyncio.to_thread(self.work.built, r.library):
             r.progress.finish(task)

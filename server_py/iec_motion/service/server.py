@@ -242,22 +242,32 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
     # numpy imported.
     running.tasks.append(asyncio.create_task(pool.warm()))
 
-    async def after_load() -> None:
-        await readiness.loaded.wait()
+    async def start_hosts() -> None:
+        """The engine hosts start beside the library's load, not after it: each
+        process starts and imports its engines now; each loads its library copy as soon
+        as the folder's snapshot is on disk (at once on a restart), beside the server's
+        own load. A host never parses the library's files itself."""
         try:
-            await hosts.warm()
+            await hosts.spawn()
+            await readiness.snapshot_ready.wait()
+            await hosts.warm(gated=False)
         except Exception:  # noqa: BLE001 - a host that failed starts again on its next call
             log.warning("starting the engine hosts failed", exc_info=True)
+        await readiness.loaded.wait()
         readiness.hosts_up.set()
         # The default generate table (the server's own clips): loaded if prepared
         # (iec-motion index), else a large one is built in the background.
+        await readiness.engines_imported.wait()
         await tables.start_default(LibraryOnly(library))
 
+    # Everything below runs beside serving: the port answers (health, GetLibraryStatus)
+    # from now on, whatever the library's size.
+    running.tasks.append(readiness.start_engines())
     if library.loaded:
         readiness.loaded_already()
     else:
         running.tasks.append(readiness.start())
-    running.tasks.append(asyncio.create_task(after_load()))
+    running.tasks.append(asyncio.create_task(start_hosts()))
     idle_s = config.session_idle_days * DAY
     await sessions.expire(idle_s)
     await collect_uploads(sessions, library)

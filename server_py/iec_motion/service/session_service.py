@@ -129,6 +129,9 @@ class SessionServicer(rpc.SessionServiceServicer):
         kind = convert.ENGINE_KINDS.get(request.engine)
         if kind is None:
             raise InvalidArgument("engine must be ENGINE_GENERATE, ENGINE_EDIT or ENGINE_RETRIEVE")
+        # The options' declarations are the engines' code: imported on a thread after
+        # the server's start (UNAVAILABLE until then on a large library).
+        await self.readiness.need_engines()
         options = convert.engine_options(request, kind)
         limits.check_options(type(getattr(request, kind)).__name__, options)
         overrides = convert.ga_overrides(request.ga)
@@ -163,6 +166,7 @@ class SessionServicer(rpc.SessionServiceServicer):
     async def GetSession(
         self, request: pb.SessionRef, context: grpc.aio.ServicerContext
     ) -> pb.SessionState:
+        await self.readiness.need_engines()
         held, labels = await self.sessions.get(request.session_id, request.secret)
         return session_state(held, labels)
 
@@ -196,6 +200,7 @@ class SessionServicer(rpc.SessionServiceServicer):
                     last = rows[MAX_LIST_REFS - 1]
                     out.next_page_token = f"{last.created_at!r}/{last.id}"
             return out
+        await self.readiness.need_engines()
         for ref in request.sessions:
             try:
                 _check_ref(ref.session_id, ref.secret)
@@ -225,6 +230,7 @@ class SessionServicer(rpc.SessionServiceServicer):
             limits.check_frame_rate(request.max_frame_rate),
             limits.check_encoding(request.position_encoding),
         )
+        await self.readiness.need_engines()  # a session restored in its host names its engine
         async with self.gate.slot(self.tokens.caller(context)):
             gen_id, headers, wires = await self.sessions.candidates(
                 request.session_id, request.secret, gen, form
@@ -251,6 +257,7 @@ class SessionServicer(rpc.SessionServiceServicer):
         limits.check_text("request_id", request.request_id)
         if len(request.scores) + len(request.levels) > limits.MAX_LIST:
             raise limits.CostError(f"more than {limits.MAX_LIST} ratings")
+        await self.readiness.need_engines()
         row = await self.sessions.authorise(request.session_id, request.secret)
         ratings = convert.ratings(row.kind, engines.rating_kind(row.kind), request)
         remaining = context.time_remaining()
@@ -270,6 +277,7 @@ class SessionServicer(rpc.SessionServiceServicer):
         self, request: pb.BranchRequest, context: grpc.aio.ServicerContext
     ) -> pb.GenerationInfo:
         _check_ref(request.session_id, request.secret)
+        await self.readiness.need_engines()
         held, new_id, labels = await self.sessions.branch(
             request.session_id, request.secret, request.generation_id
         )
@@ -280,6 +288,7 @@ class SessionServicer(rpc.SessionServiceServicer):
         self, request: pb.CandidateRef, context: grpc.aio.ServicerContext
     ) -> pb.ExportCandidateResponse:
         _check_ref(request.session_id, request.secret)
+        await self.readiness.need_engines()
         filename, text = await self.sessions.export(
             request.session_id, request.secret, request.generation_id, request.candidate_index
         )

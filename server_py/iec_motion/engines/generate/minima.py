@@ -9,7 +9,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import minimum_filter
 
 from ...errors import InvalidArgument
 from .distance import clip_index, cloud_block, paper_distance_matrix, windows_of
@@ -58,6 +57,10 @@ def find_minima(
     Computed in blocks of rows of the (all windows) x (all windows) matrix, so memory is
     O(rows x windows); the loop runs over blocks, never over frames.
     """
+    # scipy is imported when first used: about a second of CPU that every process
+    # naming the engines (the server, each engine host at its start) would pay.
+    from scipy.ndimage import minimum_filter
+
     if metric not in METRICS:
         raise InvalidArgument(f"metric must be one of {METRICS}, got {metric!r}")
     k = window if metric == "point_cloud" else 1

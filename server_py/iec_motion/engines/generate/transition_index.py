@@ -30,12 +30,14 @@ import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .search_space import SearchSpace, concat_features, exact_pairs
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 __all__ = [
     "SEARCH_VERSION",
@@ -260,6 +262,10 @@ class Index:
     def over(cls, mean: np.ndarray, axes: np.ndarray, rows: np.ndarray, query: np.ndarray) -> Index:
         """The index of reduced features `query` with a tree over `rows` (built the
         same from the same arrays: a worker rebuilds it from shared arrays)."""
+        # scipy is imported when first used: about a second of CPU that every process
+        # naming the engines (the server, each engine host at its start) would pay.
+        from scipy.spatial import cKDTree
+
         points = np.ascontiguousarray(query[rows], dtype=np.float64)
         if points.shape[1] == 0:
             points = np.zeros((0, 0))
