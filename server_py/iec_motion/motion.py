@@ -7,6 +7,7 @@ subset of channels), so that writing it back gives the same file. Everything els
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -18,6 +19,7 @@ from .kinematics import positions_from_channels
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 VALID_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
+_VALID = frozenset(VALID_CHANNELS)
 
 
 @dataclass(eq=False)
@@ -49,10 +51,13 @@ class Motion:
                 raise ValueError(f"{what} has {len(arr)} entries for {n} joints")
         if len(self.channels) != n:
             raise ValueError(f"channels has {len(self.channels)} entries for {n} joints")
-        for name, chans in zip(self.joint_names, self.channels, strict=True):
-            bad = [c for c in chans if c not in VALID_CHANNELS]
-            if bad:
-                raise ValueError(f"joint {name!r} has unknown channels {bad}")
+        # One set operation over every channel (a library of 3,000 motions makes 3,000
+        # of these at every start); the joint is looked for only when one is wrong.
+        if not _VALID.issuperset(itertools.chain.from_iterable(self.channels)):
+            for name, chans in zip(self.joint_names, self.channels, strict=True):
+                bad = [c for c in chans if c not in _VALID]
+                if bad:
+                    raise ValueError(f"joint {name!r} has unknown channels {bad}")
         if self.values.shape[1] != self.num_channels:
             raise ValueError(
                 f"values have {self.values.shape[1]} columns, the channels need {self.num_channels}"

@@ -108,7 +108,10 @@ def read_snapshot(cache_dir: Path, folder: Path, key: str) -> Snapshot | None:
     where = _home(cache_dir, folder) / key
     try:
         head = json.loads((where / "entries.json").read_text(encoding="utf-8"))
-        arrays = {n: np.load(where / f"{n}.npy", mmap_mode="c") for n in _ARRAYS}
+        # Mapped copy-on-write, then seen as plain arrays over the same pages: a slice
+        # of a np.memmap is a memmap again, whose bookkeeping cost most of the time
+        # of making 3,000 entries.
+        arrays = {n: np.load(where / f"{n}.npy", mmap_mode="c").view(np.ndarray) for n in _ARRAYS}
     except (OSError, ValueError):
         return None
     try:
