@@ -270,6 +270,13 @@ class EngineSession(ABC):
         """Engine facts a client needs (e.g. edit: band_count)."""
         return {}
 
+    def warm(self, deadline: float) -> bool:
+        """Make what this process's later sessions of the same options share (the
+        engine's own caches), ahead of the first session that needs it, until
+        `time.perf_counter()` passes `deadline`; called again, it goes on. True once
+        nothing is left. The default: nothing beyond `prepare`, already done."""
+        return True
+
     # A stored state in the engine's own terms (Generate: what its genes' indices are).
 
     def loaded_state(self, state: Mapping[str, Any]) -> Mapping[str, Any]:

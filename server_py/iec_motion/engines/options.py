@@ -12,6 +12,7 @@ the engine, after the per-option ones here.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import types
@@ -62,8 +63,17 @@ def option(
     return field(default=default, metadata={"spec": spec})
 
 
-def specs(cls: type) -> dict[str, tuple[Spec, Any]]:
-    """name -> (Spec, type hint) of every declared option of `cls`, in order."""
+def specs(cls: type) -> Mapping[str, tuple[Spec, Any]]:
+    """name -> (Spec, type hint) of every declared option of `cls`, in order. Read-only
+    and made once per class: a declaration never changes, and `get_type_hints` costs
+    ~1 ms a call (evaluating every annotation's string), which CreateSession paid dozens
+    of times per request on the server's event loop (fill_message asked once per
+    field)."""
+    return types.MappingProxyType(_specs(cls))
+
+
+@functools.cache
+def _specs(cls: type) -> dict[str, tuple[Spec, Any]]:
     module = sys.modules[cls.__module__]
     hints = typing.get_type_hints(cls, vars(module))
     return {

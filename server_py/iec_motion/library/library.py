@@ -49,6 +49,8 @@ __all__ = ["GROUP_TASK", "LOAD_TASK", "Library"]
 #: each file, then grouping the motions by skeleton.
 LOAD_TASK = "library"
 GROUP_TASK = "skeletons"
+#: An "add" change's key for the new entry's engine support (Library.apply).
+SUPPORT_KEY = "engines"
 
 
 class Library:
@@ -228,9 +230,17 @@ class Library:
         return self.add_parsed(name, data, motion, flags, owner)
 
     def add_parsed(
-        self, name: str, data: bytes, motion: Motion, flags: dict[str, Any], owner: str = ""
+        self,
+        name: str,
+        data: bytes,
+        motion: Motion,
+        flags: dict[str, Any],
+        owner: str = "",
+        support: dict[str, str] | None = None,
     ) -> Entry:
-        """Store an upload already parsed and preprocessed (by `preprocess`)."""
+        """Store an upload already parsed and preprocessed (by `preprocess`). `support`:
+        what this library's support function says of `motion`, if the caller (the
+        upload's worker process) asked it already; else it is asked here."""
         if self.uploads_dir is None:
             raise ValueError("this library has no uploads folder; pass uploads_dir=")
         digest = hashlib.sha256(data).hexdigest()
@@ -251,8 +261,10 @@ class Library:
         entry.owner = str(record.get("owner", ""))
         self._entries[entry_id] = entry
         self._hidden.discard(entry_id)
-        self._group_one(entry)
-        self._journal.append(("add", entry_id, dict(record)))
+        self._group_one(entry, support)
+        # The support goes with the change: each copy takes it instead of asking every
+        # engine again (forward kinematics of the whole upload, in each engine host).
+        self._journal.append(("add", entry_id, {**record, SUPPORT_KEY: dict(entry.engines)}))
         return entry
 
     def remove(self, entry_id: str) -> None:
@@ -263,7 +275,7 @@ class Library:
             raise NotFound(f"no motion {entry_id!r} in the library (already removed)")
         if entry.source != "upload":
             del self._entries[entry_id]
-            self._group()
+            self._group(support=False)
             self._journal.append(("drop", entry_id, {}))
             return
         record = self._uploads.records.get(entry_id)
@@ -301,7 +313,7 @@ class Library:
                     self._motions.drop(entry.content_hash)
         if gone:
             self._uploads.write()
-            self._group()
+            self._group(support=False)
         self._journal.extend(("drop", entry_id, {}) for entry_id in gone)
         return gone
 
@@ -355,10 +367,11 @@ class Library:
                 entry = self._load(entry_id, path, "upload", {}, name=str(record.get("name", "")))
             if entry is None:
                 return  # collected since: a later "drop" follows
-            self._uploads.records[entry_id] = dict(record)
+            stated = record.get(SUPPORT_KEY)
+            self._uploads.records[entry_id] = {k: v for k, v in record.items() if k != SUPPORT_KEY}
             entry.owner = str(record.get("owner", ""))
             self._hidden.discard(entry_id)
-            self._group_one(entry)
+            self._group_one(entry, stated if isinstance(stated, dict) else None)
         elif op == "hide":
             if entry_id in self._entries:
                 self._hidden.add(entry_id)
@@ -367,7 +380,7 @@ class Library:
             if self._entries.pop(entry_id, None) is not None:
                 self._hidden.discard(entry_id)
                 self._uploads.records.pop(entry_id, None)
-                self._group()
+                self._group(support=False)
         else:
             raise ValueError(f"unknown library change {op!r}")
 
@@ -381,18 +394,24 @@ class Library:
             out.setdefault(entry.skeleton_group, []).append(entry.id)
         return list(out.values())
 
-    def _group(self) -> None:
-        """Every entry's skeleton group and engine support (removed uploads in use too)."""
+    def _group(self, support: bool = True) -> None:
+        """Every entry's skeleton group and (`support`) engine support, removed uploads
+        in use too. An entry's support depends on its own motion alone, so a removal
+        regroups without it: asking every engine about every clip again (forward
+        kinematics of each) held the server's GIL, and each engine host's, for a second
+        or more after each removal, while their Rates waited."""
         entries = list(self._entries.values())
         for members in skeleton.groups([e.motion for e in entries]):
             head = entries[members[0]].id
             for i in members:
                 entries[i].skeleton_group = head
-        for entry in entries:
-            entry.engines = self._support(entry)
+        if support:
+            for entry in entries:
+                entry.engines = self._support(entry)
 
-    def _group_one(self, entry: Entry) -> None:
-        """A new entry's group: the first group whose head it fits, else its own."""
+    def _group_one(self, entry: Entry, support: dict[str, str] | None = None) -> None:
+        """A new entry's group: the first group whose head it fits, else its own; its
+        support as given (already asked elsewhere), else asked now."""
         heads: dict[str, Entry] = {}
         for other in self._entries.values():
             if other is not entry and other.skeleton_group:
@@ -407,7 +426,8 @@ class Library:
             ),
             entry.id,
         )
-        entry.engines = self._support(entry)
+        known = support is not None and self.support is not None
+        entry.engines = dict(support or {}) if known else self._support(entry)
 
     def _support(self, entry: Entry) -> dict[str, str]:
         return {} if self.support is None else self.support(entry.motion)

@@ -25,6 +25,7 @@ import functools
 import logging
 import os
 import secrets
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -225,6 +226,8 @@ class Host:
         self.cache_size = max(1, cache_size)
         self.sessions: OrderedDict[str, Loaded] = OrderedDict()
         self.motion_wires: Lru[tuple[str, int], convert.WireMotion] = Lru(KEEP_MOTION_WIRES)
+        # Engines being warmed (warm), by engine kind: sessions of no one.
+        self.warming: dict[str, EngineSession] = {}
 
     @functools.cached_property
     def library(self) -> Library:
@@ -298,6 +301,22 @@ class Host:
     def forget(self, session_id: str) -> None:
         if self.sessions.pop(session_id, None) is not None:
             give_back_freed()
+
+    def warm(self, kind: str, options: dict[str, Any], seconds: float) -> bool:
+        """Warm what `kind`'s sessions of these (a server's default) options share in
+        this host (EngineSession.warm) for about `seconds`, so that a burst of new
+        sessions does not make it in their first generations; True once it is all
+        made. Called again, it goes on. The first call also loads the engine's table or
+        index, as the first CreateSession would."""
+        engine = self.warming.get(kind)
+        if engine is None:
+            with bounded(self.work_limit):
+                engine = engines.create(kind, self.library, options, {}, 0)
+            self.warming[kind] = engine
+        done = engine.warm(time.perf_counter() + seconds)
+        if done:
+            del self.warming[kind]
+        return done
 
     def view(self, session_id: str) -> tuple[SessionView, list[str]]:
         loaded = self._get(session_id)

@@ -50,6 +50,9 @@ QUEUE = 256
 LIGHT_WORK = MAX_GENERATION_JOINT_FRAMES // 16
 #: The heavy lanes' niceness: on a busy machine light work gets the cores first.
 HEAVY_NICE = 5
+#: One step of warming an engine in a host (warm_engine): a call that arrives while a
+#: step runs waits at most about this long.
+WARM_STEP_S = 0.05
 
 
 def default_count() -> int:
@@ -204,6 +207,21 @@ class EngineHosts:
         await asyncio.gather(
             *(self._run(host, "forget", ("",), gated) for host in range(self.count))
         )
+
+    async def warm_engine(self, kind: str, options: dict[str, Any]) -> None:
+        """Warm what `kind`'s sessions of `options` share (Host.warm) in every light
+        lane, one short step at a time and only while the lane has no other call, so
+        that a burst of CreateSessions finds it made and no Rate waits behind more than
+        a step of it. A host replaced later starts cold again."""
+        await asyncio.gather(*(self._warm_lane(h, kind, options) for h in range(self.count)))
+
+    async def _warm_lane(self, host: int, kind: str, options: dict[str, Any]) -> None:
+        lane = self._lanes[host]
+        while True:
+            while lane.busy:
+                await asyncio.sleep(WARM_STEP_S)
+            if await self._run(host, "warm", (kind, options, WARM_STEP_S)):
+                return
 
     def close(self) -> None:
         for process in self._lanes:

@@ -164,14 +164,20 @@ class LibraryServicer(rpc.LibraryServiceServicer):
         data = bytes(request.bvh)
         # Parsed in a worker process: seconds and gigabytes for a big file, none of it
         # on this process's event loop or GIL.
-        motion, flags = uploads.unpack(
+        motion, flags, support = uploads.unpack(
             await self.pool.run(uploads.parse_upload, data, name, self.config.motion_limits)
         )
         async with self._lock:
             known = set(self.library.ids)
             try:
                 entry = await self.sessions.run(
-                    self.library.add_parsed, name, data, motion, flags, caller.identity
+                    self.library.add_parsed,
+                    name,
+                    data,
+                    motion,
+                    flags,
+                    caller.identity,
+                    support,
                 )
             except OSError as exc:
                 if exc.errno not in (errno.ENOSPC, errno.EDQUOT):

@@ -259,6 +259,13 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # (iec-motion index), else a large one is built in the background.
         await readiness.engines_imported.wait()
         await tables.start_default(LibraryOnly(library))
+        # Then each engine's default sessions warmed in every host, in short steps
+        # while the host is idle (a burst of creations otherwise made the shared
+        # blends and loaded the tables itself: seconds of its first generations).
+        try:
+            await sessions.warm_hosts(LibraryOnly(library))
+        except Exception:  # noqa: BLE001 - only a head start: sessions make it all anyway
+            log.warning("warming the engines failed", exc_info=True)
 
     # Everything below runs beside serving: the port answers (health, GetLibraryStatus)
     # from now on, whatever the library's size.

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
+import logging
 import secrets
 import time
 from collections import Counter, OrderedDict
@@ -22,8 +23,10 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from .. import engines
+from ..engines.base import OverBound
 from ..errors import (
     AlreadyExists,
+    ClientError,
     DeadlineExceeded,
     InvalidArgument,
     NotFound,
@@ -37,6 +40,8 @@ from .engine_host import LibraryWire, NotHosted, SessionView, Shown
 from .hosts import EngineHosts
 from .library_wires import LibraryWires
 from .store import DiskFullError, SessionRow, Store
+
+log = logging.getLogger("iec_motion.service")
 
 T = TypeVar("T")
 #: prepare(options, named): the options once what a session needs is built (a preparer's
@@ -260,6 +265,26 @@ class Sessions:
             except DiskFullError:
                 pass  # recovered again at the next restore; the call itself goes on
         return await self.hosts.session(row.id, method, *args)
+
+    async def warm_hosts(self, own: Any) -> None:
+        """Warm each engine in every host for the sessions a client gets without
+        options (each engine's own defaults on the server's clips, `own`, as
+        CreateSession resolves them), so that the first burst of them neither loads
+        tables and indexes nor makes shared blends in its first generations. An engine
+        without such a session (Edit needs a motion named), one whose preparation is
+        still under way, or one too heavy for a light lane is not warmed."""
+        for kind in engines.KINDS:
+            engine = engines.engine_class(kind)
+            try:
+                options = await self.run(engine.with_own_defaults, {}, own)
+                prepare = self.preparations.get(engine.preparation)
+                if prepare is not None:
+                    options = await prepare(options, False)
+                started = time.monotonic()
+                await self.hosts.warm_engine(kind, options)
+                log.info("%s sessions warmed in %.1f s", kind, time.monotonic() - started)
+            except (ClientError, OverBound) as exc:
+                log.info("%s sessions were not warmed: %s", kind, exc)
 
     # ------------------------------------------------------------ operations
 

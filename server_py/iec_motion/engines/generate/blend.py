@@ -16,6 +16,7 @@ A's root is, facing A's root heading, on the first blended frame.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import cast
@@ -228,6 +229,7 @@ class Joiner:
         self._root_q = _PerClip(lambda c: self._q[c][:, self.root])
         self._root_p = _PerClip(lambda c: self.clips[c].local_translations()[:, self.root])
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}
+        self._warm_bytes = 0  # what warm_until made so far
         self._clouds: dict[int, np.ndarray] = {}
         # Bounded: a large archive's clips would not all fit (the oldest go first).
         self._clip_pos: Lru[int, np.ndarray] = Lru(CLIP_POSITIONS_BYTES, _nbytes)
@@ -263,6 +265,31 @@ class Joiner:
     def warm(self) -> None:
         for a, b in self._table.edge_distance:
             self.block(a, b)
+
+    def warm_until(self, deadline: float, budget_bytes: int) -> bool:
+        """Make what candidates read ahead of the genes that read it: each clip's
+        positions, then each transition's blend and its positions, until
+        `time.perf_counter()` passes `deadline` (called again, it goes on where it
+        stopped) or what they hold passes `budget_bytes`. True once nothing is left to
+        make (all made, or the budget spent). A generation 0 of new genes costs a
+        session ~100 ms of a core in blends made on first use; warmed, a few."""
+        for c in range(len(self.clips)):
+            if self._warm_bytes > budget_bytes:
+                return True
+            if time.perf_counter() > deadline:
+                return False
+            if self._clip_pos.get(c) is None:
+                self._warm_bytes += _nbytes(self._clip_positions(c))
+        for a, b in self._table.edge_distance:
+            if self._warm_bytes > budget_bytes:
+                return True
+            if time.perf_counter() > deadline:
+                return False
+            block = self.block(a, b)
+            if block.positions is None:
+                positions = self._block_positions(block)
+                self._warm_bytes += block.values.nbytes + positions.nbytes
+        return True
 
     def cloud(self, c: int) -> np.ndarray:
         """The point-cloud joints' positions of clip c (computed once: the seam screen

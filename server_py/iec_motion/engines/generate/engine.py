@@ -70,6 +70,10 @@ if TYPE_CHECKING:
 __all__ = ["GenerateOps", "GenerateSession", "Gene"]
 
 Gene = tuple[int, ...]
+#: What `GenerateSession.warm` makes ahead per table at most (positions and blends; the
+#: bundled library's 172 transitions and 4 clips hold 8 MB): a large archive's are
+#: warmed in part, the rest made as genes first use them.
+WARM_BYTES = 64 << 20
 
 
 class GenerateOps:
@@ -386,6 +390,12 @@ class GenerateSession(ScoredSession):
 
     def gene_ops(self) -> GenerateOps:
         return self.ops
+
+    def warm(self, deadline: float) -> bool:
+        """Every clip's and transition's positions (the joiner is shared by the
+        sessions of this table), up to WARM_BYTES: a new gene's candidate then only
+        places them."""
+        return self.joiner.warm_until(deadline, WARM_BYTES)
 
     def label(self, gene: Sequence[int] | Sequence[Piece]) -> str:
         t = self.table
