@@ -22,6 +22,7 @@ Large wire forms go back through shared memory (wire_spool.py).
 from __future__ import annotations
 
 import functools
+import gc
 import logging
 import os
 import secrets
@@ -233,7 +234,12 @@ class Host:
     def library(self) -> Library:
         """This host's copy of the library, loaded when first asked for (from the
         folder's snapshot: its arrays mapped, no file parsed)."""
-        return Library(**self.recipe)
+        library = Library(**self.recipe)
+        # It lives as long as the host: out of the cycle collector's way (as what the
+        # host imported, start), a full collection does not walk it each time.
+        gc.collect()
+        gc.freeze()
+        return library
 
     def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
         for number, change in changes:
@@ -411,6 +417,10 @@ def start(
     wire_spool.PREFIX = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
     _HOST = Host(recipe, cache_size, work_limit)
+    # What the host imported lives as long as it: out of the cycle collector's way
+    # (server.py does the same; the library copy, Host.library, once loaded).
+    gc.collect()
+    gc.freeze()
 
 
 def started() -> int:

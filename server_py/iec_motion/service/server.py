@@ -12,6 +12,7 @@ configuration is config.py and the checks of the environment before serving star
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -259,6 +260,12 @@ async def start(config: ServerConfig, library: Library | None = None) -> Running
         # (iec-motion index), else a large one is built in the background.
         await readiness.engines_imported.wait()
         await tables.start_default(LibraryOnly(library))
+        # What the start made (the library's entries, modules, gRPC's tables: ~60,000
+        # objects) lives as long as the server: out of the cycle collector's way, a full
+        # collection (after a cancelled stream, or Python's own every so often) takes
+        # ~1 ms of the GIL instead of 35-50 ms, during which every call waited.
+        gc.collect()
+        gc.freeze()
         # Then each engine's default sessions warmed in every host, in short steps
         # while the host is idle (a burst of creations otherwise made the shared
         # blends and loaded the tables itself: seconds of its first generations).

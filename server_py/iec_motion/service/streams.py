@@ -69,6 +69,10 @@ class StreamGate:
         self._trim: asyncio.TimerHandle | None = None  # a hand-back to come (_ended)
         self._trimmed = time.monotonic()  # the last one
         self._last_end = self._trimmed  # when a stream last ended
+        # A stream failed or was cancelled since the last hand-back: its garbage cycles
+        # (the exception, its traceback's frames, the messages they hold) need a full
+        # collection first (_schedule_trim).
+        self._cycles = False
 
     @property
     def open(self) -> int:
@@ -105,6 +109,9 @@ class StreamGate:
             self._open[identity] += 1
         try:
             yield
+        except BaseException:
+            self._cycles = True
+            raise
         finally:
             async with self._freed:
                 self._open[identity] -= 1
@@ -129,12 +136,18 @@ class StreamGate:
         def trim() -> None:
             self._trim = None
             self._trimmed = time.monotonic()
-            loop.run_in_executor(None, give_back_freed, True)
+            # The full collection only after a failed or cancelled stream: it holds the
+            # GIL for 50-200 ms of a loaded server's heap, and after every pause of 50
+            # users' streams it made their health checks and Rates wait that long. A
+            # stream that ended well leaves no cycles; its memory is freed already.
+            loop.run_in_executor(None, give_back_freed, self._cycles)
             # gRPC lets go of a cancelled call's buffers a moment after the call ends, and
             # on a busy machine later than the first hand-back: once all streams ended,
             # hand back again, less and less often, until TRIM_SETTLE_S after the last.
             if not self.open and self._trimmed - self._last_end < TRIM_SETTLE_S:
                 self._schedule_trim(delay * 3)
+            else:
+                self._cycles = False
 
         self._trim = loop.call_later(delay, trim)
 
