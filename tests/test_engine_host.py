@@ -10,9 +10,13 @@ from pathlib import Path
 import pytest
 from mocap import MOCAP
 
+from iec_motion import engines
+from iec_motion.engines.generate import shared_tables
+from iec_motion.engines.generate.engine import GenerateSession
 from iec_motion.library import Library
 from iec_motion.service import convert, engine_host
 from iec_motion.service.engine_host import Host, NotHosted
+from iec_motion.service.hosts import unspool
 
 
 @pytest.fixture()
@@ -112,3 +116,38 @@ def test_a_light_lane_hands_heavy_sessions_on_before_any_of_their_work(tmp_path:
     # A short clip is light: made here.
     light.create("c", "edit", {"motion_id": "cmu/mb/02_01"}, {}, 1)
     assert "c" in light.sessions
+
+
+def test_warming_makes_the_shared_blends_in_steps_and_changes_no_candidate(
+    tmp_path: Path,
+) -> None:
+    """Host.warm (what a server runs in each host after its start) makes Generate's
+    clip positions and every transition's blend a step at a time, and a session's
+    candidates are the same bytes as a cold host's."""
+    library = Library(MOCAP, cache_dir=tmp_path / "cache")
+    # Two short walks: a table of a tenth of a second.
+    given = {"motion_ids": ["cmu/mb/02_01", "cmu/mb/unidentified_walk"]}
+    options = engines.engine_class("generate").with_own_defaults(given, library)
+    form = convert.StreamForm(60.0, convert.INT16)
+
+    def shown(host: Host) -> tuple[list[bytes], list[bytes]]:
+        host.create("g", "generate", options, {}, 5)
+        got = host.candidates("g", None, form)
+        return got.headers, [unspool(w).positions for w in got.wires]  # type: ignore[union-attr]
+
+    cold = shown(Host(library.recipe(), cache_size=3))
+    # Hosts in one process share the tables and joiners (shared_tables): a fresh start.
+    shared_tables._PREPARED.clear()
+    shared_tables._JOINERS.clear()
+    warm = Host(library.recipe(), cache_size=3)
+    steps = 1
+    while not warm.warm("generate", options, 0.0):  # each step makes one thing at least
+        steps += 1
+    assert not warm.warming and not warm.sessions  # no session's, and gone once done
+    assert shown(warm) == cold
+    engine = warm.sessions["g"].engine
+    assert isinstance(engine, GenerateSession)
+    joiner = engine.joiner
+    assert steps > len(joiner.table.edge_distance) // 2  # resumed, not all at once
+    assert len(joiner._blocks) >= len(joiner.table.edge_distance)
+    assert all(b.positions is not None for b in joiner._blocks.values())

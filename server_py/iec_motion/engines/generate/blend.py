@@ -273,22 +273,23 @@ class Joiner:
         stopped) or what they hold passes `budget_bytes`. True once nothing is left to
         make (all made, or the budget spent). A generation 0 of new genes costs a
         session ~100 ms of a core in blends made on first use; warmed, a few."""
+        # Each call makes at least one thing it finds missing, whatever the deadline.
         for c in range(len(self.clips)):
             if self._warm_bytes > budget_bytes:
                 return True
-            if time.perf_counter() > deadline:
-                return False
             if self._clip_pos.get(c) is None:
                 self._warm_bytes += _nbytes(self._clip_positions(c))
+                if time.perf_counter() > deadline:
+                    return False
         for a, b in self._table.edge_distance:
             if self._warm_bytes > budget_bytes:
                 return True
-            if time.perf_counter() > deadline:
-                return False
             block = self.block(a, b)
             if block.positions is None:
                 positions = self._block_positions(block)
                 self._warm_bytes += block.values.nbytes + positions.nbytes
+                if time.perf_counter() > deadline:
+                    return False
         return True
 
     def cloud(self, c: int) -> np.ndarray:
