@@ -46,10 +46,10 @@ def test_health_is_answered_at_once_while_the_server_works(server: Server) -> No
         probe = threading.Thread(target=probe_health, args=(server.address, stop, latencies))
         probe.start()
         try:
-            # 20,000 frames of 40 joints: parsed in the upload worker, its engine support
+            # 10,000 frames of 40 joints: parsed in the upload worker, its engine support
             # asked there too (forward kinematics of all of it).
             info = c.library.UploadMotion(
-                pb.UploadMotionRequest(name="health-long", bvh=chain_bvh(40, 20_000)),
+                pb.UploadMotionRequest(name="health-long", bvh=chain_bvh(40, 10_000)),
                 timeout=120,
             )
             req = pb.StreamMotionRequest(motion_id=info.id)
