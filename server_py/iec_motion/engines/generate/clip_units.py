@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,13 +18,16 @@ from ... import cache
 from ...motion import Motion
 from . import transitions as tr
 
+if TYPE_CHECKING:
+    from ...library.interface import Clips
+
 __all__ = ["FEATURES_VERSION", "clip_unit", "reference_clips"]
 
 #: Bump when the per-clip features or the cached table's layout change.
 FEATURES_VERSION = 1
 
 
-def _cached(library: Any, folder: str, tag: str, cid: str, ref_id: str) -> Path:
+def _cached(library: Clips, folder: str, tag: str, cid: str, ref_id: str) -> Path:
     """Where a file about clip `cid` on reference `ref_id` is cached: keyed by `tag` and
     both clips' contents, so an edited file or another reference is another file."""
     h = hashlib.sha256(
@@ -33,23 +36,23 @@ def _cached(library: Any, folder: str, tag: str, cid: str, ref_id: str) -> Path:
         + b"\0"
         + library.get(ref_id).content_hash.encode()
     )
-    return Path(library.cache_dir) / folder / f"{h.hexdigest()[:32]}.npz"
+    return library.cache_dir / folder / f"{h.hexdigest()[:32]}.npz"
 
 
-def _clip_path(library: Any, cid: str, ref_id: str, params: tr.Params) -> Path:
+def _clip_path(library: Clips, cid: str, ref_id: str, params: tr.Params) -> Path:
     tag = f"features-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{params}"
     return _cached(library, "features", tag, cid, ref_id)
 
 
-def _onto_path(library: Any, cid: str, ref_id: str) -> Path:
+def _onto_path(library: Clips, cid: str, ref_id: str) -> Path:
     return _cached(library, "onto", f"onto-v{FEATURES_VERSION}-{tr.TABLE_VERSION}", cid, ref_id)
 
 
-def reference_clips(library: Any, ids: Sequence[str]) -> list[Motion]:
+def reference_clips(library: Clips, ids: Sequence[str]) -> list[Motion]:
     """tr.reference_clips with each clip's channel values on the reference kept on disk
     per (clip content, reference content): a session that loads a cached table then
     reads them instead of retargeting every clip again (about 30 ms of CPU a clip)."""
-    if not bool(getattr(library, "use_cache", True)):
+    if not library.use_cache:
         return tr.reference_clips(library, ids)
 
     def onto(cid: str, motion: Motion, reference: Motion) -> Motion:
@@ -66,7 +69,7 @@ def reference_clips(library: Any, ids: Sequence[str]) -> list[Motion]:
 
 
 def clip_unit(
-    library: Any,
+    library: Clips,
     cid: str,
     ref_id: str,
     motion: Motion,
@@ -76,7 +79,7 @@ def clip_unit(
     """(coarse track, window features) of one clip on the reference, cached. joints:
     the reference skeleton's point-cloud joints (tr.cloud_joints; default: the clip's)."""
     path = _clip_path(library, cid, ref_id, params)
-    use = bool(getattr(library, "use_cache", True))
+    use = library.use_cache
     got = cache.load_npz(path) if use else None
     if got is not None and "track" in got[1] and "features" in got[1]:
         return got[1]["track"], got[1]["features"]

@@ -23,7 +23,7 @@ import hashlib
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from .clip_units import FEATURES_VERSION, clip_unit, reference_clips
 from .options import resolve_generate_options
 from .seams import SeamScreen
 from .segment_rows import rows_path, save_rows, segment_rows
+
+if TYPE_CHECKING:
+    from ...library.interface import Clips
 
 __all__ = [
     "FEATURES_VERSION",
@@ -79,9 +82,9 @@ class LibraryView:
     """What table building reads of a Library (ids, contents, motions, cache folder),
     small enough to send to a worker process: only the clips a table uses."""
 
-    def __init__(self, library: Any, ids: Sequence[str]) -> None:
-        self.cache_dir = Path(library.cache_dir)
-        self.use_cache = bool(getattr(library, "use_cache", True))
+    def __init__(self, library: Clips, ids: Sequence[str]) -> None:
+        self.cache_dir = library.cache_dir
+        self.use_cache = library.use_cache
         self._entries = {cid: library.get(cid) for cid in ids}
 
     def get(self, cid: str) -> Any:
@@ -97,7 +100,7 @@ class LibraryView:
 # ------------------------------------------------------------------ keys and paths
 
 
-def table_key(library: Any, o: Mapping[str, Any], search: str | None = None) -> str:
+def table_key(library: Clips, o: Mapping[str, Any], search: str | None = None) -> str:
     """The cache key of a generate table: clip ids and contents, the table options and
     the search (default: the options' own, "auto" if they name none). The search is
     keyed apart from TABLE_OPTIONS, so that "auto" keys the tables cached before the
@@ -126,11 +129,13 @@ def saved_table_key(
     return h.hexdigest()[:32]
 
 
-def table_path(library: Any, key: str) -> Path:
-    return Path(library.cache_dir) / "tables" / f"{key}.npz"
+def table_path(library: Clips, key: str) -> Path:
+    return library.cache_dir / "tables" / f"{key}.npz"
 
 
-def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]) -> Path:
+def _blocks_dir(
+    library: Clips, ids: Sequence[str], params: tr.Params, focus: Sequence[bool]
+) -> Path:
     """Where one search's block results are kept (keyed by every clip it searches)."""
     h = hashlib.sha256(
         f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
@@ -140,7 +145,7 @@ def _blocks_dir(library: Any, ids: Sequence[str], params: tr.Params, focus: Sequ
     )
     for cid in ids:
         h.update(b"\0" + cid.encode() + b"\0" + library.get(cid).content_hash.encode())
-    return Path(library.cache_dir) / "blocks" / h.hexdigest()[:32]
+    return library.cache_dir / "blocks" / h.hexdigest()[:32]
 
 
 # ------------------------------------------------------------------ the table file
@@ -213,7 +218,7 @@ def load_table(path: Path) -> tr.TransitionTable | None:
 
 
 def _cache_key(
-    library: Any, clip_ids: Sequence[str], metric: str, params: tr.Params, search: str
+    library: Clips, clip_ids: Sequence[str], metric: str, params: tr.Params, search: str
 ) -> str:
     h = hashlib.sha256(f"transitions-v{tr.TABLE_VERSION}-{metric}-{params}-{search}".encode())
     for cid in clip_ids:
@@ -247,7 +252,7 @@ def _save_candidates(path: Path, cand: tr.Candidates) -> None:
 
 
 def table_for_library(
-    library: Any,
+    library: Clips,
     clip_ids: Sequence[str],
     *,
     metric: str = "point_cloud",
@@ -267,8 +272,8 @@ def table_for_library(
     motions = list(motions) if motions is not None else tr.reference_clips(library, clip_ids)
     params = tr.Params.of(motions[0].frame_time, blend_frames)
     key = _cache_key(library, clip_ids, metric, params, search)
-    path = Path(library.cache_dir) / "transitions" / f"{key}.npz"
-    use_cache = bool(getattr(library, "use_cache", True))
+    path = library.cache_dir / "transitions" / f"{key}.npz"
+    use_cache = library.use_cache
     cand = candidates
     if cand is None and use_cache:
         cand = _load_candidates(path)
@@ -295,7 +300,7 @@ def table_for_library(
 
 
 def generate_table(
-    library: Any,
+    library: Clips,
     o: Mapping[str, Any],
     *,
     progress: Progress | None = None,
@@ -309,7 +314,7 @@ def generate_table(
     search = str(o.get("search", "auto")) if search is None else search
     key = table_key(library, o, search)
     path = table_path(library, key)
-    use = bool(getattr(library, "use_cache", True))
+    use = library.use_cache
     table = load_table(path) if use else None
     if table is None and cached_only:
         return None
@@ -355,7 +360,7 @@ def generate_table(
 
 
 def index_candidates(
-    library: Any,
+    library: Clips,
     ids: Sequence[str],
     clips: Sequence[Motion],
     params: tr.Params,
@@ -376,7 +381,7 @@ def index_candidates(
     tracks = [u[0] for u in units]
     feats = [u[1] for u in units]
     hashes = [library.get(c).content_hash for c in ids]
-    use = bool(getattr(library, "use_cache", True))
+    use = library.use_cache
     store = _Store(_store_dir(library, ids[0], params)) if use else None
     covered = store.covered(hashes) if store is not None else set()
     if len(set(hashes)) != len(hashes):
@@ -493,21 +498,21 @@ class _Store:
         )
 
 
-def _store_dir(library: Any, ref_id: str, params: tr.Params) -> Path:
+def _store_dir(library: Clips, ref_id: str, params: tr.Params) -> Path:
     h = hashlib.sha256(
         f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
         f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
         + library.get(ref_id).content_hash.encode()
     )
-    return Path(library.cache_dir) / "candidates" / h.hexdigest()[:32]
+    return library.cache_dir / "candidates" / h.hexdigest()[:32]
 
 
 # ------------------------------------------------------------------ a whole library
 
 
 def prepare_library(
-    library: Any,
+    library: Clips,
     *,
     workers: int = 1,
     scheduler: str | None = None,

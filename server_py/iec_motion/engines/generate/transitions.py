@@ -46,6 +46,7 @@ from .search_space import clip_headings, lateral_axis, window_features
 
 if TYPE_CHECKING:
     from ...library import Library
+    from ...library.interface import Clips
 
 __all__ = [
     "METRICS",
@@ -513,7 +514,7 @@ def build_table(
 
 
 def reference_clips(
-    library: Library,
+    library: Clips,
     clip_ids: Sequence[str],
     onto: Callable[[str, Motion, Motion], Motion] | None = None,
 ) -> list[Motion]:
