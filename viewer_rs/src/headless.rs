@@ -97,7 +97,12 @@ fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-/// Applies the network's events until `done`, or fails on an error or after a minute.
+/// How long a headless run waits for what it needs: generous, since on a loaded two-core
+/// machine a cold server's first Generate table alone can take a minute.
+const WAIT: Duration = Duration::from_secs(180);
+
+/// Applies the network's events until `done`, or fails on an error or after WAIT (a
+/// server still preparing its library answers UNAVAILABLE meanwhile, and is retried).
 fn wait_until(
     app: &mut app::App,
     what: &str,
@@ -112,7 +117,7 @@ fn wait_until(
         if let Some(e) = app.messages.errors.first() {
             return Err(e.words());
         }
-        if start.elapsed() > Duration::from_secs(60) {
+        if start.elapsed() > WAIT {
             return Err(format!("timed out waiting for {what}"));
         }
         std::thread::sleep(Duration::from_millis(5));
