@@ -141,6 +141,7 @@ def _blocks_dir(
         f"blocks-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
         f"{ti.NEIGHBOURS}-{ti.ASK}-"
         f"{ti.PER_CLIP}-{ti.ROW_STEP}-{ti.BLOCK_WINDOWS}-{tr.FOLLOW_OF_THRESHOLD}-"
+        f"{ti.VALLEY_ROUNDS}-"
         f"{''.join('1' if f else '0' for f in focus)}".encode()
     )
     for cid in ids:
@@ -502,7 +503,7 @@ def _store_dir(library: Clips, ref_id: str, params: tr.Params) -> Path:
     h = hashlib.sha256(
         f"store-v{FEATURES_VERSION}-{tr.TABLE_VERSION}-{ti.SEARCH_VERSION}-{params}-"
         f"{ti.NEIGHBOURS}-{ti.ASK}-"
-        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}".encode()
+        f"{ti.PER_CLIP}-{ti.ROW_STEP}-{tr.FOLLOW_OF_THRESHOLD}-{ti.VALLEY_ROUNDS}".encode()
         + library.get(ref_id).content_hash.encode()
     )
     return library.cache_dir / "candidates" / h.hexdigest()[:32]

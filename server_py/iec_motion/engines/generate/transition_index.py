@@ -54,12 +54,17 @@ __all__ = [
 ]
 
 #: Bump when the minima a query block finds can change (table.py keys its cached
-#: block results and candidate layers with it). 2: seeds walk as (min, max).
-SEARCH_VERSION = 2
+#: block results and candidate layers with it). 2: seeds walk as (min, max). 3: seeds
+#: and valley walks bounded per window (SEEDS, VALLEY_ROUNDS).
+SEARCH_VERSION = 3
 #: Principal axes kept for the index (kd-trees stay fast up to a few tens of dimensions).
 FEATURE_DIMS = 24
-#: Nearest windows asked per window (beyond those of its own clip's neighbourhood).
-NEIGHBOURS = 64
+#: A seeding window's seeds, at most: what the table can use of one window's
+#: transitions, transitions.TRANSITIONS_PER_CUT (12) out of its cut and as many into it
+#: (cutting.cut_clips keeps each cut's nearest). Every seed is a walk, so this bounds
+#: the work per window: 64 made the search's cost per window grow with the similar
+#: clips of an archive (x2.8 per window from 300 to 3,000 files; docs/generate.md).
+NEIGHBOURS = 24
 #: Nearest windows the index returns per seeding window (before keeping the nearest
 #: of each clip).
 ASK = 192
@@ -69,6 +74,11 @@ PER_CLIP = 8
 ROW_STEP = 2
 #: How far along a valley (windows of both clips) the walks from a minimum start.
 VALLEY_STEPS = (3, 6)
+#: Rounds of valley walks: 1 starts them from the seeds' minima only, not from the
+#: minima they find in turn. Unbounded rounds walk every valley below the follow level
+#: to its end, and similar takes share valleys as they share minima: the walks then
+#: grow with the square of the similar clips, for minima the per-cut cap throws away.
+VALLEY_ROUNDS = 1
 #: Windows sampled to fit the principal axes (every n-th window, in library order).
 PCA_SAMPLE = 20_000
 #: Random window pairs whose exact distances give the automatic threshold's quantiles.
@@ -215,16 +225,24 @@ def follow_valleys(
     d: np.ndarray,
     below: float,
     seen: set[int],
+    rounds: int | None = VALLEY_ROUNDS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """More minima along the valleys of minima found: from each minimum below `below`,
     walks start VALLEY_STEPS windows further along both clips (a valley of similar
-    windows runs about diagonally), until no new minimum turns up. A row's nearest
-    windows may all lie in a few valleys of a dense library; this finds the others'
-    minima from the ones found. Returns the new minima."""
+    windows runs about diagonally); for `rounds` rounds (None: until no new minimum
+    turns up), each from the minima the round before found. A row's nearest windows
+    may all lie in a few valleys of a dense library; this finds the others' minima
+    from the ones found. Returns the new minima.
+
+    Bounded rounds keep the result of a set of seeds the union of its seeds' results
+    (query_block's split invariance): what a minimum adds depends on it alone, and each
+    round's starts on the rounds before."""
     out_i, out_j, out_d = [], [], []
     frontier = d < below
     fi, fj = i[frontier], j[frontier]
-    while len(fi):
+    done = 0
+    while len(fi) and (rounds is None or done < rounds):
+        done += 1
         steps = np.array([s * t for t in VALLEY_STEPS for s in (-1, 1)])
         si = (fi[:, None] + steps).reshape(-1)
         sj = (fj[:, None] + steps).reshape(-1)
@@ -370,12 +388,15 @@ def query_block(
     per_clip: int | None = None,
     row_step: int | None = None,
     focus_index: Index | None = None,
+    valley_rounds: int | None = VALLEY_ROUNDS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Candidate minima seeded by windows r0..r1-1: each asks the index for its `ask`
     nearest windows, keeps the nearest of each valley (`_valleys`), at most PER_CLIP
     in one clip (`_spread`), up to `neighbours` of them; every seed (i, j) walks down
-    the exact distance to a local minimum
-    (`descend`); from minima below follow_below, `follow_valleys` finds more. Returns
+    the exact distance to a local minimum (`descend`); from minima below follow_below,
+    `follow_valleys` finds more, `valley_rounds` rounds of it. So a row's work is
+    bounded: at most `neighbours` walks, and 4 valley walks from each minimum they
+    reach (per round). Returns
     (i, j, distance) window indices into the space, the minima below keep_below and
     their mirrors (j, i). The result of a set of rows is the union of its rows'
     results, so any split into blocks gives the same union."""
@@ -408,7 +429,7 @@ def query_block(
     seen: set[int] = set()
     i, j, d = descend(space, i, j, seen)
     if follow_below > 0:
-        vi, vj, vd = follow_valleys(space, i, j, d, follow_below, seen)
+        vi, vj, vd = follow_valleys(space, i, j, d, follow_below, seen, valley_rounds)
         i, j, d = np.concatenate([i, vi]), np.concatenate([j, vj]), np.concatenate([d, vd])
     # The metric and the search's mask are symmetric: (j, i) is a minimum as (i, j) is.
     keys, first = np.unique(np.concatenate([i * m + j, j * m + i]), return_index=True)
