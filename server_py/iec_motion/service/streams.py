@@ -34,13 +34,16 @@ from .auth import Caller
 from .heap import give_back_freed
 from .sessions import ResourceExhaustedError
 
-#: Freed memory is handed back this long after the last open stream ends (once for a
-#: burst), and at most every TRIM_EVERY_S while streams keep running (a full garbage
-#: collection of the server's heap takes tens of milliseconds of its GIL).
+#: After a stream failed or was cancelled, freed memory is handed back this long after
+#: the last open stream ends (once for a burst), and at most every TRIM_EVERY_S while
+#: streams keep running; after streams that ended well, at most every TRIM_EVERY_S (each
+#: hand-back walks the heap holding glibc's arena locks, so the event loop's own
+#: allocations wait: one after every pause of 50 users' streams cost their health
+#: checks and Rates more than a second of every fifteen).
 TRIM_AFTER_S = 0.5
 TRIM_EVERY_S = 10.0
-#: Once the last stream ended, freed memory is handed back again (at 3x longer gaps)
-#: until this long after it ended.
+#: After a failed stream, once the last stream ended, freed memory is handed back again
+#: (at 3x longer gaps) until this long after it ended.
 TRIM_SETTLE_S = 10.0
 
 
@@ -71,8 +74,8 @@ class StreamGate:
         self._last_end = self._trimmed  # when a stream last ended
         # A stream failed or was cancelled since the last hand-back: its garbage cycles
         # (the exception, its traceback's frames, the messages they hold) need a full
-        # collection first (_schedule_trim).
-        self._cycles = False
+        # collection first, and gRPC frees its buffers late (_schedule_trim).
+        self._failed = False
 
     @property
     def open(self) -> int:
@@ -110,7 +113,7 @@ class StreamGate:
         try:
             yield
         except BaseException:
-            self._cycles = True
+            self._failed = True
             raise
         finally:
             async with self._freed:
@@ -122,11 +125,16 @@ class StreamGate:
 
     def _ended(self) -> None:
         """A stream ended (sent, failed or cancelled): what its messages took is handed
-        back to the system TRIM_AFTER_S after the first of a burst ends, or every
-        TRIM_EVERY_S while streams keep running; in a thread, not on the event loop."""
+        back to the system, in a thread, not on the event loop: after a failed one
+        TRIM_AFTER_S after the first of a burst ends, or every TRIM_EVERY_S while
+        streams keep running; after ones that ended well at most every TRIM_EVERY_S
+        (their memory is reused by the next streams)."""
         now = time.monotonic()
         self._last_end = now
-        if self._trim is not None or (self.open and now - self._trimmed < TRIM_EVERY_S):
+        if self._trim is not None:
+            return  # one is to come already
+        burst_over = self._failed and not self.open
+        if now - self._trimmed < TRIM_EVERY_S and not burst_over:
             return
         self._schedule_trim(TRIM_AFTER_S)
 
@@ -140,14 +148,15 @@ class StreamGate:
             # GIL for 50-200 ms of a loaded server's heap, and after every pause of 50
             # users' streams it made their health checks and Rates wait that long. A
             # stream that ended well leaves no cycles; its memory is freed already.
-            loop.run_in_executor(None, give_back_freed, self._cycles)
+            loop.run_in_executor(None, give_back_freed, self._failed)
             # gRPC lets go of a cancelled call's buffers a moment after the call ends, and
             # on a busy machine later than the first hand-back: once all streams ended,
             # hand back again, less and less often, until TRIM_SETTLE_S after the last.
-            if not self.open and self._trimmed - self._last_end < TRIM_SETTLE_S:
+            settling = self._trimmed - self._last_end < TRIM_SETTLE_S
+            if self._failed and not self.open and settling:
                 self._schedule_trim(delay * 3)
             else:
-                self._cycles = False
+                self._failed = False
 
         self._trim = loop.call_later(delay, trim)
 
