@@ -39,6 +39,7 @@ __all__ = [
     "restore",
     "specs",
     "support",
+    "warm",
 ]
 
 #: The engines' kinds, in the order the wire and the viewer list them.
@@ -90,6 +91,14 @@ def support(motion: Motion) -> dict[str, str]:
     """Per engine kind, "" if it can use the motion, else why not in plain words (what a
     Library lists per entry when it is given this function)."""
     return {kind: engine_class(kind).unusable(motion) for kind in KINDS}
+
+
+def warm() -> None:
+    """Import what the engines import only where first used (scipy.fft, for Edit's
+    wavelets: about half a second of CPU, seconds under load): an engine host does it
+    before it is offered sessions, so that no CreateSession pays it; a process that only
+    names the engines (the server) never does."""
+    import scipy.fft  # noqa: F401
 
 
 def preparation_work(name: str) -> Preparation:

@@ -241,6 +241,12 @@ class Host:
         gc.freeze()
         return library
 
+    def warm(self) -> None:
+        """Load the library copy and import what the engines import where first used:
+        before the host is offered sessions (EngineHosts.warm), not in the first one."""
+        _ = self.library
+        engines.warm()
+
     def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
         for number, change in changes:
             if number > self.applied:

@@ -201,12 +201,11 @@ class EngineHosts:
         await asyncio.gather(*(lane.run(engine_host.started) for lane in self._lanes[: self.count]))
 
     async def warm(self, gated: bool = True) -> None:
-        """Have every light lane load its library copy now, not in its first call.
+        """Have every light lane load its library copy (and the code its engines import
+        where first used) now, not in its first call.
         gated=False: without waiting for the gate (the caller knows the library's
         snapshot is on disk, so the copies load from it beside the server's own)."""
-        await asyncio.gather(
-            *(self._run(host, "forget", ("",), gated) for host in range(self.count))
-        )
+        await asyncio.gather(*(self._run(host, "warm", (), gated) for host in range(self.count)))
 
     async def warm_engine(self, kind: str, options: dict[str, Any]) -> None:
         """Warm what `kind`'s sessions of `options` share (Host.warm) in every light

@@ -1,6 +1,10 @@
 """The library's preparation in the background: the server answers from its first second.
 
-The server listens before the library is loaded. Everything slow runs in background
+The server listens before the library is loaded, and before it imports any engine:
+the engines' code (seconds of CPU under load) is imported on a thread once it listens
+(`start_engines`; requests that read an engine's declarations wait for it, `need_engines`),
+and the engine hosts start beside it (server.py), each loading its copy of the library as
+soon as the folder's snapshot is on disk (`snapshot_ready`). Everything slow runs in background
 worker processes (one WorkerPool at the lowest niceness, 19: requests come first, and
 the kernel still gives it a share of a busy machine, so it is never starved), in stages
 that GetLibraryStatus shows as progress tasks:
@@ -253,8 +257,13 @@ class Readiness:
             await self.loaded.wait()
             await self.need_library(hosts)
             return
+        # Every task may already read as done while this process finishes its own copy
+        # (uploads, skeleton groups): say so rather than "(ready)".
+        summary = self.progress.summary()
+        if summary == "ready":
+            summary = "every file read; finishing"
         raise Unavailable(
-            f"the motion library is being loaded ({self.progress.summary()}); try again in a few "
+            f"the motion library is being loaded ({summary}); try again in a few "
             "seconds (GetLibraryStatus reports the progress)"
         )
 
