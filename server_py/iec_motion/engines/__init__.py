@@ -31,6 +31,7 @@ __all__ = [
     "STATE_FORMAT",
     "create",
     "engine_class",
+    "import_deferred",
     "migrate",
     "options_class",
     "preparation_work",
@@ -39,7 +40,6 @@ __all__ = [
     "restore",
     "specs",
     "support",
-    "warm",
 ]
 
 #: The engines' kinds, in the order the wire and the viewer list them.
@@ -93,7 +93,7 @@ def support(motion: Motion) -> dict[str, str]:
     return {kind: engine_class(kind).unusable(motion) for kind in KINDS}
 
 
-def warm() -> None:
+def import_deferred() -> None:
     """Import what the engines import only where first used (scipy.fft, for Edit's
     wavelets: about half a second of CPU, seconds under load): an engine host does it
     before it is offered sessions, so that no CreateSession pays it; a process that only

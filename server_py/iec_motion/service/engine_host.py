@@ -241,11 +241,11 @@ class Host:
         gc.freeze()
         return library
 
-    def warm(self) -> None:
+    def get_ready(self) -> None:
         """Load the library copy and import what the engines import where first used:
         before the host is offered sessions (EngineHosts.warm), not in the first one."""
         _ = self.library
-        engines.warm()
+        engines.import_deferred()
 
     def sync(self, changes: Sequence[tuple[int, Change]]) -> None:
         for number, change in changes:

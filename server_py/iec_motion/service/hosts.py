@@ -205,7 +205,9 @@ class EngineHosts:
         where first used) now, not in its first call.
         gated=False: without waiting for the gate (the caller knows the library's
         snapshot is on disk, so the copies load from it beside the server's own)."""
-        await asyncio.gather(*(self._run(host, "warm", (), gated) for host in range(self.count)))
+        await asyncio.gather(
+            *(self._run(host, "get_ready", (), gated) for host in range(self.count))
+        )
 
     async def warm_engine(self, kind: str, options: dict[str, Any]) -> None:
         """Warm what `kind`'s sessions of `options` share (Host.warm) in every light
