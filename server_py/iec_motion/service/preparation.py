@@ -92,22 +92,25 @@ class TablePreparer:
     # -------------------------------------------------------------- asking
 
     async def ready_options(
-        self, options: Mapping[str, Any], named: bool | None = None
+        self, options: Mapping[str, Any], named: bool | None = None, build: bool = True
     ) -> dict[str, Any]:
         """The options to create a generate session with, once its table is on disk, or
         Unavailable. A small table (a few minutes of motion: a second or two) is awaited;
         a large one is not: the session then takes the last complete table of the same
         options if the request named no clips (`named`; default: options has no
-        motion_ids), or the caller is told to come back."""
+        motion_ids), or the caller is told to come back. `build=False`: Unavailable
+        unless the table is on disk, and nothing is started (a warm-up's question)."""
         if named is None:
             named = options.get("motion_ids") is not None
         # Hashes and a file check, off the event loop.
         o, on_disk, small, stand_in = await asyncio.to_thread(self._look, options, named)
         if on_disk:
             return dict(options)
-        build = self.submit(o)
+        if not build:
+            raise Unavailable("Generate's transition table is not prepared")
+        build_task = self.submit(o)
         if small:
-            await asyncio.shield(build)
+            await asyncio.shield(build_task)
             return dict(options)
         if stand_in is not None:
             return {**dict(options), "motion_ids": stand_in}

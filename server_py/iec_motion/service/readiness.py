@@ -312,14 +312,16 @@ class IndexPreparer:
             return
         r.progress.finish(task)
 
-    async def ready_options(self, options: dict[str, Any], named: bool) -> dict[str, Any]:
+    async def ready_options(
+        self, options: dict[str, Any], named: bool, build: bool = True
+    ) -> dict[str, Any]:
         """The options, once the index is built; Unavailable at once while it is (a
-        small library's is awaited)."""
+        small library's is awaited; with `build=False`, a warm-up's question, never)."""
         await self.readiness.need_library()
         job = self._job
         if job is None or job.done():
             return options  # built, or failed: the session then computes it itself
-        if self.readiness.is_small():
+        if build and self.readiness.is_small():
             await asyncio.shield(job)
             return options
         raise Unavailable(

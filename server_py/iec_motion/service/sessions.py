@@ -20,7 +20,7 @@ from collections import Counter, OrderedDict
 from collections.abc import Awaitable, Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from .. import engines
 from ..engines.base import OverBound
@@ -44,9 +44,16 @@ from .store import DiskFullError, SessionRow, Store
 log = logging.getLogger("iec_motion.service")
 
 T = TypeVar("T")
-#: prepare(options, named): the options once what a session needs is built (a preparer's
-#: wait, server.py); named: whether the request named its clips.
-Prepare = Callable[[dict[str, Any], bool], Awaitable[dict[str, Any]]]
+
+
+class Prepare(Protocol):
+    """prepare(options, named): the options once what a session needs is built (a
+    preparer's wait, server.py); named: whether the request named its clips. build=False:
+    Unavailable unless it is built already, and nothing is started."""
+
+    def __call__(
+        self, options: dict[str, Any], named: bool, build: bool = True
+    ) -> Awaitable[dict[str, Any]]: ...
 
 
 class NotFoundError(NotFound):
@@ -271,15 +278,17 @@ class Sessions:
         options (each engine's own defaults on the server's clips, `own`, as
         CreateSession resolves them), so that the first burst of them neither loads
         tables and indexes nor makes shared blends in its first generations. An engine
-        without such a session (Edit needs a motion named), one whose preparation is
-        still under way, or one too heavy for a light lane is not warmed."""
+        without such a session (Edit needs a motion named), one whose preparation is not
+        done (a table not built yet: the warm-up builds none), or one too heavy for a
+        light lane is not warmed."""
         for kind in engines.KINDS:
             engine = engines.engine_class(kind)
             try:
                 options = await self.run(engine.with_own_defaults, {}, own)
                 prepare = self.preparations.get(engine.preparation)
                 if prepare is not None:
-                    options = await prepare(options, False)
+                    # Only what is built already: a warm-up starts no table build.
+                    options = await prepare(options, False, build=False)
                 started = time.monotonic()
                 await self.hosts.warm_engine(kind, options)
                 log.info("%s sessions warmed in %.1f s", kind, time.monotonic() - started)
