@@ -10,9 +10,9 @@ The rating noise and the records are drawn as client.run draws them; the wanted 
 or target too, but among the clips the index holds (convergence.py: among all). On
 the 2,200-clip archive, 3 seeds, the two gave the same figures (before that change).
 
-    python benchmarks/follow.py --labelled many|diverse --rater labels|pose|laban
-        [--seeds 10] [--first-seed 1] [--noise 0 0.15] [--presets default paper]
-        [--generations 10] [--set NAME=VALUE ...] [--entries N]
+    python benchmarks/follow.py --labelled many|diverse [--archive-seed S]
+        --rater labels|pose|laban [--seeds 10] [--first-seed 1] [--noise 0 0.15]
+        [--presets default paper] [--generations 10] [--set NAME=VALUE ...] [--entries N]
 
 --set overrides a RetrieveSession class constant (FOLLOW=0.7) for exploring variants;
 --entries N (labels rater) times the engine on the archive grown to N entries.
@@ -186,6 +186,9 @@ def run_one(
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--labelled", choices=("many", "diverse"), default="many")
+    p.add_argument(
+        "--archive-seed", type=int, default=0, help="the labelled archive drawn from this seed"
+    )
     p.add_argument("--rater", choices=client.RATERS, default="labels")
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=1, help="seeds from this one on")
@@ -205,7 +208,7 @@ def main() -> int:
         setattr(RetrieveSession, name, json.loads(value))
     from convergence import labelled_folder
 
-    folder = labelled_folder(args.labelled, None)
+    folder = labelled_folder(args.labelled, None, args.archive_seed)
     library = Library(folder)
     # Clips the index skips (engines' end nodes not found) are never shown: drawing a
     # wish among them would measure nothing about the interaction.
@@ -218,7 +221,8 @@ def main() -> int:
         ids = grown = grow(library, labels, args.entries)
     profile = profile_of(library, args.rater, folder) if args.rater != "labels" else None
     print(
-        f"{args.labelled} ({len(ids)} of {len(library.ids)} clips searchable), "
+        f"{args.labelled}, archive seed {args.archive_seed} "
+        f"({len(ids)} of {len(library.ids)} clips searchable), "
         f"rater {args.rater}, {args.seeds} seeds, "
         f"{args.generations} generations; overrides {args.set or 'none'}",
         flush=True,

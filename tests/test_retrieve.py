@@ -375,3 +375,35 @@ def test_the_first_place_is_a_good_one(lib: Library) -> None:
             logp = model.log_posterior(list(model._terms.values()))
             assert first == int(np.argmax(logp))
             assert logp[first] - max(logp[list(good)]) >= s.FIRST_UNSEEN_MARGIN
+
+
+def test_the_first_place_stays_with_what_the_person_called_good(lib: Library) -> None:
+    """Each generation the two results farthest apart are rated good, the rest bad: the
+    model's one ideal point then lies between them, away from both, yet the first place
+    goes to an entry the person has rated good, or one within the radius of a good one
+    (the label rater's class was found and its first place went elsewhere for three
+    generations)."""
+    saw_a_far_guess = False
+    for seed in range(3):
+        s = session(lib, seed, results=9, window_seconds=1.0)
+        gen = s.evolution.current
+        ever_good: set[int] = set()
+        latest: dict[int, str] = {}
+        for _ in range(4):
+            entries = _entries_shown(s, gen)
+            d = _distances(s, entries)[entries]
+            i, j = np.unravel_index(int(np.argmax(d)), d.shape)
+            levels = ["bad"] * len(entries)
+            levels[i] = levels[j] = "good"
+            ever_good |= {entries[i], entries[j]}
+            latest.update(zip(entries, levels, strict=True))
+            gen = s.rate(gen, levels)
+            first = _entries_shown(s, gen)[0]
+            good = np.array([e for e, lv in latest.items() if lv == "good"])
+            model = s.ideal_point()
+            logp = model.log_posterior(list(model._terms.values()))
+            best = int(np.argmax(logp))
+            saw_a_far_guess |= best not in latest and not s._neighbours().near(best, good)
+            assert first in ever_good or s._neighbours().near(first, good), (seed, first)
+    # The case the rule is for happened: the model's likeliest lay away from the good ones.
+    assert saw_a_far_guess

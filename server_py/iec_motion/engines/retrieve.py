@@ -417,6 +417,11 @@ class RetrieveSession(EngineSession):
     EXPLORE_K = 20
     #: The model's likeliest not shown yet needs FIRST_UNSEEN_MARGIN (1000x).
     FIRST_UNSEEN_MARGIN = 6.9
+    #: With something rated good, the model's likeliest takes the first place only if
+    #: it was once rated good itself (FIRST_MARGIN), or lies within the radius of a
+    #: good one (FIRST_UNSEEN_MARGIN); else the best good one keeps it (issue 23;
+    #: False: the margins alone, FIRST_MARGIN for any rated entry).
+    FIRST_EVER_GOOD = True
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
@@ -468,7 +473,28 @@ class RetrieveSession(EngineSession):
         # unseen entries the model, whose notion is one ideal point, put between its
         # good ones, 5 in log posterior above them).
         first = int(np.argmax(logp))
-        margin = self.FIRST_MARGIN if first in level else self.FIRST_UNSEEN_MARGIN
+        if self.FIRST_EVER_GOOD:
+            # A rated entry takes the first place with FIRST_MARGIN only if it was once
+            # rated good (the target a noisy click demoted). Any other entry needs
+            # FIRST_UNSEEN_MARGIN and to lie within the radius of a good one: away from
+            # them, it is the model's guess against the person's own word (the label
+            # rater's first place went to such a "centre" of its good ones, of another
+            # content, for three generations).
+            rated_good = {
+                int(e)
+                for g in generations
+                if g.rated
+                for e, u in zip(self._shown[g.id], self.utility(g.ratings), strict=True)
+                if u >= 1.0
+            }
+            if first in rated_good:
+                margin = self.FIRST_MARGIN
+            elif len(good) and self._neighbours().near(first, good):
+                margin = self.FIRST_UNSEEN_MARGIN
+            else:
+                margin = np.inf
+        else:
+            margin = self.FIRST_MARGIN if first in level else self.FIRST_UNSEEN_MARGIN
         if len(good) and self.FIRST_GOOD and logp[first] - logp[good[0]] < margin:
             first = int(good[0])
         order: list[int] = [first]

@@ -60,6 +60,12 @@ class Neighbourhood:
             return np.zeros((len(self.x), 0))
         return np.stack([self._cols[int(e)] for e in rows], axis=1)
 
+    def near(self, entry: int, rows: np.ndarray) -> bool:
+        """Whether `entry` lies within the radius of one of the given entries."""
+        rows = np.asarray(rows, dtype=np.int64)
+        d2 = ((self.x[rows] - self.x[int(entry)]) ** 2).sum(axis=1)
+        return bool(len(rows)) and bool((d2 < self.radius**2).any())
+
     def near_seen(self, level: Mapping[int, float]) -> np.ndarray | None:
         """(E,) whether each entry lies within the radius of an entry rated below good
         (level: entry -> its latest rating, good 1, normal 0, bad -1); None: none is."""
