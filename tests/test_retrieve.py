@@ -382,11 +382,10 @@ def test_the_first_place_stays_with_what_the_person_called_good(lib: Library) ->
     model's one ideal point then lies between them, away from both, yet the first place
     goes to an entry the person has rated good, or one within the radius of a good one
     (the label rater's class was found and its first place went elsewhere for three
-    generations). The rule is the switch FIRST_EVER_GOOD, not the default yet."""
+    generations)."""
     saw_a_far_guess = False
     for seed in range(3):
         s = session(lib, seed, results=9, window_seconds=1.0)
-        s.FIRST_EVER_GOOD = True
         gen = s.evolution.current
         ever_good: set[int] = set()
         latest: dict[int, str] = {}

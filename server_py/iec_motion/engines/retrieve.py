@@ -417,12 +417,11 @@ class RetrieveSession(EngineSession):
     EXPLORE_K = 20
     #: The model's likeliest not shown yet needs FIRST_UNSEEN_MARGIN (1000x).
     FIRST_UNSEEN_MARGIN = 6.9
-    #: True: with something rated good, the model's likeliest takes the first place
-    #: only if it was once rated good itself (FIRST_MARGIN), or lies within the radius
-    #: of a good one (FIRST_UNSEEN_MARGIN); else the best good one keeps it. Not the
-    #: default: the label rater gains 3 of 30 sessions by generation 5, the pose rater
-    #: lost 3 of 20 by generation 10 (docs/retrieve.md, "The first place stays ...").
-    FIRST_EVER_GOOD = False
+    #: With something rated good, the model's likeliest takes the first place only if
+    #: it was once rated good itself (FIRST_MARGIN), or lies within the radius of a
+    #: good one (FIRST_UNSEEN_MARGIN); else the best good one keeps it (issue 23;
+    #: False: the margins alone, docs/retrieve.md "The first place stays ...").
+    FIRST_EVER_GOOD = True
     SPACES = ("search", "lma")
 
     def ideal_point(self) -> IdealPoint:
