@@ -27,9 +27,12 @@ def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
 
 @pytest.fixture()
 def fresh() -> Iterator[None]:
-    """An empty prepared-table cache, the bound as it was afterwards."""
+    """An empty prepared-table cache, no joiner an earlier test in this process left
+    (warmed, not yet collected), the bound as it was afterwards."""
     bound = gt.PREPARED_BYTES
     gt._PREPARED.clear()
+    gt._JOINERS.clear()
+    gc.collect()
     yield
     gt._PREPARED.clear()
     gt.PREPARED_BYTES = bound

@@ -211,7 +211,13 @@ def stored_part(state: dict[str, Any], gen_ids: Sequence[int]) -> dict[str, Any]
 
 
 class Host:
-    def __init__(self, recipe: dict[str, Any], cache_size: int, work_limit: int = 0) -> None:
+    def __init__(
+        self,
+        recipe: dict[str, Any],
+        cache_size: int,
+        work_limit: int = 0,
+        own_process: bool = False,
+    ) -> None:
         # The library copy is loaded by the first call (`library`), not here: the process
         # starts, and imports its engines, while the server's library is still being
         # prepared; the server calls it once the library's snapshot is on disk.
@@ -220,6 +226,10 @@ class Host:
         # a session or a library motion over it is OverBound, before any of that work,
         # and the server sends it to the host's heavy lane (hosts.py).
         self.work_limit = work_limit
+        # A host in a process of its own (start) freezes what lives as long as it out of
+        # the cycle collector's way; one made in another process (a test's) must not:
+        # gc.freeze is the whole process's, and what it froze is never collected.
+        self.own_process = own_process
         # Every engine's modules (scipy among them: seconds under load) imported while
         # the host starts, not in the first CreateSession it serves.
         engines.engine_class(engines.KINDS[0])
@@ -235,10 +245,11 @@ class Host:
         """This host's copy of the library, loaded when first asked for (from the
         folder's snapshot: its arrays mapped, no file parsed)."""
         library = Library(**self.recipe)
-        # It lives as long as the host: out of the cycle collector's way (as what the
-        # host imported, start), a full collection does not walk it each time.
-        gc.collect()
-        gc.freeze()
+        if self.own_process:
+            # It lives as long as the host: out of the cycle collector's way (as what
+            # the host imported, start), a full collection does not walk it each time.
+            gc.collect()
+            gc.freeze()
         return library
 
     def get_ready(self) -> None:
@@ -422,7 +433,7 @@ def start(
     global _HOST
     wire_spool.PREFIX = spool_prefix
     logging.basicConfig(format=f"%(asctime)s host {os.getpid()} %(levelname)s %(message)s")
-    _HOST = Host(recipe, cache_size, work_limit)
+    _HOST = Host(recipe, cache_size, work_limit, own_process=True)
     # What the host imported lives as long as it: out of the cycle collector's way
     # (server.py does the same; the library copy, Host.library, once loaded).
     gc.collect()
