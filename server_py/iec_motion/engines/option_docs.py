@@ -15,7 +15,7 @@ from .edit import EditOptions
 from .ga import GaOptions
 from .generate.options import GenerateOptions
 from .options import table
-from .retrieve import RetrieveOptions
+from .retrieve_options import RetrieveOptions
 
 #: (doc page, options class, proto message) of every declaration.
 DECLARATIONS: list[tuple[str, type, str]] = [

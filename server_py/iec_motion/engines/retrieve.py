@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -27,12 +27,11 @@ from .descriptors import (
 )
 from .ga import FitnessMap, GaOptions, GeneOps, RatingsCheck, check_levels
 from .laban import (
-    DEFAULT_SMOOTHING,
     FEATURE_NAMES,
     EndNodeError,
     end_nodes,
 )
-from .options import option, resolve, specs
+from .options import resolve
 from .preference import IdealPoint, utility_from_levels
 from .preparation import PerLibrary
 from .retrieve_follow import Neighbourhood, explore_picks, latest_levels
@@ -40,13 +39,13 @@ from .retrieve_genes import RetrieveGenes
 from .retrieve_index import (
     INDEX_TASK,
     MIN_FRAMES,
-    NORMALISATIONS,
     NUM_FEATURES,
     CosineIndex,
     Normaliser,
     build_index,
     index_ready,
 )
+from .retrieve_options import DEFAULTS, RetrieveOptions
 
 if TYPE_CHECKING:
     from ..library import Library
@@ -60,58 +59,6 @@ __all__ = [
     "level_fitness",
 ]
 
-DESCRIPTORS = ("motion", "lma")
-
-
-@dataclass(frozen=True)
-class RetrieveOptions:
-    """The Retrieve engine's options (engines/options.py: validation, proto, docs)."""
-
-    results: int = option(9, "results a generation (= the GA population)", low=1, high=64)
-    descriptor: str = option(
-        "motion",
-        "what is compared: the rich motion descriptor (engines/descriptors.py, whitened "
-        "over the searched entries, each family of statistics alone) or the paper's 18 LMA "
-        "features alone, scaled by `normalisation`",
-        choices=DESCRIPTORS,
-    )
-    normalisation: str = option(
-        "log-zscore",
-        'how the `"lma"` descriptor is scaled before cosine similarity (`"raw"`: the paper)',
-        choices=NORMALISATIONS,
-    )
-    window_seconds: float = option(
-        0.0,
-        "0: whole clips; else clips indexed as windows this long (>= 0.25), half overlap",
-        low=0.0,
-        high=600.0,
-    )
-    smoothing: float = option(
-        DEFAULT_SMOOTHING,
-        "derivative filter sigma in seconds; 0: plain finite differences (the paper)",
-        low=0.0,
-        high=1.0,
-    )
-    shape_frame: str = option(
-        "body",
-        'axes of the Shape features; `"world"`: the paper\'s fixed axes',
-        choices=("body", "world"),
-    )
-    # Roulette needs non-negative fitness; "bad" keeps a small chance (a quarter of an
-    # unrated result), "good" four times an unrated one. bad_fitness=0 forbids bad ones.
-    bad_fitness: float = option(
-        0.25, "fitness of a bad result (bad <= normal <= good, good > 0)", low=0.0, high=1e6
-    )
-    normal_fitness: float = option(1.0, "fitness of a normal result", low=0.0, high=1e6)
-    good_fitness: float = option(4.0, "fitness of a good result", low=0.0, high=1e6)
-    entries: list[str] | None = option(
-        None, "the library ids searched (snapshotted); automatic: every entry at creation"
-    )
-
-
-DEFAULTS: dict[str, Any] = {
-    name: spec.default for name, (spec, _) in specs(RetrieveOptions).items()
-}
 #: How many of the likeliest entries the model's discriminating picks tell apart
 #: (IdealPoint.discrimination; docs/retrieve.md).
 CONTENDERS = 10
