@@ -37,13 +37,12 @@ for p in (ROOT / "server_py", ROOT / "benchmarks"):
 
 from archive import FIGURE_FRAMES, build  # noqa: E402
 
-from iec_motion import ops  # noqa: E402
 from iec_motion.engines.generate import transition_index as ti  # noqa: E402
 from iec_motion.engines.generate import transitions as tr  # noqa: E402
 from iec_motion.engines.generate.clip_units import clip_unit, reference_clips  # noqa: E402
-from iec_motion.engines.generate.minima import QUANTILE_LEVELS, Candidates  # noqa: E402
+from iec_motion.engines.generate.minima import Candidates  # noqa: E402
 from iec_motion.engines.generate.options import resolve_generate_options  # noqa: E402
-from iec_motion.engines.generate.seams import SeamScreen  # noqa: E402
+from iec_motion.engines.generate.table import seam_screen  # noqa: E402
 from iec_motion.library import Library  # noqa: E402
 
 #: The search before the bounds (session 8).
@@ -59,18 +58,7 @@ def _load() -> str:
 def search(prep: ti.Prepared, bounds: Mapping[str, Any]) -> tuple[Candidates, float]:
     """The candidates of every query block with the given bounds, and their CPU time."""
     cpu = time.process_time()
-    parts = [
-        ti.query_block(
-            prep.space,
-            prep.index,
-            b[0],
-            b[1],
-            follow_below=prep.follow_below,
-            focus_index=prep.focus_index,
-            **bounds,
-        )
-        for b in prep.blocks()
-    ]
+    parts = [ti.run_block(prep, b, **bounds) for b in prep.blocks()]
     ca, fa, cb, fb, d, q = ti.merge_blocks(prep, parts)
     cand = Candidates(
         ca.astype(np.int64), fa.astype(np.int64), cb.astype(np.int64), fb.astype(np.int64), d, q
@@ -83,13 +71,7 @@ def cut(
 ) -> tuple[set[Edge], set[tuple[int, int, int]], float]:
     """The default table's transitions (clip, frame out, clip, frame in), its sub-motions
     and the CPU time of cutting and screening."""
-    screen = SeamScreen(
-        clips,
-        o["blend_frames"],
-        tr.coarse_stride(clips[0].frame_time),
-        limit=o["seam_limit"],
-        alignment=o["alignment"],
-    )
+    screen = seam_screen(clips, o)
     cpu = time.process_time()
     table = tr.build_table(
         ids,
@@ -137,22 +119,7 @@ def figures(n: int, work: Path, seed: int) -> None:
     units = [
         clip_unit(library, c, ids[0], m, params, joints) for c, m in zip(ids, clips, strict=True)
     ]
-    height = ops.height(clips[0])
-
-    def follow(q: np.ndarray) -> float:
-        e = np.zeros(0)
-        auto = tr.auto_threshold(Candidates(e, e, e, e, e, q), "point_cloud", height)
-        return tr.FOLLOW_OF_THRESHOLD * auto
-
-    prep = ti.prepare(
-        [u[0] for u in units],
-        [u[1] for u in units],
-        window=params.window,
-        min_gap=params.margin,
-        margin=params.margin,
-        levels=QUANTILE_LEVELS,
-        follow=follow,
-    )
+    prep = tr.prepare_search([u[0] for u in units], [u[1] for u in units], params, clips[0])
     windows = len(prep.space.clip)
     print(f"{n} files: {len(ids)} clips, {windows:,} windows ({_load()})", flush=True)
     results = {}

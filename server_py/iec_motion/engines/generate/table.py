@@ -300,6 +300,20 @@ def table_for_library(
 # ------------------------------------------------------------------ the build
 
 
+def seam_screen(clips: Sequence[Motion], o: Mapping[str, Any]) -> SeamScreen | None:
+    """The seam screen that options `o` ask for over the clips on the reference (None:
+    seam_limit 0, every transition kept)."""
+    if o["seam_limit"] <= 0:
+        return None
+    return SeamScreen(
+        clips,
+        o["blend_frames"],
+        tr.coarse_stride(clips[0].frame_time),
+        limit=o["seam_limit"],
+        alignment=o["alignment"],
+    )
+
+
 def generate_table(
     library: Clips,
     o: Mapping[str, Any],
@@ -325,15 +339,7 @@ def generate_table(
         return table, clips
     progress = progress or Progress()
     params = tr.Params.of(clips[0].frame_time, o["blend_frames"])
-    screen = None
-    if o["seam_limit"] > 0:
-        screen = SeamScreen(
-            clips,
-            o["blend_frames"],
-            tr.coarse_stride(clips[0].frame_time),
-            limit=o["seam_limit"],
-            alignment=o["alignment"],
-        )
+    screen = seam_screen(clips, o)
     windows = sum(-(-c.num_frames // params.stride) for c in clips)
     cand = None
     if tr.resolve_search(search, o["metric"], windows) == "index":

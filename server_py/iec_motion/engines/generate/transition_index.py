@@ -498,8 +498,10 @@ def prepare(
     return Prepared(space, index, quantiles, float(follow(quantiles)), focus_index)
 
 
-def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
-    """One query block (a pure function of its inputs: any worker gives the same)."""
+def run_block(prep: Prepared, block: tuple[int, int], **bounds: Any) -> tuple[np.ndarray, ...]:
+    """One query block (a pure function of its inputs: any worker gives the same).
+    `bounds`: query_block's neighbours and valley_rounds, other than the defaults (to
+    compare searches: benchmarks/search_bounds.py)."""
     return query_block(
         prep.space,
         prep.index,
@@ -507,6 +509,7 @@ def run_block(prep: Prepared, block: tuple[int, int]) -> tuple[np.ndarray, ...]:
         block[1],
         follow_below=prep.follow_below,
         focus_index=prep.focus_index,
+        **bounds,
     )
 
 

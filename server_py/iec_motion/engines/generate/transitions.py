@@ -327,15 +327,14 @@ def compute_candidates(
     return index_candidates(tracks, features, params, motions[0], map_blocks)
 
 
-def index_candidates(
+def prepare_search(
     tracks: Sequence[np.ndarray],
     features: Sequence[np.ndarray],
     params: Params,
     reference: Motion,
-    map_blocks: MapBlocks | None = None,
     focus: Sequence[bool] | None = None,
-) -> Candidates:
-    """Candidates by the index from per-clip tracks and features (see compute_candidates)."""
+) -> transition_index.Prepared:
+    """The index search over per-clip tracks and features, ready for its query blocks."""
     height = ops.height(reference)
 
     def follow(quantiles: np.ndarray) -> float:
@@ -344,7 +343,7 @@ def index_candidates(
         auto = auto_threshold(Candidates(e, e, e, e, e, quantiles), "point_cloud", height)
         return FOLLOW_OF_THRESHOLD * auto
 
-    prep = transition_index.prepare(
+    return transition_index.prepare(
         tracks,
         features,
         window=params.window,
@@ -354,6 +353,18 @@ def index_candidates(
         follow=follow,
         focus=focus,
     )
+
+
+def index_candidates(
+    tracks: Sequence[np.ndarray],
+    features: Sequence[np.ndarray],
+    params: Params,
+    reference: Motion,
+    map_blocks: MapBlocks | None = None,
+    focus: Sequence[bool] | None = None,
+) -> Candidates:
+    """Candidates by the index from per-clip tracks and features (see compute_candidates)."""
+    prep = prepare_search(tracks, features, params, reference, focus)
     blocks = prep.blocks()
     if map_blocks is None:
         parts = [transition_index.run_block(prep, b) for b in blocks]
